@@ -1,0 +1,16 @@
+//! r2e2r data layer: the AgiBot-World raw release and AgiBot-DigitalWorld readers, the
+//! Metric-VGGT frame-folder format, and the synthetic tabletop world that writes episodes in the
+//! released layout with ground truth. Knows nothing of the networks (`models`).
+
+pub mod atomic;
+pub mod camera;
+pub mod depth;
+pub mod error;
+pub mod geom;
+pub mod h5;
+pub mod proprio;
+pub mod robot;
+pub mod task_info;
+pub mod video;
+
+pub use error::{DataError, Result};

@@ -1,0 +1,301 @@
+//! Colour video decode/encode through FFmpeg (`ffmpeg-next`, Debian's libav* with libdav1d for
+//! AV1 decode, libsvtav1/libx264/libx265 for encode). Frames are RGB24.
+//!
+//! Access is sequential (AV1 seeks cost a decode from the previous keyframe): `read_frames`
+//! decodes once and keeps only the requested indices.
+
+use crate::error::{DataError, Result};
+use ffmpeg_next as ff;
+use std::path::Path;
+use std::sync::Once;
+
+/// An RGB24 frame, row-major, 3 bytes a pixel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RgbFrame {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<u8>,
+}
+
+impl RgbFrame {
+    pub fn new(width: u32, height: u32) -> Self {
+        RgbFrame { width, height, data: vec![0; (width * height * 3) as usize] }
+    }
+    pub fn pixel(&self, x: u32, y: u32) -> [u8; 3] {
+        let i = ((y * self.width + x) * 3) as usize;
+        [self.data[i], self.data[i + 1], self.data[i + 2]]
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VideoCodec {
+    /// The AgiBot-World release codec (libsvtav1).
+    Av1,
+    H264,
+    /// The AgiBot-DigitalWorld release codec (libx265).
+    Hevc,
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VideoInfo {
+    pub width: u32,
+    pub height: u32,
+    pub frames: usize,
+    pub codec: String,
+}
+
+fn init() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let _ = ff::init();
+        ff::log::set_level(if std::env::var_os("R2E_FFMPEG_LOG").is_some() { ff::log::Level::Info } else { ff::log::Level::Fatal });
+    });
+}
+
+fn open_input(path: &Path) -> Result<ff::format::context::Input> {
+    init();
+    if !path.exists() {
+        return Err(DataError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file")));
+    }
+    ff::format::input(path).map_err(|e| DataError::video(path, format!("cannot open (corrupt or not a video?): {e}")))
+}
+
+/// Width, height, codec and frame count. The count comes from demuxing packets (no decode), so
+/// it is exact even when the container header lacks `nb_frames`.
+pub fn probe(path: &Path) -> Result<VideoInfo> {
+    let mut ictx = open_input(path)?;
+    let (index, width, height, codec) = {
+        let s = ictx.streams().best(ff::media::Type::Video).ok_or_else(|| DataError::video(path, "no video stream"))?;
+        let dec = ff::codec::context::Context::from_parameters(s.parameters()).and_then(|c| c.decoder().video()).map_err(|e| DataError::video(path, e))?;
+        let codec = dec.codec().map(|c| c.name().to_string()).unwrap_or_else(|| format!("{:?}", s.parameters().id()));
+        (s.index(), dec.width(), dec.height(), codec)
+    };
+    let frames = ictx.packets().filter(|(s, _)| s.index() == index).count();
+    Ok(VideoInfo { width, height, frames, codec })
+}
+
+/// Decode the whole stream sequentially, calling `f(i, frame)` for every frame; `f` returns
+/// `false` to stop early.
+pub fn decode_each(path: &Path, mut f: impl FnMut(usize, RgbFrame) -> bool) -> Result<usize> {
+    let mut ictx = open_input(path)?;
+    let s = ictx.streams().best(ff::media::Type::Video).ok_or_else(|| DataError::video(path, "no video stream"))?;
+    let index = s.index();
+    let mut dec = ff::codec::context::Context::from_parameters(s.parameters()).and_then(|c| c.decoder().video()).map_err(|e| DataError::video(path, e))?;
+    let mut scaler = ff::software::scaling::Context::get(dec.format(), dec.width(), dec.height(), ff::format::Pixel::RGB24, dec.width(), dec.height(), ff::software::scaling::Flags::BILINEAR)
+        .map_err(|e| DataError::video(path, e))?;
+    let mut n = 0usize;
+    let mut stop = false;
+    let mut drain = |dec: &mut ff::decoder::Video, n: &mut usize, stop: &mut bool| -> Result<()> {
+        let mut decoded = ff::frame::Video::empty();
+        while !*stop && dec.receive_frame(&mut decoded).is_ok() {
+            let mut rgb = ff::frame::Video::empty();
+            scaler.run(&decoded, &mut rgb).map_err(|e| DataError::video(path, e))?;
+            let (w, h) = (rgb.width(), rgb.height());
+            let stride = rgb.stride(0);
+            let mut out = RgbFrame::new(w, h);
+            for y in 0..h as usize {
+                out.data[y * w as usize * 3..(y + 1) * w as usize * 3].copy_from_slice(&rgb.data(0)[y * stride..y * stride + w as usize * 3]);
+            }
+            if !f(*n, out) {
+                *stop = true;
+            }
+            *n += 1;
+        }
+        Ok(())
+    };
+    for (st, packet) in ictx.packets() {
+        if st.index() != index {
+            continue;
+        }
+        dec.send_packet(&packet).map_err(|e| DataError::video(path, format!("decode error at frame {n}: {e}")))?;
+        drain(&mut dec, &mut n, &mut stop)?;
+        if stop {
+            return Ok(n);
+        }
+    }
+    dec.send_eof().map_err(|e| DataError::video(path, e))?;
+    drain(&mut dec, &mut n, &mut stop)?;
+    Ok(n)
+}
+
+/// Decode only `indices` (any order, duplicates allowed), in one sequential pass.
+pub fn read_frames(path: &Path, indices: &[usize]) -> Result<Vec<RgbFrame>> {
+    let last = match indices.iter().max() {
+        Some(&m) => m,
+        None => return Ok(vec![]),
+    };
+    let mut got: std::collections::HashMap<usize, RgbFrame> = Default::default();
+    let n = decode_each(path, |i, fr| {
+        if indices.contains(&i) {
+            got.insert(i, fr);
+        }
+        i < last
+    })?;
+    indices
+        .iter()
+        .map(|i| got.get(i).cloned().ok_or_else(|| DataError::video(path, format!("frame {i} requested but the stream has {n} frames"))))
+        .collect()
+}
+
+/// Streaming encoder into an MP4 file; the file appears under its name only after `finish`.
+pub struct VideoWriter {
+    path: std::path::PathBuf,
+    tmp: std::path::PathBuf,
+    octx: ff::format::context::Output,
+    enc: ff::encoder::Video,
+    scaler: ff::software::scaling::Context,
+    width: u32,
+    height: u32,
+    next_pts: i64,
+    time_base: ff::Rational,
+}
+
+impl VideoWriter {
+    pub fn create(path: &Path, codec: VideoCodec, width: u32, height: u32, fps: u32) -> Result<VideoWriter> {
+        init();
+        crate::atomic::ensure_parent(path)?;
+        let tmp = crate::atomic::temp_path(path);
+        let err = |e: ff::Error| DataError::video(path, e);
+        let mut octx = ff::format::output_as(&tmp, "mp4").map_err(err)?;
+        let name = match codec {
+            VideoCodec::Av1 => "libsvtav1",
+            VideoCodec::H264 => "libx264",
+            VideoCodec::Hevc => "libx265",
+        };
+        let c = ff::encoder::find_by_name(name).ok_or_else(|| DataError::video(path, format!("FFmpeg has no {name} encoder")))?;
+        let global = octx.format().flags().contains(ff::format::Flags::GLOBAL_HEADER);
+        let mut ost = octx.add_stream(c).map_err(err)?;
+        let mut enc = ff::codec::context::Context::new_with_codec(c).encoder().video().map_err(err)?;
+        let time_base = ff::Rational::new(1, fps as i32);
+        enc.set_width(width);
+        enc.set_height(height);
+        enc.set_format(ff::format::Pixel::YUV420P);
+        enc.set_time_base(time_base);
+        enc.set_frame_rate(Some(ff::Rational::new(fps as i32, 1)));
+        enc.set_gop(30);
+        enc.set_max_b_frames(0);
+        if global {
+            enc.set_flags(ff::codec::Flags::GLOBAL_HEADER);
+        }
+        let mut opts = ff::Dictionary::new();
+        match codec {
+            VideoCodec::Av1 => {
+                opts.set("preset", "12");
+                opts.set("crf", "30");
+            }
+            VideoCodec::H264 => {
+                opts.set("preset", "ultrafast");
+                opts.set("crf", "18");
+            }
+            VideoCodec::Hevc => {
+                opts.set("preset", "ultrafast");
+                opts.set("crf", "20");
+                opts.set("x265-params", "log-level=none");
+            }
+        }
+        let enc = enc.open_as_with(c, opts).map_err(err)?;
+        ost.set_parameters(&enc);
+        octx.write_header().map_err(err)?;
+        let scaler = ff::software::scaling::Context::get(ff::format::Pixel::RGB24, width, height, ff::format::Pixel::YUV420P, width, height, ff::software::scaling::Flags::BILINEAR).map_err(err)?;
+        Ok(VideoWriter { path: path.into(), tmp, octx, enc, scaler, width, height, next_pts: 0, time_base })
+    }
+
+    fn drain(&mut self) -> Result<()> {
+        let mut pkt = ff::Packet::empty();
+        let ost_tb = self.octx.stream(0).map(|s| s.time_base()).unwrap_or(self.time_base);
+        while self.enc.receive_packet(&mut pkt).is_ok() {
+            pkt.set_stream(0);
+            pkt.rescale_ts(self.time_base, ost_tb);
+            pkt.write_interleaved(&mut self.octx).map_err(|e| DataError::video(&self.path, e))?;
+        }
+        Ok(())
+    }
+
+    pub fn push(&mut self, f: &RgbFrame) -> Result<()> {
+        if f.width != self.width || f.height != self.height {
+            return Err(DataError::video(&self.path, format!("frame is {}x{}, stream is {}x{}", f.width, f.height, self.width, self.height)));
+        }
+        let mut rgb = ff::frame::Video::new(ff::format::Pixel::RGB24, self.width, self.height);
+        let stride = rgb.stride(0);
+        let w3 = self.width as usize * 3;
+        for y in 0..self.height as usize {
+            rgb.data_mut(0)[y * stride..y * stride + w3].copy_from_slice(&f.data[y * w3..(y + 1) * w3]);
+        }
+        let mut yuv = ff::frame::Video::empty();
+        self.scaler.run(&rgb, &mut yuv).map_err(|e| DataError::video(&self.path, e))?;
+        yuv.set_pts(Some(self.next_pts));
+        self.next_pts += 1;
+        self.enc.send_frame(&yuv).map_err(|e| DataError::video(&self.path, e))?;
+        self.drain()
+    }
+
+    /// Flush the encoder, write the trailer and move the file into place.
+    pub fn finish(mut self) -> Result<()> {
+        self.enc.send_eof().map_err(|e| DataError::video(&self.path, e))?;
+        self.drain()?;
+        self.octx.write_trailer().map_err(|e| DataError::video(&self.path, e))?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|e| DataError::io(&self.path, e))
+    }
+}
+
+impl Drop for VideoWriter {
+    fn drop(&mut self) {
+        // A writer dropped without `finish` leaves nothing behind.
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+}
+
+/// Encode a whole clip.
+pub fn write_video(path: &Path, codec: VideoCodec, fps: u32, frames: &[RgbFrame]) -> Result<()> {
+    let first = frames.first().ok_or_else(|| DataError::video(path, "no frames to write"))?;
+    let mut w = VideoWriter::create(path, codec, first.width, first.height, fps)?;
+    for f in frames {
+        w.push(f)?;
+    }
+    w.finish()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(i: usize) -> RgbFrame {
+        let mut f = RgbFrame::new(64, 64);
+        for y in 0..64u32 {
+            for x in 0..64u32 {
+                let p = ((y * 64 + x) * 3) as usize;
+                f.data[p] = (x * 4) as u8;
+                f.data[p + 1] = (y * 3) as u8;
+                f.data[p + 2] = (i * 20) as u8;
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn encode_decode_each_codec() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames: Vec<RgbFrame> = (0..6).map(frame).collect();
+        for codec in [VideoCodec::Av1, VideoCodec::H264, VideoCodec::Hevc] {
+            let p = dir.path().join(format!("{codec:?}.mp4"));
+            write_video(&p, codec, 30, &frames).unwrap();
+            let info = probe(&p).unwrap();
+            assert_eq!((info.width, info.height, info.frames), (64, 64, 6), "{codec:?}");
+            let got = read_frames(&p, &[4, 1]).unwrap();
+            for (g, want) in got.iter().zip([&frames[4], &frames[1]]) {
+                let mean_err: f64 = g.data.iter().zip(&want.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / g.data.len() as f64;
+                assert!(mean_err < 6.0, "{codec:?} mean abs error {mean_err}");
+            }
+        }
+    }
+
+    #[test]
+    fn unreadable_video_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("head_color.mp4");
+        std::fs::write(&p, b"this is not an mp4 file at all").unwrap();
+        let e = probe(&p).unwrap_err().to_string();
+        assert!(e.contains("head_color.mp4"), "{e}");
+    }
+}
