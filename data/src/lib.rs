@@ -10,6 +10,7 @@ pub mod geom;
 pub mod h5;
 pub mod proprio;
 pub mod robot;
+pub mod synth;
 pub mod task_info;
 pub mod video;
 

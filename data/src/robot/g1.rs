@@ -131,9 +131,9 @@ pub fn robot() -> Robot {
         links.push(Link { name: format!("arm_{side}_link5"), visuals: vec![] });
         links.push(Link { name: format!("arm_{side}_link6"), visuals: vec![cyl_y(0.04, 0.1805, -0.09, grey)] });
         links.push(Link { name: format!("arm_{side}_link7"), visuals: vec![cyl(0.04, 0.03, 0.015, dark)] });
-        links.push(Link { name: format!("hand_{side}_base_link"), visuals: vec![bx([0.05, 0.11, 0.06], [0.0, 0.0, 0.06], dark)] });
-        links.push(Link { name: format!("{side}_finger_a_link"), visuals: vec![bx([0.02, 0.012, 0.07], [0.0, 0.006, 0.035], grey)] });
-        links.push(Link { name: format!("{side}_finger_b_link"), visuals: vec![bx([0.02, 0.012, 0.07], [0.0, -0.006, 0.035], grey)] });
+        links.push(Link { name: format!("hand_{side}_base_link"), visuals: vec![bx([0.045, 0.07, 0.04], [0.0, 0.0, 0.065], dark)] });
+        links.push(Link { name: format!("{side}_finger_a_link"), visuals: vec![bx([0.016, 0.01, 0.07], [0.0, 0.005, 0.035], grey)] });
+        links.push(Link { name: format!("{side}_finger_b_link"), visuals: vec![bx([0.016, 0.01, 0.07], [0.0, -0.005, 0.035], grey)] });
     }
     for c in CAMERA_LINKS {
         links.push(Link { name: c.into(), visuals: vec![] });
