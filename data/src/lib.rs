@@ -2,16 +2,19 @@
 //! Metric-VGGT frame-folder format, and the synthetic tabletop world that writes episodes in the
 //! released layout with ground truth. Knows nothing of the networks (`models`).
 
+pub mod agibot;
 pub mod atomic;
 pub mod camera;
 pub mod depth;
 pub mod error;
 pub mod geom;
 pub mod h5;
+pub mod index;
 pub mod proprio;
 pub mod robot;
 pub mod synth;
 pub mod task_info;
+pub mod transform;
 pub mod video;
 
 pub use error::{DataError, Result};

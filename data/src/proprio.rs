@@ -214,3 +214,96 @@ impl ProprioStats {
         self.resolve(path, "action/effector/position", &self.action_effector.values, &self.action_effector.index, &[], None, w)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(n: usize) -> ProprioStats {
+        let rows = |w: usize, base: f64| Array::new(vec![n, w], (0..n * w).map(|i| base + i as f64 * 0.01).collect());
+        let full = |a: Array<f64>| ActionStream { values: a, index: (0..n as i64).collect() };
+        let mut end = rows(6, 0.5);
+        end.shape = vec![n, 2, 3];
+        let mut ori = rows(8, 0.1);
+        ori.shape = vec![n, 2, 4];
+        ProprioStats {
+            timestamp: (0..n as i64).map(|t| t * 33_333_333).collect(),
+            joint_position: rows(14, 0.0),
+            joint_current_value: Array::new(vec![0], vec![]),
+            effector_position: rows(2, 10.0),
+            end_position: end.clone(),
+            end_orientation: ori.clone(),
+            head_position: rows(2, 0.2),
+            waist_position: rows(2, 0.3),
+            robot_position: Array::new(vec![0], vec![]),
+            robot_orientation: Array::new(vec![0], vec![]),
+            action_joint: full(rows(14, 1.0)),
+            action_effector: full(rows(2, 0.0)),
+            action_end_position: full(end),
+            action_end_orientation: ori,
+            action_head: full(rows(2, 0.2)),
+            action_waist: full(rows(2, 0.3)),
+            action_robot_velocity: full(rows(2, 0.0)),
+        }
+    }
+
+    #[test]
+    fn write_read_round_trip_with_every_release_dataset() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("proprio_stats.h5");
+        let s = tiny(7);
+        s.write(&p).unwrap();
+        let back = ProprioStats::read(&p).unwrap();
+        assert_eq!(back, s);
+        let f = H5File::open(&p).unwrap();
+        for e in EMPTY {
+            assert_eq!(f.shape(e).unwrap(), vec![0], "{e}");
+        }
+        assert_eq!(f.shape("state/end/orientation").unwrap(), vec![7, 2, 4]);
+    }
+
+    #[test]
+    fn short_action_streams_are_scattered_and_end_index_falls_back_on_joint_index() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("proprio_stats.h5");
+        let mut s = tiny(6);
+        // Joint commands only at frames 1 and 4.
+        s.action_joint = ActionStream { values: Array::new(vec![2, 14], (0..28).map(|i| 100.0 + i as f64).collect()), index: vec![1, 4] };
+        // End commands at the same frames, with an empty action/end/index.
+        s.action_end_position = ActionStream { values: Array::new(vec![2, 2, 3], vec![9.0; 12]), index: vec![] };
+        s.write(&p).unwrap();
+        let r = ProprioStats::read(&p).unwrap();
+        let j = r.action_joint_full(&p).unwrap();
+        assert_eq!(j.shape, vec![6, 14]);
+        assert_eq!(j.row(0), s.joint_position.row(0), "unlisted rows come from the state");
+        assert_eq!(j.row(1)[0], 100.0);
+        assert_eq!(j.row(4)[13], 127.0);
+        let e = r.action_end_position_full(&p).unwrap();
+        assert_eq!(e.shape, vec![6, 2, 3]);
+        assert_eq!(e.row(4), &[9.0; 6]);
+        assert_eq!(e.row(2), s.end_position.row(2));
+    }
+
+    #[test]
+    fn bad_files_name_the_dataset() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("proprio_stats.h5");
+        let mut s = tiny(5);
+        s.joint_position.data[17] = f64::NAN;
+        s.write(&p).unwrap();
+        let e = ProprioStats::read(&p).unwrap_err().to_string();
+        assert!(e.contains("proprio_stats.h5") && e.contains("state/joint/position") && e.contains("non-finite"), "{e}");
+
+        let mut s = tiny(5);
+        s.head_position = Array::new(vec![4, 2], vec![0.0; 8]);
+        s.write(&p).unwrap();
+        let e = ProprioStats::read(&p).unwrap_err().to_string();
+        assert!(e.contains("state/head/position") && e.contains('4') && e.contains('5'), "{e}");
+
+        let mut s = tiny(5);
+        s.action_joint = ActionStream { values: Array::new(vec![6, 14], vec![0.0; 84]), index: vec![] };
+        s.write(&p).unwrap();
+        let e = ProprioStats::read(&p).unwrap_err().to_string();
+        assert!(e.contains("action/joint/position") && e.contains('6'), "an action longer than the state is corrupt: {e}");
+    }
+}

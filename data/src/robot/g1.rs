@@ -26,7 +26,7 @@ pub const RIGHT_FLANGE: &str = "arm_right_link7";
 pub const LEFT_FINGERS: [&str; 2] = ["left_finger_a_joint", "left_finger_b_joint"];
 pub const RIGHT_FINGERS: [&str; 2] = ["right_finger_a_joint", "right_finger_b_joint"];
 /// Max opening of one finger from the centre line.
-pub const FINGER_OPEN: f64 = 0.045;
+pub const FINGER_OPEN: f64 = 0.06;
 /// Tool centre point along the flange z axis (between the finger tips), m.
 pub const TCP_OFFSET: f64 = 0.143;
 /// Camera links (OpenCV optical frames) in view order head, hand_left, hand_right.
