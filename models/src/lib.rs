@@ -1,1 +1,5 @@
+//! r2e2r networks in burn, generic over `B: Backend`: shared transformer blocks (`nn`), and
+//! (in later issues) Metric-VGGT, the multi-view Cosmos DiT and the Wan2.1 VAE. Knows nothing of
+//! the data layer.
 
+pub mod nn;

@@ -1,1 +1,136 @@
-fn main(){}
+#![recursion_limit = "256"]
+//! `train`: Metric-VGGT fine-tuning (`recon`), video-model training (`videogen`) and benchmarks.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use train::bench;
+use train::config::{Loaded, load};
+
+#[derive(Parser)]
+#[command(name = "train", about = "r2e2r training: Metric-VGGT (recon), the multi-view video DiT (videogen), benchmarks")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Experiment config (TOML; `extends` chains allowed).
+    #[arg(long)]
+    config: PathBuf,
+    /// Override a key: `--set optim.lr_heads=2e-4` (repeatable).
+    #[arg(long = "set")]
+    sets: Vec<String>,
+    /// Continue the run in this folder.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Resolve and validate the config, prepare the run folder, and stop.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Metric-VGGT hybrid real+sim fine-tuning.
+    Recon(RunArgs),
+    /// Multi-view Cosmos DiT training.
+    Videogen(RunArgs),
+    /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
+    Bench {
+        /// Comma-separated: backend, decode, synth.
+        #[arg(long, default_value = "backend,decode,synth")]
+        what: String,
+        /// Token counts for the ViT block (768 = 3×256, 4122 = 3×(1369+5), VGGT at 518²).
+        #[arg(long, default_value = "768,4122")]
+        tokens: String,
+        /// Frames of the 640×480 synthetic episode used by the decode/synth benchmarks.
+        #[arg(long, default_value_t = 90)]
+        frames: usize,
+    },
+}
+
+fn prepare_run<T: serde::de::DeserializeOwned>(a: &RunArgs, name_of: impl Fn(&T) -> (String, String)) -> Result<(T, Loaded, PathBuf)> {
+    let loaded = load(&a.config, &a.sets)?;
+    let cfg: T = loaded.parse()?;
+    let (out_dir, name) = name_of(&cfg);
+    let dir = a.resume.clone().unwrap_or_else(|| Path::new(&out_dir).join(&name));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating run folder {}", dir.display()))?;
+    let p = loaded.write_resolved(&dir)?;
+    tracing::info!("resolved config written to {}", p.display());
+    Ok((cfg, loaded, dir))
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    match Cli::parse().cmd {
+        Cmd::Recon(a) => {
+            let (_cfg, _l, dir) = prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            if !a.dry_run {
+                bail!("the Metric-VGGT training loop is not part of this build yet (issue #4); the config is valid and {} is prepared (use --dry-run to stop here)", dir.display());
+            }
+        }
+        Cmd::Videogen(a) => {
+            let (_cfg, _l, dir) = prepare_run::<train::videogen::config::VideogenConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            if !a.dry_run {
+                bail!("the video-model training loop is not part of this build yet (issue #6); the config is valid and {} is prepared (use --dry-run to stop here)", dir.display());
+            }
+        }
+        Cmd::Bench { what, tokens, frames } => run_bench(&what, &tokens, frames)?,
+    }
+    Ok(())
+}
+
+fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
+    use train::backend::{Inner, NAME, Train, device};
+    let what: Vec<&str> = what.split(',').map(str::trim).collect();
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    println!("machine: {threads} threads; backend `{NAME}`\n");
+    if what.contains(&"backend") {
+        let dev = device::<Inner>();
+        println!("| backend | matmul 1024³ f32 GFLOP/s | ViT block (384-d, 6 heads) | tokens | fwd ms | fwd fused ms | fwd+bwd ms | fwd+bwd fused ms |");
+        println!("|---|---|---|---|---|---|---|---|");
+        let g = bench::matmul_gflops::<Inner>(&dev, 1024);
+        for t in tokens.split(',') {
+            let t: usize = t.trim().parse().context("--tokens must be integers")?;
+            let f = bench::block_fwd_ms::<Inner>(&dev, t, false);
+            let ff = bench::block_fwd_ms::<Inner>(&dev, t, true);
+            let b = bench::block_fwd_bwd_ms::<Train>(&dev, t, false);
+            let bf = bench::block_fwd_bwd_ms::<Train>(&dev, t, true);
+            println!("| {NAME} | {g:.1} | pre-norm, exact GELU | {t} | {f:.0} | {ff:.0} | {b:.0} | {bf:.0} |");
+        }
+        println!();
+    }
+    if what.contains(&"decode") || what.contains(&"synth") {
+        let dir = tempfile::tempdir()?;
+        let cfg = data::synth::SynthConfig { frames, ..Default::default() };
+        let t0 = std::time::Instant::now();
+        let ids = data::synth::generate(dir.path(), &cfg, &|_, _| {})?;
+        let synth_s = t0.elapsed().as_secs_f64();
+        if what.contains(&"synth") {
+            println!("| synthetic world (real flavour, 640×480, 3 views, AV1 + PNG + ground truth) | frames | seconds | episode frames/s | view renders/s |");
+            println!("|---|---|---|---|---|");
+            println!("| render + encode + write | {frames} | {synth_s:.1} | {:.1} | {:.1} |\n", frames as f64 / synth_s, 3.0 * frames as f64 / synth_s);
+        }
+        if what.contains(&"decode") {
+            let vids: Vec<PathBuf> = ["head", "hand_left", "hand_right"].iter().map(|c| dir.path().join(format!("observations/9001/{}/videos/{c}_color.mp4", ids[0]))).collect();
+            let t0 = std::time::Instant::now();
+            let mut n = 0;
+            for v in &vids {
+                n += data::video::decode_each(v, |_, _| true)?;
+            }
+            let seq = t0.elapsed().as_secs_f64();
+            let t0 = std::time::Instant::now();
+            let par: usize = std::thread::scope(|s| {
+                let hs: Vec<_> = vids.iter().map(|v| s.spawn(move || data::video::decode_each(v, |_, _| true))).collect();
+                hs.into_iter().map(|h| h.join().expect("decode thread").unwrap_or(0)).sum()
+            });
+            let par_s = t0.elapsed().as_secs_f64();
+            println!("| AV1 decode to RGB24 (libdav1d via FFmpeg), 640×480 | frames | seconds | frames/s |");
+            println!("|---|---|---|---|");
+            println!("| 3 streams one after another | {n} | {seq:.2} | {:.0} |", n as f64 / seq);
+            println!("| 3 streams in parallel | {par} | {par_s:.2} | {:.0} |\n", par as f64 / par_s);
+        }
+    }
+    Ok(())
+}

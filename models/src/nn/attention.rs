@@ -1,0 +1,97 @@
+//! Multi-head self-attention with a fused qkv projection (timm/DINOv2 layout: `qkv`, `proj`).
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::softmax;
+use burn::tensor::module::attention;
+use burn::tensor::ops::AttentionModuleOptions;
+
+#[derive(Config, Debug)]
+pub struct AttentionConfig {
+    pub dim: usize,
+    pub num_heads: usize,
+    #[config(default = true)]
+    pub qkv_bias: bool,
+    /// `true`: burn's fused `attention` op (flash kernel on flex/cubecl, SDPA on tch);
+    /// `false`: softmax(q·kᵀ·s)·v written out. Autodiff always runs the written-out form.
+    #[config(default = true)]
+    pub fused: bool,
+}
+
+#[derive(Module, Debug)]
+pub struct Attention<B: Backend> {
+    pub qkv: Linear<B>,
+    pub proj: Linear<B>,
+    pub num_heads: usize,
+    pub fused: bool,
+}
+
+impl AttentionConfig {
+    pub fn init<B: Backend>(&self, device: &B::Device) -> Attention<B> {
+        assert_eq!(self.dim % self.num_heads, 0, "dim {} not divisible by {} heads", self.dim, self.num_heads);
+        Attention {
+            qkv: LinearConfig::new(self.dim, 3 * self.dim).with_bias(self.qkv_bias).init(device),
+            proj: LinearConfig::new(self.dim, self.dim).init(device),
+            num_heads: self.num_heads,
+            fused: self.fused,
+        }
+    }
+}
+
+impl<B: Backend> Attention<B> {
+    /// Split a fused projection into per-head q, k, v: each `[B, H, N, D]`.
+    pub fn qkv_heads(&self, x: Tensor<B, 3>) -> (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>) {
+        let [b, n, c] = x.dims();
+        let h = self.num_heads;
+        let qkv = self.qkv.forward(x).reshape([b, n, 3, h, c / h]).permute([2, 0, 3, 1, 4]);
+        let q = qkv.clone().narrow(0, 0, 1).squeeze_dim::<4>(0);
+        let k = qkv.clone().narrow(0, 1, 1).squeeze_dim::<4>(0);
+        let v = qkv.narrow(0, 2, 1).squeeze_dim::<4>(0);
+        (q, k, v)
+    }
+
+    /// Scaled dot-product attention on `[B, H, N, D]`.
+    pub fn sdpa(&self, q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
+        if self.fused {
+            attention(q, k, v, None, None, AttentionModuleOptions::default())
+        } else {
+            let d = q.dims()[3];
+            let s = q.matmul(k.swap_dims(2, 3)).mul_scalar(1.0 / (d as f64).sqrt());
+            softmax(s, 3).matmul(v)
+        }
+    }
+
+    /// x: `[B, N, C]` → `[B, N, C]`.
+    pub fn forward(&self, x: Tensor<B, 3>) -> Tensor<B, 3> {
+        let [b, n, c] = x.dims();
+        let (q, k, v) = self.qkv_heads(x);
+        let o = self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c]);
+        self.proj.forward(o)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::backend::Flex;
+    use burn::tensor::{Distribution, Tolerance};
+
+    #[test]
+    fn fused_and_written_out_attention_agree_and_rows_mix_tokens() {
+        let dev = Default::default();
+        let fused: Attention<Flex> = AttentionConfig::new(32, 4).init(&dev);
+        let x = Tensor::<Flex, 3>::random([2, 17, 32], Distribution::Normal(0.0, 1.0), &dev);
+        let a = fused.forward(x.clone());
+        // Parameters initialise lazily: clone only after the first forward materialised them,
+        // otherwise the clone draws its own random weights.
+        let manual = Attention { fused: false, ..fused.clone() };
+        let b = manual.forward(x.clone());
+        a.clone().into_data().assert_approx_eq::<f32>(&b.into_data(), Tolerance::rel_abs(1e-4, 1e-5));
+        // Changing one token changes every output token (global attention).
+        let x2 = x.clone().slice_assign([0..1, 3..4, 0..32], Tensor::ones([1, 1, 32], &dev) * 5.0);
+        let d = (fused.forward(x2) - a).abs().sum_dim(2).narrow(0, 0, 1).squeeze_dim::<2>(0);
+        let min: f32 = d.min().into_scalar();
+        assert!(min > 0.0);
+    }
+}

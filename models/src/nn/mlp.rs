@@ -1,0 +1,31 @@
+//! Two-layer GELU MLP (`fc1`, `fc2`).
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::gelu;
+
+#[derive(Config, Debug)]
+pub struct MlpConfig {
+    pub dim: usize,
+    pub hidden: usize,
+}
+
+#[derive(Module, Debug)]
+pub struct Mlp<B: Backend> {
+    pub fc1: Linear<B>,
+    pub fc2: Linear<B>,
+}
+
+impl MlpConfig {
+    pub fn init<B: Backend>(&self, device: &B::Device) -> Mlp<B> {
+        Mlp { fc1: LinearConfig::new(self.dim, self.hidden).init(device), fc2: LinearConfig::new(self.hidden, self.dim).init(device) }
+    }
+}
+
+impl<B: Backend> Mlp<B> {
+    /// Exact (erf) GELU, as PyTorch's `nn.GELU()` default.
+    pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
+        self.fc2.forward(gelu(self.fc1.forward(x)))
+    }
+}

@@ -1,0 +1,10 @@
+//! Building blocks shared by the networks. Field names follow the upstream PyTorch modules
+//! (`norm1`, `attn.qkv`, `attn.proj`, `ls1`, `mlp.fc1`, …) so that weights load with tiny remaps.
+
+pub mod attention;
+pub mod block;
+pub mod mlp;
+
+pub use attention::{Attention, AttentionConfig};
+pub use block::{Block, BlockConfig, LayerScale};
+pub use mlp::{Mlp, MlpConfig};
