@@ -6,7 +6,9 @@ pub mod agibot;
 pub mod atomic;
 pub mod camera;
 pub mod depth;
+pub mod digital_world;
 pub mod error;
+pub mod frames;
 pub mod geom;
 pub mod h5;
 pub mod index;
@@ -14,6 +16,7 @@ pub mod proprio;
 pub mod robot;
 pub mod synth;
 pub mod task_info;
+pub mod torch_pt;
 pub mod transform;
 pub mod video;
 
