@@ -1,4 +1,5 @@
-//! `infer`: the data-generation binary. Today: `infer synth` (the synthetic tabletop world).
+//! `infer`: the data-generation binary: `infer synth` (the synthetic tabletop world) and
+//! `infer frames` (export to Metric-VGGT frame folders).
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -42,6 +43,19 @@ enum Cmd {
         #[arg(long, default_value = "beta")]
         param_layout: String,
     },
+    /// Export synthetic episodes into Metric-VGGT frame folders (real or sim variant).
+    Frames {
+        /// A root written by `infer synth`.
+        #[arg(long)]
+        from: PathBuf,
+        #[arg(long, default_value = "real")]
+        flavor: Flavor,
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep every k-th frame.
+        #[arg(long, default_value_t = 10)]
+        every: usize,
+    },
 }
 
 fn main() -> Result<()> {
@@ -63,6 +77,10 @@ fn main() -> Result<()> {
             bar.finish_and_clear();
             let secs = t0.elapsed().as_secs_f64();
             tracing::info!("wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s per view): {}", ids.len(), flavor, out.display(), secs, (episodes * frames) as f64 / secs, ids.join(", "));
+        }
+        Cmd::Frames { from, flavor, out, every } => {
+            let n = data::synth::export::export_frames(&from, flavor, &out, every).with_context(|| format!("exporting {} into frame folders", from.display()))?;
+            tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
     }
     Ok(())

@@ -46,3 +46,34 @@ fn sim_episode_reads_back_with_clean_depth_for_every_view_and_exact_poses() {
     let f = ep.frames(0, &[59]).unwrap();
     assert_eq!((f[0].width, f[0].height), (128, 96));
 }
+
+#[test]
+fn synthetic_episodes_export_to_metric_vggt_frame_folders() {
+    use data::frames::{Variant, list_samples, read_frame};
+    for (flavor, variant) in [(Flavor::Real, Variant::Real), (Flavor::Sim, Variant::Sim)] {
+        let cfg = small(flavor, 9);
+        let (dir, ids) = generate(&cfg);
+        let out = tempfile::tempdir().unwrap();
+        let n = data::synth::export::export_frames(dir.path(), flavor, out.path(), 20).unwrap();
+        assert_eq!(n, 3);
+        let s = list_samples(out.path()).unwrap();
+        assert_eq!(s.iter().map(|x| x.2).collect::<Vec<_>>(), vec![0, 20, 40]);
+        assert_eq!(s[0].1, ids[0]);
+        let v = read_frame(out.path(), variant, &s[1].0, &s[1].1, 20, &["head", "hand_left", "hand_right"]).unwrap();
+        // Wrist depth is metric and dense; the head view's points land in front of the camera.
+        for fv in &v {
+            let valid = fv.depth.metres.iter().filter(|d| **d > 0.0).count();
+            assert!(valid > fv.depth.metres.len() / 3, "{} valid {valid}", fv.view);
+            assert!(fv.intrinsics.fx != fv.intrinsics.fy);
+        }
+        let gt = dir.path().join(match flavor { Flavor::Real => format!("ground_truth/9001/{}", ids[0]), Flavor::Sim => format!("ground_truth/{}/{}", data::synth::write_sim::twin(&cfg), ids[0]) });
+        let cams: serde_json::Value = serde_json::from_slice(&std::fs::read(gt.join("cameras.json")).unwrap()).unwrap();
+        let m = &cams["hand_right"]["c2w"][20];
+        let t_gt = nalgebra::Vector3::new(m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap(), m[2][3].as_f64().unwrap());
+        let d = (v[2].c2w.translation.vector - t_gt).norm();
+        match flavor {
+            Flavor::Sim => assert!(d < 1e-5, "sim poses are exact: {d}"),
+            Flavor::Real => assert!(d > 1e-6 && d < 0.02, "real poses carry the calibration drift: {d}"),
+        }
+    }
+}

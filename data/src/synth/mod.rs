@@ -5,6 +5,7 @@
 //! clean depth for every view, exact poses, HEVC videos), plus a `ground_truth/` tree the release
 //! lacks (see `truth.rs` for its documented layout). Deterministic per seed.
 
+pub mod export;
 pub mod mesh;
 pub mod noise;
 pub mod preview;
