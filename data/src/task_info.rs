@@ -82,3 +82,29 @@ pub fn find_episode(path: &Path, episode: &str) -> Result<EpisodeTaskInfo> {
         .find(|e| e.episode_key() == episode)
         .ok_or_else(|| DataError::invalid(path, format!("no entry with episode_id {episode}")))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn task_file_round_trip_and_segment_validation() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("task_327.json");
+        let seg = |a, b, s: &str| ActionSegment { start_frame: a, end_frame: b, action_text: format!("{s} it."), skill: s.into() };
+        let eps = vec![
+            EpisodeTaskInfo { episode_id: serde_json::json!(648533), task_name: "Pickup items".into(), init_scene_text: "A shelf.".into(), label_info: LabelInfo { action_config: vec![seg(8, 218, "Pick"), seg(218, 436, "Place")] }, task_id: None },
+            EpisodeTaskInfo { episode_id: serde_json::json!(648534), task_name: "Pickup items".into(), init_scene_text: String::new(), label_info: LabelInfo::default(), task_id: None },
+        ];
+        write_task_file(&p, &eps).unwrap();
+        assert_eq!(read_task_file(&p).unwrap(), eps);
+        let e = find_episode(&p, "648533").unwrap();
+        assert_eq!(e.segment_at(217).unwrap().skill, "Pick");
+        assert_eq!(e.segment_at(218).unwrap().skill, "Place", "end_frame is exclusive");
+        assert!(e.segment_at(3).is_none());
+        e.validate(&p, 436).unwrap();
+        let err = e.validate(&p, 400).unwrap_err().to_string();
+        assert!(err.contains("task_327.json") && err.contains("action_config[1]"), "{err}");
+        assert!(find_episode(&p, "1").unwrap_err().to_string().contains("episode_id 1"));
+    }
+}

@@ -78,3 +78,38 @@ impl View {
         View { rgb, depth, intrinsics: self.intrinsics.cropped(x0, y0, w, h) }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn resize_and_crop_keep_projection_consistent() {
+        let k = Intrinsics { fx: 322.3, fy: 429.3, ppx: 324.4, ppy: 239.2, width: 640, height: 480 };
+        // A frame whose colour encodes the pixel column, and a depth map encoding the row.
+        let mut rgb = RgbFrame::new(640, 480);
+        let mut depth = DepthMap::new(640, 480);
+        for y in 0..480u32 {
+            for x in 0..640u32 {
+                let i = ((y * 640 + x) * 3) as usize;
+                rgb.data[i] = (x / 4) as u8;
+                depth.metres[(y * 640 + x) as usize] = 1.0 + y as f32 * 0.001;
+            }
+        }
+        let v = View { rgb, depth: Some(depth), intrinsics: k };
+        let p = Point3::new(0.12, -0.07, 0.9);
+        let (u, w) = k.project(&p).unwrap();
+        let r = v.resized(518, 392);
+        let (u2, w2) = r.intrinsics.project(&p).unwrap();
+        // The pixel that sees p after resizing shows (about) the column that saw it before.
+        let col = r.rgb.pixel(u2.round() as u32, w2.round() as u32)[0] as f64 * 4.0;
+        assert!((col - u).abs() < 6.0, "{col} vs {u}");
+        let row = (r.depth.as_ref().unwrap().at(u2.round() as u32, w2.round() as u32) - 1.0) as f64 / 0.001;
+        assert!((row - w).abs() < 2.0, "{row} vs {w}");
+        let c = r.cropped(10, 49, 498, 294);
+        assert_eq!((c.rgb.width, c.rgb.height, c.intrinsics.width, c.intrinsics.height), (498, 294, 498, 294));
+        let (u3, w3) = c.intrinsics.project(&p).unwrap();
+        assert_eq!(c.rgb.pixel(u3.round() as u32, w3.round() as u32), r.rgb.pixel(u2.round() as u32, w2.round() as u32));
+    }
+}

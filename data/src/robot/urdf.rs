@@ -168,6 +168,15 @@ mod tests {
             let b = back.link_pose(&q, link).unwrap();
             assert!((a.to_homogeneous() - b.to_homogeneous()).norm() < 1e-9, "{link}");
         }
+        // FK of the parsed URDF reproduces the spec's reference flange positions.
+        let l = [-1.0610, 0.6017, 0.2783, -1.2697, 0.7225, 1.4796, -0.1850];
+        let rr = [1.0736, -0.6105, -0.2793, 1.2836, -0.7302, -1.4487, 0.1876];
+        let arms: Vec<f64> = l.iter().chain(rr.iter()).copied().collect();
+        let q = g1::joint_values(&arms, [0.0, 0.4363], [0.5061, 0.27], [0.0, 0.0]);
+        for (link, want) in [(g1::LEFT_FLANGE, [0.6010, 0.3058, 0.7494]), (g1::RIGHT_FLANGE, [0.6068, -0.3039, 0.7536])] {
+            let got = back.link_pose(&q, link).unwrap().translation.vector;
+            assert!((0..3).all(|k| (got[k] - want[k]).abs() < 2e-3), "{link}: {got:?}");
+        }
         let e = parse_urdf("<robot><link name=\"a\"/><joint name=\"j\" type=\"revolute\"><parent link=\"a\"/><limit lower=\"-1\" upper=\"1\"/></joint></robot>", Path::new("bad.urdf")).unwrap_err().to_string();
         assert!(e.contains("bad.urdf") && e.contains("child"), "{e}");
     }

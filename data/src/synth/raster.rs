@@ -184,8 +184,8 @@ mod tests {
                 let ray = c2w.rotation * Vector3::new((x as f64 - k.ppx) / k.fx, (y as f64 - k.ppy) / k.fy, 1.0);
                 let o = c2w.translation.vector;
                 if id == 2 {
-                    // Top face of the box at world z = 0.875: depth = 1.5 − 0.875 (camera looks straight down).
-                    let top = (o.z - 0.875) / -ray.z;
+                    // Top face of the box at world z = 0.625 + 0.125 = 0.75 (camera looks straight down).
+                    let top = (o.z - 0.75) / -ray.z;
                     if (top - d).abs() < 1e-4 {
                         checked.1 += 1;
                     }
