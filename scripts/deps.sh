@@ -14,3 +14,12 @@ if [ ${#need[@]} -gt 0 ]; then
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}" pkg-config >&2
 fi
+
+# Python with h5py for the HDF5 interoperability test (files written by h5py read here, and ours
+# read by h5py). Kept outside the clone.
+py="${R2E_PY_VENV:-$HOME/.cache/r2e2r-py}"
+if ! "$py/bin/python" -c "import h5py, numpy" >/dev/null 2>&1; then
+  echo "creating $py with h5py" >&2
+  python3 -m venv "$py" >&2
+  "$py/bin/pip" install -q h5py numpy >&2
+fi

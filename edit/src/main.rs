@@ -76,7 +76,7 @@ fn main() -> Result<()> {
             let ids = data::synth::generate(&out, &cfg, &|d, _| bar.set_position(d as u64)).with_context(|| format!("writing synthetic episodes into {}", out.display()))?;
             bar.finish_and_clear();
             let secs = t0.elapsed().as_secs_f64();
-            tracing::info!("wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s per view): {}", ids.len(), flavor, out.display(), secs, (episodes * frames) as f64 / secs, ids.join(", "));
+            tracing::info!("wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s, 3 views each): {}", ids.len(), flavor, out.display(), secs, (episodes * frames) as f64 / secs, ids.join(", "));
         }
         Cmd::Frames { from, flavor, out, every } => {
             let n = data::synth::export::export_frames(&from, flavor, &out, every).with_context(|| format!("exporting {} into frame folders", from.display()))?;
