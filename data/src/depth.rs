@@ -1,7 +1,7 @@
 //! 16-bit depth PNGs. Units differ by source (`DepthUnit`): AgiBot-World head depth and every
 //! DigitalWorld view are millimetres; the Metric-VGGT real frame folders store wrists in 0.1 mm.
-//! 0 means "no measurement" on read and is what invalid (NaN/negative) values become on write…
-//! except that NaN is refused on write, so bad upstream numbers are caught where they appear.
+//! On read, 0 means "no measurement". On write, negative values become 0 and NaN/inf is refused
+//! with the file named, so bad numbers are caught where they appear.
 
 use crate::error::{DataError, Result};
 use image::{ImageBuffer, Luma};

@@ -7,7 +7,10 @@ use data::proprio::ProprioStats;
 use std::process::Command;
 
 fn python() -> String {
-    std::env::var("R2E_PYTHON").unwrap_or_else(|_| "python3".into())
+    std::env::var("R2E_PYTHON").unwrap_or_else(|_| {
+        let venv = std::path::PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/r2e2r-py/bin/python");
+        if venv.exists() { venv.display().to_string() } else { "python3".into() }
+    })
 }
 
 fn run_py(code: &str) -> String {

@@ -11,6 +11,7 @@ pub mod noise;
 pub mod preview;
 pub mod raster;
 pub mod scene;
+pub mod stage;
 pub mod script;
 pub mod truth;
 pub mod write_real;

@@ -7,7 +7,7 @@ use crate::geom::Pose;
 use crate::robot::ik::{IkOptions, solve};
 use crate::robot::{JointValues, Robot, g1};
 use crate::task_info::ActionSegment;
-use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Translation3, UnitQuaternion};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -157,6 +157,5 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         ph("motion", "carry", bounds[4], bounds[5]),
         ph("skill", "place", bounds[5], bounds[8]),
     ];
-    let _ = Vector3::<f64>::zeros();
     Demo { joints, gripper, gripper_cmd: cmd, object_poses, segments, phases, max_ik_error: max_err }
 }

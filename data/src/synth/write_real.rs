@@ -6,13 +6,13 @@ use super::noise::{calibration_drift, sensor_depth};
 use super::{EpisodeWorld, ParamLayout, SynthConfig, episode_seed, truth};
 use crate::camera::{CAMERAS, write_extrinsic, write_extrinsics_aligned, write_intrinsics};
 use crate::depth::{DepthUnit, write_depth_png};
-use crate::error::{DataError, Result};
+use crate::error::Result;
 use crate::geom::{Pose, QuatOrder};
 use crate::h5::Array;
 use crate::proprio::{ActionStream, ProprioStats};
 use crate::robot::g1;
 use crate::task_info::{EpisodeTaskInfo, LabelInfo, read_task_file, write_task_file};
-use crate::video::{VideoCodec, VideoWriter};
+use crate::video::VideoCodec;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -91,39 +91,18 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
     }
     let world = EpisodeWorld::new(cfg, episode_seed(cfg, k));
     let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(cfg, k) ^ 0xDEAD_BEEF);
-    let stage = root.join(format!(".staging/{ep}"));
-    if stage.exists() {
-        std::fs::remove_dir_all(&stage).map_err(|e| DataError::io(&stage, e))?;
-    }
+    let stage = super::stage::fresh(root, &ep.to_string())?;
     let rel = trees(cfg, ep);
     let obs = stage.join(&rel[0]);
     let gt = stage.join(&rel[3]);
-    let mut writers = Vec::new();
-    for cam in CAMERAS {
-        writers.push(VideoWriter::create(&obs.join(format!("videos/{cam}_color.mp4")), VideoCodec::Av1, cfg.width, cfg.height, 30)?);
-    }
+    let videos = CAMERAS.map(|cam| obs.join(format!("videos/{cam}_color.mp4")));
     let noise_rngs: Vec<Mutex<ChaCha8Rng>> = (0..n).map(|t| Mutex::new(ChaCha8Rng::seed_from_u64(episode_seed(cfg, k).wrapping_add(7919 * t as u64)))).collect();
-    let par = |t: usize, r: &[super::raster::Render; 3]| -> Result<()> {
+    let head_depth = |t: usize, r: &[super::raster::Render; 3]| -> Result<()> {
         let mut rg = noise_rngs[t].lock().expect("rng mutex");
         let d = sensor_depth(&r[0], &mut *rg);
-        write_depth_png(&obs.join(format!("depth/head_depth_{t:06}.png")), &d, DepthUnit::Millimetre)?;
-        truth::write_frame(&gt, t, r)
+        write_depth_png(&obs.join(format!("depth/head_depth_{t:06}.png")), &d, DepthUnit::Millimetre)
     };
-    let keep = [0, n / 2, n - 1];
-    let mut sheet_rows = vec![];
-    let mut seq = |t: usize, r: [super::raster::Render; 3]| -> Result<()> {
-        for (c, w) in writers.iter_mut().enumerate() {
-            w.push(&r[c].rgb)?;
-        }
-        if keep.contains(&t) {
-            sheet_rows.push((t, r));
-        }
-        Ok(())
-    };
-    truth::for_each_frame(&world, n, &par, &mut seq, progress)?;
-    for w in writers {
-        w.finish()?;
-    }
+    super::stage::render_episode(&world, n, &videos, VideoCodec::Av1, &gt, &head_depth, progress)?;
     // Cameras: intrinsics, mounts, and per-frame c2b with a constant calibration drift.
     let cam_dir = stage.join(camera_dir(cfg.param_layout, cfg.task_id, ep));
     let mounts = g1::camera_mounts();
@@ -135,17 +114,8 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
         write_extrinsics_aligned(&cam_dir.join(format!("{cam}_extrinsic_params_aligned.json")), &poses)?;
     }
     proprio(&world, n, QuatOrder::Xyzw).write(&stage.join(&rel[2]).join("proprio_stats.h5"))?;
-    super::preview::write_sheet(&gt.join("preview.png"), &sheet_rows, (cfg.width / 160).max(1))?;
     truth::write_episode(&gt, &world, n)?;
-    for r in &rel {
-        let dst = root.join(r);
-        if dst.exists() {
-            std::fs::remove_dir_all(&dst).map_err(|e| DataError::io(&dst, e))?;
-        }
-        crate::atomic::ensure_parent(&dst)?;
-        std::fs::rename(stage.join(r), &dst).map_err(|e| DataError::io(&dst, e))?;
-    }
-    let _ = std::fs::remove_dir_all(root.join(format!(".staging/{ep}")));
+    super::stage::commit(root, &stage, &rel)?;
     let tpath = root.join(format!("task_info/task_{}.json", cfg.task_id));
     let mut eps = if tpath.exists() { read_task_file(&tpath)? } else { vec![] };
     eps.retain(|e| e.episode_key() != ep.to_string());

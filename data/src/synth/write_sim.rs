@@ -8,12 +8,12 @@
 use super::{EpisodeWorld, SynthConfig, episode_seed, truth};
 use crate::camera::CAMERAS;
 use crate::depth::{DepthUnit, write_depth_png};
-use crate::error::{DataError, Result};
+use crate::error::Result;
 use crate::geom::{QuatOrder, pose_matrix};
 use crate::h5::{Array, H5Tree, H5Value};
 use crate::robot::g1;
 use crate::task_info::{ActionSegment, EpisodeTaskInfo, LabelInfo};
-use crate::video::{VideoCodec, VideoWriter};
+use crate::video::VideoCodec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -98,36 +98,16 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
         return Ok(id);
     }
     let world = EpisodeWorld::new(cfg, episode_seed(cfg, k));
-    let stage = root.join(format!(".staging/{id}"));
-    if stage.exists() {
-        std::fs::remove_dir_all(&stage).map_err(|e| DataError::io(&stage, e))?;
-    }
+    let stage = super::stage::fresh(root, &id)?;
     let (meta, obs, gt) = (stage.join(&rel[0]), stage.join(&rel[1]), stage.join(&rel[2]));
-    let mut writers = Vec::new();
-    for cam in CAMERAS {
-        writers.push(VideoWriter::create(&obs.join(format!("video/{cam}.mp4")), VideoCodec::Hevc, cfg.width, cfg.height, 30)?);
-    }
-    let par = |t: usize, r: &[super::raster::Render; 3]| -> Result<()> {
+    let videos = CAMERAS.map(|cam| obs.join(format!("video/{cam}.mp4")));
+    let depth = |t: usize, r: &[super::raster::Render; 3]| -> Result<()> {
         for (c, cam) in CAMERAS.iter().enumerate() {
             write_depth_png(&obs.join(format!("depth/{t}/{cam}.png")), &r[c].depth, DepthUnit::Millimetre)?;
         }
-        truth::write_frame(&gt, t, r)
-    };
-    let keep = [0, n / 2, n - 1];
-    let mut sheet_rows = vec![];
-    let mut seq = |t: usize, r: [super::raster::Render; 3]| -> Result<()> {
-        for (c, w) in writers.iter_mut().enumerate() {
-            w.push(&r[c].rgb)?;
-        }
-        if keep.contains(&t) {
-            sheet_rows.push((t, r));
-        }
         Ok(())
     };
-    truth::for_each_frame(&world, n, &par, &mut seq, progress)?;
-    for w in writers {
-        w.finish()?;
-    }
+    super::stage::render_episode(&world, n, &videos, VideoCodec::Hevc, &gt, &depth, progress)?;
     proprio_states(&world, n).write(&meta.join("proprio_states.h5"))?;
     let poses0 = world.camera_poses(0);
     let mut params = serde_json::Map::new();
@@ -147,18 +127,7 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
         task_id: Some(json!(tw)),
     };
     crate::atomic::write_json(&meta.join("task_info.json"), &info)?;
-    super::preview::write_sheet(&gt.join("preview.png"), &sheet_rows, (cfg.width / 160).max(1))?;
     truth::write_episode(&gt, &world, n)?;
-    for r in &rel {
-        let dst = root.join(r);
-        if dst.exists() {
-            std::fs::remove_dir_all(&dst).map_err(|e| DataError::io(&dst, e))?;
-        }
-        crate::atomic::ensure_parent(&dst)?;
-        std::fs::rename(stage.join(r), &dst).map_err(|e| DataError::io(&dst, e))?;
-    }
-    let _ = std::fs::remove_dir_all(&stage);
-    let _ = std::fs::remove_dir(root.join(".staging"));
-    let _ = ChaCha8Rng::seed_from_u64(0).r#gen::<u8>();
+    super::stage::commit(root, &stage, &rel)?;
     Ok(id)
 }
