@@ -80,6 +80,11 @@ pub fn intrinsics(cfg: &SynthConfig) -> [Intrinsics; 3] {
     [k(322.32, 429.34, 324.36, 239.19), k(328.41, 434.56, 318.81, 238.39), k(328.58, 434.73, 318.05, 238.01)]
 }
 
+/// Keyframe IK tolerance for accepting a layout (m).
+pub const KEY_TOL: f64 = 3e-3;
+/// Layout draws per episode before giving up.
+pub const MAX_LAYOUTS: usize = 10;
+
 /// Everything one episode needs to render any frame.
 pub struct EpisodeWorld {
     pub robot: Robot,
@@ -93,8 +98,24 @@ impl EpisodeWorld {
     pub fn new(cfg: &SynthConfig, episode_seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(episode_seed);
         let robot = g1::robot();
-        let scene = scene::Scene::sample(&mut rng, cfg.with_cup);
-        let demo = script::script(&robot, &scene, cfg.frames.max(60), &mut rng);
+        // Layouts whose keyframes the arm cannot reach within KEY_TOL are redrawn (the script
+        // would otherwise grasp thin air); the best of MAX_LAYOUTS is kept if none succeeds.
+        let mut best: Option<(scene::Scene, script::Demo)> = None;
+        for _ in 0..MAX_LAYOUTS {
+            let scene = scene::Scene::sample(&mut rng, cfg.with_cup);
+            let demo = script::script(&robot, &scene, cfg.frames.max(60), &mut rng);
+            let ok = demo.max_ik_error < KEY_TOL;
+            if best.as_ref().is_none_or(|(_, d)| demo.max_ik_error < d.max_ik_error) {
+                best = Some((scene, demo));
+            }
+            if ok {
+                break;
+            }
+        }
+        let (scene, demo) = best.expect("at least one layout");
+        if demo.max_ik_error >= KEY_TOL {
+            tracing::warn!("no reachable layout in {MAX_LAYOUTS} draws; keyframe IK error {:.1} mm", demo.max_ik_error * 1e3);
+        }
         let statics = scene.static_triangles();
         EpisodeWorld { robot, scene, demo, intrinsics: intrinsics(cfg), statics }
     }

@@ -8,8 +8,17 @@ use crate::robot::ik::{IkOptions, solve};
 use crate::robot::{JointValues, Robot, g1};
 use crate::task_info::ActionSegment;
 use nalgebra::{Translation3, UnitQuaternion};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
+
+/// Tilt of the gripper axis from vertical (rad).
+pub const TILT: f64 = 0.52;
+/// Keyframe transitions planned in joint space (approach, carry).
+pub const MOTION_SEGMENTS: [usize; 2] = [0, 4];
+/// Cartesian tracking tolerance of skill segments (m).
+pub const TRACK_TOL: f64 = 2e-3;
+/// Yaw candidates tried per episode.
+pub const YAW_CANDIDATES: usize = 12;
 
 /// Home joints (the reference pose of `agibot-data.md` §4.5).
 pub const HOME_LEFT: [f64; 7] = [-1.0610, 0.6017, 0.2783, -1.2697, 0.7225, 1.4796, -0.1850];
@@ -40,8 +49,11 @@ pub struct Demo {
     pub object_poses: Vec<Vec<Pose>>,
     pub segments: Vec<ActionSegment>,
     pub phases: Vec<Phase>,
-    /// Largest IK position error over the episode (m).
+    /// Largest IK position error at the keyframes (m).
     pub max_ik_error: f64,
+    /// Per frame, the TCP's distance from the straight Cartesian path of skill segments (m);
+    /// 0 in joint-space motion segments.
+    pub ik_errors: Vec<f64>,
 }
 
 fn min_jerk(t: f64) -> f64 {
@@ -72,25 +84,40 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
     let table = scene.table.height;
     let [r, h, _] = mug.dims;
     let grasp_z = table + 0.6 * h;
-    // Top-down TCP (flange z → world −z), yaw following the mug's yaw.
-    let (_, _, mug_yaw) = mug.pose.rotation.euler_angles();
-    let down = |yaw: f64| UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
-    let yaw = mug_yaw + 1.2;
-    let at = |x: f64, y: f64, z: f64| Pose::from_parts(Translation3::new(x, y, z), down(yaw));
+    // The gripper points down, pitched by TILT (a vertical gripper leaves the G1's wrist a thin
+    // reachable shell over a table). The pick keyframes share one yaw and the place keyframes
+    // another (the carry between them is planned in joint space): for each, the yaw whose
+    // keyframes IK reaches best from the home pose.
     let m = mug.pose.translation.vector;
     let b = basket.pose.translation.vector;
     let drop_z = table + 0.008 + 0.6 * h;
-    let keys = [
-        tcp0,
-        at(m.x, m.y, grasp_z + 0.12),
-        at(m.x, m.y, grasp_z),
-        at(m.x, m.y, grasp_z),
-        at(m.x, m.y, grasp_z + 0.15),
-        at(b.x, b.y, drop_z + basket.dims[2] + 0.06),
-        at(b.x, b.y, drop_z),
-        at(b.x, b.y, drop_z),
-        at(b.x, b.y, drop_z + 0.12),
-    ];
+    let rot = |yaw: f64| UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * UnitQuaternion::from_euler_angles(0.0, -TILT, 0.0) * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+    let pick = |yaw: f64| -> Vec<Pose> {
+        [grasp_z + 0.10, grasp_z, grasp_z, grasp_z + 0.10].iter().map(|z| Pose::from_parts(Translation3::new(m.x, m.y, *z), rot(yaw))).collect()
+    };
+    let place = |yaw: f64| -> Vec<Pose> {
+        [drop_z + basket.dims[2] + 0.05, drop_z, drop_z, drop_z + 0.10].iter().map(|z| Pose::from_parts(Translation3::new(b.x, b.y, *z), rot(yaw))).collect()
+    };
+    let probe = IkOptions { restarts: 4, ..IkOptions::default() };
+    let mut rr = rand_chacha::ChaCha8Rng::seed_from_u64(rng.r#gen());
+    let mut best_yaw = |make: &dyn Fn(f64) -> Vec<Pose>| -> f64 {
+        let mut best = (0.0, f64::INFINITY);
+        for i in 0..YAW_CANDIDATES {
+            let y = std::f64::consts::TAU * i as f64 / YAW_CANDIDATES as f64;
+            let e = make(y).iter().map(|k| solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, k, &q0, &probe, &mut rr).pos_err).fold(0.0, f64::max);
+            if e < best.1 {
+                best = (y, e);
+            }
+            if e < 1e-3 {
+                break;
+            }
+        }
+        best.0
+    };
+    let (yaw_pick, yaw_place) = (best_yaw(&pick), best_yaw(&place));
+    let mut keys = vec![tcp0];
+    keys.extend(pick(yaw_pick));
+    keys.extend(place(yaw_place));
     // Fractions of the episode per transition; the rest holds still.
     let fracs = [0.20, 0.11, 0.07, 0.10, 0.20, 0.09, 0.07, 0.10];
     let mut bounds = vec![0usize];
@@ -104,17 +131,62 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
     let mut gripper = Vec::with_capacity(n);
     let mut cmd = Vec::with_capacity(n);
     let mut object_poses = Vec::with_capacity(n);
-    let mut q = q0.clone();
+    // Joint solutions at the keyframes, each seeded by the previous one.
+    let mut q_keys = vec![q0.clone()];
     let mut max_err: f64 = 0.0;
+    let mut key_err = 0.0;
+    for i in 1..keys.len() {
+        let prev = q_keys[i - 1].clone();
+        if i > 1 && keys[i] == keys[i - 1] {
+            // A hold (gripper closing/opening): same joints.
+            q_keys.push(prev);
+            continue;
+        }
+        // Seeded by the previous keyframe for continuity; from home when that does not converge.
+        let mut sol = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &keys[i], &prev, &opt, rng);
+        if !sol.converged {
+            let alt = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &keys[i], &q0, &opt, rng);
+            if alt.pos_err + alt.rot_err < sol.pos_err + sol.rot_err {
+                sol = alt;
+            }
+        }
+        key_err = f64::max(key_err, sol.pos_err);
+        q_keys.push(sol.q);
+    }
+    max_err = max_err.max(key_err);
+    let lerp_q = |a: &JointValues, b: &JointValues, s: f64| -> JointValues {
+        let mut q = a.clone();
+        for name in g1::RIGHT_JOINTS {
+            q.insert(name.into(), a[name] * (1.0 - s) + b[name] * s);
+        }
+        q
+    };
+    let mut q = q0.clone();
+    let mut ik_errors = Vec::with_capacity(n);
     let mut attach: Option<Pose> = None;
     let mut mug_pose = mug.pose;
     for t in 0..n {
         let seg = bounds.windows(2).position(|w| t >= w[0] && t < w[1]).unwrap_or(keys.len() - 2);
         let s = if t >= *bounds.last().expect("non-empty") { 1.0 } else { min_jerk((t - bounds[seg]) as f64 / (bounds[seg + 1] - bounds[seg]).max(1) as f64) };
-        let target = interp(&keys[seg], &keys[seg + 1], s);
-        let sol = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &target, &q, &opt, rng);
-        max_err = max_err.max(sol.pos_err);
-        q = sol.q;
+        // Motion segments (approach, carry) interpolate in joint space between keyframe
+        // solutions; skill segments track the straight Cartesian path, falling back on the
+        // joint-space path where the tracking IK cannot follow it.
+        let joint_path = lerp_q(&q_keys[seg], &q_keys[seg + 1], s);
+        if MOTION_SEGMENTS.contains(&seg) {
+            q = joint_path;
+            ik_errors.push(0.0);
+        } else {
+            let target = interp(&keys[seg], &keys[seg + 1], s);
+            let sol = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &target, &q, &opt, rng);
+            if sol.pos_err < TRACK_TOL {
+                ik_errors.push(sol.pos_err);
+                q = sol.q;
+            } else {
+                let p = robot.link_pose(&joint_path, g1::RIGHT_FLANGE).expect("flange") * tool;
+                ik_errors.push((p.translation.vector - target.translation.vector).norm());
+                q = joint_path;
+            }
+        }
         let mut row = home;
         for (k, name) in g1::RIGHT_JOINTS.iter().enumerate() {
             row[7 + k] = q[*name];
@@ -157,5 +229,32 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         ph("motion", "carry", bounds[4], bounds[5]),
         ph("skill", "place", bounds[5], bounds[8]),
     ];
-    Demo { joints, gripper, gripper_cmd: cmd, object_poses, segments, phases, max_ik_error: max_err }
+    Demo { joints, gripper, gripper_cmd: cmd, object_poses, segments, phases, max_ik_error: max_err, ik_errors }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{EpisodeWorld, SynthConfig, episode_seed};
+
+    #[test]
+    fn scripted_demo_reaches_its_targets_and_carries_the_mug_into_the_basket() {
+        let cfg = SynthConfig { frames: 90, width: 64, height: 64, ..Default::default() };
+        for k in 0..6 {
+            let w = EpisodeWorld::new(&cfg, episode_seed(&cfg, k));
+            assert!(w.demo.max_ik_error < crate::synth::KEY_TOL, "episode {k}: IK error {} m", w.demo.max_ik_error);
+            let last = w.demo.object_poses.last().unwrap();
+            let (mug, basket) = (last[0].translation.vector, last[1].translation.vector);
+            let b = &w.scene.objects[1].dims;
+            assert!((mug.x - basket.x).abs() < b[0] / 2.0 && (mug.y - basket.y).abs() < b[1] / 2.0, "episode {k}: mug at {mug:?}, basket at {basket:?}");
+            assert!((mug.z - w.scene.table.height - 0.008).abs() < 0.01, "episode {k}: mug rests on the basket floor, z = {}", mug.z);
+            // Joint limits hold on every frame.
+            for row in &w.demo.joints {
+                for (name, q) in g1::RIGHT_JOINTS.iter().zip(&row[7..]) {
+                    let j = w.robot.joint(name).unwrap();
+                    assert!(*q >= j.lower - 1e-9 && *q <= j.upper + 1e-9);
+                }
+            }
+        }
+    }
 }

@@ -7,6 +7,7 @@
 //! | `cameras.json` | per camera: `intrinsics` and `c2w` (N × 4×4, exact, OpenCV, base frame) |
 //! | `objects.json` | per object: `world_from_object` (N × 4×4) |
 //! | `phases.json` | motion/skill phases per arm (frame ranges, end exclusive) |
+//! | `demo.json` | keyframe IK error and per-frame deviation from the straight skill paths (m) |
 //! | `instances.json` | instance id → name (0 background, 1 table, 2.. objects, 100+k robot link k) |
 //! | `depth/<cam>/<i:06>.png` | clean z-depth of every view, uint16, 0.1 mm units |
 //! | `instance/<cam>/<i:06>.png` | per-pixel instance id, uint16 |
@@ -94,6 +95,7 @@ pub fn write_episode(dir: &Path, w: &EpisodeWorld, n: usize) -> Result<()> {
     crate::atomic::write_json(&dir.join("objects.json"), &objs)?;
     crate::atomic::write_json(&dir.join("scene.json"), &w.scene)?;
     crate::atomic::write_json(&dir.join("phases.json"), &w.demo.phases)?;
+    crate::atomic::write_json(&dir.join("demo.json"), &json!({"keyframe_ik_error_m": w.demo.max_ik_error, "path_deviation_m": w.demo.ik_errors}))?;
     let mut ids = serde_json::Map::new();
     ids.insert("0".into(), json!("background"));
     ids.insert("1".into(), json!("table"));
