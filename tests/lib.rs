@@ -36,3 +36,28 @@ pub fn copy_dir(src: &Path, dst: &Path) {
         }
     }
 }
+
+/// Every fixture folder whose name starts with `prefix` (at least one, or the test fails).
+pub fn fixture_dirs(prefix: &str) -> Vec<PathBuf> {
+    let root = fixtures_dir();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&root).expect("fixture root").filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().starts_with(prefix) && e.path().is_dir()).map(|e| e.path()).collect();
+    v.sort();
+    assert!(!v.is_empty(), "no `{prefix}*` fixture under {}", root.display());
+    v
+}
+
+/// A float32 tensor from a safetensors file: (shape, values).
+pub fn read_tensor(path: &Path, name: &str) -> (Vec<usize>, Vec<f32>) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("{}: tensor `{name}`: {e}", path.display()));
+    assert_eq!(t.dtype(), safetensors::Dtype::F32, "{}: `{name}` is not f32", path.display());
+    (t.shape().to_vec(), t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+}
+
+/// max |got − want| / max |want|, with shapes checked.
+pub fn rel_max_err(stage: &str, got_shape: &[usize], got: &[f32], want_shape: &[usize], want: &[f32]) -> f64 {
+    assert_eq!(got_shape, want_shape, "{stage}: shape");
+    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
+    got.iter().zip(want).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - *b as f64).abs())) / scale
+}

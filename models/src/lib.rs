@@ -3,3 +3,4 @@
 //! the data layer.
 
 pub mod nn;
+pub mod vggt;

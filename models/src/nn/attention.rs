@@ -1,7 +1,7 @@
 //! Multi-head self-attention with a fused qkv projection (timm/DINOv2 layout: `qkv`, `proj`).
 
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::softmax;
 use burn::tensor::module::attention;
@@ -17,11 +17,16 @@ pub struct AttentionConfig {
     /// `false`: softmax(q·kᵀ·s)·v written out. Autodiff always runs the written-out form.
     #[config(default = true)]
     pub fused: bool,
+    /// Per-head LayerNorm on q and k (`q_norm`, `k_norm`, eps 1e-5), as VGGT's aggregator.
+    #[config(default = false)]
+    pub qk_norm: bool,
 }
 
 #[derive(Module, Debug)]
 pub struct Attention<B: Backend> {
     pub qkv: Linear<B>,
+    pub q_norm: Option<LayerNorm<B>>,
+    pub k_norm: Option<LayerNorm<B>>,
     pub proj: Linear<B>,
     pub num_heads: usize,
     pub fused: bool,
@@ -32,6 +37,8 @@ impl AttentionConfig {
         assert_eq!(self.dim % self.num_heads, 0, "dim {} not divisible by {} heads", self.dim, self.num_heads);
         Attention {
             qkv: LinearConfig::new(self.dim, 3 * self.dim).with_bias(self.qkv_bias).init(device),
+            q_norm: self.qk_norm.then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
+            k_norm: self.qk_norm.then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
             proj: LinearConfig::new(self.dim, self.dim).init(device),
             num_heads: self.num_heads,
             fused: self.fused,
@@ -64,8 +71,23 @@ impl<B: Backend> Attention<B> {
 
     /// x: `[B, N, C]` → `[B, N, C]`.
     pub fn forward(&self, x: Tensor<B, 3>) -> Tensor<B, 3> {
+        self.forward_rope(x, None)
+    }
+
+    /// With optional 2-D RoPE tables `(cos, sin)` `[B, 1, N, head_dim]`, applied after qk-norm.
+    pub fn forward_rope(&self, x: Tensor<B, 3>, rope: Option<&(Tensor<B, 4>, Tensor<B, 4>)>) -> Tensor<B, 3> {
         let [b, n, c] = x.dims();
-        let (q, k, v) = self.qkv_heads(x);
+        let (mut q, mut k, v) = self.qkv_heads(x);
+        if let Some(nq) = &self.q_norm {
+            q = nq.forward(q);
+        }
+        if let Some(nk) = &self.k_norm {
+            k = nk.forward(k);
+        }
+        if let Some((cos, sin)) = rope {
+            q = super::rope2d::apply_rope2d(q, cos, sin);
+            k = super::rope2d::apply_rope2d(k, cos, sin);
+        }
         let o = self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c]);
         self.proj.forward(o)
     }

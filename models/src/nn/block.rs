@@ -20,6 +20,8 @@ pub struct BlockConfig {
     pub norm_eps: f64,
     #[config(default = true)]
     pub fused_attention: bool,
+    #[config(default = false)]
+    pub qk_norm: bool,
 }
 
 /// Per-channel scale `gamma` (named as upstream so weights load directly).
@@ -49,7 +51,7 @@ impl BlockConfig {
         let ls = || self.init_values.map(|v| LayerScale { gamma: Param::from_tensor(Tensor::full([self.dim], v, device)) });
         Block {
             norm1: LayerNormConfig::new(self.dim).with_epsilon(self.norm_eps).init(device),
-            attn: AttentionConfig::new(self.dim, self.num_heads).with_fused(self.fused_attention).init(device),
+            attn: AttentionConfig::new(self.dim, self.num_heads).with_fused(self.fused_attention).with_qk_norm(self.qk_norm).init(device),
             ls1: ls(),
             norm2: LayerNormConfig::new(self.dim).with_epsilon(self.norm_eps).init(device),
             mlp: MlpConfig::new(self.dim, (self.dim as f64 * self.mlp_ratio) as usize).init(device),
@@ -61,7 +63,12 @@ impl BlockConfig {
 impl<B: Backend> Block<B> {
     /// x: `[B, N, C]`.
     pub fn forward(&self, x: Tensor<B, 3>) -> Tensor<B, 3> {
-        let a = self.attn.forward(self.norm1.forward(x.clone()));
+        self.forward_rope(x, None)
+    }
+
+    /// With optional 2-D RoPE tables (see `Attention::forward_rope`).
+    pub fn forward_rope(&self, x: Tensor<B, 3>, rope: Option<&(Tensor<B, 4>, Tensor<B, 4>)>) -> Tensor<B, 3> {
+        let a = self.attn.forward_rope(self.norm1.forward(x.clone()), rope);
         let a = match &self.ls1 {
             Some(ls) => ls.forward(a),
             None => a,

@@ -4,6 +4,7 @@
 pub mod attention;
 pub mod block;
 pub mod mlp;
+pub mod rope2d;
 
 pub use attention::{Attention, AttentionConfig};
 pub use block::{Block, BlockConfig, LayerScale};

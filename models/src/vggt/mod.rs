@@ -1,0 +1,13 @@
+//! Metric-VGGT (VGGT-1B architecture) in burn. Field names follow the upstream `state_dict`
+//! (`aggregator.patch_embed.blocks.0.attn.qkv`, …) so weights load through a tiny remap.
+//! In progress: the DINOv2 patch embed and the alternating-attention aggregator; the camera and
+//! DPT heads follow.
+
+pub mod aggregator;
+pub mod config;
+pub mod dino;
+pub mod import;
+
+pub use aggregator::Aggregator;
+pub use config::{AggregatorConfig, DinoConfig};
+pub use dino::Dino;

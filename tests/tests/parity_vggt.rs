@@ -1,0 +1,100 @@
+//! Parity of the VGGT aggregator (DINOv2 patch embed + alternating attention) against every
+//! `vggt_*` fixture: the model is built from the fixture's `config.json`, loaded from its
+//! `weights.safetensors` through the same import path as real checkpoints, and compared stage by
+//! stage. Tolerance: max abs error ≤ 1e-4 of the reference tensor's max abs (f32).
+
+use burn::backend::Flex;
+use burn::prelude::*;
+use models::vggt::{AggregatorConfig, DinoConfig, import::load_safetensors};
+use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+
+const TOL: f64 = 1e-4;
+
+fn config(dir: &std::path::Path) -> AggregatorConfig {
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
+    let a = &j["aggregator"];
+    let d = &j["dino_patch_embed"];
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("config.json: `{k}`"));
+    let u = |v: &serde_json::Value, k: &str| f(v, k) as usize;
+    AggregatorConfig {
+        embed_dim: u(a, "embed_dim"),
+        depth: u(a, "depth"),
+        num_heads: u(a, "num_heads"),
+        mlp_ratio: f(a, "mlp_ratio"),
+        num_register_tokens: u(a, "num_register_tokens"),
+        qk_norm: a["qk_norm"].as_bool().unwrap(),
+        rope_freq: f(a, "rope_freq"),
+        init_values: f(a, "init_values"),
+        aa_block_size: u(a, "aa_block_size"),
+        dino: DinoConfig {
+            img_size: u(d, "img_size"),
+            patch_size: u(d, "patch_size"),
+            embed_dim: u(d, "embed_dim"),
+            depth: u(d, "depth"),
+            num_heads: u(d, "num_heads"),
+            mlp_ratio: f(d, "mlp_ratio"),
+            num_register_tokens: u(d, "num_register_tokens"),
+            init_values: f(d, "init_values"),
+            norm_eps: 1e-6,
+        },
+    }
+}
+
+fn check<const D: usize>(stage: &str, got: Tensor<Flex, D>, file: &std::path::Path, name: &str) {
+    let (ws, wv) = read_tensor(file, name);
+    let gs = got.dims().to_vec();
+    let gv: Vec<f32> = got.into_data().to_vec().unwrap();
+    let e = rel_max_err(stage, &gs, &gv, &ws, &wv);
+    assert!(e <= TOL, "{stage}: relative max error {e:.2e} > {TOL:.0e}");
+    println!("{stage}: relative max error {e:.2e}");
+}
+
+#[test]
+fn aggregator_matches_every_vggt_fixture() {
+    for dir in fixture_dirs("vggt_") {
+        let cfg = config(&dir);
+        let dev = Default::default();
+        let mut agg = cfg.init::<Flex>(&dev);
+        load_safetensors(&mut agg, &dir.join("weights.safetensors"), "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).expect("fixture weights load");
+        let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+        let images = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+        let out = agg.forward(images);
+        let o = dir.join("outputs.safetensors");
+        check("dino_x_prenorm", out.dino.x_prenorm, &o, "dino_x_prenorm");
+        check("dino_x_norm_patchtokens", out.dino.x_norm_patchtokens, &o, "dino_x_norm_patchtokens");
+        assert_eq!(out.patch_start_idx, cfg.patch_start_idx());
+        assert_eq!(out.tokens.len(), cfg.depth);
+        for (i, t) in out.tokens.into_iter().enumerate() {
+            check(&format!("aggregated_tokens.{i}"), t, &o, &format!("aggregated_tokens.{i}"));
+        }
+    }
+}
+
+#[test]
+fn batches_are_independent_and_wrong_checkpoints_are_refused() {
+    let dir = &fixture_dirs("vggt_")[0];
+    let cfg = config(dir);
+    let dev = Default::default();
+    let mut agg = cfg.init::<Flex>(&dev);
+    let w = dir.join("weights.safetensors");
+    load_safetensors(&mut agg, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).unwrap();
+    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+    let one = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+    let other = one.clone().flip([1]);
+    let both = Tensor::cat(vec![one.clone(), other.clone()], 0);
+    let a = agg.forward(one).tokens.pop().unwrap();
+    let b = agg.forward(other).tokens.pop().unwrap();
+    let ab = agg.forward(both).tokens.pop().unwrap();
+    let d0: f32 = (ab.clone().narrow(0, 0, 1) - a).abs().max().into_scalar();
+    let d1: f32 = (ab.narrow(0, 1, 1) - b).abs().max().into_scalar();
+    assert!(d0 < 1e-5 && d1 < 1e-5, "batch rows must not mix: {d0} {d1}");
+
+    // A deeper model than the file: the missing parameters are listed.
+    let mut deeper = AggregatorConfig { depth: cfg.depth + 1, ..config(dir) }.init::<Flex>(&dev);
+    let e = load_safetensors(&mut deeper, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head."]).unwrap_err().to_string();
+    assert!(e.contains("weights.safetensors") && e.contains(&format!("frame_blocks.{}", cfg.depth)), "{e}");
+    // Keys outside the allow-list are unused: an error naming them.
+    let mut agg2 = cfg.init::<Flex>(&dev);
+    let e = load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
+    assert!(e.contains("depth_head."), "{e}");
+}
