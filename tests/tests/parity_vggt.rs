@@ -98,3 +98,28 @@ fn batches_are_independent_and_wrong_checkpoints_are_refused() {
     let e = load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
     assert!(e.contains("depth_head."), "{e}");
 }
+
+#[test]
+fn camera_head_iterations_match_every_vggt_fixture() {
+    use models::vggt::CameraHeadConfig;
+    for dir in fixture_dirs("vggt_") {
+        let cfg = config(&dir);
+        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
+        let ch = &j["camera_head"];
+        let u = |k: &str| ch[k].as_f64().unwrap_or_else(|| panic!("config.json camera_head.{k}"));
+        let hc = CameraHeadConfig { dim_in: u("dim_in") as usize, trunk_depth: u("trunk_depth") as usize, num_heads: u("num_heads") as usize, mlp_ratio: u("mlp_ratio"), init_values: u("init_values"), num_iterations: u("num_iterations") as usize };
+        let dev = Default::default();
+        let w = dir.join("weights.safetensors");
+        let mut head = hc.init::<Flex>(&dev);
+        load_safetensors(&mut head, &w, "camera_head.", &["aggregator.", "depth_head.", "point_head.", "track_head."]).expect("camera head loads");
+        // Feed the reference aggregator output so the head is tested on its own.
+        let o = dir.join("outputs.safetensors");
+        let (ts, tv) = read_tensor(&o, &format!("aggregated_tokens.{}", cfg.depth - 1));
+        let tokens = Tensor::<Flex, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]]);
+        let iters = head.forward(tokens);
+        assert_eq!(iters.len(), hc.num_iterations);
+        for (i, p) in iters.into_iter().enumerate() {
+            check(&format!("pose_enc_iter{i}"), p, &o, &format!("pose_enc_iter{i}"));
+        }
+    }
+}

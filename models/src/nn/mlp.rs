@@ -9,6 +9,9 @@ use burn::tensor::activation::gelu;
 pub struct MlpConfig {
     pub dim: usize,
     pub hidden: usize,
+    /// Output width (default: `dim`).
+    #[config(default = "None")]
+    pub out: Option<usize>,
 }
 
 #[derive(Module, Debug)]
@@ -19,7 +22,7 @@ pub struct Mlp<B: Backend> {
 
 impl MlpConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> Mlp<B> {
-        Mlp { fc1: LinearConfig::new(self.dim, self.hidden).init(device), fc2: LinearConfig::new(self.hidden, self.dim).init(device) }
+        Mlp { fc1: LinearConfig::new(self.dim, self.hidden).init(device), fc2: LinearConfig::new(self.hidden, self.out.unwrap_or(self.dim)).init(device) }
     }
 }
 

@@ -15,6 +15,10 @@ pub enum ImportError {
     Unused { path: PathBuf, keys: Vec<String> },
 }
 
+/// Upstream → burn names, applied after the prefix is stripped. `nn.Sequential(SiLU, Linear)`
+/// keeps its Linear at index 1; ours is the (snake-case) field itself.
+pub const KEYS: &[(&str, &str)] = &[(r"poseLN_modulation\.1\.", "pose_ln_modulation.")];
+
 /// burn-store reports a norm's `weight`/`bias` as unused even when the adapter applied them as
 /// `gamma`/`beta`; those are not real leftovers.
 fn really_unused(unused: &[String], applied: &[String]) -> Vec<String> {
@@ -35,6 +39,9 @@ pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &m
     let mut store = SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter).allow_partial(true);
     if !prefix.is_empty() {
         store = store.with_key_remapping(&format!("^{}", regex_escape(prefix)), "");
+    }
+    for (from, to) in KEYS {
+        store = store.with_key_remapping(*from, *to);
     }
     let r = module.load_from(&mut store).map_err(|e| err(e.to_string()))?;
     if !r.errors.is_empty() {

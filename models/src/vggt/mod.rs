@@ -4,10 +4,12 @@
 //! DPT heads follow.
 
 pub mod aggregator;
+pub mod camera_head;
 pub mod config;
 pub mod dino;
 pub mod import;
 
 pub use aggregator::Aggregator;
+pub use camera_head::{CameraHead, CameraHeadConfig};
 pub use config::{AggregatorConfig, DinoConfig};
 pub use dino::Dino;
