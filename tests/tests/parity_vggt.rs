@@ -123,3 +123,46 @@ fn camera_head_iterations_match_every_vggt_fixture() {
         }
     }
 }
+
+#[test]
+fn depth_and_point_heads_match_every_vggt_fixture() {
+    use models::vggt::DptHeadConfig;
+    for dir in fixture_dirs("vggt_") {
+        let cfg = config(&dir);
+        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
+        let dev = Default::default();
+        let o = dir.join("outputs.safetensors");
+        let tokens: Vec<Tensor<Flex, 4>> = (0..cfg.depth)
+            .map(|i| {
+                let (ts, tv) = read_tensor(&o, &format!("aggregated_tokens.{i}"));
+                Tensor::<Flex, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]])
+            })
+            .collect();
+        let (is, _) = read_tensor(&dir.join("inputs.safetensors"), "images");
+        for (key, out, conf) in [("depth_head", "depth", "depth_conf"), ("point_head", "world_points", "world_points_conf")] {
+            let h = &j[key];
+            let arr = |k: &str| -> [usize; 4] {
+                let v: Vec<usize> = h[k].as_array().unwrap_or_else(|| panic!("config.json {key}.{k}")).iter().map(|x| x.as_u64().unwrap() as usize).collect();
+                [v[0], v[1], v[2], v[3]]
+            };
+            let u = |k: &str| h[k].as_u64().unwrap_or_else(|| panic!("config.json {key}.{k}")) as usize;
+            let hc = DptHeadConfig {
+                dim_in: u("dim_in"),
+                patch_size: u("patch_size"),
+                output_dim: u("output_dim"),
+                activation: h["activation"].as_str().unwrap().into(),
+                features: u("features"),
+                out_channels: arr("out_channels"),
+                intermediate_layer_idx: arr("intermediate_layer_idx"),
+                head_features_2: u("head_features_2"),
+            };
+            let mut head = hc.init::<Flex>(&dev);
+            let others: Vec<String> = ["aggregator.", "camera_head.", "depth_head.", "point_head.", "track_head."].iter().filter(|p| !p.starts_with(key)).map(|s| s.to_string()).collect();
+            let others: Vec<&str> = others.iter().map(String::as_str).collect();
+            load_safetensors(&mut head, &dir.join("weights.safetensors"), &format!("{key}."), &others).unwrap_or_else(|e| panic!("{key}: {e}"));
+            let (pred, c) = head.forward(&tokens, is[2], is[3], cfg.patch_start_idx());
+            check(out, pred, &o, out);
+            check(conf, c, &o, conf);
+        }
+    }
+}

@@ -4,6 +4,7 @@
 pub mod attention;
 pub mod block;
 pub mod mlp;
+pub mod resize;
 pub mod rope2d;
 
 pub use attention::{Attention, AttentionConfig};

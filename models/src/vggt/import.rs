@@ -17,7 +17,13 @@ pub enum ImportError {
 
 /// Upstream → burn names, applied after the prefix is stripped. `nn.Sequential(SiLU, Linear)`
 /// keeps its Linear at index 1; ours is the (snake-case) field itself.
-pub const KEYS: &[(&str, &str)] = &[(r"poseLN_modulation\.1\.", "pose_ln_modulation.")];
+pub const KEYS: &[(&str, &str)] = &[
+    (r"poseLN_modulation\.1\.", "pose_ln_modulation."),
+    // DPT: `resize_layers.{0,1,3}` (2 is an Identity) and `output_conv2.{0,2}` (1 is a ReLU).
+    (r"resize_layers\.([013])\.", "resize_layers.l$1."),
+    (r"output_conv2\.([02])\.", "output_conv2_$1."),
+    (r"resConfUnit([12])\.", "res_conf_unit$1."),
+];
 
 /// burn-store reports a norm's `weight`/`bias` as unused even when the adapter applied them as
 /// `gamma`/`beta`; those are not real leftovers.

@@ -7,9 +7,11 @@ pub mod aggregator;
 pub mod camera_head;
 pub mod config;
 pub mod dino;
+pub mod dpt_head;
 pub mod import;
 
 pub use aggregator::Aggregator;
 pub use camera_head::{CameraHead, CameraHeadConfig};
 pub use config::{AggregatorConfig, DinoConfig};
 pub use dino::Dino;
+pub use dpt_head::{DptHead, DptHeadConfig};
