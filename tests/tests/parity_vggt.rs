@@ -166,3 +166,40 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
         }
     }
 }
+
+#[test]
+fn pose_decoding_and_unprojection_match_every_vggt_fixture() {
+    use models::vggt::pose::{pose_encoding_to_extri_intri, unproject_depth};
+    for dir in fixture_dirs("vggt_") {
+        let dev = Default::default();
+        let o = dir.join("outputs.safetensors");
+        let (es, ev) = read_tensor(&o, "pose_enc");
+        let enc = Tensor::<Flex, 1>::from_floats(ev.as_slice(), &dev).reshape([es[0], es[1], es[2]]);
+        let (ds, dv) = read_tensor(&o, "depth");
+        let (extr, intr) = pose_encoding_to_extri_intri(enc, ds[2], ds[3]);
+        check("extrinsic_from_pose_enc", extr.clone(), &o, "extrinsic_from_pose_enc");
+        check("intrinsic_from_pose_enc", intr.clone(), &o, "intrinsic_from_pose_enc");
+        let depth = Tensor::<Flex, 1>::from_floats(dv.as_slice(), &dev).reshape([ds[0], ds[1], ds[2], ds[3]]);
+        check("world_points_from_depth", unproject_depth(depth, extr, intr), &o, "world_points_from_depth");
+    }
+}
+
+#[test]
+fn whole_model_matches_every_vggt_fixture_through_one_import() {
+    use models::vggt::VggtConfig;
+    for dir in fixture_dirs("vggt_") {
+        let dev = Default::default();
+        // The tiny preset is the fixture's size; the aggregator part is also rebuilt from config.json.
+        let cfg = VggtConfig { aggregator: config(&dir), ..VggtConfig::tiny() };
+        let mut m = cfg.init::<Flex>(&dev);
+        m.load_safetensors(&dir.join("weights.safetensors")).expect("whole checkpoint loads");
+        let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+        let out = m.forward(Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]));
+        let o = dir.join("outputs.safetensors");
+        check("pose_enc", out.pose_enc_list.last().unwrap().clone(), &o, "pose_enc");
+        check("depth", out.depth.unwrap(), &o, "depth");
+        check("depth_conf", out.depth_conf.unwrap(), &o, "depth_conf");
+        check("world_points", out.world_points.unwrap(), &o, "world_points");
+        check("world_points_conf", out.world_points_conf.unwrap(), &o, "world_points_conf");
+    }
+}

@@ -9,9 +9,12 @@ pub mod config;
 pub mod dino;
 pub mod dpt_head;
 pub mod import;
+pub mod model;
+pub mod pose;
 
 pub use aggregator::Aggregator;
 pub use camera_head::{CameraHead, CameraHeadConfig};
 pub use config::{AggregatorConfig, DinoConfig};
 pub use dino::Dino;
 pub use dpt_head::{DptHead, DptHeadConfig};
+pub use model::{Vggt, VggtConfig, VggtOutput};

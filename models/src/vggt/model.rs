@@ -1,0 +1,91 @@
+//! The whole VGGT: aggregator, camera head, depth head and point head (the track head is not
+//! built; its checkpoint keys are an explicit allow-list entry of the importer).
+
+use super::aggregator::{Aggregator, AggregatorOut};
+use super::camera_head::{CameraHead, CameraHeadConfig};
+use super::config::AggregatorConfig;
+use super::dpt_head::{DptHead, DptHeadConfig};
+use super::import::{ImportError, load_safetensors};
+use burn::module::Module;
+use burn::prelude::*;
+use std::path::Path;
+
+/// Checkpoint prefixes that this model does not build.
+pub const ALLOWED_UNUSED: &[&str] = &["track_head."];
+
+#[derive(Config, Debug, PartialEq)]
+pub struct VggtConfig {
+    pub aggregator: AggregatorConfig,
+    pub camera_head: Option<CameraHeadConfig>,
+    pub depth_head: Option<DptHeadConfig>,
+    pub point_head: Option<DptHeadConfig>,
+}
+
+fn dpt(dim_in: usize, output_dim: usize, activation: &str, features: usize, out_channels: [usize; 4], idx: [usize; 4]) -> DptHeadConfig {
+    DptHeadConfig::new(dim_in, 14, output_dim, activation.into(), features, out_channels, idx)
+}
+
+impl VggtConfig {
+    /// facebook/VGGT-1B.
+    pub fn vggt_1b() -> Self {
+        let c = 2 * 1024;
+        VggtConfig {
+            aggregator: AggregatorConfig::vggt_1b(),
+            camera_head: Some(CameraHeadConfig { dim_in: c, trunk_depth: 4, num_heads: 16, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+            depth_head: Some(dpt(c, 2, "exp", 256, [256, 512, 1024, 1024], [4, 11, 17, 23])),
+            point_head: Some(dpt(c, 4, "inv_log", 256, [256, 512, 1024, 1024], [4, 11, 17, 23])),
+        }
+    }
+    /// The `vggt_A` fixture's sizes.
+    pub fn tiny() -> Self {
+        VggtConfig {
+            aggregator: AggregatorConfig::tiny(),
+            camera_head: Some(CameraHeadConfig { dim_in: 128, trunk_depth: 2, num_heads: 4, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+            depth_head: Some(dpt(128, 2, "exp", 16, [8, 16, 32, 32], [0, 0, 1, 1])),
+            point_head: Some(dpt(128, 4, "inv_log", 16, [8, 16, 32, 32], [0, 0, 1, 1])),
+        }
+    }
+    pub fn init<B: Backend>(&self, device: &B::Device) -> Vggt<B> {
+        Vggt {
+            aggregator: self.aggregator.init(device),
+            camera_head: self.camera_head.as_ref().map(|c| c.init(device)),
+            depth_head: self.depth_head.as_ref().map(|c| c.init(device)),
+            point_head: self.point_head.as_ref().map(|c| c.init(device)),
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Vggt<B: Backend> {
+    pub aggregator: Aggregator<B>,
+    pub camera_head: Option<CameraHead<B>>,
+    pub depth_head: Option<DptHead<B>>,
+    pub point_head: Option<DptHead<B>>,
+}
+
+pub struct VggtOutput<B: Backend> {
+    /// Activated pose encoding after each refinement iteration `[B, S, 9]`; the last is the prediction.
+    pub pose_enc_list: Vec<Tensor<B, 3>>,
+    pub depth: Option<Tensor<B, 5>>,
+    pub depth_conf: Option<Tensor<B, 4>>,
+    pub world_points: Option<Tensor<B, 5>>,
+    pub world_points_conf: Option<Tensor<B, 4>>,
+    pub aggregated: AggregatorOut<B>,
+}
+
+impl<B: Backend> Vggt<B> {
+    /// images: `[B, S, 3, H, W]` RGB in [0, 1], H and W multiples of the patch size.
+    pub fn forward(&self, images: Tensor<B, 5>) -> VggtOutput<B> {
+        let [_, _, _, h, w] = images.dims();
+        let agg = self.aggregator.forward(images);
+        let pose_enc_list = self.camera_head.as_ref().map(|c| c.forward(agg.tokens.last().expect("depth ≥ 1").clone())).unwrap_or_default();
+        let (depth, depth_conf) = self.depth_head.as_ref().map(|d| d.forward(&agg.tokens, h, w, agg.patch_start_idx)).unzip();
+        let (world_points, world_points_conf) = self.point_head.as_ref().map(|d| d.forward(&agg.tokens, h, w, agg.patch_start_idx)).unzip();
+        VggtOutput { pose_enc_list, depth, depth_conf, world_points, world_points_conf, aggregated: agg }
+    }
+
+    /// Load an upstream `model.safetensors` (facebook/VGGT-1B naming) or a fixture's weights.
+    pub fn load_safetensors(&mut self, path: &Path) -> Result<(), ImportError> {
+        load_safetensors(self, path, "", ALLOWED_UNUSED)
+    }
+}
