@@ -9,6 +9,7 @@ pub mod config;
 pub mod dino;
 pub mod dpt_head;
 pub mod import;
+pub mod keys;
 pub mod model;
 pub mod pose;
 
