@@ -203,3 +203,33 @@ fn whole_model_matches_every_vggt_fixture_through_one_import() {
         check("world_points_conf", out.world_points_conf.unwrap(), &o, "world_points_conf");
     }
 }
+
+#[test]
+fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
+    use models::vggt::VggtConfig;
+    use models::vggt::import::export_safetensors;
+    let dir = &fixture_dirs("vggt_")[0];
+    let dev = Default::default();
+    let cfg = VggtConfig { aggregator: config(dir), ..VggtConfig::tiny() };
+    let mut m = cfg.init::<Flex>(&dev);
+    m.load_safetensors(&dir.join("weights.safetensors")).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("exported.safetensors");
+    export_safetensors(&m, &out).unwrap();
+    // Same key set and shapes as the upstream file.
+    let names = |p: &std::path::Path| -> std::collections::BTreeMap<String, Vec<usize>> {
+        let b = std::fs::read(p).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&b).unwrap();
+        st.tensors().into_iter().map(|(k, v)| (k, v.shape().to_vec())).collect()
+    };
+    assert_eq!(names(&out), names(&dir.join("weights.safetensors")));
+    let (ws, wv) = read_tensor(&dir.join("weights.safetensors"), "camera_head.pose_branch.fc1.weight");
+    let (es, ev) = read_tensor(&out, "camera_head.pose_branch.fc1.weight");
+    assert_eq!((ws, &wv), (es, &ev), "Linear weights are written back [out, in]");
+    let mut back = cfg.init::<Flex>(&dev);
+    back.load_safetensors(&out).unwrap();
+    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+    let x = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+    let d: f32 = (m.forward(x.clone()).depth.unwrap() - back.forward(x).depth.unwrap()).abs().max().into_scalar();
+    assert_eq!(d, 0.0);
+}

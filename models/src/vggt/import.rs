@@ -2,7 +2,7 @@
 //! burn-store. Missing or unused keys outside an explicit allow-list are an error that lists them.
 
 use burn::prelude::*;
-use burn::store::{ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
+use burn::store::{BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -65,4 +65,31 @@ pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &m
 
 fn regex_escape(s: &str) -> String {
     s.chars().flat_map(|c| if "\\.+*?()|[]{}^$".contains(c) { vec!['\\', c] } else { vec![c] }).collect()
+}
+
+/// Burn → upstream names for export (the reverse of `KEYS`).
+pub const EXPORT_KEYS: &[(&str, &str)] = &[
+    (r"pose_ln_modulation\.", "poseLN_modulation.1."),
+    (r"resize_layers\.l([013])\.", "resize_layers.$1."),
+    (r"output_conv2_([02])\.", "output_conv2.$1."),
+    (r"res_conf_unit([12])\.", "resConfUnit$1."),
+];
+
+/// Write `module` as safetensors with the upstream key names and PyTorch layouts (Linear weights
+/// `[out, in]`, norm `weight`/`bias`), so PyTorch users can `load_state_dict` weights tuned here.
+/// The file appears under its name only when complete.
+pub fn export_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &M, path: &Path) -> Result<(), ImportError> {
+    let tmp = path.with_file_name(format!(".{}.tmp{}", path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
+    let mut store = SafetensorsStore::from_file(&tmp).with_to_adapter(BurnToPyTorchAdapter).overwrite(true);
+    for (from, to) in EXPORT_KEYS {
+        store = store.with_key_remapping(*from, *to);
+    }
+    let res = module.save_into(&mut store).map_err(|e| ImportError::Store { path: path.into(), msg: e.to_string() });
+    match res {
+        Ok(()) => std::fs::rename(&tmp, path).map_err(|e| ImportError::Store { path: path.into(), msg: e.to_string() }),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
 }
