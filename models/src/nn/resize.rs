@@ -35,6 +35,50 @@ pub fn bilinear<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_c
     ry.matmul(x.matmul(rxt))
 }
 
+/// Keys' cubic convolution kernel with a = −0.5, as PyTorch's antialiased bicubic path uses
+/// (its plain bicubic uses a = −0.75).
+fn cubic_aa(x: f64) -> f64 {
+    let a = -0.5;
+    let x = x.abs();
+    if x < 1.0 {
+        ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
+    } else if x < 2.0 {
+        (((x - 5.0) * x + 8.0) * x - 4.0) * a
+    } else {
+        0.0
+    }
+}
+
+/// The `[out, in]` weights of PyTorch's `interpolate(mode="bicubic", antialias=True,
+/// align_corners=False)` along one axis: support 2·scale when shrinking (2 when enlarging),
+/// weights normalised to sum 1, no samples outside the input.
+pub fn bicubic_aa_matrix<B: Backend>(out: usize, inp: usize, device: &B::Device) -> Tensor<B, 2> {
+    let scale = inp as f64 / out as f64;
+    let support = if scale >= 1.0 { 2.0 * scale } else { 2.0 };
+    let invscale = if scale >= 1.0 { 1.0 / scale } else { 1.0 };
+    let mut m = vec![0.0f32; out * inp];
+    for i in 0..out {
+        let center = scale * (i as f64 + 0.5);
+        let xmin = ((center - support + 0.5).floor() as i64).max(0) as usize;
+        let xmax = ((center + support + 0.5).floor() as i64).min(inp as i64) as usize;
+        let w: Vec<f64> = (xmin..xmax).map(|j| cubic_aa((j as f64 - center + 0.5) * invscale)).collect();
+        let total: f64 = w.iter().sum();
+        for (k, j) in (xmin..xmax).enumerate() {
+            m[i * inp + j] = if total != 0.0 { (w[k] / total) as f32 } else { 0.0 };
+        }
+    }
+    Tensor::<B, 1>::from_floats(m.as_slice(), device).reshape([out, inp])
+}
+
+/// Antialiased bicubic resize of `[N, C, H, W]` (PyTorch `antialias=True`, `align_corners=False`).
+pub fn bicubic_aa<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize) -> Tensor<B, 4> {
+    let [_, _, h, w] = x.dims();
+    let dev = x.device();
+    let ry = bicubic_aa_matrix::<B>(out_h, h, &dev).unsqueeze::<4>();
+    let rxt = bicubic_aa_matrix::<B>(out_w, w, &dev).transpose().unsqueeze::<4>();
+    ry.matmul(x.matmul(rxt))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -42,6 +86,24 @@ mod tests {
     use burn::tensor::module::interpolate;
     use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
     use burn::tensor::{Distribution, Tolerance};
+
+    #[test]
+    fn antialiased_bicubic_keeps_constants_is_identity_at_same_size_and_weights_sum_to_one() {
+        let dev = Default::default();
+        for (o, i) in [(28, 37), (37, 37), (50, 37), (5, 37)] {
+            let m = bicubic_aa_matrix::<Flex>(o, i, &dev);
+            let rows: Vec<f32> = m.clone().sum_dim(1).into_data().to_vec().unwrap();
+            assert!(rows.iter().all(|r| (r - 1.0).abs() < 1e-5), "{o}x{i}");
+            if o == i {
+                let eye = Tensor::<Flex, 2>::eye(i, &dev);
+                m.into_data().assert_approx_eq::<f32>(&eye.into_data(), Tolerance::rel_abs(1e-6, 1e-6));
+            }
+        }
+        let x = Tensor::<Flex, 4>::ones([1, 2, 37, 37], &dev) * 3.0;
+        let y = bicubic_aa(x, 28, 37);
+        let e: f32 = (y - 3.0).abs().max().into_scalar();
+        assert!(e < 1e-5);
+    }
 
     #[test]
     fn matches_burn_interpolate_both_corner_modes() {

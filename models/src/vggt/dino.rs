@@ -58,16 +58,20 @@ impl DinoConfig {
 }
 
 impl<B: Backend> Dino<B> {
-    /// The position embedding for an `h`×`w` patch grid `[1, 1 + h·w, C]`.
+    /// The position embedding for an `h`×`w` patch grid `[1, 1 + h·w, C]`: the learned square
+    /// grid as is when it matches, else resized with PyTorch's antialiased bicubic
+    /// (`interpolate_offset = 0`, explicit output size), as DINOv2 does.
     pub fn pos_embed_for(&self, h: usize, w: usize) -> Tensor<B, 3> {
         let pe = self.pos_embed.val();
-        let [_, n, _] = pe.dims();
+        let [_, n, c] = pe.dims();
         let g = ((n - 1) as f64).sqrt().round() as usize;
-        assert!(
-            h == g && w == g,
-            "the {g}×{g} position grid is only used as is; resizing it to {h}×{w} needs PyTorch's antialiased bicubic, not ported yet"
-        );
-        pe
+        if h == g && w == g {
+            return pe;
+        }
+        let cls = pe.clone().narrow(1, 0, 1);
+        let grid = pe.narrow(1, 1, g * g).reshape([1, g, g, c]).permute([0, 3, 1, 2]);
+        let resized = crate::nn::resize::bicubic_aa(grid, h, w).permute([0, 2, 3, 1]).reshape([1, h * w, c]);
+        Tensor::cat(vec![cls, resized], 1)
     }
 
     /// images: `[N, 3, H, W]`, already normalised.
