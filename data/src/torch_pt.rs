@@ -35,45 +35,86 @@ fn tuple(out: &mut Vec<u8>, vals: &[usize]) {
     out.push(b't');
 }
 
-/// Write a float32 tensor as torch does (`torch.save(t, path)`), atomically.
-pub fn write_pt(path: &Path, t: &PtTensor) -> Result<()> {
-    let n: usize = t.shape.iter().product();
-    if n != t.data.len() {
-        return Err(DataError::invalid(path, format!("tensor shape {:?} does not match {} values", t.shape, t.data.len())));
-    }
-    crate::error::check_finite(path, "tensor", &t.data)?;
-    let mut p = vec![0x80, 2];
+/// Pickle ops that rebuild one tensor stored under storage `key`.
+fn tensor_ops(p: &mut Vec<u8>, t: &PtTensor, key: &str) {
     p.extend(b"ctorch._utils\n_rebuild_tensor_v2\n(");
     p.push(b'(');
-    unicode(&mut p, "storage");
+    unicode(p, "storage");
     p.extend(b"ctorch\nFloatStorage\n");
-    unicode(&mut p, "0");
-    unicode(&mut p, "cpu");
-    int(&mut p, n);
+    unicode(p, key);
+    unicode(p, "cpu");
+    int(p, t.data.len());
     p.extend(b"tQ");
-    int(&mut p, 0);
-    tuple(&mut p, &t.shape);
+    int(p, 0);
+    tuple(p, &t.shape);
     let mut stride = vec![1usize; t.shape.len()];
     for i in (0..t.shape.len().saturating_sub(1)).rev() {
         stride[i] = stride[i + 1] * t.shape[i + 1];
     }
-    tuple(&mut p, &stride);
+    tuple(p, &stride);
     p.push(0x89); // NEWFALSE: requires_grad
-    p.extend(b"ccollections\nOrderedDict\n)RtR.");
+    p.extend(b"ccollections\nOrderedDict\n)RtR");
+}
+
+fn check(path: &Path, name: &str, t: &PtTensor) -> Result<()> {
+    if t.shape.iter().product::<usize>() != t.data.len() {
+        return Err(DataError::invalid(path, format!("tensor `{name}`: shape {:?} does not match {} values", t.shape, t.data.len())));
+    }
+    crate::error::check_finite(path, name, &t.data)
+}
+
+fn write_zip(path: &Path, pickle: &[u8], storages: &[Vec<u8>]) -> Result<()> {
     let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "archive".into());
-    let bytes: Vec<u8> = t.data.iter().flat_map(|v| (*v as f32).to_le_bytes()).collect();
     crate::atomic::write_with(path, |tmp| {
         let f = std::fs::File::create(tmp).map_err(|e| DataError::io(tmp, e))?;
         let mut z = zip::ZipWriter::new(f);
         let opt = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
         let ze = |e: zip::result::ZipError| DataError::invalid(path, format!("zip: {e}"));
-        for (name, data) in [("data.pkl", &p[..]), ("byteorder", b"little"), ("data/0", &bytes[..]), ("version", b"3\n")] {
+        let mut files: Vec<(String, &[u8])> = vec![("data.pkl".into(), pickle), ("byteorder".into(), b"little")];
+        for (k, s) in storages.iter().enumerate() {
+            files.push((format!("data/{k}"), s));
+        }
+        files.push(("version".into(), b"3\n"));
+        for (name, data) in files {
             z.start_file(format!("{stem}/{name}"), opt).map_err(ze)?;
             z.write_all(data).map_err(|e| DataError::io(path, e))?;
         }
         z.finish().map_err(ze)?;
         Ok(())
     })
+}
+
+/// Write a float32 tensor as torch does (`torch.save(t, path)`), atomically.
+pub fn write_pt(path: &Path, t: &PtTensor) -> Result<()> {
+    check(path, "tensor", t)?;
+    let mut p = vec![0x80, 2];
+    tensor_ops(&mut p, t, "0");
+    p.push(b'.');
+    write_zip(path, &p, &[t.data.iter().flat_map(|v| (*v as f32).to_le_bytes()).collect()])
+}
+
+/// Write a state dict (`torch.save(OrderedDict(entries))`), or `{wrap: state_dict}` as training
+/// checkpoints hold it (e.g. `model_state_dict`), float32, atomically.
+pub fn write_state_dict(path: &Path, entries: &[(String, PtTensor)], wrap: Option<&str>) -> Result<()> {
+    let mut p = vec![0x80, 2];
+    if let Some(k) = wrap {
+        p.push(b'}');
+        unicode(&mut p, k);
+    }
+    p.extend(b"ccollections\nOrderedDict\n)R(");
+    let mut storages = vec![];
+    for (k, (name, t)) in entries.iter().enumerate() {
+        check(path, name, t)?;
+        unicode(&mut p, name);
+        tensor_ops(&mut p, t, &k.to_string());
+        storages.push(t.data.iter().flat_map(|v| (*v as f32).to_le_bytes()).collect());
+    }
+    p.push(b'u');
+    if wrap.is_some() {
+        p.push(b's');
+    }
+    p.push(b'.');
+    write_zip(path, &p, &storages)
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -233,3 +233,40 @@ fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
     let d: f32 = (m.forward(x.clone()).depth.unwrap() - back.forward(x).depth.unwrap()).abs().max().into_scalar();
     assert_eq!(d, 0.0);
 }
+
+#[test]
+fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
+    use data::torch_pt::{PtTensor, write_state_dict};
+    use models::vggt::VggtConfig;
+    let dir = &fixture_dirs("vggt_")[0];
+    let dev = Default::default();
+    let cfg = VggtConfig { aggregator: config(dir), ..VggtConfig::tiny() };
+    // The fixture's tensors re-saved as torch pickles: `model.pt` layout and the authors'
+    // `{"model_state_dict": …}` layout.
+    let bytes = std::fs::read(dir.join("weights.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut entries: Vec<(String, PtTensor)> = st
+        .tensors()
+        .into_iter()
+        .map(|(k, v)| (k, PtTensor { shape: v.shape().to_vec(), data: v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect() }))
+        .collect();
+    entries.sort_by(|a, b| a.0.cmp(&b.0));
+    let tmp = tempfile::tempdir().unwrap();
+    let plain = tmp.path().join("model.pt");
+    let wrapped = tmp.path().join("metric_vggt_cotrain.pth");
+    write_state_dict(&plain, &entries, None).unwrap();
+    write_state_dict(&wrapped, &entries, Some("model_state_dict")).unwrap();
+    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+    let x = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+    let o = dir.join("outputs.safetensors");
+    for p in [&plain, &wrapped] {
+        let mut m = cfg.init::<Flex>(&dev);
+        m.load_checkpoint(p).unwrap_or_else(|e| panic!("{e}"));
+        check("depth via .pt", m.forward(x.clone()).depth.unwrap(), &o, "depth");
+    }
+    // A checkpoint missing a tensor names it.
+    entries.retain(|(k, _)| k != "depth_head.norm.weight");
+    write_state_dict(&plain, &entries, None).unwrap();
+    let e = cfg.init::<Flex>(&dev).load_checkpoint(&plain).unwrap_err().to_string();
+    assert!(e.contains("model.pt") && e.contains("depth_head.norm"), "{e}");
+}

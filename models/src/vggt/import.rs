@@ -38,20 +38,9 @@ fn really_unused(unused: &[String], applied: &[String]) -> Vec<String> {
         .collect()
 }
 
-/// Load the keys under `prefix` (e.g. `aggregator.`) of an upstream safetensors file into `module`.
-/// Keys outside `prefix` must start with one of `allow_unused`.
-pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path, prefix: &str, allow_unused: &[&str]) -> Result<(), ImportError> {
-    let err = |m: String| ImportError::Store { path: path.into(), msg: m };
-    let mut store = SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter).allow_partial(true);
-    if !prefix.is_empty() {
-        store = store.with_key_remapping(&format!("^{}", regex_escape(prefix)), "");
-    }
-    for (from, to) in KEYS {
-        store = store.with_key_remapping(*from, *to);
-    }
-    let r = module.load_from(&mut store).map_err(|e| err(e.to_string()))?;
+fn check_result(path: &Path, r: burn::store::ApplyResult, allow_unused: &[&str]) -> Result<(), ImportError> {
     if !r.errors.is_empty() {
-        return Err(err(format!("{:?}", r.errors)));
+        return Err(ImportError::Store { path: path.into(), msg: format!("{:?}", r.errors) });
     }
     if !r.missing.is_empty() {
         return Err(ImportError::Missing { path: path.into(), keys: r.missing.iter().map(|(k, _)| k.clone()).collect() });
@@ -61,6 +50,39 @@ pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &m
         return Err(ImportError::Unused { path: path.into(), keys: unused });
     }
     Ok(())
+}
+
+fn remapper(prefix: &str) -> Result<burn::store::KeyRemapper, String> {
+    let mut r = burn::store::KeyRemapper::new();
+    if !prefix.is_empty() {
+        r = r.add_pattern(format!("^{}", regex_escape(prefix)), "").map_err(|e| e.to_string())?;
+    }
+    for (from, to) in KEYS {
+        r = r.add_pattern(*from, *to).map_err(|e| e.to_string())?;
+    }
+    Ok(r)
+}
+
+/// Load the keys under `prefix` (e.g. `aggregator.`) of an upstream safetensors file into `module`.
+/// Keys outside `prefix` must start with one of `allow_unused`.
+pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path, prefix: &str, allow_unused: &[&str]) -> Result<(), ImportError> {
+    let err = |m: String| ImportError::Store { path: path.into(), msg: m };
+    let mut store = SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter).allow_partial(true).remap(remapper(prefix).map_err(err)?);
+    let r = module.load_from(&mut store).map_err(|e| err(e.to_string()))?;
+    check_result(path, r, allow_unused)
+}
+
+/// Load a PyTorch pickle checkpoint: a plain state dict (`model.pt`) or a dict holding one under
+/// `top_level_key` (the authors' `metric_vggt_cotrain.pth`: `model_state_dict`).
+pub fn load_pytorch<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path, top_level_key: Option<&str>, prefix: &str, allow_unused: &[&str]) -> Result<(), ImportError> {
+    let err = |m: String| ImportError::Store { path: path.into(), msg: m };
+    // Index renumbering would turn `output_conv2.2` into `output_conv2.1`: keep upstream indices.
+    let mut store = burn_store::PytorchStore::from_file(path).allow_partial(true).map_indices_contiguous(false).remap(remapper(prefix).map_err(err)?);
+    if let Some(k) = top_level_key {
+        store = store.with_top_level_key(k);
+    }
+    let r = module.load_from(&mut store).map_err(|e| err(e.to_string()))?;
+    check_result(path, r, allow_unused)
 }
 
 fn regex_escape(s: &str) -> String {

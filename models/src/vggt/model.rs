@@ -5,7 +5,7 @@ use super::aggregator::{Aggregator, AggregatorOut};
 use super::camera_head::{CameraHead, CameraHeadConfig};
 use super::config::AggregatorConfig;
 use super::dpt_head::{DptHead, DptHeadConfig};
-use super::import::{ImportError, load_safetensors};
+use super::import::{ImportError, load_pytorch, load_safetensors};
 use burn::module::Module;
 use burn::prelude::*;
 use std::path::Path;
@@ -87,5 +87,25 @@ impl<B: Backend> Vggt<B> {
     /// Load an upstream `model.safetensors` (facebook/VGGT-1B naming) or a fixture's weights.
     pub fn load_safetensors(&mut self, path: &Path) -> Result<(), ImportError> {
         load_safetensors(self, path, "", ALLOWED_UNUSED)
+    }
+
+    /// Load any released checkpoint by its extension: `.safetensors`; `.pt`/`.pth`/`.bin` as a
+    /// plain state dict (`model.pt`) or, failing that, one under `model_state_dict` (the
+    /// authors' `metric_vggt_cotrain.pth`).
+    pub fn load_checkpoint(&mut self, path: &Path) -> Result<(), ImportError> {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("safetensors") => self.load_safetensors(path),
+            // On error the module may hold some of the file's tensors: load again or discard it.
+            Some("pt" | "pth" | "bin") => match load_pytorch(self, path, None, "", ALLOWED_UNUSED) {
+                Ok(()) => Ok(()),
+                Err(first) => match load_pytorch(self, path, Some("model_state_dict"), "", ALLOWED_UNUSED) {
+                    Ok(()) => Ok(()),
+                    // No `model_state_dict` in the file: the plain reading's error is the one that explains.
+                    Err(ImportError::Store { .. }) => Err(first),
+                    Err(e) => Err(e),
+                },
+            },
+            _ => Err(ImportError::Store { path: path.into(), msg: "unknown checkpoint type (expected .safetensors, .pt, .pth or .bin)".into() }),
+        }
     }
 }
