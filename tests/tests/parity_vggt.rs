@@ -270,3 +270,29 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
     let e = cfg.init::<Flex>(&dev).load_checkpoint(&plain).unwrap_err().to_string();
     assert!(e.contains("model.pt") && e.contains("depth_head.norm"), "{e}");
 }
+
+#[test]
+fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
+    use models::vggt::VggtConfig;
+    use models::vggt::import::save_burnpack;
+    let dir = &fixture_dirs("vggt_")[0];
+    assert_eq!(config(dir), VggtConfig::tiny().aggregator, "VggtConfig::tiny() is the vggt_A size");
+    let dev = Default::default();
+    let mut m = VggtConfig::tiny().init::<Flex>(&dev);
+    m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let bpk = tmp.path().join("vggt_tiny.bpk");
+    save_burnpack(&m, &bpk).unwrap();
+    let mut back = VggtConfig::tiny().init::<Flex>(&dev);
+    back.load_checkpoint(&bpk).unwrap();
+    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+    let x = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+    let a = m.forward(x.clone());
+    let b = back.forward(x);
+    let d: f32 = (a.world_points.unwrap() - b.world_points.unwrap()).abs().max().into_scalar();
+    assert_eq!(d, 0.0);
+    // A .bpk of another size is refused with the missing keys named.
+    let mut other = VggtConfig { aggregator: models::vggt::AggregatorConfig { depth: 3, ..VggtConfig::tiny().aggregator }, ..VggtConfig::tiny() }.init::<Flex>(&dev);
+    let e = other.load_checkpoint(&bpk).unwrap_err().to_string();
+    assert!(e.contains("vggt_tiny.bpk") && e.contains("frame_blocks.2"), "{e}");
+}

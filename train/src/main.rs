@@ -36,6 +36,21 @@ enum Cmd {
     Recon(RunArgs),
     /// Multi-view Cosmos DiT training.
     Videogen(RunArgs),
+    /// Convert network weights: any supported checkpoint (`.safetensors`, `.pt`, `.pth`, `.bpk`)
+    /// into burn's native `.bpk` (fast to load) or into `.safetensors` with upstream key names
+    /// (for PyTorch users).
+    Convert {
+        /// Network: `vggt`.
+        #[arg(long, default_value = "vggt")]
+        model: String,
+        /// Size preset: `vggt_1b` or `tiny`.
+        #[arg(long, default_value = "vggt_1b")]
+        preset: String,
+        #[arg(long)]
+        from: PathBuf,
+        #[arg(long)]
+        to: PathBuf,
+    },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
         /// Comma-separated: backend, decode, synth.
@@ -77,7 +92,30 @@ fn main() -> Result<()> {
             }
         }
         Cmd::Bench { what, tokens, frames } => run_bench(&what, &tokens, frames)?,
+        Cmd::Convert { model, preset, from, to } => convert(&model, &preset, &from, &to)?,
     }
+    Ok(())
+}
+
+fn convert(model: &str, preset: &str, from: &Path, to: &Path) -> Result<()> {
+    use models::vggt::{VggtConfig, import};
+    use train::backend::{Inner, device};
+    anyhow::ensure!(model == "vggt", "--model: only `vggt` is available so far, not `{model}`");
+    let cfg = match preset {
+        "vggt_1b" => VggtConfig::vggt_1b(),
+        "tiny" => VggtConfig::tiny(),
+        o => bail!("--preset must be vggt_1b or tiny, not `{o}`"),
+    };
+    let t0 = std::time::Instant::now();
+    let mut m = cfg.init::<Inner>(&device::<Inner>());
+    m.load_checkpoint(from).with_context(|| format!("loading {}", from.display()))?;
+    tracing::info!("loaded {} in {:.1} s", from.display(), t0.elapsed().as_secs_f64());
+    match to.extension().and_then(|e| e.to_str()) {
+        Some("bpk") => import::save_burnpack(&m, to)?,
+        Some("safetensors") => import::export_safetensors(&m, to)?,
+        _ => bail!("--to must end in .bpk (burn) or .safetensors (upstream names)"),
+    }
+    tracing::info!("wrote {}", to.display());
     Ok(())
 }
 

@@ -2,7 +2,7 @@
 //! burn-store. Missing or unused keys outside an explicit allow-list are an error that lists them.
 
 use burn::prelude::*;
-use burn::store::{BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
+use burn::store::{BurnToPyTorchAdapter, BurnpackStore, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -101,7 +101,7 @@ pub const EXPORT_KEYS: &[(&str, &str)] = &[
 /// `[out, in]`, norm `weight`/`bias`), so PyTorch users can `load_state_dict` weights tuned here.
 /// The file appears under its name only when complete.
 pub fn export_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &M, path: &Path) -> Result<(), ImportError> {
-    let tmp = path.with_file_name(format!(".{}.tmp{}", path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
+    let tmp = temp_of(path);
     let mut store = SafetensorsStore::from_file(&tmp).with_to_adapter(BurnToPyTorchAdapter).overwrite(true);
     for (from, to) in EXPORT_KEYS {
         store = store.with_key_remapping(*from, *to);
@@ -114,4 +114,29 @@ pub fn export_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: 
             Err(e)
         }
     }
+}
+
+fn temp_of(path: &Path) -> PathBuf {
+    path.with_file_name(format!(".{}.tmp{}", path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()))
+}
+
+/// Write burn's native format (`.bpk`, our names, the dtype in memory) atomically: converted once,
+/// it loads without adapters or remaps.
+pub fn save_burnpack<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &M, path: &Path) -> Result<(), ImportError> {
+    let tmp = temp_of(path);
+    let mut store = BurnpackStore::from_file(&tmp).overwrite(true).auto_extension(false);
+    match module.save_into(&mut store) {
+        Ok(()) => std::fs::rename(&tmp, path).map_err(|e| ImportError::Store { path: path.into(), msg: e.to_string() }),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(ImportError::Store { path: path.into(), msg: e.to_string() })
+        }
+    }
+}
+
+/// Load a `.bpk` written by `save_burnpack`; every parameter must be present and used.
+pub fn load_burnpack<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path) -> Result<(), ImportError> {
+    let mut store = BurnpackStore::from_file(path).allow_partial(true).auto_extension(false);
+    let r = module.load_from(&mut store).map_err(|e| ImportError::Store { path: path.into(), msg: e.to_string() })?;
+    check_result(path, r, &[])
 }

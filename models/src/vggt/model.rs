@@ -5,7 +5,7 @@ use super::aggregator::{Aggregator, AggregatorOut};
 use super::camera_head::{CameraHead, CameraHeadConfig};
 use super::config::AggregatorConfig;
 use super::dpt_head::{DptHead, DptHeadConfig};
-use super::import::{ImportError, load_pytorch, load_safetensors};
+use super::import::{ImportError, load_burnpack, load_pytorch, load_safetensors};
 use burn::module::Module;
 use burn::prelude::*;
 use std::path::Path;
@@ -89,12 +89,14 @@ impl<B: Backend> Vggt<B> {
         load_safetensors(self, path, "", ALLOWED_UNUSED)
     }
 
-    /// Load any released checkpoint by its extension: `.safetensors`; `.pt`/`.pth`/`.bin` as a
+    /// Load any checkpoint by its extension: `.safetensors` (upstream names); `.bpk` (ours, from
+    /// `train convert`); `.pt`/`.pth`/`.bin` as a
     /// plain state dict (`model.pt`) or, failing that, one under `model_state_dict` (the
     /// authors' `metric_vggt_cotrain.pth`).
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<(), ImportError> {
         match path.extension().and_then(|e| e.to_str()) {
             Some("safetensors") => self.load_safetensors(path),
+            Some("bpk") => load_burnpack(self, path),
             // On error the module may hold some of the file's tensors: load again or discard it.
             Some("pt" | "pth" | "bin") => match load_pytorch(self, path, None, "", ALLOWED_UNUSED) {
                 Ok(()) => Ok(()),
