@@ -43,6 +43,33 @@ enum Cmd {
         #[arg(long, default_value = "beta")]
         param_layout: String,
     },
+    /// Metric-VGGT reconstruction: depth (PNG mm + .npy), confidence, cameras (JSON) and a
+    /// confidence-filtered coloured point cloud (PLY) per multi-view frame.
+    Recon {
+        /// Checkpoint: .safetensors, .pt, .pth or .bpk.
+        #[arg(long)]
+        weights: PathBuf,
+        /// Network size: vggt_1b or tiny.
+        #[arg(long, default_value = "vggt_1b")]
+        preset: String,
+        /// Images seen together as one scene (e.g. head, hand_left, hand_right).
+        #[arg(long, num_args = 1.., conflicts_with = "episode")]
+        images: Vec<PathBuf>,
+        /// An AgiBot-World episode folder `<root>/observations/<task>/<episode>`.
+        #[arg(long, requires = "frames")]
+        episode: Option<PathBuf>,
+        /// Frame indices of the episode, comma-separated.
+        #[arg(long, value_delimiter = ',')]
+        frames: Vec<usize>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Drop points below this confidence percentile (the authors' `confidence_thres`).
+        #[arg(long, default_value_t = 50.0)]
+        conf_percentile: f64,
+        /// Unproject with the episode's calibrated intrinsics instead of the predicted ones.
+        #[arg(long)]
+        known_intrinsics: bool,
+    },
     /// Export synthetic episodes into Metric-VGGT frame folders (real or sim variant).
     Frames {
         /// A root written by `infer synth`.
@@ -78,10 +105,60 @@ fn main() -> Result<()> {
             let secs = t0.elapsed().as_secs_f64();
             tracing::info!("wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s, 3 views each): {}", ids.len(), flavor, out.display(), secs, (episodes * frames) as f64 / secs, ids.join(", "));
         }
+        Cmd::Recon { weights, preset, images, episode, frames, out, conf_percentile, known_intrinsics } => {
+            run_recon(&weights, &preset, &images, episode.as_deref(), &frames, &out, conf_percentile, known_intrinsics)?;
+        }
         Cmd::Frames { from, flavor, out, every } => {
             let n = data::synth::export::export_frames(&from, flavor, &out, every).with_context(|| format!("exporting {} into frame folders", from.display()))?;
             tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
     }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episode: Option<&std::path::Path>, frames: &[usize], out: &std::path::Path, conf_percentile: f64, known: bool) -> Result<()> {
+    use models::vggt::VggtConfig;
+    use train::backend::{Inner, device};
+    let cfg = match preset {
+        "vggt_1b" => VggtConfig::vggt_1b(),
+        "tiny" => VggtConfig::tiny(),
+        o => anyhow::bail!("--preset must be vggt_1b or tiny, not `{o}`"),
+    };
+    let dev = device::<Inner>();
+    let mut model = cfg.init::<Inner>(&dev);
+    model.load_checkpoint(weights).with_context(|| format!("loading {}", weights.display()))?;
+    let opt = edit::recon::ReconOptions { conf_percentile };
+    // Scenes: (output folder name, images, view names, known intrinsics).
+    let mut scenes: Vec<(String, Vec<data::video::RgbFrame>, Vec<String>, Option<Vec<data::geom::Intrinsics>>)> = vec![];
+    if let Some(ep_dir) = episode {
+        let comps: Vec<String> = ep_dir.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+        anyhow::ensure!(comps.len() >= 3 && comps[comps.len() - 3] == "observations", "--episode must be <root>/observations/<task>/<episode>, got {}", ep_dir.display());
+        let root: PathBuf = ep_dir.ancestors().nth(3).map(PathBuf::from).unwrap_or_default();
+        let ep = data::agibot::RawEpisode::open(&root, &comps[comps.len() - 2], &comps[comps.len() - 1])?;
+        let views: Vec<Vec<data::video::RgbFrame>> = (0..3).map(|c| ep.frames(c, frames)).collect::<data::Result<_>>()?;
+        for (k, f) in frames.iter().enumerate() {
+            scenes.push((format!("{f:06}"), (0..3).map(|c| views[c][k].clone()).collect(), data::camera::CAMERAS.iter().map(|s| s.to_string()).collect(), known.then(|| ep.intrinsics.to_vec())));
+        }
+    } else {
+        anyhow::ensure!(!images.is_empty(), "give --images A B C or --episode DIR --frames LIST");
+        anyhow::ensure!(!known, "--known-intrinsics needs --episode (images carry no calibration)");
+        let mut imgs = vec![];
+        for p in images {
+            let im = image::open(p).with_context(|| format!("reading {}", p.display()))?.to_rgb8();
+            imgs.push(data::video::RgbFrame { width: im.width(), height: im.height(), data: im.into_raw() });
+        }
+        let names = images.iter().map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+        scenes.push(("scene".into(), imgs, names, None));
+    }
+    let bar = ProgressBar::new(scenes.len() as u64);
+    bar.set_style(ProgressStyle::with_template("{spinner} recon [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("valid template").progress_chars("=> "));
+    for (name, imgs, views, k) in &scenes {
+        let r = edit::recon::reconstruct(&model, imgs, k.as_deref(), &dev);
+        let n = edit::recon::write_recon(&out.join(name), &r, views, &opt)?;
+        tracing::info!("{name}: {} views at {}x{}, {n} points kept", views.len(), r.depth[0].width, r.depth[0].height);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
     Ok(())
 }
