@@ -296,3 +296,32 @@ fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
     let e = other.load_checkpoint(&bpk).unwrap_err().to_string();
     assert!(e.contains("vggt_tiny.bpk") && e.contains("frame_blocks.2"), "{e}");
 }
+
+#[test]
+fn whole_model_handles_batches_and_non_square_inputs() {
+    use models::vggt::VggtConfig;
+    let dir = &fixture_dirs("vggt_")[0];
+    let dev = Default::default();
+    let mut m = VggtConfig::tiny().init::<Flex>(&dev);
+    m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
+    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+    let one = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+    let a = m.forward(one.clone());
+    let b = m.forward(Tensor::cat(vec![one.clone(), one.clone().flip([1])], 0));
+    let d: f32 = (b.depth.clone().unwrap().narrow(0, 0, 1) - a.depth.unwrap()).abs().max().into_scalar();
+    assert!(d < 1e-5, "batch row 0 equals the single run: {d}");
+    let p: f32 = (b.pose_enc_list.last().unwrap().clone().narrow(0, 0, 1) - a.pose_enc_list.last().unwrap().clone()).abs().max().into_scalar();
+    assert!(p < 1e-5, "{p}");
+    // 56×42 (4×3 patches: the position embedding is resized) and 70×56 (5×4).
+    for (h, w) in [(42usize, 56usize), (70, 56)] {
+        let x = one.clone().narrow(3, 0, h.min(56)).narrow(4, 0, w);
+        let x = if h > 56 { Tensor::cat(vec![x.clone(), x.narrow(3, 0, h - 56)], 3) } else { x };
+        let o = m.forward(x);
+        let depth = o.depth.unwrap();
+        assert_eq!(depth.dims(), [1, 3, h, w, 1]);
+        assert_eq!(o.world_points.unwrap().dims(), [1, 3, h, w, 3]);
+        let finite: bool = depth.is_finite().all().into_scalar();
+        assert!(finite, "{h}x{w}");
+        assert_eq!(o.aggregated.tokens[0].dims()[2], 3 + (h / 14) * (w / 14));
+    }
+}
