@@ -1,5 +1,5 @@
-//! `infer`: the data-generation binary: `infer synth` (the synthetic tabletop world) and
-//! `infer frames` (export to Metric-VGGT frame folders).
+//! `infer`: the data-generation binary: `infer synth` (the synthetic tabletop world), `infer recon`
+//! (Metric-VGGT reconstruction) and `infer frames` (export to Metric-VGGT frame folders).
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
