@@ -53,3 +53,58 @@ pub fn block_fwd_bwd_ms<B: AutodiffBackend>(dev: &B::Device, tokens: usize, fuse
         let _ = blk.mlp.fc1.weight.grad(&g).map(|t| t.into_data());
     })
 }
+
+/// Peak resident memory since the last `reset_peak_rss` (Linux `VmHWM`), MiB.
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)).and_then(|k| k.parse::<f64>().ok()))
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Reset the peak-RSS counter (`echo 5 > /proc/self/clear_refs`).
+pub fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// FLOPs of the transformer parts of one VGGT forward (qkv/proj/MLP matmuls and attention;
+/// DPT convolutions excluded): 24·N·C² + 4·N²·C per block.
+pub fn vggt_transformer_flops(cfg: &models::vggt::VggtConfig, views: usize, h: usize, w: usize) -> f64 {
+    let a = &cfg.aggregator;
+    let blk = |n: f64, c: f64, r: f64| 2.0 * n * (4.0 * c * c + 2.0 * r * c * c) + 4.0 * n * n * c;
+    let hw = ((h / a.dino.patch_size) * (w / a.dino.patch_size)) as f64;
+    let s = views as f64;
+    let nd = 1.0 + a.dino.num_register_tokens as f64 + hw;
+    let p = 1.0 + a.num_register_tokens as f64 + hw;
+    let dino = s * a.dino.depth as f64 * blk(nd, a.dino.embed_dim as f64, a.dino.mlp_ratio);
+    let frame = s * a.depth as f64 * blk(p, a.embed_dim as f64, a.mlp_ratio);
+    let global = a.depth as f64 * blk(s * p, a.embed_dim as f64, a.mlp_ratio);
+    let cam = cfg.camera_head.as_ref().map_or(0.0, |c| c.num_iterations as f64 * c.trunk_depth as f64 * blk(s, c.dim_in as f64, c.mlp_ratio));
+    dino + frame + global + cam
+}
+
+/// (forward ms, peak MiB) of `model` on `views` random images of h×w.
+pub fn vggt_forward<B: Backend>(model: &models::vggt::Vggt<B>, views: usize, h: usize, w: usize, dev: &B::Device) -> (f64, f64) {
+    let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
+    let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
+    reset_peak_rss();
+    let ms = 1e3 * time(0, 3, || {
+        let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
+    });
+    (ms, peak_rss_mib())
+}
+
+/// (forward+backward ms, peak MiB), loss = mean depth + mean pose encoding.
+pub fn vggt_forward_backward<B: AutodiffBackend>(model: &models::vggt::Vggt<B>, views: usize, h: usize, w: usize, dev: &B::Device) -> (f64, f64) {
+    let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
+    let step = || {
+        let o = model.forward(x.clone());
+        let loss = o.depth.expect("depth head").mean() + o.pose_enc_list.last().expect("camera head").clone().mean();
+        let g = loss.backward();
+        let _ = model.aggregator.patch_embed.patch_embed.proj.weight.grad(&g).map(|t| t.into_data());
+    };
+    step();
+    reset_peak_rss();
+    let ms = 1e3 * time(0, 2, step);
+    (ms, peak_rss_mib())
+}

@@ -53,7 +53,7 @@ enum Cmd {
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
-        /// Comma-separated: backend, decode, synth.
+        /// Comma-separated: backend, decode, synth, vggt.
         #[arg(long, default_value = "backend,decode,synth")]
         what: String,
         /// Token counts for the ViT block (768 = 3×256, 4122 = 3×(1369+5), VGGT at 518²).
@@ -139,6 +139,9 @@ fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
         }
         println!();
     }
+    if what.contains(&"vggt") {
+        bench_vggt()?;
+    }
     if what.contains(&"decode") || what.contains(&"synth") {
         let dir = tempfile::tempdir()?;
         let cfg = data::synth::SynthConfig { frames, ..Default::default() };
@@ -170,5 +173,48 @@ fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
             println!("| 3 streams in parallel | {par} | {par_s:.2} | {:.0} |\n", par as f64 / par_s);
         }
     }
+    Ok(())
+}
+
+/// The mid-size VGGT of the benchmark: embed 384, depth 12, 6 heads (DINO the same size).
+fn vggt_mid() -> models::vggt::VggtConfig {
+    use models::vggt::{AggregatorConfig, CameraHeadConfig, DinoConfig, DptHeadConfig, VggtConfig};
+    let dpt = |o: usize, act: &str| DptHeadConfig::new(768, 14, o, act.into(), 64, [48, 96, 192, 384], [2, 5, 8, 11]);
+    VggtConfig {
+        aggregator: AggregatorConfig {
+            embed_dim: 384,
+            depth: 12,
+            num_heads: 6,
+            mlp_ratio: 4.0,
+            num_register_tokens: 4,
+            qk_norm: true,
+            rope_freq: 100.0,
+            init_values: 0.01,
+            aa_block_size: 1,
+            dino: DinoConfig { img_size: 518, patch_size: 14, embed_dim: 384, depth: 12, num_heads: 6, mlp_ratio: 4.0, num_register_tokens: 4, init_values: 1.0, norm_eps: 1e-6 },
+        },
+        camera_head: Some(CameraHeadConfig { dim_in: 768, trunk_depth: 4, num_heads: 6, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+        depth_head: Some(dpt(2, "exp")),
+        point_head: Some(dpt(4, "inv_log")),
+    }
+}
+
+fn bench_vggt() -> Result<()> {
+    use models::vggt::VggtConfig;
+    use train::backend::{Inner, NAME, Train, device};
+    let dev = device::<Inner>();
+    // This CPU's FP32 peak: 2 cores × 2 AVX-512 FMA units × 16 lanes × 2 FLOP × 2.6 GHz.
+    const PEAK_GFLOPS: f64 = 333.0;
+    println!("| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for (name, cfg, (s, h, w)) in [("tiny", VggtConfig::tiny(), (3, 56, 56)), ("mid (384-d, 12 deep)", vggt_mid(), (3, 294, 518))] {
+        let m = cfg.init::<Inner>(&dev);
+        let (f_ms, f_mib) = bench::vggt_forward(&m, s, h, w, &dev);
+        let gf = bench::vggt_transformer_flops(&cfg, s, h, w) / (f_ms / 1e3) / 1e9;
+        let mt = cfg.init::<Train>(&dev);
+        let (b_ms, b_mib) = bench::vggt_forward_backward(&mt, s, h, w, &dev);
+        println!("| {NAME} | {name} | {s} × {h}×{w} | {f_ms:.0} | {f_mib:.0} | {gf:.1} ({:.0} %) | {b_ms:.0} | {b_mib:.0} |", 100.0 * gf / PEAK_GFLOPS);
+    }
+    println!();
     Ok(())
 }
