@@ -51,11 +51,10 @@ impl<B: Backend> Attention<B> {
     pub fn qkv_heads(&self, x: Tensor<B, 3>) -> (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>) {
         let [b, n, c] = x.dims();
         let h = self.num_heads;
-        let qkv = self.qkv.forward(x).reshape([b, n, 3, h, c / h]).permute([2, 0, 3, 1, 4]);
-        let q = qkv.clone().narrow(0, 0, 1).squeeze_dim::<4>(0);
-        let k = qkv.clone().narrow(0, 1, 1).squeeze_dim::<4>(0);
-        let v = qkv.narrow(0, 2, 1).squeeze_dim::<4>(0);
-        (q, k, v)
+        let qkv = self.qkv.forward(x);
+        // Slice along the channel axis first (q | k | v blocks of C), then split heads.
+        let head = |i: usize| qkv.clone().narrow(2, i * c, c).reshape([b, n, h, c / h]).swap_dims(1, 2);
+        (head(0), head(1), head(2))
     }
 
     /// Scaled dot-product attention on `[B, H, N, D]`.
