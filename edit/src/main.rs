@@ -69,6 +69,9 @@ enum Cmd {
         /// Unproject with the episode's calibrated intrinsics instead of the predicted ones.
         #[arg(long)]
         known_intrinsics: bool,
+        /// bf16 weights and activations (backends that support bf16; on flex it is slower than f32).
+        #[arg(long)]
+        bf16: bool,
     },
     /// Export synthetic episodes into Metric-VGGT frame folders (real or sim variant).
     Frames {
@@ -105,8 +108,8 @@ fn main() -> Result<()> {
             let secs = t0.elapsed().as_secs_f64();
             tracing::info!("wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s, 3 views each): {}", ids.len(), flavor, out.display(), secs, (episodes * frames) as f64 / secs, ids.join(", "));
         }
-        Cmd::Recon { weights, preset, images, episode, frames, out, conf_percentile, known_intrinsics } => {
-            run_recon(&weights, &preset, &images, episode.as_deref(), &frames, &out, conf_percentile, known_intrinsics)?;
+        Cmd::Recon { weights, preset, images, episode, frames, out, conf_percentile, known_intrinsics, bf16 } => {
+            run_recon(&weights, &preset, &images, episode.as_deref(), &frames, &out, conf_percentile, known_intrinsics, bf16)?;
         }
         Cmd::Frames { from, flavor, out, every } => {
             let n = data::synth::export::export_frames(&from, flavor, &out, every).with_context(|| format!("exporting {} into frame folders", from.display()))?;
@@ -117,7 +120,7 @@ fn main() -> Result<()> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episode: Option<&std::path::Path>, frames: &[usize], out: &std::path::Path, conf_percentile: f64, known: bool) -> Result<()> {
+fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episode: Option<&std::path::Path>, frames: &[usize], out: &std::path::Path, conf_percentile: f64, known: bool, bf16: bool) -> Result<()> {
     use models::vggt::VggtConfig;
     use train::backend::{Inner, device};
     let cfg = match preset {
@@ -126,8 +129,17 @@ fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episod
         o => anyhow::bail!("--preset must be vggt_1b or tiny, not `{o}`"),
     };
     let dev = device::<Inner>();
+    if bf16 {
+        // Must precede every tensor on the device: all tensors created from here on are bf16.
+        burn::tensor::set_default_dtypes::<Inner>(&dev, burn::tensor::FloatDType::BF16, burn::tensor::IntDType::I32)
+            .map_err(|e| anyhow::anyhow!("--bf16: backend `{}` cannot default to bf16: {e:?}", train::backend::NAME))?;
+    }
     let mut model = cfg.init::<Inner>(&dev);
     model.load_checkpoint(weights).with_context(|| format!("loading {}", weights.display()))?;
+    if bf16 {
+        // Checkpoints keep their own dtype on load (f32 here).
+        model = model.cast(burn::tensor::FloatDType::BF16);
+    }
     let opt = edit::recon::ReconOptions { conf_percentile };
     // Scenes: (output folder name, images, view names, known intrinsics).
     let mut scenes: Vec<(String, Vec<data::video::RgbFrame>, Vec<String>, Option<Vec<data::geom::Intrinsics>>)> = vec![];

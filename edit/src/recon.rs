@@ -9,7 +9,6 @@ use burn::prelude::*;
 use data::depth::{DepthMap, DepthUnit, write_depth_png};
 use data::geom::{Intrinsics, Pose};
 use data::video::RgbFrame;
-use models::nn::resize::bicubic_aa;
 use models::vggt::Vggt;
 use models::vggt::pose::{pose_encoding_to_extri_intri, unproject_depth};
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
@@ -44,12 +43,27 @@ pub fn preprocess(frames: &[RgbFrame]) -> Vec<(RgbFrame, usize, usize, usize)> {
         .map(|f| {
             let (w, h) = (f.width as usize, f.height as usize);
             let new_h = ((h as f64 * TARGET_WIDTH as f64 / w as f64 / 14.0).round() as usize) * 14;
-            type Cpu = burn::backend::Flex;
-            let dev = Default::default();
-            let x: Vec<f32> = f.data.iter().map(|v| *v as f32).collect();
-            let t = Tensor::<Cpu, 1>::from_floats(x.as_slice(), &dev).reshape([1, h, w, 3]).permute([0, 3, 1, 2]);
-            let r = bicubic_aa(t, new_h, TARGET_WIDTH).permute([0, 2, 3, 1]);
-            let v: Vec<f32> = r.into_data().to_vec().expect("f32 data");
+            // On the host in f32 (whatever the compute dtype of the network): rows, then columns.
+            let wy = models::nn::resize::bicubic_aa_weights(new_h, h);
+            let wx = models::nn::resize::bicubic_aa_weights(TARGET_WIDTH, w);
+            let mut tmp = vec![0f32; new_h * w * 3];
+            for (o, row) in wy.chunks_exact(h).enumerate() {
+                for (i, &k) in row.iter().enumerate().filter(|(_, k)| **k != 0.0) {
+                    for p in 0..w * 3 {
+                        tmp[o * w * 3 + p] += k * f.data[i * w * 3 + p] as f32;
+                    }
+                }
+            }
+            let mut v = vec![0f32; new_h * TARGET_WIDTH * 3];
+            for y in 0..new_h {
+                for (o, row) in wx.chunks_exact(w).enumerate() {
+                    for (i, &k) in row.iter().enumerate().filter(|(_, k)| **k != 0.0) {
+                        for c in 0..3 {
+                            v[(y * TARGET_WIDTH + o) * 3 + c] += k * tmp[(y * w + i) * 3 + c];
+                        }
+                    }
+                }
+            }
             let full: Vec<u8> = v.iter().map(|p| p.round().clamp(0.0, 255.0) as u8).collect();
             let (crop_y, out_h) = if new_h > TARGET_WIDTH { ((new_h - TARGET_WIDTH) / 2, TARGET_WIDTH) } else { (0, new_h) };
             let data = full[crop_y * TARGET_WIDTH * 3..(crop_y + out_h) * TARGET_WIDTH * 3].to_vec();
@@ -96,11 +110,15 @@ pub fn reconstruct<B: Backend>(model: &Vggt<B>, frames: &[RgbFrame], known: Opti
     };
     let depth = out.depth.expect("the depth head is built").reshape([1, s, h, w]);
     let points = unproject_depth(depth.clone(), extr.clone(), intr.clone());
-    let dv: Vec<f32> = depth.into_data().to_vec().expect("f32");
-    let cv: Vec<f32> = out.depth_conf.expect("depth head").into_data().to_vec().expect("f32");
-    let ev: Vec<f32> = extr.into_data().to_vec().expect("f32");
-    let iv: Vec<f32> = intr.into_data().to_vec().expect("f32");
-    let pv: Vec<f32> = points.into_data().to_vec().expect("f32");
+    // Outputs leave as f32 whatever the compute dtype (bf16 runs).
+    fn host<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
+        t.cast(burn::tensor::FloatDType::F32).into_data().to_vec().expect("f32 after cast")
+    }
+    let dv = host(depth);
+    let cv = host(out.depth_conf.expect("depth head"));
+    let ev = host(extr);
+    let iv = host(intr);
+    let pv = host(points);
     let n = h * w;
     Recon {
         images: pre.into_iter().map(|p| p.0).collect(),

@@ -49,4 +49,17 @@ fn recon_writes_depth_cameras_and_points_for_episode_frames() {
         let total = 3 * 518 * 392;
         assert!(n > total / 3 && n <= total, "the 50th-percentile filter keeps about half: {n} of {total}");
     }
+
+    // bf16 weights and activations: the same depth to bf16 precision.
+    let out16 = tmp.path().join("recon_bf16");
+    ok(Command::new(bin).args(["recon", "--preset", "tiny", "--weights"]).arg(weights()).arg("--episode").arg(&ep).args(["--frames", "30", "--known-intrinsics", "--bf16", "--out"]).arg(&out16));
+    let npy = |p: PathBuf| -> Vec<f32> {
+        let b = std::fs::read(p).unwrap();
+        let hl = u16::from_le_bytes([b[8], b[9]]) as usize;
+        b[10 + hl..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    };
+    let (a, b) = (npy(out.join("000030/depth/head.npy")), npy(out16.join("000030/depth/head.npy")));
+    let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let err = a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale;
+    assert!(err < 0.05 && err > 0.0, "bf16 vs f32 relative max error {err}");
 }

@@ -53,6 +53,11 @@ fn cubic_aa(x: f64) -> f64 {
 /// align_corners=False)` along one axis: support 2·scale when shrinking (2 when enlarging),
 /// weights normalised to sum 1, no samples outside the input.
 pub fn bicubic_aa_matrix<B: Backend>(out: usize, inp: usize, device: &B::Device) -> Tensor<B, 2> {
+    Tensor::<B, 1>::from_floats(bicubic_aa_weights(out, inp).as_slice(), device).reshape([out, inp])
+}
+
+/// The same weights on the host, row-major `[out, in]`.
+pub fn bicubic_aa_weights(out: usize, inp: usize) -> Vec<f32> {
     let scale = inp as f64 / out as f64;
     let support = if scale >= 1.0 { 2.0 * scale } else { 2.0 };
     let invscale = if scale >= 1.0 { 1.0 / scale } else { 1.0 };
@@ -67,7 +72,7 @@ pub fn bicubic_aa_matrix<B: Backend>(out: usize, inp: usize, device: &B::Device)
             m[i * inp + j] = if total != 0.0 { (w[k] / total) as f32 } else { 0.0 };
         }
     }
-    Tensor::<B, 1>::from_floats(m.as_slice(), device).reshape([out, inp])
+    m
 }
 
 /// Antialiased bicubic resize of `[N, C, H, W]` (PyTorch `antialias=True`, `align_corners=False`).

@@ -73,7 +73,21 @@ pub struct VggtOutput<B: Backend> {
     pub aggregated: AggregatorOut<B>,
 }
 
+struct Cast(burn::tensor::FloatDType);
+
+impl<B: Backend> burn::module::ModuleMapper<B> for Cast {
+    fn map_float<const D: usize>(&mut self, param: burn::module::Param<Tensor<B, D>>) -> burn::module::Param<Tensor<B, D>> {
+        let dt = self.0;
+        param.map(|t| t.cast(dt))
+    }
+}
+
 impl<B: Backend> Vggt<B> {
+    /// Cast every float parameter (e.g. to bf16 after loading an f32 checkpoint).
+    pub fn cast(self, dtype: burn::tensor::FloatDType) -> Self {
+        self.map(&mut Cast(dtype))
+    }
+
     /// images: `[B, S, 3, H, W]` RGB in [0, 1], H and W multiples of the patch size.
     pub fn forward(&self, images: Tensor<B, 5>) -> VggtOutput<B> {
         let [_, _, _, h, w] = images.dims();
