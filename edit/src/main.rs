@@ -49,7 +49,7 @@ enum Cmd {
         /// Checkpoint: .safetensors, .pt, .pth or .bpk.
         #[arg(long)]
         weights: PathBuf,
-        /// Network size: vggt_1b or tiny.
+        /// Network size: vggt_1b, mid or tiny.
         #[arg(long, default_value = "vggt_1b")]
         preset: String,
         /// Images seen together as one scene (e.g. head, hand_left, hand_right).
@@ -123,11 +123,7 @@ fn main() -> Result<()> {
 fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episode: Option<&std::path::Path>, frames: &[usize], out: &std::path::Path, conf_percentile: f64, known: bool, bf16: bool) -> Result<()> {
     use models::vggt::VggtConfig;
     use train::backend::{Inner, device};
-    let cfg = match preset {
-        "vggt_1b" => VggtConfig::vggt_1b(),
-        "tiny" => VggtConfig::tiny(),
-        o => anyhow::bail!("--preset must be vggt_1b or tiny, not `{o}`"),
-    };
+    let Some(cfg) = VggtConfig::preset(preset) else { anyhow::bail!("--preset must be vggt_1b, mid or tiny, not `{preset}`") };
     let dev = device::<Inner>();
     if bf16 {
         // Must precede every tensor on the device: all tensors created from here on are bf16.

@@ -43,7 +43,7 @@ enum Cmd {
         /// Network: `vggt`.
         #[arg(long, default_value = "vggt")]
         model: String,
-        /// Size preset: `vggt_1b` or `tiny`.
+        /// Size preset: `vggt_1b`, `mid` or `tiny`.
         #[arg(long, default_value = "vggt_1b")]
         preset: String,
         #[arg(long)]
@@ -101,11 +101,7 @@ fn convert(model: &str, preset: &str, from: &Path, to: &Path) -> Result<()> {
     use models::vggt::{VggtConfig, import};
     use train::backend::{Inner, device};
     anyhow::ensure!(model == "vggt", "--model: only `vggt` is available so far, not `{model}`");
-    let cfg = match preset {
-        "vggt_1b" => VggtConfig::vggt_1b(),
-        "tiny" => VggtConfig::tiny(),
-        o => bail!("--preset must be vggt_1b or tiny, not `{o}`"),
-    };
+    let Some(cfg) = VggtConfig::preset(preset) else { bail!("--preset must be vggt_1b, mid or tiny, not `{preset}`") };
     let t0 = std::time::Instant::now();
     let mut m = cfg.init::<Inner>(&device::<Inner>());
     m.load_checkpoint(from).with_context(|| format!("loading {}", from.display()))?;
@@ -176,29 +172,6 @@ fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
     Ok(())
 }
 
-/// The mid-size VGGT of the benchmark: embed 384, depth 12, 6 heads (DINO the same size).
-fn vggt_mid() -> models::vggt::VggtConfig {
-    use models::vggt::{AggregatorConfig, CameraHeadConfig, DinoConfig, DptHeadConfig, VggtConfig};
-    let dpt = |o: usize, act: &str| DptHeadConfig::new(768, 14, o, act.into(), 64, [48, 96, 192, 384], [2, 5, 8, 11]);
-    VggtConfig {
-        aggregator: AggregatorConfig {
-            embed_dim: 384,
-            depth: 12,
-            num_heads: 6,
-            mlp_ratio: 4.0,
-            num_register_tokens: 4,
-            qk_norm: true,
-            rope_freq: 100.0,
-            init_values: 0.01,
-            aa_block_size: 1,
-            dino: DinoConfig { img_size: 518, patch_size: 14, embed_dim: 384, depth: 12, num_heads: 6, mlp_ratio: 4.0, num_register_tokens: 4, init_values: 1.0, norm_eps: 1e-6 },
-        },
-        camera_head: Some(CameraHeadConfig { dim_in: 768, trunk_depth: 4, num_heads: 6, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
-        depth_head: Some(dpt(2, "exp")),
-        point_head: Some(dpt(4, "inv_log")),
-    }
-}
-
 fn bench_vggt() -> Result<()> {
     use models::vggt::VggtConfig;
     use train::backend::{Inner, NAME, Train, device};
@@ -207,7 +180,7 @@ fn bench_vggt() -> Result<()> {
     const PEAK_GFLOPS: f64 = 333.0;
     println!("| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |");
     println!("|---|---|---|---|---|---|---|---|");
-    for (name, cfg, (s, h, w)) in [("tiny", VggtConfig::tiny(), (3, 56, 56)), ("mid (384-d, 12 deep)", vggt_mid(), (3, 294, 518))] {
+    for (name, cfg, (s, h, w)) in [("tiny", VggtConfig::tiny(), (3, 56, 56)), ("mid (384-d, 12 deep)", VggtConfig::mid(), (3, 294, 518))] {
         let m = cfg.init::<Inner>(&dev);
         let (f_ms, f_mib) = bench::vggt_forward(&m, s, h, w, &dev);
         let gf = bench::vggt_transformer_flops(&cfg, s, h, w) / (f_ms / 1e3) / 1e9;

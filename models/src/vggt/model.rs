@@ -45,6 +45,27 @@ impl VggtConfig {
             point_head: Some(dpt(128, 4, "inv_log", 16, [8, 16, 32, 32], [0, 0, 1, 1])),
         }
     }
+    /// A mid-size model (embed 384, depth 12, 6 heads, DINO the same size) for benchmarks.
+    pub fn mid() -> Self {
+        use super::config::DinoConfig;
+        let big = AggregatorConfig::vggt_1b();
+        let c = 2 * 384;
+        VggtConfig {
+            aggregator: AggregatorConfig { embed_dim: 384, depth: 12, num_heads: 6, dino: DinoConfig { embed_dim: 384, depth: 12, num_heads: 6, ..big.dino.clone() }, ..big },
+            camera_head: Some(CameraHeadConfig { dim_in: c, trunk_depth: 4, num_heads: 6, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+            depth_head: Some(dpt(c, 2, "exp", 64, [48, 96, 192, 384], [2, 5, 8, 11])),
+            point_head: Some(dpt(c, 4, "inv_log", 64, [48, 96, 192, 384], [2, 5, 8, 11])),
+        }
+    }
+    /// A preset by name: `vggt_1b`, `mid` or `tiny`.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "vggt_1b" => Some(Self::vggt_1b()),
+            "mid" => Some(Self::mid()),
+            "tiny" => Some(Self::tiny()),
+            _ => None,
+        }
+    }
     pub fn init<B: Backend>(&self, device: &B::Device) -> Vggt<B> {
         Vggt {
             aggregator: self.aggregator.init(device),
