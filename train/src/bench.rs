@@ -108,3 +108,31 @@ pub fn vggt_forward_backward<B: AutodiffBackend>(model: &models::vggt::Vggt<B>, 
     let ms = 1e3 * time(0, 2, step);
     (ms, peak_rss_mib())
 }
+
+/// Forward ms of each part of `model` on `views` random images of h×w: DINO patch embedding,
+/// the alternating blocks (aggregator minus DINO), camera head, depth head, point head.
+pub fn vggt_parts<B: Backend>(model: &models::vggt::Vggt<B>, views: usize, h: usize, w: usize, dev: &B::Device) -> Vec<(&'static str, f64)> {
+    let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
+    let agg = model.aggregator.forward(x.clone());
+    let flat = x.clone().reshape([views, 3, h, w]);
+    let dino = 1e3 * time(0, 3, || {
+        let _ = model.aggregator.patch_embed.forward(flat.clone()).x_norm_patchtokens.into_data();
+    });
+    let all = 1e3 * time(0, 3, || {
+        let _ = model.aggregator.forward(x.clone()).tokens.last().map(|t| t.clone().into_data());
+    });
+    let mut rows = vec![("DINO patch embed", dino), ("frame/global blocks", all - dino)];
+    if let Some(c) = &model.camera_head {
+        rows.push(("camera head", 1e3 * time(0, 3, || {
+            let _ = c.forward(agg.tokens.last().expect("tokens").clone()).pop().map(|p| p.into_data());
+        })));
+    }
+    for (name, head) in [("depth head", &model.depth_head), ("point head", &model.point_head)] {
+        if let Some(d) = head {
+            rows.push((name, 1e3 * time(0, 3, || {
+                let _ = d.forward(&agg.tokens, h, w, agg.patch_start_idx).1.into_data();
+            })));
+        }
+    }
+    rows
+}

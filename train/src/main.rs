@@ -138,6 +138,17 @@ fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
     if what.contains(&"vggt") {
         bench_vggt()?;
     }
+    if what.contains(&"vggt-parts") {
+        let dev = device::<Inner>();
+        let cfg = models::vggt::VggtConfig::mid();
+        let m = cfg.init::<Inner>(&dev);
+        println!("| backend | mid VGGT part, 3 × 294×518 | fwd ms |");
+        println!("|---|---|---|");
+        for (part, ms) in bench::vggt_parts(&m, 3, 294, 518, &dev) {
+            println!("| {NAME} | {part} | {ms:.0} |");
+        }
+        println!();
+    }
     if what.contains(&"decode") || what.contains(&"synth") {
         let dir = tempfile::tempdir()?;
         let cfg = data::synth::SynthConfig { frames, ..Default::default() };

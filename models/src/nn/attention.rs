@@ -51,7 +51,7 @@ impl<B: Backend> Attention<B> {
     pub fn qkv_heads(&self, x: Tensor<B, 3>) -> (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>) {
         let [b, n, c] = x.dims();
         let h = self.num_heads;
-        let qkv = self.qkv.forward(x);
+        let qkv = super::fast::linear(&self.qkv, x);
         // Slice along the channel axis first (q | k | v blocks of C), then split heads.
         let head = |i: usize| qkv.clone().narrow(2, i * c, c).reshape([b, n, h, c / h]).swap_dims(1, 2);
         (head(0), head(1), head(2))
@@ -78,17 +78,17 @@ impl<B: Backend> Attention<B> {
         let [b, n, c] = x.dims();
         let (mut q, mut k, v) = self.qkv_heads(x);
         if let Some(nq) = &self.q_norm {
-            q = nq.forward(q);
+            q = super::fast::layer_norm(nq, q);
         }
         if let Some(nk) = &self.k_norm {
-            k = nk.forward(k);
+            k = super::fast::layer_norm(nk, k);
         }
         if let Some((cos, sin)) = rope {
             q = super::rope2d::apply_rope2d(q, cos, sin);
             k = super::rope2d::apply_rope2d(k, cos, sin);
         }
         let o = self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c]);
-        self.proj.forward(o)
+        super::fast::linear(&self.proj, o)
     }
 }
 

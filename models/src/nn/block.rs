@@ -2,6 +2,7 @@
 //! `norm1`, `attn`, `ls1`, `norm2`, `mlp`, `ls2`).
 
 use super::attention::{Attention, AttentionConfig};
+use super::fast::layer_norm;
 use super::mlp::{Mlp, MlpConfig};
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig};
@@ -32,7 +33,7 @@ pub struct LayerScale<B: Backend> {
 
 impl<B: Backend> LayerScale<B> {
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        x * self.gamma.val().unsqueeze()
+        super::fast::scale_last(x, self.gamma.val())
     }
 }
 
@@ -68,13 +69,13 @@ impl<B: Backend> Block<B> {
 
     /// With optional 2-D RoPE tables (see `Attention::forward_rope`).
     pub fn forward_rope(&self, x: Tensor<B, 3>, rope: Option<&(Tensor<B, 4>, Tensor<B, 4>)>) -> Tensor<B, 3> {
-        let a = self.attn.forward_rope(self.norm1.forward(x.clone()), rope);
+        let a = self.attn.forward_rope(layer_norm(&self.norm1, x.clone()), rope);
         let a = match &self.ls1 {
             Some(ls) => ls.forward(a),
             None => a,
         };
         let x = x + a;
-        let m = self.mlp.forward(self.norm2.forward(x.clone()));
+        let m = self.mlp.forward(layer_norm(&self.norm2, x.clone()));
         let m = match &self.ls2 {
             Some(ls) => ls.forward(m),
             None => m,

@@ -3,7 +3,7 @@
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::gelu;
+use super::fast::{gelu, linear};
 
 #[derive(Config, Debug)]
 pub struct MlpConfig {
@@ -29,6 +29,6 @@ impl MlpConfig {
 impl<B: Backend> Mlp<B> {
     /// Exact (erf) GELU, as PyTorch's `nn.GELU()` default.
     pub fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        self.fc2.forward(gelu(self.fc1.forward(x)))
+        linear(&self.fc2, gelu(linear(&self.fc1, x)))
     }
 }

@@ -3,6 +3,7 @@
 
 pub mod attention;
 pub mod block;
+pub mod fast;
 pub mod mlp;
 pub mod resize;
 pub mod rope2d;

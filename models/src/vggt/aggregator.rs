@@ -78,9 +78,11 @@ impl<B: Backend> Aggregator<B> {
         let mut frame_pos = vec![(0usize, 0usize); 1 + r];
         frame_pos.extend((0..h).flat_map(|y| (0..w).map(move |x| (y + 1, x + 1))));
         let hd = c / self.num_heads;
-        let rope_frame = rope2d_tables::<B>(&vec![frame_pos.clone(); b * s], hd, self.rope_freq, &dev);
+        // Tables repeated over the heads (not broadcast): a same-shape multiply is Flex's fast path.
+        let per_head = |(c, s): (Tensor<B, 4>, Tensor<B, 4>)| (c.repeat_dim(1, self.num_heads), s.repeat_dim(1, self.num_heads));
+        let rope_frame = per_head(rope2d_tables::<B>(&vec![frame_pos.clone(); b * s], hd, self.rope_freq, &dev));
         let global_pos: Vec<(usize, usize)> = (0..s).flat_map(|_| frame_pos.iter().copied()).collect();
-        let rope_global = rope2d_tables::<B>(&vec![global_pos; b], hd, self.rope_freq, &dev);
+        let rope_global = per_head(rope2d_tables::<B>(&vec![global_pos; b], hd, self.rope_freq, &dev));
         let mut x = tokens;
         let mut out = vec![];
         let (mut fi, mut gi) = (0, 0);

@@ -1,6 +1,7 @@
 //! The camera head: the last layer's camera token, 4 refinement iterations of an adaLN-modulated
 //! trunk (attention across the frames of a sequence) predicting `absT_quaR_FoV` increments.
 
+use crate::nn::fast::linear;
 use crate::nn::{Block, BlockConfig, Mlp, MlpConfig};
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -73,10 +74,10 @@ impl<B: Backend> CameraHead<B> {
         let mut out = vec![];
         for _ in 0..self.num_iterations {
             let inp = match &pred {
-                None => self.embed_pose.forward(self.empty_pose_tokens.val().expand([b, s, POSE_DIM])),
-                Some(p) => self.embed_pose.forward(p.clone().detach()),
+                None => linear(&self.embed_pose, self.empty_pose_tokens.val().expand([b, s, POSE_DIM])),
+                Some(p) => linear(&self.embed_pose, p.clone().detach()),
             };
-            let m = self.pose_ln_modulation.forward(silu(inp));
+            let m = linear(&self.pose_ln_modulation, silu(inp));
             let shift = m.clone().narrow(2, 0, c);
             let scale = m.clone().narrow(2, c, c);
             let gate = m.narrow(2, 2 * c, c);

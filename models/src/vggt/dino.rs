@@ -88,7 +88,7 @@ impl<B: Backend> Dino<B> {
         for b in &self.blocks {
             x = b.forward(x);
         }
-        let normed = self.norm.forward(x.clone());
+        let normed = crate::nn::fast::layer_norm(&self.norm, x.clone());
         let start = 1 + self.num_register_tokens;
         DinoOut { x_prenorm: x, x_norm_patchtokens: normed.narrow(1, start, h * w) }
     }

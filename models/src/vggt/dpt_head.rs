@@ -172,7 +172,7 @@ impl<B: Backend> DptHead<B> {
         let mut levels = vec![];
         for (i, &l) in self.intermediate_layer_idx.iter().enumerate() {
             let x = tokens[l].clone().narrow(2, patch_start_idx, p - patch_start_idx).reshape([b * s, h * w, c]);
-            let x = self.norm.forward(x).swap_dims(1, 2).reshape([b * s, c, h, w]);
+            let x = crate::nn::fast::layer_norm(&self.norm, x).swap_dims(1, 2).reshape([b * s, c, h, w]);
             let x = apply_pos_embed(self.projects[i].forward(x), img_w, img_h);
             levels.push(match i {
                 0 => self.resize_layers.l0.forward(x),
