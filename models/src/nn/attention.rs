@@ -87,7 +87,11 @@ impl<B: Backend> Attention<B> {
             q = super::rope2d::apply_rope2d(q, cos, sin);
             k = super::rope2d::apply_rope2d(k, cos, sin);
         }
-        let o = self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c]);
+        let o = if self.fused && super::host_attention::eligible(&q) {
+            super::host_attention::host_sdpa(q, k, v)
+        } else {
+            self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c])
+        };
         super::fast::linear(&self.proj, o)
     }
 }

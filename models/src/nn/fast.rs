@@ -62,7 +62,7 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
 }
 
 /// Backends whose tensors are host memory, where a round trip through `TensorData` is a move.
-fn host_backend<B: Backend>() -> bool {
+pub fn host_backend<B: Backend>() -> bool {
     let n = std::any::type_name::<B>();
     n.ends_with("::Flex") || n.contains("NdArray")
 }

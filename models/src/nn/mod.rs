@@ -4,6 +4,7 @@
 pub mod attention;
 pub mod block;
 pub mod fast;
+pub mod host_attention;
 pub mod mlp;
 pub mod resize;
 pub mod rope2d;

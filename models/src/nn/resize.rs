@@ -8,19 +8,61 @@ use burn::prelude::*;
 /// `src = max((i+0.5)·in/out − 0.5, 0)`.
 pub fn interp_matrix<B: Backend>(out: usize, inp: usize, align_corners: bool, device: &B::Device) -> Tensor<B, 2> {
     let mut m = vec![0.0f32; out * inp];
-    for i in 0..out {
-        let src = if align_corners {
-            if out > 1 { i as f64 * (inp as f64 - 1.0) / (out as f64 - 1.0) } else { 0.0 }
-        } else {
-            ((i as f64 + 0.5) * inp as f64 / out as f64 - 0.5).max(0.0)
-        };
-        let i0 = (src.floor() as usize).min(inp - 1);
-        let i1 = (i0 + 1).min(inp - 1);
-        let f = (src - i0 as f64) as f32;
+    for (i, (i0, i1, f)) in taps(out, inp, align_corners).into_iter().enumerate() {
         m[i * inp + i0] += 1.0 - f;
         m[i * inp + i1] += f;
     }
     Tensor::<B, 1>::from_floats(m.as_slice(), device).reshape([out, inp])
+}
+
+/// Per output index: the two source indices and the weight of the second.
+fn taps(out: usize, inp: usize, align_corners: bool) -> Vec<(usize, usize, f32)> {
+    (0..out)
+        .map(|i| {
+            let src = if align_corners {
+                if out > 1 { i as f64 * (inp as f64 - 1.0) / (out as f64 - 1.0) } else { 0.0 }
+            } else {
+                ((i as f64 + 0.5) * inp as f64 / out as f64 - 0.5).max(0.0)
+            };
+            let i0 = (src.floor() as usize).min(inp - 1);
+            (i0, (i0 + 1).min(inp - 1), (src - i0 as f64) as f32)
+        })
+        .collect()
+}
+
+/// The same resize evaluated directly (two taps per axis, planes in parallel) for host
+/// backends without autodiff: the dense matmuls spend 10–20× the FLOPs on zeros (Flex,
+/// [3, 32, 168, 296] → 294×518: 137 ms as matmuls).
+fn bilinear_host<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<B, 4> {
+    let [n, c, h, w] = x.dims();
+    let dev = x.device();
+    let src = x.into_data().into_vec::<f32>().expect("f32 (checked by the caller)");
+    let (ty, tx) = (taps(out_h, h, align_corners), taps(out_w, w, align_corners));
+    let mut out = vec![0f32; n * c * out_h * out_w];
+    let planes = n * c;
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(planes.max(1));
+    let per = planes.div_ceil(threads);
+    std::thread::scope(|s| {
+        for (ti, dst) in out.chunks_mut(per * out_h * out_w).enumerate() {
+            let (src, ty, tx) = (&src, &ty, &tx);
+            s.spawn(move || {
+                let mut row = vec![0f32; w];
+                for (pi, plane) in dst.chunks_mut(out_h * out_w).enumerate() {
+                    let p = &src[(ti * per + pi) * h * w..][..h * w];
+                    for (oy, &(y0, y1, fy)) in ty.iter().enumerate() {
+                        let (r0, r1) = (&p[y0 * w..][..w], &p[y1 * w..][..w]);
+                        for ((d, &a), &b) in row.iter_mut().zip(r0).zip(r1) {
+                            *d = a + fy * (b - a);
+                        }
+                        for (o, &(x0, x1, fx)) in plane[oy * out_w..][..out_w].iter_mut().zip(tx) {
+                            *o = row[x0] + fx * (row[x1] - row[x0]);
+                        }
+                    }
+                }
+            });
+        }
+    });
+    Tensor::from_data(burn::tensor::TensorData::new(out, [n, c, out_h, out_w]), &dev)
 }
 
 /// x: `[N, C, H, W]` → `[N, C, out_h, out_w]`.
@@ -28,6 +70,9 @@ pub fn bilinear<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_c
     let [_, _, h, w] = x.dims();
     if (h, w) == (out_h, out_w) {
         return x;
+    }
+    if x.dtype() == burn::tensor::DType::F32 && !B::ad_enabled(&x.device()) && super::fast::host_backend::<B>() {
+        return bilinear_host(x, out_h, out_w, align_corners);
     }
     let dev = x.device();
     let ry = interp_matrix::<B>(out_h, h, align_corners, &dev).unsqueeze::<4>();
@@ -115,9 +160,14 @@ mod tests {
         let dev = Default::default();
         let x = Tensor::<Flex, 4>::random([2, 3, 5, 7], Distribution::Normal(0.0, 1.0), &dev);
         for ac in [true, false] {
-            let a = bilinear(x.clone(), 11, 9, ac);
-            let b = interpolate(x.clone(), [11, 9], InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(ac));
-            a.into_data().assert_approx_eq::<f32>(&b.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+            for (oh, ow) in [(11, 9), (3, 4)] {
+                let b = interpolate(x.clone(), [oh, ow], InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(ac));
+                // Flex without autodiff: the direct host path; under autodiff: the matmul form.
+                let a = bilinear(x.clone(), oh, ow, ac);
+                a.into_data().assert_approx_eq::<f32>(&b.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+                let xa = Tensor::<burn::backend::Autodiff<Flex>, 4>::from_data(x.clone().into_data(), &dev);
+                bilinear(xa, oh, ow, ac).into_data().assert_approx_eq::<f32>(&b.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+            }
         }
     }
 }

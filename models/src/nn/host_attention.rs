@@ -1,0 +1,184 @@
+//! Scaled dot-product attention for host-memory backends without autodiff (Flex, NdArray).
+//!
+//! Flex's fused attention tiles the keys by 64, which keeps its GEMMs small: 190 ms for
+//! [1, 6, 2346, 64] on 2 cores, 44 GFLOP/s. Here each job takes a block of query rows of one
+//! head, computes the whole score block with one GEMM (`gemm`, the crate Flex itself uses),
+//! a softmax with a vectorisable `exp`, and the output with a second GEMM whose rows are
+//! divided by the softmax sums at the end. The output is written straight into the
+//! `[B, N, H·D]` token layout the projection reads, so no transpose follows.
+//!
+//! Same maths as `softmax(q·kᵀ/√d)·v`; the test compares with burn's attention.
+
+use burn::prelude::*;
+use burn::tensor::{DType, TensorData};
+
+/// Query rows per job: the score block `ROWS × N` stays within a core's L2 for N ≲ 4000.
+const ROWS: usize = 64;
+
+/// Whether `host_sdpa` applies to `q` (f32, host backend, no autodiff).
+pub fn eligible<B: Backend>(q: &Tensor<B, 4>) -> bool {
+    q.dtype() == DType::F32 && !B::ad_enabled(&q.device()) && super::fast::host_backend::<B>()
+}
+
+struct SendPtr(*mut f32);
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+/// q, k: `[B, H, N, D]`, v: `[B, H, M, Dv]` → `[B, N, H·Dv]`.
+pub fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
+    let dev = q.device();
+    let [b, h, n, d] = q.dims();
+    let m = k.dims()[2];
+    let dv = v.dims()[3];
+    let f32s = |t: Tensor<B, 4>| -> Vec<f32> { t.into_data().into_vec::<f32>().expect("f32 tensor (see `eligible`)") };
+    let (q, k, v) = (f32s(q), f32s(k), f32s(v));
+    let mut out = vec![0f32; b * n * h * dv];
+    let scale = 1.0 / (d as f32).sqrt();
+    let jobs: Vec<(usize, usize)> = (0..b * h).flat_map(|bh| (0..n).step_by(ROWS).map(move |r| (bh, r))).collect();
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(jobs.len().max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let dst = SendPtr(out.as_mut_ptr());
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            let (q, k, v, jobs, next, dst) = (&q, &k, &v, &jobs, &next, &dst);
+            s.spawn(move || {
+                let mut scores = vec![0f32; ROWS * m];
+                let mut sums = vec![0f32; ROWS];
+                loop {
+                    let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&(bh, r0)) = jobs.get(j) else { break };
+                    let rows = ROWS.min(n - r0);
+                    let (bb, hh) = (bh / h, bh % h);
+                    let qp = &q[(bh * n + r0) * d..];
+                    let kp = &k[bh * m * d..];
+                    let vp = &v[bh * m * dv..];
+                    // SAFETY: every pointer addresses a live buffer of the stated shape; jobs
+                    // write disjoint (batch, head, row) cells of `out`.
+                    unsafe {
+                        // scores[rows, m] = scale · q[rows, d] · kᵀ[d, m]
+                        gemm::gemm(rows, m, d, scores.as_mut_ptr(), 1, m as isize, false, qp.as_ptr(), 1, d as isize, kp.as_ptr(), d as isize, 1, 0.0, scale, false, false, false, gemm::Parallelism::None);
+                    }
+                    for (row, sum) in scores.chunks_mut(m).take(rows).zip(sums.iter_mut()) {
+                        *sum = softmax_unnormalised(row);
+                    }
+                    let o = unsafe { dst.0.add(((bb * n + r0) * h + hh) * dv) };
+                    unsafe {
+                        // out[rows, dv] = p[rows, m] · v[m, dv], rows strided by H·Dv
+                        gemm::gemm(rows, dv, m, o, 1, (h * dv) as isize, false, scores.as_ptr(), 1, m as isize, vp.as_ptr(), 1, dv as isize, 0.0, 1.0, false, false, false, gemm::Parallelism::None);
+                        for (i, &sum) in sums.iter().enumerate().take(rows) {
+                            let row = std::slice::from_raw_parts_mut(o.add(i * h * dv), dv);
+                            let inv = 1.0 / sum;
+                            row.iter_mut().for_each(|x| *x *= inv);
+                        }
+                    }
+                }
+            });
+        }
+    });
+    Tensor::<B, 3>::from_data(TensorData::new(out, [b, n, h * dv]), &dev)
+}
+
+/// In place `exp(x − max)`; returns the sum. Compiled for AVX-512 / AVX2 where the CPU has
+/// them (the loop vectorises), baseline otherwise.
+fn softmax_unnormalised(row: &mut [f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the feature was detected at run time.
+            return unsafe { softmax_avx512(row) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            return unsafe { softmax_avx2(row) };
+        }
+    }
+    softmax_generic(row)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn softmax_avx512(row: &mut [f32]) -> f32 {
+    softmax_generic(row)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn softmax_avx2(row: &mut [f32]) -> f32 {
+    softmax_generic(row)
+}
+
+#[inline(always)]
+fn softmax_generic(row: &mut [f32]) -> f32 {
+    // Lane-wise max and sum over 16 accumulators, so that both loops vectorise (a single f32
+    // accumulator would force a sequential reduction).
+    let mut mx = [f32::NEG_INFINITY; 16];
+    let mut chunks = row.chunks_exact(16);
+    for c in &mut chunks {
+        for (m, &x) in mx.iter_mut().zip(c) {
+            *m = m.max(x);
+        }
+    }
+    let mx = chunks.remainder().iter().copied().fold(mx.iter().copied().fold(f32::NEG_INFINITY, f32::max), f32::max);
+    for x in row.iter_mut() {
+        *x = exp_f32(*x - mx);
+    }
+    let mut acc = [0f32; 16];
+    let mut chunks = row.chunks_exact(16);
+    for c in &mut chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += x;
+        }
+    }
+    acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
+}
+
+/// exp for x ≤ 0 by range reduction x = k·ln2 + r, |r| ≤ ln2/2, and a degree-6 polynomial in r
+/// (relative error ~2 ulp); flushes to 0 below −87.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    // Round x/ln2 to nearest with the 1.5·2²³ trick (vectorises without SSE4.1 `round`).
+    let kf = (x * std::f32::consts::LOG2_E + 12_582_912.0) - 12_582_912.0;
+    let r = x - kf * 0.693_145_75 - kf * 1.428_606_8e-6;
+    let mut p = 1.0 / 720.0_f32;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    p * f32::from_bits(((kf as i32 + 127) as u32) << 23)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::backend::Flex;
+    use burn::tensor::module::attention;
+    use burn::tensor::{Distribution, Tolerance};
+
+    #[test]
+    fn exp_is_accurate_on_the_softmax_range() {
+        let mut worst = 0f64;
+        for i in 0..=870_000 {
+            let x = -(i as f32) * 1e-4;
+            let r = (x as f64).exp();
+            worst = worst.max(((exp_f32(x) as f64 - r) / r).abs());
+        }
+        assert!(worst < 5e-7, "max relative error {worst:e}");
+    }
+
+    #[test]
+    fn matches_burn_attention_for_odd_sizes() {
+        let dev = Default::default();
+        for (b, h, n, m, d) in [(2, 3, 70, 70, 16), (1, 2, 5, 131, 8), (1, 1, 1, 1, 4)] {
+            let q = Tensor::<Flex, 4>::random([b, h, n, d], Distribution::Normal(0.0, 1.0), &dev);
+            let k = Tensor::<Flex, 4>::random([b, h, m, d], Distribution::Normal(0.0, 1.0), &dev);
+            let v = Tensor::<Flex, 4>::random([b, h, m, d], Distribution::Normal(0.0, 1.0), &dev);
+            let want = attention(q.clone(), k.clone(), v.clone(), None, None, Default::default()).swap_dims(1, 2).reshape([b, n, h * d]);
+            // strided inputs as the attention layer passes them
+            assert!(eligible(&q));
+            let got = host_sdpa(q.swap_dims(1, 2).swap_dims(1, 2), k, v);
+            got.into_data().assert_approx_eq::<f32>(&want.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+        }
+    }
+}
