@@ -5,7 +5,8 @@ not the upstream code. It loads upstream-named weights, so `--check FIXTURE_DIR`
 a `vggt_*` parity fixture before any timing is trusted.
 
     python scripts/torch_vggt.py --check $R2E_FIXTURES/vggt_A
-    python scripts/torch_vggt.py --bench mid --threads 2      # prints one JSON line per row
+    python scripts/torch_vggt.py --bench mid --threads 2      # one JSON line: fwd / fwd+bwd ms
+    python scripts/torch_vggt.py --parts mid                  # forward ms per part
 """
 import argparse, json, math, os, resource, sys, time
 import torch
@@ -14,6 +15,9 @@ import torch.nn.functional as F
 
 
 def presets(name):
+    """A preset name, or a fixture directory (its config.json)."""
+    if os.path.isdir(name):
+        return from_fixture(json.load(open(os.path.join(name, "config.json"))))
     if name == "tiny":
         return dict(dim=64, depth=2, heads=4, regs=2, dino=dict(dim=64, depth=2, heads=4, regs=2, grid=4),
                     cam=dict(depth=2, heads=4), dpt=dict(features=16, oc=[8, 16, 32, 32], idx=[0, 0, 1, 1]))

@@ -5,39 +5,17 @@
 
 use burn::backend::Flex;
 use burn::prelude::*;
-use models::vggt::{AggregatorConfig, DinoConfig, import::load_safetensors};
+use models::vggt::{AggregatorConfig, import::load_safetensors};
 use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
 
 const TOL: f64 = 1e-4;
 
+fn full_config(dir: &std::path::Path) -> models::vggt::VggtConfig {
+    models::vggt::VggtConfig::from_reference_file(&dir.join("config.json")).unwrap_or_else(|e| panic!("{e}"))
+}
+
 fn config(dir: &std::path::Path) -> AggregatorConfig {
-    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
-    let a = &j["aggregator"];
-    let d = &j["dino_patch_embed"];
-    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("config.json: `{k}`"));
-    let u = |v: &serde_json::Value, k: &str| f(v, k) as usize;
-    AggregatorConfig {
-        embed_dim: u(a, "embed_dim"),
-        depth: u(a, "depth"),
-        num_heads: u(a, "num_heads"),
-        mlp_ratio: f(a, "mlp_ratio"),
-        num_register_tokens: u(a, "num_register_tokens"),
-        qk_norm: a["qk_norm"].as_bool().unwrap(),
-        rope_freq: f(a, "rope_freq"),
-        init_values: f(a, "init_values"),
-        aa_block_size: u(a, "aa_block_size"),
-        dino: DinoConfig {
-            img_size: u(d, "img_size"),
-            patch_size: u(d, "patch_size"),
-            embed_dim: u(d, "embed_dim"),
-            depth: u(d, "depth"),
-            num_heads: u(d, "num_heads"),
-            mlp_ratio: f(d, "mlp_ratio"),
-            num_register_tokens: u(d, "num_register_tokens"),
-            init_values: f(d, "init_values"),
-            norm_eps: 1e-6,
-        },
-    }
+    full_config(dir).aggregator
 }
 
 fn check<const D: usize>(stage: &str, got: Tensor<Flex, D>, file: &std::path::Path, name: &str) {
@@ -104,10 +82,7 @@ fn camera_head_iterations_match_every_vggt_fixture() {
     use models::vggt::CameraHeadConfig;
     for dir in fixture_dirs("vggt_") {
         let cfg = config(&dir);
-        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
-        let ch = &j["camera_head"];
-        let u = |k: &str| ch[k].as_f64().unwrap_or_else(|| panic!("config.json camera_head.{k}"));
-        let hc = CameraHeadConfig { dim_in: u("dim_in") as usize, trunk_depth: u("trunk_depth") as usize, num_heads: u("num_heads") as usize, mlp_ratio: u("mlp_ratio"), init_values: u("init_values"), num_iterations: u("num_iterations") as usize };
+        let hc: CameraHeadConfig = full_config(&dir).camera_head.expect("config.json: camera_head");
         let dev = Default::default();
         let w = dir.join("weights.safetensors");
         let mut head = hc.init::<Flex>(&dev);
@@ -129,7 +104,7 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
     use models::vggt::DptHeadConfig;
     for dir in fixture_dirs("vggt_") {
         let cfg = config(&dir);
-        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json")).unwrap()).unwrap();
+        let full = full_config(&dir);
         let dev = Default::default();
         let o = dir.join("outputs.safetensors");
         let tokens: Vec<Tensor<Flex, 4>> = (0..cfg.depth)
@@ -140,22 +115,7 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
             .collect();
         let (is, _) = read_tensor(&dir.join("inputs.safetensors"), "images");
         for (key, out, conf) in [("depth_head", "depth", "depth_conf"), ("point_head", "world_points", "world_points_conf")] {
-            let h = &j[key];
-            let arr = |k: &str| -> [usize; 4] {
-                let v: Vec<usize> = h[k].as_array().unwrap_or_else(|| panic!("config.json {key}.{k}")).iter().map(|x| x.as_u64().unwrap() as usize).collect();
-                [v[0], v[1], v[2], v[3]]
-            };
-            let u = |k: &str| h[k].as_u64().unwrap_or_else(|| panic!("config.json {key}.{k}")) as usize;
-            let hc = DptHeadConfig {
-                dim_in: u("dim_in"),
-                patch_size: u("patch_size"),
-                output_dim: u("output_dim"),
-                activation: h["activation"].as_str().unwrap().into(),
-                features: u("features"),
-                out_channels: arr("out_channels"),
-                intermediate_layer_idx: arr("intermediate_layer_idx"),
-                head_features_2: u("head_features_2"),
-            };
+            let hc: DptHeadConfig = if key == "depth_head" { full.depth_head.clone() } else { full.point_head.clone() }.unwrap_or_else(|| panic!("config.json: {key}"));
             let mut head = hc.init::<Flex>(&dev);
             let others: Vec<String> = ["aggregator.", "camera_head.", "depth_head.", "point_head.", "track_head."].iter().filter(|p| !p.starts_with(key)).map(|s| s.to_string()).collect();
             let others: Vec<&str> = others.iter().map(String::as_str).collect();
@@ -190,7 +150,7 @@ fn whole_model_matches_every_vggt_fixture_through_one_import() {
     for dir in fixture_dirs("vggt_") {
         let dev = Default::default();
         // The tiny preset is the fixture's size; the aggregator part is also rebuilt from config.json.
-        let cfg = VggtConfig { aggregator: config(&dir), ..VggtConfig::tiny() };
+        let cfg: VggtConfig = full_config(&dir);
         let mut m = cfg.init::<Flex>(&dev);
         m.load_safetensors(&dir.join("weights.safetensors")).expect("whole checkpoint loads");
         let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
@@ -210,7 +170,7 @@ fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
     use models::vggt::import::export_safetensors;
     let dir = &fixture_dirs("vggt_")[0];
     let dev = Default::default();
-    let cfg = VggtConfig { aggregator: config(dir), ..VggtConfig::tiny() };
+    let cfg: VggtConfig = full_config(dir);
     let mut m = cfg.init::<Flex>(&dev);
     m.load_safetensors(&dir.join("weights.safetensors")).unwrap();
     let tmp = tempfile::tempdir().unwrap();
@@ -240,7 +200,7 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
     use models::vggt::VggtConfig;
     let dir = &fixture_dirs("vggt_")[0];
     let dev = Default::default();
-    let cfg = VggtConfig { aggregator: config(dir), ..VggtConfig::tiny() };
+    let cfg: VggtConfig = full_config(dir);
     // The fixture's tensors re-saved as torch pickles: `model.pt` layout and the authors'
     // `{"model_state_dict": …}` layout.
     let bytes = std::fs::read(dir.join("weights.safetensors")).unwrap();
@@ -276,7 +236,7 @@ fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
     use models::vggt::VggtConfig;
     use models::vggt::import::save_burnpack;
     let dir = &fixture_dirs("vggt_")[0];
-    assert_eq!(config(dir), VggtConfig::tiny().aggregator, "VggtConfig::tiny() is the vggt_A size");
+    assert_eq!(full_config(dir), VggtConfig::tiny(), "VggtConfig::tiny() is the vggt_A size (every module)");
     let dev = Default::default();
     let mut m = VggtConfig::tiny().init::<Flex>(&dev);
     m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();

@@ -53,7 +53,8 @@ enum Cmd {
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
-        /// Comma-separated: backend, decode, synth, vggt.
+        /// Comma-separated: backend, decode, synth, vggt, vggt-parts, vggt-1b-f32, vggt-1b-bf16
+        /// (run the two vggt-1b rows as separate invocations: the default dtype is per process).
         #[arg(long, default_value = "backend,decode,synth")]
         what: String,
         /// Token counts for the ViT block (768 = 3×256, 4122 = 3×(1369+5), VGGT at 518²).
@@ -62,6 +63,10 @@ enum Cmd {
         /// Frames of the 640×480 synthetic episode used by the decode/synth benchmarks.
         #[arg(long, default_value_t = 90)]
         frames: usize,
+        /// Python with torch: adds PyTorch columns and burn/PyTorch ratios to the vggt table
+        /// (runs `scripts/torch_vggt.py` with the same config, input and thread count).
+        #[arg(long)]
+        torch: Option<String>,
     },
 }
 
@@ -91,7 +96,7 @@ fn main() -> Result<()> {
                 bail!("the video-model training loop is not part of this build yet (issue #6); the config is valid and {} is prepared (use --dry-run to stop here)", dir.display());
             }
         }
-        Cmd::Bench { what, tokens, frames } => run_bench(&what, &tokens, frames)?,
+        Cmd::Bench { what, tokens, frames, torch } => run_bench(&what, &tokens, frames, torch.as_deref())?,
         Cmd::Convert { model, preset, from, to } => convert(&model, &preset, &from, &to)?,
     }
     Ok(())
@@ -115,7 +120,7 @@ fn convert(model: &str, preset: &str, from: &Path, to: &Path) -> Result<()> {
     Ok(())
 }
 
-fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
+fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&str>) -> Result<()> {
     use train::backend::{Inner, NAME, Train, device};
     let what: Vec<&str> = what.split(',').map(str::trim).collect();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -136,7 +141,13 @@ fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
         println!();
     }
     if what.contains(&"vggt") {
-        bench_vggt()?;
+        bench_vggt(torch)?;
+    }
+    if what.contains(&"vggt-1b-f32") {
+        bench_vggt_1b(false)?;
+    }
+    if what.contains(&"vggt-1b-bf16") {
+        bench_vggt_1b(true)?;
     }
     if what.contains(&"vggt-parts") {
         let dev = device::<Inner>();
@@ -183,22 +194,97 @@ fn run_bench(what: &str, tokens: &str, frames: usize) -> Result<()> {
     Ok(())
 }
 
-fn bench_vggt() -> Result<()> {
+/// One VGGT benchmark case: name, config, views, H, W, and what the PyTorch twin calls it.
+struct VggtCase {
+    name: String,
+    cfg: models::vggt::VggtConfig,
+    shape: (usize, usize, usize),
+    torch_arg: String,
+}
+
+fn vggt_cases() -> Result<Vec<VggtCase>> {
     use models::vggt::VggtConfig;
+    let mut cases = vec![VggtCase { name: "tiny".into(), cfg: VggtConfig::tiny(), shape: (3, 56, 56), torch_arg: "tiny".into() }];
+    // Every `vggt_*` fixture under R2E_FIXTURES, at its own input size.
+    let root = PathBuf::from(std::env::var("R2E_FIXTURES").unwrap_or_else(|_| "../shared/fixtures".into()));
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&root).map(|r| r.flatten().map(|e| e.path()).filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("vggt_"))).collect()).unwrap_or_default();
+    dirs.sort();
+    for d in dirs {
+        let file = d.join("config.json");
+        let cfg = VggtConfig::from_reference_file(&file)?;
+        let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&file)?)?;
+        let dims: Vec<usize> = j["inputs"]["images"].as_array().and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect()).with_context(|| format!("{}: inputs.images", file.display()))?;
+        anyhow::ensure!(dims.len() == 4, "{}: inputs.images must be [S, 3, H, W]", file.display());
+        cases.push(VggtCase { name: format!("fixture {}", d.file_name().unwrap_or_default().to_string_lossy()), cfg, shape: (dims[0], dims[2], dims[3]), torch_arg: d.display().to_string() });
+    }
+    cases.push(VggtCase { name: "mid (384-d, 12 deep)".into(), cfg: VggtConfig::mid(), shape: (3, 294, 518), torch_arg: "mid".into() });
+    Ok(cases)
+}
+
+/// Run our PyTorch twin (`scripts/torch_vggt.py`) for one case: (fwd ms, fwd+bwd ms).
+fn torch_vggt(python: &str, case: &VggtCase) -> Result<(f64, f64)> {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_vggt.py");
+    let (s, h, w) = case.shape;
+    let reps = if h * w > 100_000 { "2" } else { "5" };
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["--bench", &case.torch_arg, "--views", &s.to_string(), "--h", &h.to_string(), "--w", &w.to_string(), "--reps", reps, "--threads"])
+        .arg(std::thread::available_parallelism().map_or(1, |n| n.get()).to_string())
+        .output()
+        .with_context(|| format!("running {python} {}", script.display()))?;
+    anyhow::ensure!(out.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
+    let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+    let j: serde_json::Value = serde_json::from_str(&line).with_context(|| format!("torch twin printed {line:?}"))?;
+    Ok((j["fwd_ms"].as_f64().unwrap_or(f64::NAN), j["fwd_bwd_ms"].as_f64().unwrap_or(f64::NAN)))
+}
+
+fn bench_vggt(torch: Option<&str>) -> Result<()> {
     use train::backend::{Inner, NAME, Train, device};
     let dev = device::<Inner>();
     // This CPU's FP32 peak: 2 cores × 2 AVX-512 FMA units × 16 lanes × 2 FLOP × 2.6 GHz.
     const PEAK_GFLOPS: f64 = 333.0;
-    println!("| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |");
-    println!("|---|---|---|---|---|---|---|---|");
-    for (name, cfg, (s, h, w)) in [("tiny", VggtConfig::tiny(), (3, 56, 56)), ("mid (384-d, 12 deep)", VggtConfig::mid(), (3, 294, 518))] {
-        let m = cfg.init::<Inner>(&dev);
-        let (f_ms, f_mib) = bench::vggt_forward(&m, s, h, w, &dev);
-        let gf = bench::vggt_transformer_flops(&cfg, s, h, w) / (f_ms / 1e3) / 1e9;
-        let mt = cfg.init::<Train>(&dev);
-        let (b_ms, b_mib) = bench::vggt_forward_backward(&mt, s, h, w, &dev);
-        println!("| {NAME} | {name} | {s} × {h}×{w} | {f_ms:.0} | {f_mib:.0} | {gf:.1} ({:.0} %) | {b_ms:.0} | {b_mib:.0} |", 100.0 * gf / PEAK_GFLOPS);
+    print!("| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |");
+    if torch.is_some() {
+        print!(" PyTorch fwd ms | PyTorch fwd+bwd ms | ratio fwd | ratio fwd+bwd |");
     }
     println!();
+    println!("|---|---|---|---|---|---|---|---|{}", if torch.is_some() { "---|---|---|---|" } else { "" });
+    for case in vggt_cases()? {
+        let (s, h, w) = case.shape;
+        let m = case.cfg.init::<Inner>(&dev);
+        let (f_ms, f_mib) = bench::vggt_forward(&m, s, h, w, &dev);
+        drop(m);
+        let gf = bench::vggt_transformer_flops(&case.cfg, s, h, w) / (f_ms / 1e3) / 1e9;
+        let mt = case.cfg.init::<Train>(&dev);
+        let (b_ms, b_mib) = bench::vggt_forward_backward(&mt, s, h, w, &dev);
+        drop(mt);
+        print!("| {NAME} | {} | {s} × {h}×{w} | {f_ms:.0} | {f_mib:.0} | {gf:.1} ({:.0} %) | {b_ms:.0} | {b_mib:.0} |", case.name, 100.0 * gf / PEAK_GFLOPS);
+        if let Some(py) = torch {
+            let (tf, tb) = torch_vggt(py, &case)?;
+            print!(" {tf:.0} | {tb:.0} | {:.2} | {:.2} |", f_ms / tf, b_ms / tb);
+        }
+        println!();
+    }
+    println!();
+    Ok(())
+}
+
+/// Peak memory of one `vggt_1b()` forward on 3 × 294×518 (random weights), f32 or bf16.
+fn bench_vggt_1b(bf16: bool) -> Result<()> {
+    use train::backend::{Inner, NAME, device};
+    let dev = device::<Inner>();
+    if bf16 {
+        burn::tensor::set_default_dtypes::<Inner>(&dev, burn::tensor::FloatDType::BF16, burn::tensor::IntDType::I32).map_err(|e| anyhow::anyhow!("backend `{NAME}` cannot default to bf16: {e:?}"))?;
+    }
+    bench::reset_peak_rss();
+    let m = models::vggt::VggtConfig::vggt_1b().init::<Inner>(&dev);
+    let x = burn::tensor::Tensor::<Inner, 5>::random([1, 3, 3, 294, 518], burn::tensor::Distribution::Uniform(0.0, 1.0), &dev);
+    let _ = m.aggregator.camera_token.val().into_data();
+    let weights_mib = bench::peak_rss_mib();
+    let t0 = std::time::Instant::now();
+    let _ = m.forward(x).depth.map(|d| d.into_data());
+    println!("| backend | model | dtype | views × H×W | weights resident MiB | forward peak MiB | forward s |");
+    println!("|---|---|---|---|---|---|---|");
+    println!("| {NAME} | vggt_1b | {} | 3 × 294×518 | {weights_mib:.0} | {:.0} | {:.1} |\n", if bf16 { "bf16" } else { "f32" }, bench::peak_rss_mib(), t0.elapsed().as_secs_f64());
     Ok(())
 }

@@ -89,6 +89,11 @@ impl<B: Backend> Attention<B> {
         }
         let o = if self.fused && super::host_attention::eligible(&q) {
             super::host_attention::host_sdpa(q, k, v)
+        } else if self.fused {
+            match super::host_attention_grad::try_sdpa(q, k, v) {
+                Ok(o) => o,
+                Err((q, k, v)) => self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c]),
+            }
         } else {
             self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c])
         };

@@ -6,7 +6,8 @@
 //! - Flex's GELU is a single-threaded loop over libm's `erff` (54 ms for [2346, 1536]); on
 //!   backends without autodiff whose tensors live in host memory we evaluate it on all cores
 //!   with a rational erf (within 4.5e-7 of libm's erf, see the test) and hand the buffer back.
-//!   With autodiff the backend's own `gelu` runs, so its fused backward is kept.
+//!   Under `Autodiff<Flex>` a node with a host backward does the same (`host_gelu.rs`); other
+//!   autodiff backends run their own `gelu`.
 
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
@@ -45,19 +46,17 @@ pub fn scale_last<B: Backend, const D: usize>(x: Tensor<B, D>, gamma: Tensor<B, 
 
 /// Exact (erf) GELU, as PyTorch's `nn.GELU()` default.
 pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    let x = match super::host_gelu::try_gelu(x) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
     if B::ad_enabled(&x.device()) || x.dtype() != burn::tensor::DType::F32 || !host_backend::<B>() {
         return burn_gelu(x);
     }
     let dims = x.dims();
     let dev = x.device();
     let mut v = x.into_data().into_vec::<f32>().expect("checked: f32");
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);
-    let chunk = v.len().div_ceil(threads).max(4096);
-    std::thread::scope(|s| {
-        for part in v.chunks_mut(chunk) {
-            s.spawn(move || part.iter_mut().for_each(|e| *e = gelu_f32(*e)));
-        }
-    });
+    super::host_gelu::par_map(&mut v, |_, e| gelu_f32(e));
     Tensor::from_data(TensorData::new(v, dims), &dev)
 }
 
@@ -124,7 +123,7 @@ mod tests {
         layer_norm(&ln, x.clone()).into_data().assert_approx_eq::<f32>(&ln.forward(x.clone()).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         gelu(x.clone()).into_data().assert_approx_eq::<f32>(&burn_gelu(x.clone()).into_data(), Tolerance::rel_abs(1e-6, 1e-6));
         assert!(host_backend::<Flex>() && !host_backend::<Autodiff<Flex>>());
-        // Under autodiff the result still has a gradient (burn's own op runs).
+        // Under autodiff the result still has a gradient.
         let xa = Tensor::<Autodiff<Flex>, 2>::from_data(x.reshape([30, 24]).into_data(), &dev).require_grad();
         let gr = gelu(xa.clone()).sum().backward();
         assert!(xa.grad(&gr).is_some());

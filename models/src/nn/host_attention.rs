@@ -20,27 +20,66 @@ pub fn eligible<B: Backend>(q: &Tensor<B, 4>) -> bool {
     q.dtype() == DType::F32 && !B::ad_enabled(&q.device()) && super::fast::host_backend::<B>()
 }
 
-struct SendPtr(*mut f32);
+pub(crate) struct SendPtr(pub(crate) *mut f32);
 unsafe impl Send for SendPtr {}
 unsafe impl Sync for SendPtr {}
+
+/// Sizes of one attention call: batch, heads, query and key lengths, head widths.
+#[derive(Clone, Copy, Debug)]
+pub struct Dims {
+    pub b: usize,
+    pub h: usize,
+    pub n: usize,
+    pub m: usize,
+    pub d: usize,
+    pub dv: usize,
+}
+
+impl Dims {
+    pub fn of<B: Backend>(q: &Tensor<B, 4>, k: &Tensor<B, 4>, v: &Tensor<B, 4>) -> Self {
+        let [b, h, n, d] = q.dims();
+        Dims { b, h, n, m: k.dims()[2], d, dv: v.dims()[3] }
+    }
+    pub fn scale(&self) -> f32 {
+        1.0 / (self.d as f32).sqrt()
+    }
+}
+
+/// Host buffers of a tensor (f32, logical order).
+pub fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
+    t.into_data().into_vec::<f32>().expect("f32 tensor (see `eligible`)")
+}
 
 /// q, k: `[B, H, N, D]`, v: `[B, H, M, Dv]` → `[B, N, H·Dv]`.
 pub fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
     let dev = q.device();
-    let [b, h, n, d] = q.dims();
-    let m = k.dims()[2];
-    let dv = v.dims()[3];
-    let f32s = |t: Tensor<B, 4>| -> Vec<f32> { t.into_data().into_vec::<f32>().expect("f32 tensor (see `eligible`)") };
-    let (q, k, v) = (f32s(q), f32s(k), f32s(v));
+    let z = Dims::of(&q, &k, &v);
+    let out = forward_kernel(&host_f32(q), &host_f32(k), &host_f32(v), z, None);
+    Tensor::<B, 3>::from_data(TensorData::new(out, [z.b, z.n, z.h * z.dv]), &dev)
+}
+
+pub(crate) fn threads_for(jobs: usize) -> usize {
+    std::thread::available_parallelism().map_or(1, |t| t.get()).min(jobs.max(1))
+}
+
+/// Forward on host buffers (`q` `[B,H,N,D]`, `k` `[B,H,M,D]`, `v` `[B,H,M,Dv]`, contiguous);
+/// returns the output in token layout `[B, N, H·Dv]`, and fills `lse` `[B·H·N]` with each
+/// row's log-sum-exp of the scaled scores when given (the backward's softmax statistics).
+pub fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Option<&mut [f32]>) -> Vec<f32> {
+    let Dims { b, h, n, m, d, dv } = z;
     let mut out = vec![0f32; b * n * h * dv];
-    let scale = 1.0 / (d as f32).sqrt();
+    let scale = z.scale();
     let jobs: Vec<(usize, usize)> = (0..b * h).flat_map(|bh| (0..n).step_by(ROWS).map(move |r| (bh, r))).collect();
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(jobs.len().max(1));
+    let threads = threads_for(jobs.len());
     let next = std::sync::atomic::AtomicUsize::new(0);
     let dst = SendPtr(out.as_mut_ptr());
+    let lse = lse.map(|l| {
+        assert_eq!(l.len(), b * h * n);
+        SendPtr(l.as_mut_ptr())
+    });
     std::thread::scope(|s| {
         for _ in 0..threads {
-            let (q, k, v, jobs, next, dst) = (&q, &k, &v, &jobs, &next, &dst);
+            let (jobs, next, dst, lse) = (&jobs, &next, &dst, &lse);
             s.spawn(move || {
                 let mut scores = vec![0f32; ROWS * m];
                 let mut sums = vec![0f32; ROWS];
@@ -53,13 +92,17 @@ pub fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) 
                     let kp = &k[bh * m * d..];
                     let vp = &v[bh * m * dv..];
                     // SAFETY: every pointer addresses a live buffer of the stated shape; jobs
-                    // write disjoint (batch, head, row) cells of `out`.
+                    // write disjoint (batch, head, row) cells of `out` and `lse`.
                     unsafe {
                         // scores[rows, m] = scale · q[rows, d] · kᵀ[d, m]
                         gemm::gemm(rows, m, d, scores.as_mut_ptr(), 1, m as isize, false, qp.as_ptr(), 1, d as isize, kp.as_ptr(), d as isize, 1, 0.0, scale, false, false, false, gemm::Parallelism::None);
                     }
-                    for (row, sum) in scores.chunks_mut(m).take(rows).zip(sums.iter_mut()) {
-                        *sum = softmax_unnormalised(row);
+                    for (i, (row, sum)) in scores.chunks_mut(m).take(rows).zip(sums.iter_mut()).enumerate() {
+                        let (mx, s) = softmax_unnormalised(row);
+                        *sum = s;
+                        if let Some(l) = lse {
+                            unsafe { *l.0.add(bh * n + r0 + i) = mx + s.ln() };
+                        }
                     }
                     let o = unsafe { dst.0.add(((bb * n + r0) * h + hh) * dv) };
                     unsafe {
@@ -75,12 +118,12 @@ pub fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) 
             });
         }
     });
-    Tensor::<B, 3>::from_data(TensorData::new(out, [b, n, h * dv]), &dev)
+    out
 }
 
-/// In place `exp(x − max)`; returns the sum. Compiled for AVX-512 / AVX2 where the CPU has
+/// In place `exp(x − max)`; returns (max, sum). Compiled for AVX-512 / AVX2 where the CPU has
 /// them (the loop vectorises), baseline otherwise.
-fn softmax_unnormalised(row: &mut [f32]) -> f32 {
+fn softmax_unnormalised(row: &mut [f32]) -> (f32, f32) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -96,18 +139,18 @@ fn softmax_unnormalised(row: &mut [f32]) -> f32 {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn softmax_avx512(row: &mut [f32]) -> f32 {
+unsafe fn softmax_avx512(row: &mut [f32]) -> (f32, f32) {
     softmax_generic(row)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn softmax_avx2(row: &mut [f32]) -> f32 {
+unsafe fn softmax_avx2(row: &mut [f32]) -> (f32, f32) {
     softmax_generic(row)
 }
 
 #[inline(always)]
-fn softmax_generic(row: &mut [f32]) -> f32 {
+fn softmax_generic(row: &mut [f32]) -> (f32, f32) {
     // Lane-wise max and sum over 16 accumulators, so that both loops vectorise (a single f32
     // accumulator would force a sequential reduction).
     let mut mx = [f32::NEG_INFINITY; 16];
@@ -128,7 +171,7 @@ fn softmax_generic(row: &mut [f32]) -> f32 {
             *a += x;
         }
     }
-    acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
+    (mx, acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>())
 }
 
 /// exp for x ≤ 0 by range reduction x = k·ln2 + r, |r| ≤ ln2/2, and a degree-6 polynomial in r

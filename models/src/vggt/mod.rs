@@ -1,7 +1,5 @@
 //! Metric-VGGT (VGGT-1B architecture) in burn. Field names follow the upstream `state_dict`
 //! (`aggregator.patch_embed.blocks.0.attn.qkv`, …) so weights load through a tiny remap.
-//! In progress: the DINOv2 patch embed and the alternating-attention aggregator; the camera and
-//! DPT heads follow.
 
 pub mod aggregator;
 pub mod camera_head;
@@ -12,6 +10,7 @@ pub mod import;
 pub mod keys;
 pub mod model;
 pub mod pose;
+pub mod reference;
 
 pub use aggregator::Aggregator;
 pub use camera_head::{CameraHead, CameraHeadConfig};
