@@ -61,3 +61,21 @@ pub fn rel_max_err(stage: &str, got_shape: &[usize], got: &[f32], want_shape: &[
     let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
     got.iter().zip(want).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - *b as f64).abs())) / scale
 }
+
+/// A bool tensor from a safetensors file: (shape, values).
+pub fn read_bool(path: &Path, name: &str) -> (Vec<usize>, Vec<bool>) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("{}: tensor `{name}`: {e}", path.display()));
+    assert_eq!(t.dtype(), safetensors::Dtype::BOOL, "{}: `{name}` is not bool", path.display());
+    (t.shape().to_vec(), t.data().iter().map(|&b| b != 0).collect())
+}
+
+/// A float64 scalar from a safetensors file.
+pub fn read_f64_scalar(path: &Path, name: &str) -> f64 {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("{}: tensor `{name}`: {e}", path.display()));
+    assert_eq!((t.dtype(), t.data().len()), (safetensors::Dtype::F64, 8), "{}: `{name}` is not an f64 scalar", path.display());
+    f64::from_le_bytes(t.data().try_into().expect("8 bytes"))
+}

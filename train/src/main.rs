@@ -279,12 +279,11 @@ fn bench_vggt_1b(bf16: bool) -> Result<()> {
     bench::reset_peak_rss();
     let m = models::vggt::VggtConfig::vggt_1b().init::<Inner>(&dev);
     let x = burn::tensor::Tensor::<Inner, 5>::random([1, 3, 3, 294, 518], burn::tensor::Distribution::Uniform(0.0, 1.0), &dev);
-    let _ = m.aggregator.camera_token.val().into_data();
-    let weights_mib = bench::peak_rss_mib();
+    let param_mib = (burn::module::Module::num_params(&m) * if bf16 { 2 } else { 4 }) as f64 / (1024.0 * 1024.0);
     let t0 = std::time::Instant::now();
     let _ = m.forward(x).depth.map(|d| d.into_data());
-    println!("| backend | model | dtype | views × H×W | weights resident MiB | forward peak MiB | forward s |");
+    println!("| backend | model | dtype | views × H×W | parameters MiB | forward peak RSS MiB | forward s |");
     println!("|---|---|---|---|---|---|---|");
-    println!("| {NAME} | vggt_1b | {} | 3 × 294×518 | {weights_mib:.0} | {:.0} | {:.1} |\n", if bf16 { "bf16" } else { "f32" }, bench::peak_rss_mib(), t0.elapsed().as_secs_f64());
+    println!("| {NAME} | vggt_1b | {} | 3 × 294×518 | {param_mib:.0} | {:.0} | {:.1} |\n", if bf16 { "bf16" } else { "f32" }, bench::peak_rss_mib(), t0.elapsed().as_secs_f64());
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! position-embedded, resized), RefineNet fusion with residual conv units, upsampling to the
 //! image size and `exp`/`inv_log` activations with `expp1` confidences.
 
+use crate::nn::host_conv::conv2d;
 use crate::nn::resize::bilinear;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
@@ -38,7 +39,7 @@ pub struct ResidualConvUnit<B: Backend> {
 impl<B: Backend> ResidualConvUnit<B> {
     pub fn forward(&self, x: Tensor<B, 4>) -> Tensor<B, 4> {
         let r = relu(x);
-        self.conv2.forward(relu(self.conv1.forward(r.clone()))) + r
+        conv2d(&self.conv2, relu(conv2d(&self.conv1, r.clone()))) + r
     }
 }
 
@@ -59,7 +60,7 @@ impl<B: Backend> FeatureFusionBlock<B> {
         let o = self.res_conf_unit2.forward(o);
         let [_, _, h, w] = o.dims();
         let (th, tw) = size.unwrap_or((2 * h, 2 * w));
-        self.out_conv.forward(bilinear(o, th, tw, true))
+        conv2d(&self.out_conv, bilinear(o, th, tw, true))
     }
 }
 
@@ -173,27 +174,27 @@ impl<B: Backend> DptHead<B> {
         for (i, &l) in self.intermediate_layer_idx.iter().enumerate() {
             let x = tokens[l].clone().narrow(2, patch_start_idx, p - patch_start_idx).reshape([b * s, h * w, c]);
             let x = crate::nn::fast::layer_norm(&self.norm, x).swap_dims(1, 2).reshape([b * s, c, h, w]);
-            let x = apply_pos_embed(self.projects[i].forward(x), img_w, img_h);
+            let x = apply_pos_embed(conv2d(&self.projects[i], x), img_w, img_h);
             levels.push(match i {
                 0 => self.resize_layers.l0.forward(x),
                 1 => self.resize_layers.l1.forward(x),
                 2 => x,
-                _ => self.resize_layers.l3.forward(x),
+                _ => conv2d(&self.resize_layers.l3, x),
             });
         }
         let sc = &self.scratch;
-        let l1 = sc.layer1_rn.forward(levels[0].clone());
-        let l2 = sc.layer2_rn.forward(levels[1].clone());
-        let l3 = sc.layer3_rn.forward(levels[2].clone());
-        let l4 = sc.layer4_rn.forward(levels[3].clone());
+        let l1 = conv2d(&sc.layer1_rn, levels[0].clone());
+        let l2 = conv2d(&sc.layer2_rn, levels[1].clone());
+        let l3 = conv2d(&sc.layer3_rn, levels[2].clone());
+        let l4 = conv2d(&sc.layer4_rn, levels[3].clone());
         let hw = |t: &Tensor<B, 4>| (t.dims()[2], t.dims()[3]);
         let o = sc.refinenet4.forward(l4, None, Some(hw(&l3)));
         let o = sc.refinenet3.forward(o, Some(l3.clone()), Some(hw(&l2)));
         let o = sc.refinenet2.forward(o, Some(l2.clone()), Some(hw(&l1)));
         let o = sc.refinenet1.forward(o, Some(l1), None);
-        let o = sc.output_conv1.forward(o);
+        let o = conv2d(&sc.output_conv1, o);
         let o = apply_pos_embed(bilinear(o, h * self.patch_size, w * self.patch_size, true), img_w, img_h);
-        let o = sc.output_conv2_2.forward(relu(sc.output_conv2_0.forward(o)));
+        let o = conv2d(&sc.output_conv2_2, relu(conv2d(&sc.output_conv2_0, o)));
         let [_, ch, hh, ww] = o.dims();
         let fmap = o.permute([0, 2, 3, 1]);
         let xyz = fmap.clone().narrow(3, 0, ch - 1);

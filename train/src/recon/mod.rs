@@ -1,4 +1,5 @@
-//! `train recon`: Metric-VGGT hybrid real+sim fine-tuning (the loop lands with its own issue;
-//! the config schema and run-folder plumbing are here).
+//! `train recon`: Metric-VGGT hybrid real+sim fine-tuning.
 
 pub mod config;
+pub mod gt;
+pub mod loss;
