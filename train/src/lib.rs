@@ -4,5 +4,7 @@
 pub mod backend;
 pub mod bench;
 pub mod config;
+pub mod optim;
+pub mod plot;
 pub mod recon;
 pub mod videogen;

@@ -85,9 +85,9 @@ fn main() -> Result<()> {
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
     match Cli::parse().cmd {
         Cmd::Recon(a) => {
-            let (_cfg, _l, dir) = prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            let (cfg, loaded, dir) = prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
             if !a.dry_run {
-                bail!("the Metric-VGGT training loop is not part of this build yet (issue #4); the config is valid and {} is prepared (use --dry-run to stop here)", dir.display());
+                run_recon(&cfg, &loaded, &dir, a.resume.is_some())?;
             }
         }
         Cmd::Videogen(a) => {
@@ -99,6 +99,53 @@ fn main() -> Result<()> {
         Cmd::Bench { what, tokens, frames, torch } => run_bench(&what, &tokens, frames, torch.as_deref())?,
         Cmd::Convert { model, preset, from, to } => convert(&model, &preset, &from, &to)?,
     }
+    Ok(())
+}
+
+/// The TOML body of a resolved config (its `#` header names files and the git revision).
+fn config_body(s: &str) -> String {
+    s.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n")
+}
+
+fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    use train::backend::{NAME, Train, device};
+    use train::recon::trainer::{Event, train};
+    let resolved = loaded.resolved();
+    if resume {
+        if let Some(ck) = train::recon::checkpoint::latest(dir) {
+            let st: train::recon::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
+            anyhow::ensure!(config_body(&st.config) == config_body(&resolved), "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values", dir.display(), ck.join("state.json").display());
+            tracing::info!("resuming from {} (step {})", ck.display(), st.step);
+        } else {
+            tracing::info!("--resume {}: no checkpoint yet, starting from step 0", dir.display());
+        }
+    }
+    tracing::info!("backend `{NAME}`, run folder {}", dir.display());
+    let bar = ProgressBar::new(cfg.run.steps as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    let mut on = |e: &Event| match e {
+        Event::Start { first_step, train_samples, .. } => {
+            bar.set_position(*first_step);
+            tracing::info!("{train_samples} training samples");
+        }
+        Event::Step { step, terms, samples_per_s, lr_heads, .. } => {
+            bar.set_position(*step);
+            let obj = terms.first().map_or(f64::NAN, |t| t.1);
+            bar.set_message(format!("loss {obj:.4}  lr {lr_heads:.2e}  {samples_per_s:.2} samples/s"));
+        }
+        Event::Eval { step, set, metrics } => bar.println(format!("step {step} eval {set}: AbsRel {:.4}  δ<1.25 {:.3}  RMSE {:.4} m  rot {:.2}°  trans {:.4} m  AUC@30 {:.3}", metrics.abs_rel, metrics.delta_1_25, metrics.rmse_m, metrics.rot_err_deg, metrics.trans_err_m, metrics.auc30)),
+        Event::Checkpoint { dir, .. } => bar.println(format!("checkpoint {}", dir.display())),
+    };
+    let dev = device::<Train>();
+    let model = train::<Train>(cfg, &resolved, dir, resume, None, &dev, &mut on)?;
+    bar.finish();
+    let st = dir.join("model.safetensors");
+    models::vggt::import::export_safetensors(&model, &st)?;
+    models::vggt::import::save_burnpack(&model, &dir.join("model.bpk"))?;
+    let png = dir.join("metrics.png");
+    train::plot::plot_metrics(&dir.join("metrics.jsonl"), &png)?;
+    tracing::info!("wrote {} (upstream key names), model.bpk and {}", st.display(), png.display());
     Ok(())
 }
 

@@ -1,7 +1,9 @@
 //! Schema of `configs/recon/*.toml`. Every weight and switch of the authors' recipe is a field;
-//! defaults live in `configs/recon/metric_vggt.toml`, never in code, so a run is fully described
-//! by its resolved file.
+//! values live in the TOML files, never in code, so a run is fully described by its resolved
+//! file.
 
+use super::data::AugConfig;
+use super::loss::LossConfig;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -10,7 +12,7 @@ pub struct ReconConfig {
     pub run: RunSection,
     pub model: ModelSection,
     pub data: DataSection,
-    pub loss: LossSection,
+    pub loss: LossConfig,
     pub optim: OptimSection,
 }
 
@@ -23,17 +25,22 @@ pub struct RunSection {
     pub seed: u64,
     /// Optimizer steps.
     pub steps: usize,
+    /// Micro-batches per optimizer step (the loss of each is divided by this).
     pub accum_steps: usize,
+    /// Optimizer steps between evaluations (0 = only at the end).
     pub eval_every: usize,
     pub log_every: usize,
+    /// Optimizer steps between checkpoints (0 = only at the end).
+    pub checkpoint_every: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSection {
-    /// `vggt_1b` or `tiny`.
+    /// `vggt_1b`, `mid` or `tiny`.
     pub preset: String,
-    /// Initial weights (`model.safetensors`, `model.pt`, `metric_vggt_cotrain.pth`, or ours); empty = random.
+    /// Initial weights (`model.safetensors`, `model.pt`, `metric_vggt_cotrain.pth`, or our
+    /// `.bpk`); empty = random init.
     pub init: String,
     pub frozen_backbone: bool,
 }
@@ -41,34 +48,25 @@ pub struct ModelSection {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataSection {
-    /// Metric-VGGT frame-folder roots (real variant).
+    /// Metric-VGGT frame-folder roots, real variant (training).
     pub real: Vec<String>,
-    /// Frame-folder roots (sim variant).
+    /// Frame-folder roots, sim variant (training).
     pub sim: Vec<String>,
+    /// Held-out roots for evaluation.
+    pub eval_real: Vec<String>,
+    pub eval_sim: Vec<String>,
+    /// Samples evaluated per held-out set (evenly spaced over it).
+    pub eval_samples: usize,
+    /// Aspect (H/W) of the evaluation crops (released: 0.56 → 280×518).
+    pub eval_aspect: f64,
     /// Fraction of real samples; negative = proportional to dataset sizes (the released mixing).
     pub real_ratio: f64,
     pub images_per_sample: usize,
-    pub max_images_per_batch: usize,
-    pub aspects: [f64; 2],
-    pub scales: [f64; 2],
-    pub base_width: usize,
-    pub real_depth_max_m: f64,
+    /// Samples per micro-batch.
+    pub samples_per_batch: usize,
+    /// Threads preparing batches ahead of the model.
     pub workers: usize,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LossSection {
-    /// `hybrid` (the authors' metric loss) or `vggt` (upstream normalised multitask loss).
-    pub kind: String,
-    pub camera: f64,
-    pub depth: f64,
-    pub point: f64,
-    pub gradient: f64,
-    /// Per-frame camera weights for 3 frames (released: [0.2, 1, 1]).
-    pub camera_frame_weights: Vec<f64>,
-    pub conf_alpha: f64,
-    pub conf_gamma: f64,
+    pub aug: AugConfig,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -76,12 +74,15 @@ pub struct LossSection {
 pub struct OptimSection {
     pub lr_backbone: f64,
     pub lr_heads: f64,
+    /// Decoupled (AdamW) weight decay on every parameter, as `torch.optim.AdamW`.
     pub weight_decay: f64,
     pub betas: [f64; 2],
     pub eps: f64,
+    /// Cosine annealing floor (both groups).
     pub min_lr: f64,
     pub warmup_steps: usize,
     /// Global-norm clip; 0 = off (released: off).
     pub clip_grad_norm: f64,
+    /// bf16 forward/backward with f32 master weights (backends with bf16 kernels).
     pub bf16: bool,
 }

@@ -1,5 +1,9 @@
 //! `train recon`: Metric-VGGT hybrid real+sim fine-tuning.
 
+pub mod checkpoint;
 pub mod config;
+pub mod data;
+pub mod eval;
 pub mod gt;
 pub mod loss;
+pub mod trainer;

@@ -1,0 +1,152 @@
+//! `metrics.png` from a run's `metrics.jsonl`: one panel per curve (training objective, then
+//! each evaluation metric, real in orange and sim in blue), with titles and min/max labels in a
+//! built-in 5×7 pixel font, so no font files or plotting crates are needed.
+
+use image::{Rgb, RgbImage};
+use std::path::Path;
+
+const W: u32 = 360;
+const H: u32 = 200;
+const M: u32 = 28;
+
+/// 5×7 glyphs, rows top to bottom, 5 bits each (MSB = left).
+fn glyph(c: char) -> [u8; 7] {
+    match c.to_ascii_uppercase() {
+        '0' => [14, 17, 19, 21, 25, 17, 14],
+        '1' => [4, 12, 4, 4, 4, 4, 14],
+        '2' => [14, 17, 1, 2, 4, 8, 31],
+        '3' => [30, 1, 1, 14, 1, 1, 30],
+        '4' => [2, 6, 10, 18, 31, 2, 2],
+        '5' => [31, 16, 30, 1, 1, 17, 14],
+        '6' => [6, 8, 16, 30, 17, 17, 14],
+        '7' => [31, 1, 2, 4, 8, 8, 8],
+        '8' => [14, 17, 17, 14, 17, 17, 14],
+        '9' => [14, 17, 17, 15, 1, 2, 12],
+        'A' => [14, 17, 17, 31, 17, 17, 17],
+        'B' => [30, 17, 17, 30, 17, 17, 30],
+        'C' => [14, 17, 16, 16, 16, 17, 14],
+        'D' => [30, 17, 17, 17, 17, 17, 30],
+        'E' => [31, 16, 16, 30, 16, 16, 31],
+        'F' => [31, 16, 16, 30, 16, 16, 16],
+        'G' => [14, 17, 16, 23, 17, 17, 15],
+        'H' => [17, 17, 17, 31, 17, 17, 17],
+        'I' => [14, 4, 4, 4, 4, 4, 14],
+        'J' => [7, 2, 2, 2, 2, 18, 12],
+        'K' => [17, 18, 20, 24, 20, 18, 17],
+        'L' => [16, 16, 16, 16, 16, 16, 31],
+        'M' => [17, 27, 21, 21, 17, 17, 17],
+        'N' => [17, 17, 25, 21, 19, 17, 17],
+        'O' => [14, 17, 17, 17, 17, 17, 14],
+        'P' => [30, 17, 17, 30, 16, 16, 16],
+        'Q' => [14, 17, 17, 17, 21, 18, 13],
+        'R' => [30, 17, 17, 30, 20, 18, 17],
+        'S' => [15, 16, 16, 14, 1, 1, 30],
+        'T' => [31, 4, 4, 4, 4, 4, 4],
+        'U' => [17, 17, 17, 17, 17, 17, 14],
+        'V' => [17, 17, 17, 17, 17, 10, 4],
+        'W' => [17, 17, 17, 21, 21, 21, 10],
+        'X' => [17, 17, 10, 4, 10, 17, 17],
+        'Y' => [17, 17, 10, 4, 4, 4, 4],
+        'Z' => [31, 1, 2, 4, 8, 16, 31],
+        '.' => [0, 0, 0, 0, 0, 12, 12],
+        '-' => [0, 0, 0, 31, 0, 0, 0],
+        '+' => [0, 4, 4, 31, 4, 4, 0],
+        '<' => [2, 4, 8, 16, 8, 4, 2],
+        '@' => [14, 17, 23, 21, 23, 16, 14],
+        '/' => [1, 1, 2, 4, 8, 16, 16],
+        _ => [0; 7],
+    }
+}
+
+fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, col: Rgb<u8>) {
+    for (i, c) in s.chars().enumerate() {
+        for (r, bits) in glyph(c).iter().enumerate() {
+            for b in 0..5 {
+                if bits & (16 >> b) != 0 {
+                    let (px, py) = (x + i as u32 * 6 + b, y + r as u32);
+                    if px < img.width() && py < img.height() {
+                        img.put_pixel(px, py, col);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), col: Rgb<u8>) {
+    let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
+    for i in 0..=n {
+        let t = i as f64 / n as f64;
+        let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
+        if x >= 0.0 && y >= 0.0 && (x as u32) < img.width() && (y as u32) < img.height() {
+            img.put_pixel(x as u32, y as u32, col);
+        }
+    }
+}
+
+/// Draw one panel at (ox, oy) with the series `(colour, points)`.
+fn panel(img: &mut RgbImage, ox: u32, oy: u32, title: &str, series: &[(Rgb<u8>, Vec<(f64, f64)>)]) {
+    let grey = Rgb([120, 120, 120]);
+    let pts: Vec<(f64, f64)> = series.iter().flat_map(|s| s.1.iter().copied()).filter(|p| p.1.is_finite()).collect();
+    text(img, ox + M, oy + 6, title, Rgb([0, 0, 0]));
+    let (x0, y0, x1, y1) = (ox + M, oy + 20, ox + W - 8, oy + H - 16);
+    line(img, (x0 as f64, y1 as f64), (x1 as f64, y1 as f64), grey);
+    line(img, (x0 as f64, y0 as f64), (x0 as f64, y1 as f64), grey);
+    if pts.is_empty() {
+        return;
+    }
+    let (xmin, xmax) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (ymin, ymax) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let (xs, ys) = ((xmax - xmin).max(1e-12), (ymax - ymin).max(1e-12));
+    let map = |p: (f64, f64)| (x0 as f64 + (p.0 - xmin) / xs * (x1 - x0) as f64, y1 as f64 - (p.1 - ymin) / ys * (y1 - y0) as f64);
+    for (col, s) in series {
+        for w in s.windows(2) {
+            line(img, map(w[0]), map(w[1]), *col);
+        }
+        if s.len() == 1 {
+            let (x, y) = map(s[0]);
+            line(img, (x - 2.0, y), (x + 2.0, y), *col);
+        }
+    }
+    text(img, ox + 2, y0, &format!("{ymax:.3}"), grey);
+    text(img, ox + 2, y1 - 7, &format!("{ymin:.3}"), grey);
+    text(img, x1 - 60, y1 + 4, &format!("STEP {xmax:.0}"), grey);
+}
+
+/// Render `metrics.jsonl` into `out` (PNG, written atomically).
+pub fn plot_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataError> {
+    let s = std::fs::read_to_string(jsonl).map_err(|e| data::error::DataError::io(jsonl, e))?;
+    let mut loss = vec![];
+    let names = ["abs_rel", "delta_1_25", "rmse_m", "rot_err_deg", "trans_err_m", "auc30"];
+    let mut ev: Vec<[Vec<(f64, f64)>; 2]> = names.iter().map(|_| [vec![], vec![]]).collect();
+    for (i, l) in s.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(l).map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
+        let step = v["step"].as_f64().unwrap_or(0.0);
+        match v["event"].as_str() {
+            Some("step") => {
+                if let Some(o) = v["terms"].get(0).and_then(|t| t.get(1)).and_then(|x| x.as_f64()) {
+                    loss.push((step, o));
+                }
+            }
+            Some("eval") => {
+                let k = usize::from(v["set"].as_str() == Some("sim"));
+                for (j, n) in names.iter().enumerate() {
+                    if let Some(x) = v["metrics"][n].as_f64() {
+                        ev[j][k].push((step, x));
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut img = RgbImage::from_pixel(W * 2, H * 4, Rgb([255, 255, 255]));
+    panel(&mut img, 0, 0, "TRAINING LOSS", &[(Rgb([0, 0, 0]), loss)]);
+    let (orange, blue) = (Rgb([230, 120, 0]), Rgb([30, 90, 220]));
+    let titles = ["DEPTH ABSREL", "DELTA < 1.25", "DEPTH RMSE M", "ROT ERR DEG", "TRANS ERR M", "AUC@30"];
+    for (j, t) in titles.iter().enumerate() {
+        let idx = j + 1;
+        let (ox, oy) = ((idx as u32 % 2) * W, (idx as u32 / 2) * H);
+        panel(&mut img, ox, oy, &format!("{t}  REAL/SIM"), &[(orange, ev[j][0].clone()), (blue, ev[j][1].clone())]);
+    }
+    data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))
+}

@@ -1,0 +1,236 @@
+//! The `train recon` loop: batches prepared ahead by worker threads, forward/backward per
+//! micro-batch with the loss divided by the accumulation count, one AdamW step per
+//! accumulated batch (two parameter groups, optional global-norm clip, cosine schedule),
+//! `metrics.jsonl`, held-out evaluation, atomic checkpoints and exact resume.
+
+use super::checkpoint::{self, CheckpointError, RunState};
+use super::config::ReconConfig;
+use super::data::{AugConfig, Mixture, Source, load_sample, rng_for, stack, train_batch};
+use super::eval::{Accumulator, EvalMetrics};
+use super::gt::Batch;
+use super::loss::{LossKind, Predictions, Targets, objective};
+use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
+use burn::module::AutodiffModule;
+use burn::optim::{GradientsAccumulator, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use burn::tensor::backend::AutodiffBackend;
+use data::frames::Variant;
+use models::vggt::{Vggt, VggtConfig};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Data(#[from] data::error::DataError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Import(#[from] models::vggt::import::ImportError),
+    #[error("step {step}: the loss is not finite ({value})")]
+    NonFinite { step: u64, value: f64 },
+}
+
+/// What the loop reports (the binary turns these into a progress bar and log lines).
+#[derive(Clone, Debug, serde::Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    Start { first_step: u64, steps: u64, train_samples: usize },
+    Step { step: u64, lr_heads: f64, lr_backbone: f64, grad_norm: f64, samples_per_s: f64, terms: Vec<(String, f64)> },
+    Eval { step: u64, set: String, metrics: EvalMetrics },
+    Checkpoint { step: u64, dir: PathBuf },
+}
+
+fn sources(roots: &[String], variant: Variant) -> Result<Vec<Source>, TrainError> {
+    roots.iter().map(|r| Source::open(Path::new(r), variant).map_err(TrainError::from)).collect()
+}
+
+/// Build the model of `cfg.model` (random or from `init`).
+pub fn build_model<B: Backend>(cfg: &ReconConfig, device: &B::Device) -> Result<Vggt<B>, TrainError> {
+    let mc = VggtConfig::preset(&cfg.model.preset).ok_or_else(|| TrainError::Config(format!("model.preset must be vggt_1b, mid or tiny, not `{}`", cfg.model.preset)))?;
+    // Seeded random init (then materialised at once, so that nothing else draws in between).
+    B::seed(device, cfg.run.seed);
+    let mut m = mc.init::<B>(device);
+    models::nn::materialize(&m);
+    if !cfg.model.init.is_empty() {
+        m.load_checkpoint(Path::new(&cfg.model.init))?;
+    }
+    // Before any clone: lazily initialised parameters would otherwise differ between clones.
+    models::nn::materialize(&m);
+    Ok(m)
+}
+
+pub fn optimizer<B: AutodiffBackend>(cfg: &ReconConfig) -> AdamW<B> {
+    let o = &cfg.optim;
+    AdamW::new(AdamWConfig {
+        betas: o.betas,
+        eps: o.eps,
+        weight_decay: o.weight_decay,
+        clip_grad_norm: o.clip_grad_norm,
+        groups: vec![Group { prefix: "aggregator".into(), lr: o.lr_backbone, frozen: cfg.model.frozen_backbone }, Group { prefix: String::new(), lr: o.lr_heads, frozen: false }],
+    })
+}
+
+/// Images `[B, S, 3, H, W]` of a batch.
+pub fn images<B: Backend>(b: &Batch, device: &B::Device) -> Tensor<B, 5> {
+    Tensor::from_data(TensorData::new(b.images.clone(), [b.b, b.s, 3, b.h, b.w]), device)
+}
+
+/// The GT normalisation the configured loss expects.
+pub fn prepare(mut b: Batch, cfg: &ReconConfig) -> Batch {
+    b.normalize(cfg.loss.kind == LossKind::Vggt && cfg.loss.vggt_scale_by_points);
+    b
+}
+
+/// Forward + loss + backward of one micro-batch; returns the gradients and the loss terms.
+pub fn micro_step<B: AutodiffBackend>(model: &Vggt<B>, batch: &Batch, cfg: &ReconConfig, device: &B::Device) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
+    let x = images::<B>(batch, device);
+    let out = if cfg.optim.bf16 {
+        // A bf16 copy derived from the f32 parameters: the backward reaches the f32 masters.
+        model.clone().cast(burn::tensor::FloatDType::BF16).forward(x.cast(burn::tensor::FloatDType::BF16))
+    } else {
+        model.forward(x)
+    };
+    let mut p = Predictions::from_output(out).ok_or_else(|| TrainError::Config("the model needs its camera, depth and point heads".into()))?;
+    if cfg.optim.bf16 {
+        let f = burn::tensor::FloatDType::F32;
+        p = Predictions { pose_enc_list: p.pose_enc_list.into_iter().map(|t| t.cast(f)).collect(), depth: p.depth.cast(f), depth_conf: p.depth_conf.cast(f), world_points: p.world_points.cast(f), world_points_conf: p.world_points_conf.cast(f) };
+    }
+    let t = Targets::<B>::from_batch(batch, device);
+    let l = objective(&p, &t, &cfg.loss);
+    let terms: Vec<(String, f64)> = l.values().into_iter().map(|(n, v)| (n.to_string(), v)).collect();
+    let grads = (l.objective / cfg.run.accum_steps as f64).backward();
+    // Gradients land on the f32 parameters of `model` (the bf16 copy is derived from them).
+    Ok((GradientsParams::from_grads(grads, model), terms))
+}
+
+/// Evenly spaced held-out samples, no augmentation, at the evaluation size.
+fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconConfig, device: &B::Device) -> Result<Option<EvalMetrics>, TrainError> {
+    let all: Vec<(&Source, usize)> = srcs.iter().flat_map(|s| (0..s.samples.len()).map(move |i| (s, i))).collect();
+    if all.is_empty() {
+        return Ok(None);
+    }
+    let n = cfg.data.eval_samples.min(all.len()).max(1);
+    let aug = AugConfig { aspects: [cfg.data.eval_aspect; 2], ..cfg.data.aug.clone() };
+    let hw = ((((aug.base_width as f64 * cfg.data.eval_aspect) / 14.0).floor() as usize * 14).max(14), aug.base_width);
+    let inner = model.valid();
+    let mut acc = Accumulator::default();
+    let mut rng = rng_for(cfg.run.seed, u64::MAX);
+    for k in 0..n {
+        let (s, i) = all[k * all.len() / n];
+        let b = prepare(stack(vec![load_sample(s, i, cfg.data.images_per_sample, hw, &aug, false, &mut rng)?], cfg.data.images_per_sample, hw), cfg);
+        let o = inner.forward(images::<B::InnerBackend>(&b, device));
+        let depth: Vec<f32> = o.depth.expect("depth head").into_data().convert::<f32>().into_vec().expect("f32");
+        let pose: Vec<f32> = o.pose_enc_list.last().expect("camera head").clone().into_data().convert::<f32>().into_vec().expect("f32");
+        acc.add(&b, &depth, &pose);
+    }
+    Ok(Some(acc.finish()))
+}
+
+/// Batches `first..` in order, prepared by `workers` threads (batch k by worker k mod W).
+fn prefetch(mix: Mixture, cfg: ReconConfig, first: u64, end: u64) -> Vec<mpsc::Receiver<Result<Batch, data::error::DataError>>> {
+    let w = cfg.data.workers.max(1) as u64;
+    (0..w)
+        .map(|wi| {
+            let (tx, rx) = mpsc::sync_channel(2);
+            let (mix, cfg) = (mix.clone(), cfg.clone());
+            std::thread::spawn(move || {
+                let mut k = first + (wi + w - first % w) % w;
+                while k < end {
+                    let b = train_batch(&mix, &cfg.data.aug, cfg.data.samples_per_batch, cfg.data.images_per_sample, cfg.run.seed, k).map(|b| prepare(b, &cfg));
+                    if tx.send(b).is_err() {
+                        return;
+                    }
+                    k += w;
+                }
+            });
+            rx
+        })
+        .collect()
+}
+
+/// Run (or resume) training into `run_dir`; `stop_after` ends early after that many optimizer
+/// steps of this invocation (for tests that interrupt a run). Returns the trained model.
+pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<Vggt<B>, TrainError> {
+    std::fs::create_dir_all(run_dir).map_err(|e| data::error::DataError::io(run_dir, e))?;
+    let mix = Mixture { real: sources(&cfg.data.real, Variant::Real)?, sim: sources(&cfg.data.sim, Variant::Sim)?, real_ratio: cfg.data.real_ratio };
+    if mix.is_empty() {
+        return Err(TrainError::Config("no training samples: data.real and data.sim hold no frame folders".into()));
+    }
+    let (eval_real, eval_sim) = (sources(&cfg.data.eval_real, Variant::Real)?, sources(&cfg.data.eval_sim, Variant::Sim)?);
+    let mut model = build_model::<B>(cfg, device)?;
+    let mut opt = optimizer::<B>(cfg);
+    let mut step = 0u64;
+    if resume {
+        if let Some(dir) = checkpoint::latest(run_dir) {
+            step = checkpoint::load(&dir, &mut model, &mut opt, device)?.step;
+        }
+    }
+    let total = cfg.run.steps as u64;
+    let sched = Schedule { total, warmup: cfg.run_warmup(), min_lr: cfg.optim.min_lr };
+    let accum = cfg.run.accum_steps.max(1) as u64;
+    let end = stop_after.map_or(total, |n| (step + n).min(total));
+    on(&Event::Start { first_step: step, steps: total, train_samples: mix.len() });
+    let rx = prefetch(mix, cfg.clone(), step * accum, end * accum);
+    let metrics_path = run_dir.join("metrics.jsonl");
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| data::error::DataError::io(&metrics_path, e))?;
+    let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved_config.to_string() };
+    let write = |e: &Event, log: &mut std::fs::File| {
+        use std::io::Write;
+        let _ = writeln!(log, "{}", serde_json::to_string(e).unwrap_or_default());
+    };
+    while step < end {
+        let t0 = std::time::Instant::now();
+        let mut acc = GradientsAccumulator::<Vggt<B>>::new();
+        let mut sums: Vec<(String, f64)> = vec![];
+        for micro in 0..accum {
+            let k = step * accum + micro;
+            let batch = rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
+            let (g, terms) = micro_step(&model, &batch, cfg, device)?;
+            acc.accumulate(&model, g);
+            if sums.is_empty() {
+                sums = terms.iter().map(|(n, _)| (n.clone(), 0.0)).collect();
+            }
+            for (s, (_, v)) in sums.iter_mut().zip(&terms) {
+                s.1 += v / accum as f64;
+            }
+        }
+        let obj = sums.first().map_or(f64::NAN, |s| s.1);
+        if !obj.is_finite() {
+            return Err(TrainError::NonFinite { step, value: obj });
+        }
+        let (m, norm) = opt.step(&sched, model, acc.grads());
+        model = m;
+        step += 1;
+        let rate = (accum as usize * cfg.data.samples_per_batch) as f64 / t0.elapsed().as_secs_f64();
+        let ev = Event::Step { step, lr_heads: sched.lr(cfg.optim.lr_heads, step - 1), lr_backbone: sched.lr(cfg.optim.lr_backbone, step - 1), grad_norm: norm, samples_per_s: rate, terms: sums };
+        if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
+            write(&ev, &mut log);
+        }
+        on(&ev);
+        let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
+        if every(cfg.run.eval_every) {
+            for (set, srcs) in [("real", &eval_real), ("sim", &eval_sim)] {
+                if let Some(metrics) = eval_set(&model, srcs, cfg, device)? {
+                    let ev = Event::Eval { step, set: set.into(), metrics };
+                    write(&ev, &mut log);
+                    on(&ev);
+                }
+            }
+        }
+        if every(cfg.run.checkpoint_every) || step == end {
+            let dir = checkpoint::save(run_dir, &model, &opt, &state(step))?;
+            on(&Event::Checkpoint { step, dir });
+        }
+    }
+    Ok(model)
+}
+
+impl ReconConfig {
+    fn run_warmup(&self) -> u64 {
+        self.optim.warmup_steps as u64
+    }
+}
