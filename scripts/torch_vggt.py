@@ -7,6 +7,7 @@ a `vggt_*` parity fixture before any timing is trusted.
     python scripts/torch_vggt.py --check $R2E_FIXTURES/vggt_A
     python scripts/torch_vggt.py --bench mid --threads 2      # one JSON line: fwd / fwd+bwd ms
     python scripts/torch_vggt.py --parts mid                  # forward ms per part
+    python scripts/torch_vggt.py --train-step mid             # one training step (AdamW)
 """
 import argparse, json, math, os, resource, sys, time
 import torch
@@ -361,6 +362,32 @@ def bench(name, views, h, w, reps, backward):
     print(json.dumps(dict(config=name, views=views, h=h, w=w, threads=torch.get_num_threads(), torch=torch.__version__, **rows)), flush=True)
 
 
+def train_step(name, views, h, w, reps):
+    """One training step (forward, an L1 + confidence loss on every head, backward, AdamW) on a
+    batch of one sample: the PyTorch side of `train bench --what recon-step`."""
+    torch.manual_seed(0)
+    m = VGGT(presets(name)).train()
+    opt = torch.optim.AdamW(m.parameters(), lr=1e-5, eps=1e-8, weight_decay=0.01)
+    x = torch.rand(1, views, 3, h, w)
+    gd, gp = torch.rand(1, views, h, w, 1) + 0.5, torch.rand(1, views, h, w, 3)
+
+    def step():
+        o = m(x)
+        ld = ((o["depth"] - gd).abs().squeeze(-1) * o["depth_conf"] - 0.2 * o["depth_conf"].log()).mean()
+        lp = ((o["world_points"] - gp).norm(dim=-1) * o["world_points_conf"] - 0.2 * o["world_points_conf"].log()).mean()
+        lc = sum(p.abs().mean() for p in o["pose_enc_list"])
+        (10 * lc + ld + lp).backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    step()
+    t = []
+    for _ in range(reps):
+        t0 = time.perf_counter(); step(); t.append(time.perf_counter() - t0)
+    ms = 1e3 * sorted(t)[len(t) // 2]
+    print(json.dumps(dict(config=name, views=views, h=h, w=w, threads=torch.get_num_threads(), step_ms=ms, samples_per_s=1e3 / ms, peak_mib=peak_mib())), flush=True)
+
+
 def parts(name, views, h, w, reps):
     """Forward ms of each part, the same split as `train bench --what vggt-parts`."""
     torch.manual_seed(0)
@@ -391,6 +418,7 @@ if __name__ == "__main__":
     ap.add_argument("--check")
     ap.add_argument("--bench")
     ap.add_argument("--parts")
+    ap.add_argument("--train-step")
     ap.add_argument("--views", type=int, default=3)
     ap.add_argument("--h", type=int, default=294)
     ap.add_argument("--w", type=int, default=518)
@@ -405,3 +433,5 @@ if __name__ == "__main__":
         bench(a.bench, a.views, a.h, a.w, a.reps, not a.no_backward)
     if a.parts:
         parts(a.parts, a.views, a.h, a.w, a.reps)
+    if a.train_step:
+        train_step(a.train_step, a.views, a.h, a.w, a.reps)

@@ -85,6 +85,10 @@ enum Cmd {
         /// Keep every k-th frame.
         #[arg(long, default_value_t = 10)]
         every: usize,
+        /// Real flavour: write the true geometry (clean head depth, exact camera poses) instead
+        /// of the sensor's, for held-out evaluation against ground truth.
+        #[arg(long)]
+        truth: bool,
     },
 }
 
@@ -111,8 +115,8 @@ fn main() -> Result<()> {
         Cmd::Recon { weights, preset, images, episode, frames, out, conf_percentile, known_intrinsics, bf16 } => {
             run_recon(&weights, &preset, &images, episode.as_deref(), &frames, &out, conf_percentile, known_intrinsics, bf16)?;
         }
-        Cmd::Frames { from, flavor, out, every } => {
-            let n = data::synth::export::export_frames(&from, flavor, &out, every).with_context(|| format!("exporting {} into frame folders", from.display()))?;
+        Cmd::Frames { from, flavor, out, every, truth } => {
+            let n = data::synth::export::export_frames_with(&from, flavor, &out, every, truth).with_context(|| format!("exporting {} into frame folders", from.display()))?;
             tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
     }

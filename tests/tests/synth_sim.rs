@@ -75,5 +75,17 @@ fn synthetic_episodes_export_to_metric_vggt_frame_folders() {
             Flavor::Sim => assert!(d < 1e-5, "sim poses are exact: {d}"),
             Flavor::Real => assert!(d > 1e-6 && d < 0.02, "real poses carry the calibration drift: {d}"),
         }
+        if flavor == Flavor::Real {
+            // --truth: the same layout with exact poses and the clean head depth.
+            let tout = tempfile::tempdir().unwrap();
+            data::synth::export::export_frames_with(dir.path(), flavor, tout.path(), 20, true).unwrap();
+            let t = read_frame(tout.path(), variant, &s[1].0, &s[1].1, 20, &["head", "hand_left", "hand_right"]).unwrap();
+            assert!((t[2].c2w.translation.vector - t_gt).norm() < 1e-5, "truth export: exact poses");
+            let clean = data::depth::read_depth_png(&gt.join("depth/head/000020.png"), data::depth::DepthUnit::TenthMillimetre).unwrap();
+            let worst = t[0].depth.metres.iter().zip(&clean.metres).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(worst <= 0.0006, "truth head depth is the clean one to mm quantisation: {worst}");
+            let sensor_diff = v[0].depth.metres.iter().zip(&clean.metres).filter(|(a, b)| (*a - *b).abs() > 0.002).count();
+            assert!(sensor_diff > 100, "the sensor export differs from the truth ({sensor_diff} pixels)");
+        }
     }
 }

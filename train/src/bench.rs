@@ -136,3 +136,26 @@ pub fn vggt_parts<B: Backend>(model: &models::vggt::Vggt<B>, views: usize, h: us
     }
     rows
 }
+
+/// A random training batch (`b` samples of `s` views at h×w, all pixels valid, sim samples).
+pub fn random_recon_batch(b: usize, s: usize, h: usize, w: usize) -> crate::recon::gt::Batch {
+    use rand::{Rng, SeedableRng};
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let n = b * s * h * w;
+    let depths: Vec<f32> = (0..n).map(|_| r.gen_range(0.5..1.5)).collect();
+    let pts: Vec<f32> = depths.iter().flat_map(|&d| [0.1 * d, -0.1 * d, d]).collect();
+    crate::recon::gt::Batch {
+        b,
+        s,
+        h,
+        w,
+        images: (0..3 * n).map(|_| r.gen_range(0.0..1.0)).collect(),
+        depths,
+        extrinsics: (0..b * s).flat_map(|i| [1.0, 0.0, 0.0, 0.05 * i as f32, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect(),
+        intrinsics: (0..b * s).flat_map(|_| [w as f32, 0.0, w as f32 / 2.0, 0.0, w as f32, h as f32 / 2.0, 0.0, 0.0, 1.0]).collect(),
+        cam_points: pts.clone(),
+        world_points: pts,
+        point_masks: vec![true; n],
+        is_sim: vec![true; b],
+    }
+}

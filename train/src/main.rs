@@ -34,6 +34,22 @@ struct RunArgs {
 enum Cmd {
     /// Metric-VGGT hybrid real+sim fine-tuning.
     Recon(RunArgs),
+    /// The point-cloud comparison picture of trained recon runs on one held-out sample of the
+    /// config's first `data.eval_real` root (true cloud first, then one panel per run).
+    ReconFigure {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long = "set")]
+        sets: Vec<String>,
+        /// Run folders holding `model.bpk`.
+        #[arg(long, num_args = 1..)]
+        runs: Vec<PathBuf>,
+        /// Sample index within the held-out set.
+        #[arg(long, default_value_t = 0)]
+        sample: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Multi-view Cosmos DiT training.
     Videogen(RunArgs),
     /// Convert network weights: any supported checkpoint (`.safetensors`, `.pt`, `.pth`, `.bpk`)
@@ -53,7 +69,7 @@ enum Cmd {
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
-        /// Comma-separated: backend, decode, synth, vggt, vggt-parts, vggt-1b-f32, vggt-1b-bf16
+        /// Comma-separated: backend, decode, synth, vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16
         /// (run the two vggt-1b rows as separate invocations: the default dtype is per process).
         #[arg(long, default_value = "backend,decode,synth")]
         what: String,
@@ -96,6 +112,7 @@ fn main() -> Result<()> {
                 bail!("the video-model training loop is not part of this build yet (issue #6); the config is valid and {} is prepared (use --dry-run to stop here)", dir.display());
             }
         }
+        Cmd::ReconFigure { config, sets, runs, sample, out } => recon_figure(&config, &sets, &runs, sample, &out)?,
         Cmd::Bench { what, tokens, frames, torch } => run_bench(&what, &tokens, frames, torch.as_deref())?,
         Cmd::Convert { model, preset, from, to } => convert(&model, &preset, &from, &to)?,
     }
@@ -149,6 +166,36 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
     Ok(())
 }
 
+fn recon_figure(config: &Path, sets: &[String], runs: &[PathBuf], sample: usize, out: &Path) -> Result<()> {
+    use train::backend::{Inner, device};
+    use train::recon::{data, figure, trainer};
+    let cfg: train::recon::config::ReconConfig = load(config, sets)?.parse()?;
+    let root = cfg.data.eval_real.first().context("the config has no data.eval_real root")?;
+    let src = data::Source::open(Path::new(root), ::data::frames::Variant::Real)?;
+    anyhow::ensure!(sample < src.samples.len(), "--sample {sample}: {root} has {} samples", src.samples.len());
+    let base = cfg.data.aug.base_width;
+    let hw = (((base as f64 * cfg.data.eval_aspect / 14.0).floor() as usize * 14).max(14), base);
+    let mut rng = data::rng_for(0, 0);
+    let b = trainer::prepare(data::load_sample(&src, sample, cfg.data.images_per_sample, hw, &cfg.data.aug, false, &mut rng)?, &cfg);
+    let s = b.s;
+    let truth: Vec<[f32; 12]> = (0..s).map(|v| b.extrinsics[v * 12..][..12].try_into().expect("12")).collect();
+    let mut panels = vec![("TRUTH".to_string(), figure::points(&b, &b.depths, &truth))];
+    let dev = device::<Inner>();
+    for r in runs {
+        let mut m = models::vggt::VggtConfig::preset(&cfg.model.preset).context("model.preset")?.init::<Inner>(&dev);
+        m.load_checkpoint(&r.join("model.bpk")).with_context(|| format!("loading {}", r.join("model.bpk").display()))?;
+        let o = m.forward(trainer::images::<Inner>(&b, &dev));
+        let depth: Vec<f32> = o.depth.context("depth head")?.into_data().convert::<f32>().into_vec().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let pose: Vec<f32> = o.pose_enc_list.last().context("camera head")?.clone().into_data().convert::<f32>().into_vec().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let name = r.file_name().map(|n| n.to_string_lossy().to_uppercase().replace('_', " ")).unwrap_or_default();
+        panels.push((name, figure::points(&b, &depth, &figure::extrinsics_from_pose(&pose, s))));
+    }
+    let img = figure::render(&panels, 320, &|img, x, y, t| train::plot::text(img, x, y, t, image::Rgb([0, 0, 0])));
+    ::data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| ::data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))?;
+    tracing::info!("wrote {}", out.display());
+    Ok(())
+}
+
 fn convert(model: &str, preset: &str, from: &Path, to: &Path) -> Result<()> {
     use models::vggt::{VggtConfig, import};
     use train::backend::{Inner, device};
@@ -189,6 +236,9 @@ fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&str>) -> Re
     }
     if what.contains(&"vggt") {
         bench_vggt(torch)?;
+    }
+    if what.contains(&"recon-step") {
+        bench_recon_step(torch)?;
     }
     if what.contains(&"vggt-1b-f32") {
         bench_vggt_1b(false)?;
@@ -309,6 +359,53 @@ fn bench_vggt(torch: Option<&str>) -> Result<()> {
         if let Some(py) = torch {
             let (tf, tb) = torch_vggt(py, &case)?;
             print!(" {tf:.0} | {tb:.0} | {:.2} | {:.2} |", f_ms / tf, b_ms / tb);
+        }
+        println!();
+    }
+    println!();
+    Ok(())
+}
+
+/// Samples/s and peak memory of one `train recon` step (hybrid loss, AdamW, batch of one
+/// 3-view sample), tiny and mid, with the PyTorch twin's step beside it.
+fn bench_recon_step(torch: Option<&str>) -> Result<()> {
+    use train::backend::{NAME, Train, device};
+    let dev = device::<Train>();
+    let base: train::recon::config::ReconConfig = load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/recon/synth_tiny.toml"), &["optim.bf16=false".into()])?.parse()?;
+    println!("| backend | config | views × H×W | step ms | samples/s | peak MiB |{}", if torch.is_some() { " PyTorch step ms | burn/PyTorch |" } else { "" });
+    println!("|---|---|---|---|---|---|{}", if torch.is_some() { "---|---|" } else { "" });
+    for (preset, (s, h, w)) in [("tiny", (3, 168, 224)), ("mid", (3, 294, 518))] {
+        let mut cfg = base.clone();
+        cfg.model.preset = preset.into();
+        let model = train::recon::trainer::build_model::<Train>(&cfg, &dev)?;
+        let mut opt = train::recon::trainer::optimizer::<Train>(&cfg);
+        let sched = train::optim::Schedule { total: 100, warmup: 0, min_lr: 0.0 };
+        let batch = bench::random_recon_batch(1, s, h, w);
+        let mut m = Some(model);
+        let mut step = || -> Result<()> {
+            let (g, _) = train::recon::trainer::micro_step(m.as_ref().expect("model"), &batch, &cfg, &dev)?;
+            let (nm, _) = opt.step(&sched, m.take().expect("model"), g);
+            m = Some(nm);
+            Ok(())
+        };
+        step()?;
+        bench::reset_peak_rss();
+        let reps = if h * w > 100_000 { 2 } else { 5 };
+        let mut times = vec![];
+        for _ in 0..reps {
+            let t = std::time::Instant::now();
+            step()?;
+            times.push(t.elapsed().as_secs_f64());
+        }
+        let ms = 1e3 * bench::median(times);
+        print!("| {NAME} | {preset} | {s} × {h}×{w} | {ms:.0} | {:.2} | {:.0} |", 1e3 / ms, bench::peak_rss_mib());
+        if let Some(py) = torch {
+            let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_vggt.py");
+            let out = std::process::Command::new(py).arg(&script).args(["--train-step", preset, "--views", &s.to_string(), "--h", &h.to_string(), "--w", &w.to_string(), "--reps", &reps.to_string()]).output()?;
+            anyhow::ensure!(out.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
+            let j: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default())?;
+            let t = j["step_ms"].as_f64().unwrap_or(f64::NAN);
+            print!(" {t:.0} | {:.2} |", ms / t);
         }
         println!();
     }

@@ -58,7 +58,7 @@ fn glyph(c: char) -> [u8; 7] {
     }
 }
 
-fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, col: Rgb<u8>) {
+pub fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, col: Rgb<u8>) {
     for (i, c) in s.chars().enumerate() {
         for (r, bits) in glyph(c).iter().enumerate() {
             for b in 0..5 {

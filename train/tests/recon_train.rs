@@ -101,32 +101,6 @@ fn interrupted_and_resumed_run_equals_the_uninterrupted_one() {
     assert!(events.iter().any(|e| e.contains("\"event\":\"checkpoint\"")));
 }
 
-fn random_batch(b: usize, seed: u64) -> Batch {
-    use rand::{Rng, SeedableRng};
-    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let (s, h, w) = (3, 28, 28);
-    let n = b * s * h * w;
-    let mut extr = vec![];
-    for _ in 0..b * s {
-        extr.extend([1.0, 0.0, 0.0, r.gen_range(-0.1..0.1), 0.0, 1.0, 0.0, r.gen_range(-0.1..0.1), 0.0, 0.0, 1.0, r.gen_range(-0.1..0.1)]);
-    }
-    let depths: Vec<f32> = (0..n).map(|_| r.gen_range(0.5..1.5)).collect();
-    Batch {
-        b,
-        s,
-        h,
-        w,
-        images: (0..n * 3).map(|_| r.gen_range(0.0..1.0)).collect(),
-        world_points: depths.iter().flat_map(|&d| [0.1 * d, -0.1 * d, d]).collect(),
-        cam_points: depths.iter().flat_map(|&d| [0.1 * d, -0.1 * d, d]).collect(),
-        depths,
-        extrinsics: extr,
-        intrinsics: (0..b * s).flat_map(|_| [30.0, 0.0, 14.0, 0.0, 30.0, 14.0, 0.0, 0.0, 1.0]).collect(),
-        point_masks: vec![true; n],
-        is_sim: vec![true; b],
-    }
-}
-
 fn split(b: &Batch, i: usize) -> Batch {
     let (s, hw) = (b.s, b.pixels());
     let part = |v: &[f32], per: usize| v[i * per..(i + 1) * per].to_vec();
@@ -153,7 +127,7 @@ fn accumulated_micro_batches_give_the_full_batch_update() {
     let dev = Default::default();
     let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
     models::nn::materialize(&model);
-    let batch = random_batch(2, 1);
+    let batch = train::bench::random_recon_batch(2, 3, 28, 28);
     let sched = Schedule { total: 10, warmup: 0, min_lr: 0.0 };
     cfg.run.accum_steps = 1;
     let (g_full, _) = micro_step(&model, &batch, &cfg, &dev).expect("full batch");
@@ -185,7 +159,7 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
     let dev = Default::default();
     let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
     models::nn::materialize(&model);
-    let batch = random_batch(1, 3);
+    let batch = train::bench::random_recon_batch(1, 3, 28, 28);
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(dir.path(), 1);
     let (g, _) = micro_step(&model, &batch, &cfg, &dev).expect("grads");

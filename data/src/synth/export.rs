@@ -41,6 +41,14 @@ fn subdirs(p: &Path) -> Result<Vec<String>> {
 
 /// Export every episode of a synthetic root; frames 0, every, 2·every, …; returns samples written.
 pub fn export_frames(root: &Path, flavor: Flavor, out: &Path, every: usize) -> Result<usize> {
+    export_frames_with(root, flavor, out, every, false)
+}
+
+/// As [`export_frames`]; with `truth`, real-flavour episodes are written with their true
+/// geometry instead of the sensor's (clean head depth and exact camera poses from
+/// `ground_truth/`), in the same real-variant layout: the held-out reference for evaluating
+/// models trained on the sensor version.
+pub fn export_frames_with(root: &Path, flavor: Flavor, out: &Path, every: usize, truth: bool) -> Result<usize> {
     let every = every.max(1);
     let mut count = 0;
     let base = root.join(match flavor { Flavor::Real => "proprio_stats", Flavor::Sim => "meta_info" });
@@ -50,7 +58,7 @@ pub fn export_frames(root: &Path, flavor: Flavor, out: &Path, every: usize) -> R
             let (n, intr, poses, variant, frames_of): (usize, _, Vec<Vec<Pose>>, Variant, Box<dyn Fn(usize, &[usize]) -> Result<Vec<crate::video::RgbFrame>>>) = match flavor {
                 Flavor::Real => {
                     let e = RawEpisode::open(root, &task, &ep)?;
-                    let poses = e.extrinsics.iter().cloned().collect();
+                    let poses = if truth { gt_poses(&gt)? } else { e.extrinsics.iter().cloned().collect() };
                     (e.n_frames, e.intrinsics, poses, Variant::Real, Box::new(move |c, idx| e.frames(c, idx)))
                 }
                 Flavor::Sim => {
@@ -65,7 +73,7 @@ pub fn export_frames(root: &Path, flavor: Flavor, out: &Path, every: usize) -> R
                 let mut views = vec![];
                 for (c, cam) in CAMERAS.iter().enumerate() {
                     let depth = match (flavor, c) {
-                        (Flavor::Real, 0) => read_depth_png(&root.join(format!("observations/{task}/{ep}/depth/head_depth_{f:06}.png")), DepthUnit::Millimetre)?,
+                        (Flavor::Real, 0) if !truth => read_depth_png(&root.join(format!("observations/{task}/{ep}/depth/head_depth_{f:06}.png")), DepthUnit::Millimetre)?,
                         (Flavor::Real, _) => read_depth_png(&gt.join(format!("depth/{cam}/{f:06}.png")), DepthUnit::TenthMillimetre)?,
                         (Flavor::Sim, _) => read_depth_png(&root.join(format!("observations/{task}/{ep}/depth/{f}/{cam}.png")), DepthUnit::Millimetre)?,
                     };

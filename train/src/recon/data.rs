@@ -221,20 +221,9 @@ fn hue_shift(p: [f32; 3], shift: f32) -> [f32; 3] {
     }
 }
 
-/// One sample: S views of one frame folder at the batch size (h, w).
-pub struct Sample {
-    pub images: Vec<f32>,
-    pub depths: Vec<f32>,
-    pub extrinsics: Vec<f32>,
-    pub intrinsics: Vec<f32>,
-    pub cam_points: Vec<f32>,
-    pub world_points: Vec<f32>,
-    pub masks: Vec<bool>,
-    pub is_sim: bool,
-}
-
-/// Load and augment one sample (`train = false`: no augmentation, centred crop).
-pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize), aug: &AugConfig, train: bool, rng: &mut impl Rng) -> data::error::Result<Sample> {
+/// Load and augment one sample (S views of one frame folder at the batch size (h, w)) as a
+/// batch of one (`train = false`: no augmentation, centred crop).
+pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize), aug: &AugConfig, train: bool, rng: &mut impl Rng) -> data::error::Result<Batch> {
     let (task, ep, frame) = &src.samples[idx];
     let names: Vec<&str> = VIEWS[..views.min(3)].to_vec();
     let fv: Vec<FrameView> = read_frame(&src.root, src.variant, task, ep, *frame, &names)?;
@@ -242,7 +231,7 @@ pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize
     let own = rng.gen_bool(aug.cojitter.clamp(0.0, 1.0));
     let c2w0 = data::geom::pose_matrix(&fv[0].c2w);
     let inv0 = c2w0.try_inverse().unwrap_or_else(Matrix4::identity);
-    let mut s = Sample { images: vec![], depths: vec![], extrinsics: vec![], intrinsics: vec![], cam_points: vec![], world_points: vec![], masks: vec![], is_sim: src.variant == Variant::Sim };
+    let mut s = Batch { b: 1, s: names.len(), h, w, images: vec![], depths: vec![], extrinsics: vec![], intrinsics: vec![], cam_points: vec![], world_points: vec![], point_masks: vec![], is_sim: vec![src.variant == Variant::Sim] };
     for v in fv {
         let (sx, sy) = if train { (rng.gen_range(aug.scales[0]..=aug.scales[1].max(aug.scales[0])).min(1.0), rng.gen_range(aug.scales[0]..=aug.scales[1].max(aug.scales[0])).min(1.0)) } else { (1.0, 1.0) };
         let mut depth = v.depth.clone();
@@ -284,7 +273,7 @@ pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize
                 let cp = Vector4::new((x as f64 - k.ppx) * z / k.fx, (y as f64 - k.ppy) * z / k.fy, z, 1.0);
                 let wp = rel * cp;
                 s.depths.push(z as f32);
-                s.masks.push(valid);
+                s.point_masks.push(valid);
                 s.cam_points.extend([cp.x, cp.y, cp.z].map(|x| x as f32));
                 s.world_points.extend([wp.x, wp.y, wp.z].map(|x| x as f32));
             }
@@ -305,22 +294,6 @@ pub fn train_batch(mix: &Mixture, aug: &AugConfig, samples: usize, views: usize,
     let mut rng = rng_for(seed, k);
     let hw = batch_shape(&mut rng, aug);
     let picks: Vec<(&Source, usize)> = (0..samples).map(|_| mix.pick(&mut rng)).collect();
-    let loaded: data::error::Result<Vec<Sample>> = picks.into_iter().map(|(s, i)| load_sample(s, i, views, hw, aug, true, &mut rng)).collect();
-    Ok(stack(loaded?, views, hw))
-}
-
-/// Stack samples into a [`Batch`].
-pub fn stack(v: Vec<Sample>, views: usize, (h, w): (usize, usize)) -> Batch {
-    let mut b = Batch { b: v.len(), s: views, h, w, images: vec![], depths: vec![], extrinsics: vec![], intrinsics: vec![], cam_points: vec![], world_points: vec![], point_masks: vec![], is_sim: vec![] };
-    for s in v {
-        b.images.extend(s.images);
-        b.depths.extend(s.depths);
-        b.extrinsics.extend(s.extrinsics);
-        b.intrinsics.extend(s.intrinsics);
-        b.cam_points.extend(s.cam_points);
-        b.world_points.extend(s.world_points);
-        b.point_masks.extend(s.masks);
-        b.is_sim.push(s.is_sim);
-    }
-    b
+    let loaded: data::error::Result<Vec<Batch>> = picks.into_iter().map(|(s, i)| load_sample(s, i, views, hw, aug, true, &mut rng)).collect();
+    Ok(Batch::concat(loaded?))
 }

@@ -40,6 +40,25 @@ fn extr(e: &[f32]) -> Matrix4<f64> {
 }
 
 impl Batch {
+    /// Batches of the same S, H, W stacked along B.
+    pub fn concat(v: Vec<Batch>) -> Batch {
+        let mut it = v.into_iter();
+        let mut out = it.next().expect("at least one batch");
+        for b in it {
+            assert_eq!((b.s, b.h, b.w), (out.s, out.h, out.w), "batches of different sizes");
+            out.b += b.b;
+            out.images.extend(b.images);
+            out.depths.extend(b.depths);
+            out.extrinsics.extend(b.extrinsics);
+            out.intrinsics.extend(b.intrinsics);
+            out.cam_points.extend(b.cam_points);
+            out.world_points.extend(b.world_points);
+            out.point_masks.extend(b.point_masks);
+            out.is_sim.extend(b.is_sim);
+        }
+        out
+    }
+
     pub fn pixels(&self) -> usize {
         self.h * self.w
     }

@@ -5,7 +5,7 @@
 
 use super::checkpoint::{self, CheckpointError, RunState};
 use super::config::ReconConfig;
-use super::data::{AugConfig, Mixture, Source, load_sample, rng_for, stack, train_batch};
+use super::data::{AugConfig, Mixture, Source, load_sample, rng_for, train_batch};
 use super::eval::{Accumulator, EvalMetrics};
 use super::gt::Batch;
 use super::loss::{LossKind, Predictions, Targets, objective};
@@ -121,7 +121,7 @@ fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconCon
     let mut rng = rng_for(cfg.run.seed, u64::MAX);
     for k in 0..n {
         let (s, i) = all[k * all.len() / n];
-        let b = prepare(stack(vec![load_sample(s, i, cfg.data.images_per_sample, hw, &aug, false, &mut rng)?], cfg.data.images_per_sample, hw), cfg);
+        let b = prepare(load_sample(s, i, cfg.data.images_per_sample, hw, &aug, false, &mut rng)?, cfg);
         let o = inner.forward(images::<B::InnerBackend>(&b, device));
         let depth: Vec<f32> = o.depth.expect("depth head").into_data().convert::<f32>().into_vec().expect("f32");
         let pose: Vec<f32> = o.pose_enc_list.last().expect("camera head").clone().into_data().convert::<f32>().into_vec().expect("f32");
