@@ -21,7 +21,14 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
         _ => None,
     };
     let shape_ok = conv.stride == [1, 1] && conv.dilation == [1, 1] && conv.groups == 1 && ((k == [3, 3] && pad == Some(1)) || (k == [1, 1] && pad == Some(0)));
-    if !shape_ok || x.dtype() != DType::F32 || B::ad_enabled(&x.device()) || !super::fast::host_backend::<B>() {
+    if !shape_ok || x.dtype() != DType::F32 {
+        return conv.forward(x);
+    }
+    let x = match super::host_conv_grad::try_conv2d(conv, x) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
+    if B::ad_enabled(&x.device()) || !super::fast::host_backend::<B>() {
         return conv.forward(x);
     }
     let dev = x.device();
@@ -32,9 +39,15 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     // Per tap [Cout, Cin], taps outermost.
     let wt = host_f32(weight.permute([2, 3, 0, 1]));
     let bias = conv.bias.as_ref().map(|b| host_f32(b.val()));
+    let out = conv_kernel(&host_f32(x), &wt, bias.as_deref(), [n, cin, cout, h, w], kk);
+    Tensor::from_data(TensorData::new(out, [n, cout, h, w]), &dev)
+}
+
+/// The host forward on buffers: `xs` `[N, Cin, H, W]`, `wt` per tap `[k·k][Cout][Cin]`,
+/// `bias` `[Cout]`; returns `[N, Cout, H, W]` (k = 3 with padding 1, or k = 1).
+pub fn conv_kernel(xs: &[f32], wt: &[f32], bias: Option<&[f32]>, [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
     let p = kk / 2;
     let wp = w + 2 * p;
-    let xs = host_f32(x);
     let mut out = vec![0f32; n * cout * h * w];
     let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
     // Jobs: (image, band of output rows); a band computes rows y0..y1 over the padded width.
@@ -44,7 +57,7 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     let dst = SendPtr(out.as_mut_ptr());
     std::thread::scope(|s| {
         for _ in 0..threads.min(jobs.len()) {
-            let (xs, wt, bias, jobs, next, dst) = (&xs, &wt, &bias, &jobs, &next, &dst);
+            let (jobs, next, dst) = (&jobs, &next, &dst);
             s.spawn(move || {
                 let plane = (band + 2 * p) * wp; // padded rows of one band, per channel
                 let mut padded = vec![0f32; cin * plane];
@@ -73,7 +86,7 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
                         }
                     }
                     for co in 0..cout {
-                        let b = bias.as_ref().map_or(0.0, |b| b[co]);
+                        let b = bias.map_or(0.0, |b| b[co]);
                         for yy in 0..rows {
                             // SAFETY: jobs write disjoint (image, row band) cells of `out`.
                             let o = unsafe { std::slice::from_raw_parts_mut(dst.0.add(((img * cout + co) * h + y0 + yy) * w), w) };
@@ -86,7 +99,7 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
             });
         }
     });
-    Tensor::from_data(TensorData::new(out, [n, cout, h, w]), &dev)
+    out
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ pub mod block;
 pub mod fast;
 pub mod host_attention;
 pub mod host_conv;
+pub mod host_conv_grad;
 pub mod host_attention_grad;
 pub mod host_gelu;
 pub mod mlp;
