@@ -235,3 +235,23 @@ fn GradientsParams_clone(g: &burn::optim::GradientsParams, m: &models::vggt::Vgg
     m.visit(&mut c);
     c.to
 }
+
+#[test]
+fn bf16_forward_reaches_the_f32_master_weights() {
+    let dev = Default::default();
+    let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
+    models::nn::materialize(&model);
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut cfg = config(dir.path(), 1);
+    cfg.optim.bf16 = true;
+    let batch = train::bench::random_recon_batch(1, 3, 28, 28);
+    let (g, terms) = micro_step(&model, &batch, &cfg, &dev).expect("bf16 step");
+    assert!(terms[0].1.is_finite() && terms[0].1 > 0.0, "{terms:?}");
+    let gw = g.get::<Flex, 2>(model.aggregator.frame_blocks[0].attn.qkv.weight.id).expect("gradient on the f32 parameter");
+    assert_eq!(gw.dtype(), burn::tensor::DType::F32);
+    let s: f32 = gw.abs().sum().into_scalar();
+    assert!(s.is_finite() && s > 0.0);
+    cfg.optim.bf16 = false;
+    let (_, t32) = micro_step(&model, &batch, &cfg, &dev).expect("f32 step");
+    assert!((terms[0].1 - t32[0].1).abs() < 0.05 * t32[0].1, "bf16 objective {} vs f32 {}", terms[0].1, t32[0].1);
+}

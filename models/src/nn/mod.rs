@@ -17,6 +17,20 @@ pub use attention::{Attention, AttentionConfig};
 pub use block::{Block, BlockConfig, LayerScale};
 pub use mlp::{Mlp, MlpConfig};
 
+/// `t` in the float dtype `dtype` (a no-op when it already is): constants built inside a
+/// forward (normalisation, position tables, resize weights) follow the activations, so a bf16
+/// copy of a model runs while the default dtype stays f32 (mixed-precision training).
+pub fn cast_like<B: burn::prelude::Backend, const D: usize>(t: burn::prelude::Tensor<B, D>, dtype: burn::tensor::DType) -> burn::prelude::Tensor<B, D> {
+    use burn::tensor::{DType, FloatDType};
+    let f = match dtype {
+        DType::F64 => FloatDType::F64,
+        DType::F16 => FloatDType::F16,
+        DType::BF16 => FloatDType::BF16,
+        _ => FloatDType::F32,
+    };
+    if t.dtype() == dtype { t } else { t.cast(f) }
+}
+
 /// Initialise every lazily initialised parameter of `m` now. burn 0.21 initialises a
 /// parameter on its first use, and a clone taken before that initialises its own copy with
 /// different random values; call this before cloning a freshly built model.

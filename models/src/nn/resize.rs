@@ -74,9 +74,9 @@ pub fn bilinear<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_c
     if x.dtype() == burn::tensor::DType::F32 && !B::ad_enabled(&x.device()) && super::fast::host_backend::<B>() {
         return bilinear_host(x, out_h, out_w, align_corners);
     }
-    let dev = x.device();
-    let ry = interp_matrix::<B>(out_h, h, align_corners, &dev).unsqueeze::<4>();
-    let rxt = interp_matrix::<B>(out_w, w, align_corners, &dev).transpose().unsqueeze::<4>();
+    let (dev, dt) = (x.device(), x.dtype());
+    let ry = super::cast_like(interp_matrix::<B>(out_h, h, align_corners, &dev), dt).unsqueeze::<4>();
+    let rxt = super::cast_like(interp_matrix::<B>(out_w, w, align_corners, &dev).transpose(), dt).unsqueeze::<4>();
     ry.matmul(x.matmul(rxt))
 }
 
@@ -123,10 +123,12 @@ pub fn bicubic_aa_weights(out: usize, inp: usize) -> Vec<f32> {
 /// Antialiased bicubic resize of `[N, C, H, W]` (PyTorch `antialias=True`, `align_corners=False`).
 pub fn bicubic_aa<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize) -> Tensor<B, 4> {
     let [_, _, h, w] = x.dims();
-    let dev = x.device();
-    let ry = bicubic_aa_matrix::<B>(out_h, h, &dev).unsqueeze::<4>();
-    let rxt = bicubic_aa_matrix::<B>(out_w, w, &dev).transpose().unsqueeze::<4>();
-    ry.matmul(x.matmul(rxt))
+    let (dev, dt) = (x.device(), x.dtype());
+    // In f32 whatever the model's dtype, as upstream interpolates the position embedding.
+    let x = super::cast_like(x, burn::tensor::DType::F32);
+    let ry = super::cast_like(bicubic_aa_matrix::<B>(out_h, h, &dev), burn::tensor::DType::F32).unsqueeze::<4>();
+    let rxt = super::cast_like(bicubic_aa_matrix::<B>(out_w, w, &dev).transpose(), burn::tensor::DType::F32).unsqueeze::<4>();
+    super::cast_like(ry.matmul(x.matmul(rxt)), dt)
 }
 
 #[cfg(test)]

@@ -65,8 +65,9 @@ impl<B: Backend> Aggregator<B> {
     pub fn forward(&self, images: Tensor<B, 5>) -> AggregatorOut<B> {
         let [b, s, _, hh, ww] = images.dims();
         let dev = images.device();
-        let mean = Tensor::<B, 1>::from_floats(IMAGENET_MEAN, &dev).reshape([1, 1, 3, 1, 1]);
-        let std = Tensor::<B, 1>::from_floats(IMAGENET_STD, &dev).reshape([1, 1, 3, 1, 1]);
+        let dt = images.dtype();
+        let mean = crate::nn::cast_like(Tensor::<B, 1>::from_floats(IMAGENET_MEAN, &dev).reshape([1, 1, 3, 1, 1]), dt);
+        let std = crate::nn::cast_like(Tensor::<B, 1>::from_floats(IMAGENET_STD, &dev).reshape([1, 1, 3, 1, 1]), dt);
         let x = ((images - mean) / std).reshape([b * s, 3, hh, ww]);
         let dino = self.patch_embed.forward(x);
         let patches = dino.x_norm_patchtokens.clone();
@@ -79,7 +80,7 @@ impl<B: Backend> Aggregator<B> {
         frame_pos.extend((0..h).flat_map(|y| (0..w).map(move |x| (y + 1, x + 1))));
         let hd = c / self.num_heads;
         // Tables repeated over the heads (not broadcast): a same-shape multiply is Flex's fast path.
-        let per_head = |(c, s): (Tensor<B, 4>, Tensor<B, 4>)| (c.repeat_dim(1, self.num_heads), s.repeat_dim(1, self.num_heads));
+        let per_head = |(c, s): (Tensor<B, 4>, Tensor<B, 4>)| (crate::nn::cast_like(c.repeat_dim(1, self.num_heads), dt), crate::nn::cast_like(s.repeat_dim(1, self.num_heads), dt));
         let rope_frame = per_head(rope2d_tables::<B>(&vec![frame_pos.clone(); b * s], hd, self.rope_freq, &dev));
         let global_pos: Vec<(usize, usize)> = (0..s).flat_map(|_| frame_pos.iter().copied()).collect();
         let rope_global = per_head(rope2d_tables::<B>(&vec![global_pos; b], hd, self.rope_freq, &dev));

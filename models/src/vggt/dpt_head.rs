@@ -161,7 +161,7 @@ fn apply_pos_embed<B: Backend>(x: Tensor<B, 4>, img_w: usize, img_h: usize) -> T
             }
         }
     }
-    let e = Tensor::<B, 1>::from_floats(emb.as_slice(), &x.device()).reshape([1, c, h, w]).expand([n, c, h, w]);
+    let e = crate::nn::cast_like(Tensor::<B, 1>::from_floats(emb.as_slice(), &x.device()).reshape([1, c, h, w]), x.dtype()).expand([n, c, h, w]);
     x + e
 }
 
