@@ -57,7 +57,8 @@ struct Saved {
 #[derive(Debug)]
 struct SdpaBackward;
 
-fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
+/// A Flex tensor primitive from a host buffer.
+pub(crate) fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
     Tensor::<Flex, D>::from_data(TensorData::new(v, shape), &Default::default()).into_primitive().tensor()
 }
 

@@ -6,6 +6,7 @@
 //! tap and image; `db = Σ dY`.
 
 use super::host_attention::host_f32;
+use super::host_attention_grad::flex_tensor;
 use super::host_conv::conv_kernel;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
@@ -13,7 +14,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::{Autodiff, Flex};
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
-use burn::tensor::{TensorData, TensorPrimitive};
+use burn::tensor::TensorPrimitive;
 use std::any::Any;
 use std::sync::Arc;
 
@@ -39,9 +40,6 @@ struct Saved {
 #[derive(Debug)]
 struct ConvBackward;
 
-fn flex<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
-    Tensor::<Flex, D>::from_data(TensorData::new(v, shape), &Default::default()).into_primitive().tensor()
-}
 
 impl Backward<Flex, 3> for ConvBackward {
     type State = Saved;
@@ -63,7 +61,7 @@ impl Backward<Flex, 3> for ConvBackward {
                 }
             }
             let dx = conv_kernel(&dy, &wf, None, [n, cout, cin, h, w], kk);
-            grads.register::<Flex>(node.id, flex(dx, [n, cin, h, w]));
+            grads.register::<Flex>(node.id, flex_tensor(dx, [n, cin, h, w]));
         }
         if let Some(node) = pw {
             let dw = weight_grad(&x, &dy, dims, kk);
@@ -76,12 +74,12 @@ impl Backward<Flex, 3> for ConvBackward {
                     }
                 }
             }
-            grads.register::<Flex>(node.id, flex(out, [cout, cin, kk, kk]));
+            grads.register::<Flex>(node.id, flex_tensor(out, [cout, cin, kk, kk]));
         }
         if let Some(node) = pb {
             let hw = h * w;
             let db: Vec<f32> = (0..cout).map(|co| (0..n).map(|i| dy[(i * cout + co) * hw..][..hw].iter().sum::<f32>()).sum()).collect();
-            grads.register::<Flex>(node.id, flex(db, [cout]));
+            grads.register::<Flex>(node.id, flex_tensor(db, [cout]));
         }
     }
 }
@@ -148,7 +146,7 @@ fn conv_autodiff(conv: &Conv2d<AD>, x: Tensor<AD, 4>) -> Tensor<AD, 4> {
     let bs = has_bias.then(|| host_f32(Tensor::<Flex, 1>::from_primitive(TensorPrimitive::Float(ba.primitive.clone()))));
     let dims = [n, cin, cout, h, w];
     let y = conv_kernel(&xs, &wt, bs.as_deref(), dims, kk);
-    let out = flex(y, [n, cout, h, w]);
+    let out = flex_tensor(y, [n, cout, h, w]);
     let out = match ConvBackward.prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([xa.node.clone(), wa.node.clone(), ba.node.clone()]).compute_bound().stateful() {
         OpsKind::Tracked(prep) => prep.finish(Saved { x: Arc::new(xs), wt: Arc::new(wt), dims, kk }, out),
         OpsKind::UnTracked(prep) => prep.finish(out),
