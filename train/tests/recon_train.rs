@@ -255,3 +255,23 @@ fn bf16_forward_reaches_the_f32_master_weights() {
     let (_, t32) = micro_step(&model, &batch, &cfg, &dev).expect("f32 step");
     assert!((terms[0].1 - t32[0].1).abs() < 0.05 * t32[0].1, "bf16 objective {} vs f32 {}", terms[0].1, t32[0].1);
 }
+
+#[test]
+fn the_loss_goes_down_on_a_fixed_batch() {
+    let dev = Default::default();
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut cfg = config(dir.path(), 1);
+    cfg.run.accum_steps = 1;
+    let mut model = train::recon::trainer::build_model::<A>(&cfg, &dev).expect("model");
+    let mut opt = train::recon::trainer::optimizer::<A>(&cfg);
+    let sched = Schedule { total: 1000, warmup: 0, min_lr: 0.0 };
+    let batch = train::bench::random_recon_batch(1, 3, 28, 28);
+    let mut losses = vec![];
+    for _ in 0..12 {
+        let (g, terms) = micro_step(&model, &batch, &cfg, &dev).expect("step");
+        losses.push(terms[0].1);
+        model = opt.step(&sched, model, g).0;
+    }
+    eprintln!("objective per step: {losses:?}");
+    assert!(losses[11] < 0.7 * losses[0], "objective {:?}", losses);
+}
