@@ -29,3 +29,18 @@ pub type Train = burn::backend::Autodiff<Inner>;
 pub fn device<B: burn::prelude::Backend>() -> B::Device {
     Default::default()
 }
+
+/// `n` devices of backend `B` for data parallelism: GPUs 0..n on CUDA / WGPU / LibTorch-CUDA;
+/// on CPU backends the one CPU device `n` times (the micro-batches then run in parallel threads
+/// on it, which is how the equivalence with one device is tested here).
+pub fn devices(n: usize) -> Vec<burn::tensor::Device<Train>> {
+    let n = n.max(1);
+    #[cfg(feature = "cuda")]
+    return (0..n).map(|index| burn::backend::cuda::CudaDevice { index }).collect();
+    #[cfg(all(feature = "tch", not(feature = "cuda")))]
+    return if n == 1 { vec![Default::default()] } else { (0..n).map(burn::backend::libtorch::LibTorchDevice::Cuda).collect() };
+    #[cfg(all(feature = "wgpu", not(any(feature = "cuda", feature = "tch"))))]
+    return if n == 1 { vec![Default::default()] } else { (0..n).map(burn::backend::wgpu::WgpuDevice::DiscreteGpu).collect() };
+    #[cfg(not(any(feature = "cuda", feature = "tch", feature = "wgpu")))]
+    return vec![Default::default(); n];
+}

@@ -126,7 +126,7 @@ fn config_body(s: &str) -> String {
 
 fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
     use indicatif::{ProgressBar, ProgressStyle};
-    use train::backend::{NAME, Train, device};
+    use train::backend::{NAME, Train};
     use train::recon::trainer::{Event, train};
     let resolved = loaded.resolved();
     if resume {
@@ -154,8 +154,11 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
         Event::Eval { step, set, metrics } => bar.println(format!("step {step} eval {set}: AbsRel {:.4}  δ<1.25 {:.3}  RMSE {:.4} m  rot {:.2}°  trans {:.4} m  AUC@30 {:.3}", metrics.abs_rel, metrics.delta_1_25, metrics.rmse_m, metrics.rot_err_deg, metrics.trans_err_m, metrics.auc30)),
         Event::Checkpoint { dir, .. } => bar.println(format!("checkpoint {}", dir.display())),
     };
-    let dev = device::<Train>();
-    let model = train::<Train>(cfg, &resolved, dir, resume, None, &dev, &mut on)?;
+    let devs = train::backend::devices(cfg.run.devices);
+    if devs.len() > 1 {
+        tracing::info!("data parallel over {} devices: {devs:?}", devs.len());
+    }
+    let model = train::<Train>(cfg, &resolved, dir, resume, None, &devs, &mut on)?;
     bar.finish();
     let st = dir.join("model.safetensors");
     models::vggt::import::export_safetensors(&model, &st)?;

@@ -81,12 +81,12 @@ fn interrupted_and_resumed_run_equals_the_uninterrupted_one() {
     let cfg = config(dir.path(), 4);
     let dev = Default::default();
     let mut events = vec![];
-    let full = train::<A>(&cfg, "cfg", &dir.path().join("full"), false, None, &dev, &mut |e| events.push(serde_json::to_string(e).unwrap())).expect("full run");
+    let full = train::<A>(&cfg, "cfg", &dir.path().join("full"), false, None, &[dev], &mut |e| events.push(serde_json::to_string(e).unwrap())).expect("full run");
     let run = dir.path().join("split");
-    let _ = train::<A>(&cfg, "cfg", &run, false, Some(2), &dev, &mut |_| {}).expect("first half");
+    let _ = train::<A>(&cfg, "cfg", &run, false, Some(2), &[dev], &mut |_| {}).expect("first half");
     assert!(train::recon::checkpoint::latest(&run).is_some_and(|p| p.ends_with("step_0000002")));
     let mut ev2 = vec![];
-    let resumed = train::<A>(&cfg, "cfg", &run, true, None, &dev, &mut |e| ev2.push(serde_json::to_string(e).unwrap())).expect("resumed half");
+    let resumed = train::<A>(&cfg, "cfg", &run, true, None, &[dev], &mut |e| ev2.push(serde_json::to_string(e).unwrap())).expect("resumed half");
     // The second invocation really continued from the checkpoint: it started at step 2 and
     // took two steps (a fresh start would also end equal, from the same seed).
     assert!(ev2[0].contains("\"first_step\":2"), "{}", ev2[0]);
@@ -152,6 +152,27 @@ fn accumulated_micro_batches_give_the_full_batch_update() {
     // relative to the step taken and allow 1 % there.
     let close = a.iter().zip(&b).filter(|(x, y)| (*x - *y).abs() <= 1e-6 + 1e-3 * x.abs()).count();
     assert!(close as f64 >= 0.99 * a.len() as f64, "{close} of {} parameters agree (worst relative {worst})", a.len());
+}
+
+#[test]
+fn two_devices_in_parallel_give_the_one_device_update() {
+    let dev: burn::tensor::Device<A> = Default::default();
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut cfg = config(dir.path(), 1);
+    cfg.run.accum_steps = 2;
+    let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
+    models::nn::materialize(&model);
+    let batch = train::bench::random_recon_batch(2, 3, 28, 28);
+    let parts = vec![split(&batch, 0), split(&batch, 1)];
+    let (g1, t1) = train::recon::trainer::accumulated_grads(&model, parts.clone(), &cfg, &[dev]).expect("one device");
+    let (g2, t2) = train::recon::trainer::accumulated_grads(&model, parts, &cfg, &[dev, dev]).expect("two devices");
+    assert_eq!(t1, t2, "the same losses");
+    let sched = Schedule { total: 10, warmup: 0, min_lr: 0.0 };
+    let (m1, n1) = train::recon::trainer::optimizer::<A>(&cfg).step(&sched, model.clone(), g1);
+    let (m2, n2) = train::recon::trainer::optimizer::<A>(&cfg).step(&sched, model.clone(), g2);
+    assert_eq!(n1.to_bits(), n2.to_bits(), "gradient norms {n1} vs {n2}");
+    let (a, b) = (params(&m1), params(&m2));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "the parallel update differs");
 }
 
 #[test]

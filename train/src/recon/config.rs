@@ -32,6 +32,9 @@ pub struct RunSection {
     pub log_every: usize,
     /// Optimizer steps between checkpoints (0 = only at the end).
     pub checkpoint_every: usize,
+    /// Devices for data parallelism (micro-batches of a step run one per device; see
+    /// `trainer::accumulated_grads`). 1 = one device.
+    pub devices: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

@@ -107,6 +107,49 @@ pub fn micro_step<B: AutodiffBackend>(model: &Vggt<B>, batch: &Batch, cfg: &Reco
     Ok((GradientsParams::from_grads(grads, model), terms))
 }
 
+/// Gradients of the micro-batches `batches` (each loss divided by the accumulation count),
+/// summed on `devices[0]`, and the mean loss terms. With several devices, rounds of
+/// `devices.len()` micro-batches run in parallel threads on forks of the model.
+pub fn accumulated_grads<B: AutodiffBackend>(model: &Vggt<B>, batches: Vec<Batch>, cfg: &ReconConfig, devices: &[B::Device]) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
+    let main = &devices[0];
+    let n = batches.len() as f64;
+    let mut results: Vec<(GradientsParams, Vec<(String, f64)>)> = vec![];
+    if devices.len() <= 1 {
+        for b in &batches {
+            results.push(micro_step(model, b, cfg, main)?);
+        }
+    } else {
+        for round in batches.chunks(devices.len()) {
+            let outs: Vec<Result<(GradientsParams, Vec<(String, f64)>), TrainError>> = std::thread::scope(|s| {
+                let hs: Vec<_> = round
+                    .iter()
+                    .zip(devices)
+                    .map(|(b, d)| {
+                        let m = model.clone().fork(d);
+                        s.spawn(move || micro_step(&m, b, cfg, d).map(|(g, t)| (g.to_device::<B, Vggt<B>>(main, &m), t)))
+                    })
+                    .collect();
+                hs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(TrainError::Config("a device thread panicked".into())))).collect()
+            });
+            for o in outs {
+                results.push(o?);
+            }
+        }
+    }
+    let mut acc = GradientsAccumulator::<Vggt<B>>::new();
+    let mut sums: Vec<(String, f64)> = vec![];
+    for (g, terms) in results {
+        acc.accumulate(model, g);
+        if sums.is_empty() {
+            sums = terms.iter().map(|(k, _)| (k.clone(), 0.0)).collect();
+        }
+        for (s, (_, v)) in sums.iter_mut().zip(&terms) {
+            s.1 += v / n;
+        }
+    }
+    Ok((acc.grads(), sums))
+}
+
 /// Evenly spaced held-out samples, no augmentation, at the evaluation size.
 fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconConfig, device: &B::Device) -> Result<Option<EvalMetrics>, TrainError> {
     let all: Vec<(&Source, usize)> = srcs.iter().flat_map(|s| (0..s.samples.len()).map(move |i| (s, i))).collect();
@@ -154,7 +197,12 @@ fn prefetch(mix: Mixture, cfg: ReconConfig, first: u64, end: u64) -> Vec<mpsc::R
 
 /// Run (or resume) training into `run_dir`; `stop_after` ends early after that many optimizer
 /// steps of this invocation (for tests that interrupt a run). Returns the trained model.
-pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<Vggt<B>, TrainError> {
+/// `devices[0]` holds the model and the optimizer; with more devices the micro-batches of an
+/// optimizer step run in parallel, one per device (data parallelism: a copy of the model per
+/// device, gradients moved to `devices[0]` and summed in micro-batch order, so the update is
+/// the one the same micro-batches give on one device).
+pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, devices: &[B::Device], on: &mut dyn FnMut(&Event)) -> Result<Vggt<B>, TrainError> {
+    let device = devices.first().ok_or_else(|| TrainError::Config("no device".into()))?;
     std::fs::create_dir_all(run_dir).map_err(|e| data::error::DataError::io(run_dir, e))?;
     let mix = Mixture { real: sources(&cfg.data.real, Variant::Real)?, sim: sources(&cfg.data.sim, Variant::Sim)?, real_ratio: cfg.data.real_ratio };
     if mix.is_empty() {
@@ -184,25 +232,17 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
     };
     while step < end {
         let t0 = std::time::Instant::now();
-        let mut acc = GradientsAccumulator::<Vggt<B>>::new();
-        let mut sums: Vec<(String, f64)> = vec![];
+        let mut batches = vec![];
         for micro in 0..accum {
             let k = step * accum + micro;
-            let batch = rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
-            let (g, terms) = micro_step(&model, &batch, cfg, device)?;
-            acc.accumulate(&model, g);
-            if sums.is_empty() {
-                sums = terms.iter().map(|(n, _)| (n.clone(), 0.0)).collect();
-            }
-            for (s, (_, v)) in sums.iter_mut().zip(&terms) {
-                s.1 += v / accum as f64;
-            }
+            batches.push(rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??);
         }
+        let (grads, sums) = accumulated_grads(&model, batches, cfg, devices)?;
         let obj = sums.first().map_or(f64::NAN, |s| s.1);
         if !obj.is_finite() {
             return Err(TrainError::NonFinite { step, value: obj });
         }
-        let (m, norm) = opt.step(&sched, model, acc.grads());
+        let (m, norm) = opt.step(&sched, model, grads);
         model = m;
         step += 1;
         let rate = (accum as usize * cfg.data.samples_per_batch) as f64 / t0.elapsed().as_secs_f64();
