@@ -5,13 +5,11 @@
 
 use burn::backend::{Autodiff, Flex};
 use burn::module::Module;
-use burn::optim::GradientsAccumulator;
 use burn::prelude::*;
 use data::synth::{Flavor, ParamLayout, SynthConfig};
 use std::path::Path;
 use train::optim::{AdamW, AdamWConfig, Group, Schedule, param_paths};
 use train::recon::config::ReconConfig;
-use train::recon::gt::Batch;
 use train::recon::trainer::{micro_step, train};
 
 type A = Autodiff<Flex>;
@@ -46,33 +44,18 @@ fn config(dir: &Path, steps: usize) -> ReconConfig {
     train::config::load(&root, &sets).expect("config").parse().expect("schema")
 }
 
+/// Every parameter value of `m`, in visiting order.
 fn params(m: &models::vggt::Vggt<A>) -> Vec<f32> {
-    let mut v = vec![];
-    for (_, t) in m.clone().valid().into_record_tensors() {
-        v.extend(t);
-    }
-    v
-}
-
-trait Flat {
-    fn into_record_tensors(self) -> Vec<(String, Vec<f32>)>;
-}
-
-impl Flat for models::vggt::Vggt<Flex> {
-    fn into_record_tensors(self) -> Vec<(String, Vec<f32>)> {
-        struct C(Vec<(String, Vec<f32>)>);
-        impl burn::module::ModuleVisitor<Flex> for C {
-            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<Flex, D>>) {
-                self.0.push((String::new(), p.val().into_data().into_vec().expect("f32")));
-            }
+    struct C(Vec<f32>);
+    impl burn::module::ModuleVisitor<A> for C {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<A, D>>) {
+            self.0.extend(p.val().into_data().into_vec::<f32>().expect("f32"));
         }
-        let mut c = C(vec![]);
-        self.visit(&mut c);
-        c.0
     }
+    let mut c = C(vec![]);
+    m.visit(&mut c);
+    c.0
 }
-
-use burn::module::AutodiffModule;
 
 #[test]
 fn interrupted_and_resumed_run_equals_the_uninterrupted_one() {
@@ -101,25 +84,6 @@ fn interrupted_and_resumed_run_equals_the_uninterrupted_one() {
     assert!(events.iter().any(|e| e.contains("\"event\":\"checkpoint\"")));
 }
 
-fn split(b: &Batch, i: usize) -> Batch {
-    let (s, hw) = (b.s, b.pixels());
-    let part = |v: &[f32], per: usize| v[i * per..(i + 1) * per].to_vec();
-    Batch {
-        b: 1,
-        s,
-        h: b.h,
-        w: b.w,
-        images: part(&b.images, s * 3 * hw),
-        depths: part(&b.depths, s * hw),
-        extrinsics: part(&b.extrinsics, s * 12),
-        intrinsics: part(&b.intrinsics, s * 9),
-        cam_points: part(&b.cam_points, s * hw * 3),
-        world_points: part(&b.world_points, s * hw * 3),
-        point_masks: b.point_masks[i * s * hw..(i + 1) * s * hw].to_vec(),
-        is_sim: vec![b.is_sim[i]],
-    }
-}
-
 #[test]
 fn accumulated_micro_batches_give_the_full_batch_update() {
     let dir = tempfile::tempdir().expect("tmp");
@@ -136,13 +100,10 @@ fn accumulated_micro_batches_give_the_full_batch_update() {
     let (m_full, n_full) = o1.step(&sched, model.clone(), g_full);
     assert!(before == params(&model), "the step must not touch the model it was given a clone of");
     cfg.run.accum_steps = 2;
-    let mut acc = GradientsAccumulator::<models::vggt::Vggt<A>>::new();
-    for i in 0..2 {
-        let (g, _) = micro_step(&model, &split(&batch, i), &cfg, &dev).expect("micro batch");
-        acc.accumulate(&model, g);
-    }
+    // The trainer's own accumulation path, on one device.
+    let (g_acc, _) = train::recon::trainer::accumulated_grads(&model, vec![batch.sample(0), batch.sample(1)], &cfg, &[dev]).expect("micro batches");
     let mut o2 = train::recon::trainer::optimizer::<A>(&cfg);
-    let (m_acc, n_acc) = o2.step(&sched, model.clone(), acc.grads());
+    let (m_acc, n_acc) = o2.step(&sched, model.clone(), g_acc);
     assert!((n_full - n_acc).abs() <= 1e-4 * n_full, "gradient norms {n_full} vs {n_acc}");
     let (a, b, p0) = (params(&m_full), params(&m_acc), params(&model));
     let moved = a.iter().zip(&p0).filter(|(x, y)| x != y).count();
@@ -163,7 +124,7 @@ fn two_devices_in_parallel_give_the_one_device_update() {
     let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
     models::nn::materialize(&model);
     let batch = train::bench::random_recon_batch(2, 3, 28, 28);
-    let parts = vec![split(&batch, 0), split(&batch, 1)];
+    let parts = vec![batch.sample(0), batch.sample(1)];
     let (g1, t1) = train::recon::trainer::accumulated_grads(&model, parts.clone(), &cfg, &[dev]).expect("one device");
     let (g2, t2) = train::recon::trainer::accumulated_grads(&model, parts, &cfg, &[dev, dev]).expect("two devices");
     assert_eq!(t1, t2, "the same losses");
@@ -191,7 +152,7 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
     assert!(paths[..split_at].iter().all(|(p, _)| p.starts_with("aggregator")));
     let p0 = params(&model);
     // First Adam step: |Δp| = lr·|g|/(|g|+ε) ≈ lr wherever g ≠ 0; no decay with wd = 0.
-    let (m1, _) = AdamW::<A>::new(cfg_of(0.0, 0.0, false)).step(&sched, model.clone(), GradientsParams_clone(&g, &model));
+    let (m1, _) = AdamW::<A>::new(cfg_of(0.0, 0.0, false)).step(&sched, model.clone(), copy_grads(&g, &model));
     let p1 = params(&m1);
     let sizes: Vec<usize> = {
         struct S(Vec<usize>);
@@ -215,12 +176,12 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
     assert!((median(bb.clone()) - 1e-3).abs() < 1e-4, "backbone step {}", median(bb));
     assert!((median(hd.clone()) - 1e-2).abs() < 1e-3, "head step {}", median(hd));
     // Frozen backbone: backbone bit-identical, heads move.
-    let (m2, _) = AdamW::<A>::new(cfg_of(0.0, 0.0, true)).step(&sched, model.clone(), GradientsParams_clone(&g, &model));
+    let (m2, _) = AdamW::<A>::new(cfg_of(0.0, 0.0, true)).step(&sched, model.clone(), copy_grads(&g, &model));
     let p2 = params(&m2);
     assert!(p2[..backbone_len].iter().zip(&p0).all(|(a, b)| a.to_bits() == b.to_bits()));
     assert!(p2[backbone_len..] != p0[backbone_len..]);
     // Decoupled weight decay: with wd the result is p·(1 − lr·wd) minus the same Adam step.
-    let (m3, _) = AdamW::<A>::new(cfg_of(0.5, 0.0, false)).step(&sched, model.clone(), GradientsParams_clone(&g, &model));
+    let (m3, _) = AdamW::<A>::new(cfg_of(0.5, 0.0, false)).step(&sched, model.clone(), copy_grads(&g, &model));
     let p3 = params(&m3);
     // A head parameter that has a gradient (parameters without one are skipped, as torch).
     let i = (backbone_len..p0.len()).find(|&i| p1[i] != p0[i]).expect("a head parameter moved");
@@ -229,9 +190,9 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
     // Global-norm clipping: the Adam step is scale-invariant, so compare the reported norm
     // and check that the first moments were scaled (second step differs from unclipped).
     let mut oc = AdamW::<A>::new(cfg_of(0.0, 1e-3, false));
-    let (_, norm) = oc.step(&sched, model.clone(), GradientsParams_clone(&g, &model));
+    let (_, norm) = oc.step(&sched, model.clone(), copy_grads(&g, &model));
     let mut ou = AdamW::<A>::new(cfg_of(0.0, 0.0, false));
-    let (_, norm_u) = ou.step(&sched, model.clone(), GradientsParams_clone(&g, &model));
+    let (_, norm_u) = ou.step(&sched, model.clone(), copy_grads(&g, &model));
     assert!((norm - norm_u).abs() < 1e-9 && norm > 1e-3);
     let (mc, mu) = (oc.state.values().next().unwrap().m.clone(), ou.state.values().next().unwrap().m.clone());
     let ratio = (mc.abs().sum().into_scalar() / mu.abs().sum().into_scalar()) as f64;
@@ -239,8 +200,7 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
 }
 
 /// A copy of `GradientsParams` (re-registering every gradient of `m`'s parameters).
-#[allow(non_snake_case)]
-fn GradientsParams_clone(g: &burn::optim::GradientsParams, m: &models::vggt::Vggt<A>) -> burn::optim::GradientsParams {
+fn copy_grads(g: &burn::optim::GradientsParams, m: &models::vggt::Vggt<A>) -> burn::optim::GradientsParams {
     struct C<'a> {
         from: &'a burn::optim::GradientsParams,
         to: burn::optim::GradientsParams,

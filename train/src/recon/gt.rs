@@ -59,6 +59,26 @@ impl Batch {
         out
     }
 
+    /// Sample `i` as a batch of one (the inverse of [`Batch::concat`]).
+    pub fn sample(&self, i: usize) -> Batch {
+        let (s, hw) = (self.s, self.pixels());
+        let part = |v: &[f32], per: usize| v[i * per..(i + 1) * per].to_vec();
+        Batch {
+            b: 1,
+            s,
+            h: self.h,
+            w: self.w,
+            images: part(&self.images, s * 3 * hw),
+            depths: part(&self.depths, s * hw),
+            extrinsics: part(&self.extrinsics, s * 12),
+            intrinsics: part(&self.intrinsics, s * 9),
+            cam_points: part(&self.cam_points, s * hw * 3),
+            world_points: part(&self.world_points, s * hw * 3),
+            point_masks: self.point_masks[i * s * hw..(i + 1) * s * hw].to_vec(),
+            is_sim: vec![self.is_sim[i]],
+        }
+    }
+
     pub fn pixels(&self) -> usize {
         self.h * self.w
     }

@@ -218,7 +218,7 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
         }
     }
     let total = cfg.run.steps as u64;
-    let sched = Schedule { total, warmup: cfg.run_warmup(), min_lr: cfg.optim.min_lr };
+    let sched = Schedule { total, warmup: cfg.optim.warmup_steps as u64, min_lr: cfg.optim.min_lr };
     let accum = cfg.run.accum_steps.max(1) as u64;
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     on(&Event::Start { first_step: step, steps: total, train_samples: mix.len() });
@@ -267,10 +267,4 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
         }
     }
     Ok(model)
-}
-
-impl ReconConfig {
-    fn run_warmup(&self) -> u64 {
-        self.optim.warmup_steps as u64
-    }
 }
