@@ -71,6 +71,11 @@ impl ProprioStats {
     }
 
     pub fn write(&self, path: &Path) -> Result<()> {
+        self.to_tree().write(path)
+    }
+
+    /// The datasets `write` writes (so callers can add their own before writing).
+    pub fn to_tree(&self) -> H5Tree {
         let mut t = H5Tree::default();
         t.insert("timestamp", idx(&self.timestamp));
         t.insert("state/joint/position", arr(&self.joint_position));
@@ -99,7 +104,7 @@ impl ProprioStats {
         for e in EMPTY {
             t.insert(e, H5Value::EmptyF32);
         }
-        t.write(path)
+        t
     }
 
     /// Read and validate every dataset; all state arrays must have N = `len(state/joint/position)` rows.

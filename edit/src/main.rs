@@ -1,5 +1,8 @@
 //! `infer`: the data-generation binary: `infer synth` (the synthetic tabletop world), `infer recon`
-//! (Metric-VGGT reconstruction) and `infer frames` (export to Metric-VGGT frame folders).
+//! (Metric-VGGT reconstruction), `infer frames` (export to Metric-VGGT frame folders) and `infer edit`
+//! (depth-reliable spatial editing).
+
+mod cli_edit;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -90,6 +93,10 @@ enum Cmd {
         #[arg(long)]
         truth: bool,
     },
+    /// Depth-reliable spatial editing: from one source demo, N demos with new object layouts,
+    /// planned trajectories, corrected robot pose and the depth/Canny conditions, in the
+    /// authors' folder format; prints where the time went.
+    Edit(cli_edit::EditArgs),
 }
 
 fn main() -> Result<()> {
@@ -119,6 +126,7 @@ fn main() -> Result<()> {
             let n = data::synth::export::export_frames_with(&from, flavor, &out, every, truth).with_context(|| format!("exporting {} into frame folders", from.display()))?;
             tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
+        Cmd::Edit(a) => cli_edit::run(a)?,
     }
     Ok(())
 }

@@ -55,6 +55,9 @@ pub enum Geometry {
     /// Along the local z axis, centred.
     Cylinder { radius: f64, length: f64 },
     Sphere { radius: f64 },
+    /// A mesh file (STL, OBJ, DAE), `filename` as written in the URDF (`package://` or relative
+    /// to the URDF's folder), scaled per axis. Loaded by the renderer that needs it.
+    Mesh { filename: String, scale: [f64; 3] },
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -1,6 +1,5 @@
 //! URDF emission and parsing (joints with origins/axes/limits, links with primitive visuals;
-//! mesh visuals are kept as unsupported-geometry errors naming the link, since the synthetic
-//! robot and our renderers use primitives only).
+//! mesh visuals are kept by file name; the editing renderer loads STL/OBJ/DAE).
 
 use super::{Geometry, Joint, JointKind, Link, Robot, Visual};
 use crate::error::{DataError, Result};
@@ -22,6 +21,7 @@ pub fn to_urdf(r: &Robot) -> String {
                 Geometry::Box { size } => format!("<box size=\"{}\"/>", v3(*size)),
                 Geometry::Cylinder { radius, length } => format!("<cylinder radius=\"{radius}\" length=\"{length}\"/>"),
                 Geometry::Sphere { radius } => format!("<sphere radius=\"{radius}\"/>"),
+                Geometry::Mesh { filename, scale } => format!("<mesh filename=\"{filename}\" scale=\"{}\"/>", v3(*scale)),
             };
             let c = v.rgba;
             for tag in ["visual", "collision"] {
@@ -84,7 +84,11 @@ pub fn parse_urdf(xml: &str, path: &Path) -> Result<Robot> {
                 "box" => Geometry::Box { size: parse_v3(path, &format!("{what} box size"), g.attribute("size"), [0.0; 3])? },
                 "cylinder" => Geometry::Cylinder { radius: attr_f(path, g, "radius", &what)?, length: attr_f(path, g, "length", &what)? },
                 "sphere" => Geometry::Sphere { radius: attr_f(path, g, "radius", &what)? },
-                other => return Err(DataError::invalid(path, format!("{what}: geometry `{other}` is not supported (primitives only)"))),
+                "mesh" => Geometry::Mesh {
+                    filename: g.attribute("filename").ok_or_else(|| DataError::missing(path, format!("{what} mesh@filename")))?.to_string(),
+                    scale: parse_v3(path, &format!("{what} mesh scale"), g.attribute("scale"), [1.0; 3])?,
+                },
+                other => return Err(DataError::invalid(path, format!("{what}: geometry `{other}` is not supported"))),
             };
             let rgba = v
                 .descendants()

@@ -131,24 +131,7 @@ impl EpisodeWorld {
     }
 
     pub fn triangles(&self, t: usize) -> Vec<Triangle> {
-        let mut tris = self.statics.clone();
-        for (i, p) in self.demo.object_poses[t].iter().enumerate() {
-            self.scene.object_triangles(i, p, &mut tris);
-        }
-        let fk = self.robot.fk(&self.joint_values(t));
-        for (li, link) in self.robot.links.iter().enumerate() {
-            let Some(lp) = fk.get(&link.name) else { continue };
-            for v in &link.visuals {
-                let local = match &v.geometry {
-                    Geometry::Box { size } => cuboid(*size),
-                    Geometry::Cylinder { radius, length } => cylinder(*radius, *length, 16, (true, true)),
-                    Geometry::Sphere { radius } => sphere(*radius, 8),
-                };
-                let m = Material::plain([v.rgba[0] as f32, v.rgba[1] as f32, v.rgba[2] as f32]);
-                place(&mut tris, &local, &(lp * v.origin()), m, scene::ID_ROBOT_BASE + li as u16);
-            }
-        }
-        tris
+        state_triangles(&self.statics, &self.scene, &self.robot, &self.demo.object_poses[t], &self.joint_values(t))
     }
 
     /// Render all three views at frame t.
@@ -157,6 +140,53 @@ impl EpisodeWorld {
         let poses = self.camera_poses(t);
         let light = self.scene.light();
         [0, 1, 2].map(|c| raster::render(&tris, &self.intrinsics[c], &poses[c], &light))
+    }
+}
+
+/// Triangles of `scene` (static part `statics`) with its objects at `object_poses` and the robot
+/// at joint values `q`; robot link k gets instance `ID_ROBOT_BASE + k`. Mesh visuals are skipped
+/// (the synthetic robot is made of primitives).
+pub fn state_triangles(statics: &[Triangle], scene: &scene::Scene, robot: &Robot, object_poses: &[Pose], q: &crate::robot::JointValues) -> Vec<Triangle> {
+    let mut tris = statics.to_vec();
+    for (i, p) in object_poses.iter().enumerate() {
+        scene.object_triangles(i, p, &mut tris);
+    }
+    let fk = robot.fk(q);
+    for (li, link) in robot.links.iter().enumerate() {
+        let Some(lp) = fk.get(&link.name) else { continue };
+        for v in &link.visuals {
+            let local = match &v.geometry {
+                Geometry::Box { size } => cuboid(*size),
+                Geometry::Cylinder { radius, length } => cylinder(*radius, *length, 16, (true, true)),
+                Geometry::Sphere { radius } => sphere(*radius, 8),
+                Geometry::Mesh { .. } => continue,
+            };
+            let m = Material::plain([v.rgba[0] as f32, v.rgba[1] as f32, v.rgba[2] as f32]);
+            place(&mut tris, &local, &(lp * v.origin()), m, scene::ID_ROBOT_BASE + li as u16);
+        }
+    }
+    tris
+}
+
+/// Renders arbitrary states of one synthetic scene (the ground truth of edited demos: objects
+/// moved, joints changed), from the files of `ground_truth/` or an `EpisodeWorld`.
+pub struct StateRenderer {
+    pub robot: Robot,
+    pub scene: scene::Scene,
+    pub intrinsics: [Intrinsics; 3],
+    statics: Vec<Triangle>,
+}
+
+impl StateRenderer {
+    pub fn new(robot: Robot, scene: scene::Scene, intrinsics: [Intrinsics; 3]) -> Self {
+        let statics = scene.static_triangles();
+        StateRenderer { robot, scene, intrinsics, statics }
+    }
+    /// Render the three views with objects at `object_poses`, the robot at `q`, cameras `c2w`.
+    pub fn render(&self, object_poses: &[Pose], q: &crate::robot::JointValues, c2w: &[Pose; 3]) -> [Render; 3] {
+        let tris = state_triangles(&self.statics, &self.scene, &self.robot, object_poses, q);
+        let light = self.scene.light();
+        [0, 1, 2].map(|c| raster::render(&tris, &self.intrinsics[c], &c2w[c], &light))
     }
 }
 

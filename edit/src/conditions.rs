@@ -1,0 +1,273 @@
+//! The conditions of video generation, computed from edited depth, cameras and poses:
+//! - Canny of depth, OpenCV semantics (min–max to 0…255 truncated to u8, optional 5×5 σ=1
+//!   Gaussian blur, 3×3 Sobel, L1 magnitude, OpenCV's non-maximum suppression, hysteresis):
+//!   the editing variant blurs with high threshold 10, the annotation variant does not, with 50;
+//! - ray maps: camera origin and unit direction through pixel centres (u+0.5, v+0.5), world
+//!   frame, 6 channels — not Plücker;
+//! - trajectory/action maps: grey 50 canvas, per arm a filled circle of radius 50 px coloured by
+//!   matplotlib Greens (left) / Reds (right) at gripper/120 at the tool point (+0.23 m along the
+//!   end effector's z for A2D), and three 8-px lines to the 0.1 m axis points;
+//! - global depth normalisation over a clip and its views → [−1, 1].
+
+use data::geom::{Intrinsics, Pose};
+use nalgebra::{Point3, Vector3};
+
+/// Depth → u8 as `cv2.normalize(NORM_MINMAX, 0, 255)` then `astype(uint8)`; invalid (≤ 0 or
+/// non-finite) pixels are 0 before normalising, as released.
+pub fn depth_to_u8(d: &[f32]) -> Vec<u8> {
+    let v: Vec<f32> = d.iter().map(|&z| if z > 0.0 && z.is_finite() { z } else { 0.0 }).collect();
+    let (lo, hi) = v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &z| (l.min(z), h.max(z)));
+    let span = hi - lo;
+    v.iter().map(|&z| if span > 0.0 { ((z - lo) / span * 255.0) as u8 } else { 0 }).collect()
+}
+
+fn reflect101(i: i64, n: i64) -> usize {
+    if n == 1 {
+        return 0;
+    }
+    let mut i = i;
+    while i < 0 || i >= n {
+        i = if i < 0 { -i } else { 2 * (n - 1) - i };
+    }
+    i as usize
+}
+
+/// `cv2.GaussianBlur(img, (5, 5), 1)` (separable, BORDER_REFLECT_101, rounded).
+pub fn gaussian5(img: &[u8], w: usize, h: usize) -> Vec<u8> {
+    let g: Vec<f32> = (-2..=2).map(|i: i32| (-(i * i) as f32 / 2.0).exp()).collect();
+    let s: f32 = g.iter().sum();
+    let g: Vec<f32> = g.iter().map(|x| x / s).collect();
+    let mut tmp = vec![0f32; w * h];
+    for y in 0..h {
+        let row = &img[y * w..(y + 1) * w];
+        for x in 0..w {
+            tmp[y * w + x] = if x >= 2 && x + 2 < w {
+                g[0] * row[x - 2] as f32 + g[1] * row[x - 1] as f32 + g[2] * row[x] as f32 + g[3] * row[x + 1] as f32 + g[4] * row[x + 2] as f32
+            } else {
+                (0..5).map(|k| g[k] * row[reflect101(x as i64 + k as i64 - 2, w as i64)] as f32).sum()
+            };
+        }
+    }
+    let mut out = vec![0u8; w * h];
+    for y in 0..h {
+        let rows: [usize; 5] = std::array::from_fn(|k| reflect101(y as i64 + k as i64 - 2, h as i64) * w);
+        for x in 0..w {
+            let v = g[0] * tmp[rows[0] + x] + g[1] * tmp[rows[1] + x] + g[2] * tmp[rows[2] + x] + g[3] * tmp[rows[3] + x] + g[4] * tmp[rows[4] + x];
+            out[y * w + x] = (v + 0.5).clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// `cv2.Canny(img, low, high)` with aperture 3 and L1 gradient; 255 on edges.
+pub fn canny(img: &[u8], w: usize, h: usize, low: f32, high: f32) -> Vec<u8> {
+    let (low, high) = if low > high { (high, low) } else { (low, high) };
+    let px = |x: i64, y: i64| img[y.clamp(0, h as i64 - 1) as usize * w + x.clamp(0, w as i64 - 1) as usize] as i32;
+    let mut dx = vec![0i32; w * h];
+    let mut dy = vec![0i32; w * h];
+    let mut mag = vec![0i32; w * h];
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            let gx = px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x - 1, y) - px(x - 1, y + 1);
+            let gy = px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x, y - 1) - px(x + 1, y - 1);
+            let i = y as usize * w + x as usize;
+            dx[i] = gx;
+            dy[i] = gy;
+            mag[i] = gx.abs() + gy.abs();
+        }
+    }
+    let m = |x: i64, y: i64| if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 { 0 } else { mag[y as usize * w + x as usize] };
+    // 0 none, 1 weak, 2 strong.
+    let mut state = vec![0u8; w * h];
+    let tan22 = (22.5f64).to_radians().tan();
+    let tan67 = (67.5f64).to_radians().tan();
+    let mut stack = vec![];
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            let i = y as usize * w + x as usize;
+            let v = mag[i];
+            if v as f32 <= low {
+                continue;
+            }
+            let (ax, ay) = (dx[i].abs() as f64, dy[i].abs() as f64);
+            let keep = if ay < ax * tan22 {
+                v > m(x - 1, y) && v >= m(x + 1, y)
+            } else if ay > ax * tan67 {
+                v > m(x, y - 1) && v >= m(x, y + 1)
+            } else {
+                let s = if (dx[i] ^ dy[i]) < 0 { -1 } else { 1 };
+                v > m(x - s, y - 1) && v > m(x + s, y + 1)
+            };
+            if keep {
+                if v as f32 > high {
+                    state[i] = 2;
+                    stack.push(i);
+                } else {
+                    state[i] = 1;
+                }
+            }
+        }
+    }
+    while let Some(i) = stack.pop() {
+        let (x, y) = ((i % w) as i64, (i / w) as i64);
+        for ny in y - 1..=y + 1 {
+            for nx in x - 1..=x + 1 {
+                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if state[j] == 1 {
+                    state[j] = 2;
+                    stack.push(j);
+                }
+            }
+        }
+    }
+    state.into_iter().map(|s| if s == 2 { 255 } else { 0 }).collect()
+}
+
+/// The editing variant (`vis_utils.depth_canny`): blur, then Canny(0, `high`).
+pub fn depth_canny_edit(d: &[f32], w: usize, h: usize, high: f32) -> Vec<u8> {
+    canny(&gaussian5(&depth_to_u8(d), w, h), w, h, 0.0, high)
+}
+
+/// The annotation variant (`preprocess_agibot_dataset.depth_canny`): no blur, Canny(0, 50).
+pub fn depth_canny_annotate(d: &[f32], w: usize, h: usize) -> Vec<u8> {
+    canny(&depth_to_u8(d), w, h, 0.0, 50.0)
+}
+
+/// Ray origins and unit directions per pixel (row-major, H·W each).
+pub fn ray_map(k: &Intrinsics, c2w: &Pose) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let o = c2w.translation.vector;
+    let r = c2w.rotation.to_rotation_matrix();
+    let mut os = Vec::with_capacity(w * h);
+    let mut ds = Vec::with_capacity(w * h);
+    for v in 0..h {
+        for u in 0..w {
+            let d = (r * Vector3::new((u as f64 + 0.5 - k.ppx) / k.fx, (v as f64 + 0.5 - k.ppy) / k.fy, 1.0)).normalize();
+            os.push([o.x as f32, o.y as f32, o.z as f32]);
+            ds.push([d.x as f32, d.y as f32, d.z as f32]);
+        }
+    }
+    (os, ds)
+}
+
+/// Min–max over every value given (all views and frames of a clip) → [0, 1] → [−1, 1].
+pub fn normalize_global(values: &mut [f32]) {
+    let (lo, hi) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+    let span = (hi - lo).max(f32::MIN_POSITIVE);
+    for v in values.iter_mut() {
+        *v = ((*v - lo) / span - 0.5) / 0.5;
+    }
+}
+
+const GREENS: [u32; 9] = [0xf7fcf5, 0xe5f5e0, 0xc7e9c0, 0xa1d99b, 0x74c476, 0x41ab5d, 0x238b45, 0x006d2c, 0x00441b];
+const REDS: [u32; 9] = [0xfff5f0, 0xfee0d2, 0xfcbba1, 0xfc9272, 0xfb6a4a, 0xef3b2c, 0xcb181d, 0xa50f15, 0x67000d];
+
+/// matplotlib's `Greens`/`Reds` (256-entry LUT of the 9 ColorBrewer anchors) at `x`, 0…255.
+pub fn colormap(left: bool, x: f64) -> [u8; 3] {
+    let anchors = if left { &GREENS } else { &REDS };
+    let idx = ((x * 256.0).floor() as i64).clamp(0, 255) as f64 / 255.0;
+    let f = idx * 8.0;
+    let (i, t) = ((f.floor() as usize).min(7), f - f.floor().min(7.0));
+    let c = |a: u32, s: u32| ((a >> s) & 0xff) as f64;
+    std::array::from_fn(|k| {
+        let s = 16 - 8 * k as u32;
+        (c(anchors[i], s) * (1.0 - t) + c(anchors[i + 1], s) * t) as u8
+    })
+}
+
+const AXIS_COLOURS: [[[u8; 3]; 3]; 2] = [[[0, 0, 255], [255, 255, 0], [0, 255, 255]], [[255, 0, 255], [255, 0, 0], [0, 255, 0]]];
+
+fn disc(img: &mut [u8], w: usize, h: usize, cx: f64, cy: f64, r: f64, col: [u8; 3]) {
+    let (x0, x1) = ((cx - r).floor().max(0.0) as usize, ((cx + r).ceil() as i64).clamp(0, w as i64 - 1) as usize);
+    let (y0, y1) = ((cy - r).floor().max(0.0) as usize, ((cy + r).ceil() as i64).clamp(0, h as i64 - 1) as usize);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r {
+                img[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&col);
+            }
+        }
+    }
+}
+
+fn thick_line(img: &mut [u8], w: usize, h: usize, a: (f64, f64), b: (f64, f64), thickness: f64, col: [u8; 3]) {
+    let r = thickness / 2.0;
+    let (x0, x1) = ((a.0.min(b.0) - r).floor().max(0.0) as i64, ((a.0.max(b.0) + r).ceil()).min(w as f64 - 1.0) as i64);
+    let (y0, y1) = ((a.1.min(b.1) - r).floor().max(0.0) as i64, ((a.1.max(b.1) + r).ceil()).min(h as f64 - 1.0) as i64);
+    let (vx, vy) = (b.0 - a.0, b.1 - a.1);
+    let l2 = (vx * vx + vy * vy).max(1e-12);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let t = (((x as f64 - a.0) * vx + (y as f64 - a.1) * vy) / l2).clamp(0.0, 1.0);
+            let (px, py) = (a.0 + t * vx - x as f64, a.1 + t * vy - y as f64);
+            if px * px + py * py <= r * r {
+                let i = (y as usize * w + x as usize) * 3;
+                img[i..i + 3].copy_from_slice(&col);
+            }
+        }
+    }
+}
+
+/// One view's action map (RGB, H·W·3) for end-effector poses `ee` (world, [left, right]) with
+/// tool offsets `tcp` and gripper states 0…120.
+pub fn action_map(k: &Intrinsics, c2w: &Pose, ee: &[Pose; 2], tcp: &[[f64; 3]; 2], gripper: [f64; 2]) -> Vec<u8> {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let mut img = vec![50u8; w * h * 3];
+    let w2c = c2w.inverse();
+    for a in 0..2 {
+        let tool = ee[a] * Pose::translation(tcp[a][0], tcp[a][1], tcp[a][2]);
+        let proj = |p: Point3<f64>| k.project(&(w2c * (tool * p)));
+        let Some(o) = proj(Point3::origin()) else { continue };
+        if o.0 < 0.0 || o.1 < 0.0 || o.0 >= w as f64 || o.1 >= h as f64 {
+            continue;
+        }
+        disc(&mut img, w, h, o.0, o.1, 50.0, colormap(a == 0, gripper[a] / 120.0));
+        for (ax, col) in AXIS_COLOURS[a].iter().enumerate() {
+            let mut p = Point3::origin();
+            p[ax] = 0.1;
+            if let Some(e) = proj(p) {
+                thick_line(&mut img, w, h, o, e, 8.0, *col);
+            }
+        }
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn canny_finds_a_step_and_ignores_flat_regions() {
+        let (w, h) = (32, 16);
+        let d: Vec<f32> = (0..w * h).map(|i| if i % w < 16 { 1.0 } else { 2.0 }).collect();
+        let e = depth_canny_edit(&d, w, h, 10.0);
+        let cols: std::collections::BTreeSet<usize> = (0..w * h).filter(|&i| e[i] == 255).map(|i| i % w).collect();
+        assert!(!cols.is_empty() && cols.iter().all(|c| (14..=17).contains(c)), "{cols:?}");
+        // One pixel wide after non-maximum suppression, on every row.
+        for y in 0..h {
+            assert_eq!((0..w).filter(|x| e[y * w + x] == 255).count(), 1, "row {y}");
+        }
+        let flat = depth_canny_annotate(&vec![1.5; w * h], w, h);
+        assert!(flat.iter().all(|v| *v == 0));
+        assert_eq!(depth_to_u8(&[1.0, 2.0, 0.0, f32::NAN]), vec![127, 255, 0, 0]);
+    }
+
+    #[test]
+    fn colormaps_and_action_maps() {
+        assert_eq!(colormap(true, 0.0), [0xf7, 0xfc, 0xf5]);
+        assert_eq!(colormap(false, 1.0), [0x67, 0x00, 0x0d]);
+        let k = Intrinsics { fx: 200.0, fy: 200.0, ppx: 160.0, ppy: 120.0, width: 320, height: 240 };
+        // EE 1 m in front of the camera, tool along its z.
+        let ee = [Pose::translation(0.0, 0.0, 0.77), Pose::translation(5.0, 0.0, 0.77)];
+        let img = action_map(&k, &Pose::identity(), &ee, &[[0.0, 0.0, 0.23]; 2], [120.0, 0.0]);
+        let at = |x: usize, y: usize| [img[(y * 320 + x) * 3], img[(y * 320 + x) * 3 + 1], img[(y * 320 + x) * 3 + 2]];
+        assert_eq!(at(0, 0), [50, 50, 50]);
+        // The +x axis line (blue for the left arm) runs 20 px to the right of the centre.
+        assert_eq!(at(175, 120), [0, 0, 255]);
+        // Disc coloured by the closed gripper, away from the lines.
+        assert_eq!(at(160, 160), colormap(true, 1.0));
+    }
+}

@@ -1,0 +1,248 @@
+//! `infer edit`: one source demo → N edited demos. Segmentation, segment parsing, background,
+//! then candidates are checked and planned one by one until N demos exist; each demo's frames are
+//! composed in parallel chunks and streamed to its writer. Demos already complete in the output
+//! folder are kept (resume); a candidate whose plan fails is counted and skipped.
+
+use crate::background::{self, Background};
+use crate::compose::{Composed, Composer};
+use crate::conditions::depth_canny_edit;
+use crate::config::{Background as BgMode, EditConfig};
+use crate::eval::{Report, Truth};
+use crate::layout::{self, Layout, Rejections};
+use crate::output::DemoWriter;
+use crate::plan::{Plan, Planner};
+use crate::robot::RobotModel;
+use crate::segment::{self, SceneSeg};
+use crate::segments::{self, Parsed};
+use crate::source::SourceDemo;
+use crate::{EditError, Result};
+use rand::SeedableRng;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub enum Event<'a> {
+    Stage(&'a str),
+    Demo { index: usize, total: usize, frames: usize },
+    Frames { done: usize, total: usize },
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    pub segment_s: f64,
+    pub background_s: f64,
+    pub sample_s: f64,
+    pub plan_s: f64,
+    pub compose_s: f64,
+    pub canny_s: f64,
+    pub write_s: f64,
+    pub eval_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoSummary {
+    pub name: String,
+    pub path: PathBuf,
+    pub frames: usize,
+    pub resumed: bool,
+    pub eval: Option<serde_json::Value>,
+    #[serde(skip)]
+    pub report: Option<Report>,
+    pub step_jump: Option<[f64; 2]>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub demos: Vec<DemoSummary>,
+    pub rejections: Rejections,
+    pub failed_plans: Vec<String>,
+    pub timings: Timings,
+    pub parsed: Parsed,
+    pub segmentation: SceneSeg,
+}
+
+pub struct Job<'a> {
+    pub cfg: &'a EditConfig,
+    pub src: &'a SourceDemo,
+    pub robot: &'a RobotModel,
+    pub out: &'a Path,
+    pub n_demos: usize,
+    /// Score every k-th frame against the synthetic ground truth (0: no evaluation).
+    pub eval_every: usize,
+}
+
+fn secs(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64()
+}
+
+/// Frames composed per parallel chunk.
+pub const CHUNK: usize = 8;
+
+pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
+    let (cfg, src, robot) = (job.cfg, job.src, job.robot);
+    cfg.validate().map_err(EditError::Config)?;
+    let mut tm = Timings::default();
+    on(Event::Stage("segmenting"));
+    let t = Instant::now();
+    let moving = cfg.moving_arms();
+    let parsed = match &cfg.parsing_frames {
+        Some(f) => segments::parse_manual(f, &moving, src.n)?,
+        None => segments::parse_auto(&src.gripper, &moving, 30, cfg.options.auto_pre, cfg.options.auto_post)?,
+    };
+    let seg = segment::segment(src, robot, cfg, &parsed)?;
+    let planner = Planner::new(robot, src, &seg, &parsed, cfg);
+    tm.segment_s = secs(t);
+    on(Event::Stage("background"));
+    let t = Instant::now();
+    let bg: Option<Background> = (cfg.options.background == BgMode::Complete).then(|| background::build(src, robot, &seg, &planner, cfg.options.background_stride));
+    tm.background_s = secs(t);
+    let truth = if job.eval_every > 0 { Some(Truth::load(src, robot)?) } else { None };
+    let object_map: Vec<usize> = match &truth {
+        Some(t) => seg.objects.iter().map(|o| t.object_index(&o.name).ok_or_else(|| EditError::Config(format!("the synthetic scene has no object `{}`", o.name)))).collect::<Result<_>>()?,
+        None => vec![],
+    };
+    let composer = Composer::new(src, robot, &seg, &planner, bg.as_ref(), cfg);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.generation.seed);
+    let cands = layout::candidates(cfg, seg.objects.len(), &mut rng);
+    let mut rej = Rejections::default();
+    let mut failed = vec![];
+    let mut demos = vec![];
+    for (k, l) in cands.into_iter().enumerate() {
+        if demos.len() >= job.n_demos {
+            break;
+        }
+        let idx = demos.len();
+        let name = format!("{}_trans_{idx:04}", src.name);
+        let dest = job.out.join(&name);
+        if dest.exists() {
+            let meta: serde_json::Value = data::atomic::read_json(&dest.join("meta_info.json"))?;
+            if meta["candidate"].as_u64() == Some(k as u64) {
+                demos.push(DemoSummary { name, path: dest, frames: meta["n_frames"].as_u64().unwrap_or(0) as usize, resumed: true, eval: meta.get("eval").cloned(), report: None, step_jump: None });
+                continue;
+            }
+        }
+        let t = Instant::now();
+        rej.checked += 1;
+        match layout::geometric_reject(cfg, &seg, &l) {
+            Some("overlap") => {
+                rej.overlap += 1;
+                continue;
+            }
+            Some(_) => {
+                rej.order += 1;
+                continue;
+            }
+            None => {}
+        }
+        if !planner.reachable(&l, k as u64) {
+            rej.ik += 1;
+            tm.sample_s += secs(t);
+            continue;
+        }
+        tm.sample_s += secs(t);
+        let t = Instant::now();
+        let plan = match planner.plan(&l, k as u64) {
+            Ok(p) => p,
+            Err(why) => {
+                failed.push(format!("candidate {k}: {why}"));
+                tm.plan_s += secs(t);
+                continue;
+            }
+        };
+        tm.plan_s += secs(t);
+        on(Event::Demo { index: idx, total: job.n_demos, frames: plan.frames.len() });
+        let d = write_demo(job, &composer, &plan, &l, k, &name, &seg, truth.as_ref(), &object_map, &mut tm, on)?;
+        demos.push(d);
+    }
+    if demos.len() < job.n_demos {
+        tracing::warn!("{} of {} demos: candidates exhausted ({} checked, {} out of IK reach, {} overlapping, {} in the wrong order, {} plans failed)", demos.len(), job.n_demos, rej.checked, rej.ik, rej.overlap, rej.order, failed.len());
+    }
+    Ok(Summary { demos, rejections: rej, failed_plans: failed, timings: tm, parsed, segmentation: seg })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize, name: &str, seg: &SceneSeg, truth: Option<&Truth>, object_map: &[usize], tm: &mut Timings, on: &(dyn Fn(Event) + Sync)) -> Result<DemoSummary> {
+    let (cfg, src) = (job.cfg, job.src);
+    let (w, h) = (src.width, src.height);
+    let n = plan.frames.len();
+    let mut writer = DemoWriter::create(job.out, name, n, w, h, cfg.options.previews)?;
+    let mut first: Option<Composed> = None;
+    let mut report = truth.map(|_| Report::default());
+    let mut prev_head: Option<Vec<f32>> = None;
+    let mut max_step = 0f64;
+    let mut first_jump = 0f64;
+    let mut sheet: Vec<(usize, [Vec<f32>; 3], [Vec<f32>; 3])> = vec![];
+    for c0 in (0..n).step_by(CHUNK) {
+        let c1 = (c0 + CHUNK).min(n);
+        let t = Instant::now();
+        let out: Vec<(Composed, [Vec<u8>; 3], [f64; 3], Option<(Report, [Vec<f32>; 3])>)> = (c0..c1)
+            .into_par_iter()
+            .map(|i| {
+                let t0 = Instant::now();
+                let c = composer.frame(&plan.frames[i]);
+                let tc = t0.elapsed().as_secs_f64();
+                let t1 = Instant::now();
+                let e: [Vec<u8>; 3] = std::array::from_fn(|v| depth_canny_edit(&c.depth[v], w, h, cfg.generation.canny_thres2 as f32));
+                let te = t1.elapsed().as_secs_f64();
+                let t2 = Instant::now();
+                let r = match truth {
+                    Some(tr) if job.eval_every > 0 && i % job.eval_every == 0 => Some(tr.score(src, job.robot, &plan.frames[i], &c, object_map)),
+                    _ => None,
+                };
+                (c, e, [tc, te, t2.elapsed().as_secs_f64()], r)
+            })
+            .collect();
+        let wall = secs(t);
+        // Split the chunk's wall time between composition, Canny and scoring by their CPU time.
+        let cpu: [f64; 3] = out.iter().fold([0.0; 3], |a, o| [a[0] + o.2[0], a[1] + o.2[1], a[2] + o.2[2]]);
+        let total = (cpu[0] + cpu[1] + cpu[2]).max(1e-9);
+        tm.compose_s += wall * cpu[0] / total;
+        tm.canny_s += wall * cpu[1] / total;
+        tm.eval_s += wall * cpu[2] / total;
+        let t = Instant::now();
+        for (i, (c, e, _, r)) in out.into_iter().enumerate() {
+            writer.push(&c, &e)?;
+            if let (Some(rep), Some((r, gt))) = (report.as_mut(), r) {
+                rep.merge(&r);
+                let fi = c0 + i;
+                if sheet.len() < 4 && (sheet.is_empty() || fi >= sheet.len() * n / 4) {
+                    sheet.push((fi, c.depth.clone(), gt));
+                }
+            }
+            if let Some(p) = &prev_head {
+                let m = p.iter().zip(&c.depth[0]).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / p.len() as f64;
+                max_step = max_step.max(m);
+            } else {
+                first_jump = src.depth[0][0].iter().zip(&c.depth[0]).filter(|(a, _)| **a > 0.0).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / (w * h) as f64;
+            }
+            prev_head = Some(c.depth[0].clone());
+            if c0 + i == 0 {
+                first = Some(c);
+            }
+        }
+        tm.write_s += secs(t);
+        on(Event::Frames { done: c1, total: n });
+    }
+    let eval = report.as_ref().map(|r| r.summary());
+    let meta = serde_json::json!({
+        "source": src.name,
+        "candidate": k,
+        "n_frames": n,
+        "stage_starts": plan.stage_starts,
+        "source_frames": plan.frames.iter().map(|f| f.src).collect::<Vec<_>>(),
+        "objects": seg.objects.iter().enumerate().map(|(i, o)| serde_json::json!({"name": o.name, "center": o.centre().as_slice(), "box_min": o.min, "box_max": o.max, "translation": l.trans[i], "rotation_deg": l.yaw_deg[i]})).collect::<Vec<_>>(),
+        "plan": plan.stats,
+        "first_frame_head_change_m": first_jump,
+        "max_head_step_m": max_step,
+        "eval": eval,
+        "options": {"pose_correction": cfg.options.pose_correction, "arm_overwrite": cfg.options.arm_overwrite, "smooth_relocation": cfg.options.smooth_relocation, "background": cfg.options.background, "fill": cfg.options.fill},
+    });
+    if !sheet.is_empty() {
+        crate::eval::preview(&job.out.join(".staging").join(name).join("eval_preview.png"), &sheet, w, h)?;
+    }
+    let t = Instant::now();
+    let path = writer.finish(src, job.robot, plan, meta, first.as_ref(), &src.first_rgb)?;
+    tm.write_s += secs(t);
+    Ok(DemoSummary { name: name.into(), path, frames: n, resumed: false, eval, report, step_jump: Some([first_jump, max_step]) })
+}

@@ -1,0 +1,437 @@
+//! The edited trajectory, frame by frame: the prepare stage (objects slide to their new place,
+//! robot frozen at frame 0), motion segments (IK at the transformed goal, joint-space path with
+//! minimum-jerk timing, checked against the table and the other arm with link capsules, one
+//! lifted via-point tried before giving up, retimed to keep the source's end-effector speed),
+//! and skill segments (the source's end-effector poses moved rigidly with their object, IK per
+//! frame from the previous solution). An arm that has worked on an object follows it rigidly
+//! while the other arm moves; an arm that has not replays its source joints.
+//!
+//! Deviation: cuRobo's MotionGen (GPU, no obstacles in the released setup) is replaced by IK +
+//! joint interpolation with honest collision checks; a failed plan fails the candidate.
+
+use crate::config::EditConfig;
+use crate::layout::Layout;
+use crate::robot::RobotModel;
+use crate::segment::SceneSeg;
+use crate::segments::{Kind, Parsed, gripper_events};
+use crate::source::SourceDemo;
+use data::geom::Pose;
+use data::robot::ik::{IkOptions, solve};
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use serde::Serialize;
+
+#[derive(Clone, Debug)]
+pub struct OutFrame {
+    pub src: usize,
+    pub stage: String,
+    pub joints: [f64; 14],
+    /// Per arm: the rigid motion of its gripper points and wrist camera (world).
+    pub arm_t: [Pose; 2],
+    /// Per object: the rigid motion of its points (world).
+    pub object_t: Vec<Pose>,
+    /// IK targets of this frame, where there is one.
+    pub ee_target: [Option<Pose>; 2],
+}
+
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct PlanStats {
+    /// End-effector error against the plan's targets over all IK frames (mm, degrees).
+    pub ee_pos_mm_mean: f64,
+    pub ee_pos_mm_max: f64,
+    pub ee_rot_deg_max: f64,
+    pub ik_frames: usize,
+    pub via_points: usize,
+}
+
+pub struct Plan {
+    pub frames: Vec<OutFrame>,
+    /// Start of every stage in the output timeline.
+    pub stage_starts: Vec<(String, usize)>,
+    pub stats: PlanStats,
+}
+
+/// When an object is in a gripper, in source frames: carried by `arm` in [grasp, release).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Carry {
+    pub arm: usize,
+    pub grasp: usize,
+    pub release: usize,
+}
+
+/// Carry intervals from the skill segments' objects and the grippers' close/open events.
+pub fn carries(src: &SourceDemo, parsed: &Parsed, seg: &SceneSeg) -> Vec<Option<Carry>> {
+    let mut out: Vec<Option<Carry>> = vec![None; seg.objects.len()];
+    for (k, s) in parsed.segments.iter().enumerate() {
+        let Some(i) = seg.skill_object[k] else { continue };
+        if out[i].is_some() {
+            continue;
+        }
+        let ev = gripper_events(&src.gripper, s.arm);
+        if let Some(&(g, _)) = ev.iter().find(|(t, closed)| *closed && *t >= s.start && *t < s.end) {
+            let r = ev.iter().find(|(t, closed)| !*closed && *t > g).map_or(src.n, |e| e.0);
+            out[i] = Some(Carry { arm: s.arm, grasp: g, release: r });
+        }
+    }
+    out
+}
+
+/// A capsule in a link frame: segment `a`–`b`, radius `r`.
+#[derive(Clone, Copy, Debug)]
+pub struct Capsule {
+    pub link: usize,
+    pub a: Point3<f64>,
+    pub b: Point3<f64>,
+    pub r: f64,
+}
+
+fn seg_dist(p1: &Point3<f64>, q1: &Point3<f64>, p2: &Point3<f64>, q2: &Point3<f64>) -> f64 {
+    let (d1, d2, r) = (q1 - p1, q2 - p2, p1 - p2);
+    let (a, e, f) = (d1.dot(&d1), d2.dot(&d2), d2.dot(&r));
+    let (s, t) = if a < 1e-12 && e < 1e-12 {
+        (0.0, 0.0)
+    } else if a < 1e-12 {
+        (0.0, (f / e).clamp(0.0, 1.0))
+    } else {
+        let c = d1.dot(&r);
+        if e < 1e-12 {
+            ((-c / a).clamp(0.0, 1.0), 0.0)
+        } else {
+            let b = d1.dot(&d2);
+            let den = a * e - b * b;
+            let mut s = if den > 1e-12 { ((b * f - c * e) / den).clamp(0.0, 1.0) } else { 0.0 };
+            let mut t = (b * s + f) / e;
+            if t < 0.0 {
+                t = 0.0;
+                s = (-c / a).clamp(0.0, 1.0);
+            } else if t > 1.0 {
+                t = 1.0;
+                s = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            (s, t)
+        }
+    };
+    ((p1 + d1 * s) - (p2 + d2 * t)).norm()
+}
+
+pub struct Planner<'a> {
+    pub robot: &'a RobotModel,
+    pub src: &'a SourceDemo,
+    pub seg: &'a SceneSeg,
+    pub parsed: &'a Parsed,
+    pub cfg: &'a EditConfig,
+    pub carry: Vec<Option<Carry>>,
+    /// Per arm: capsules of its arm and gripper links.
+    capsules: [Vec<(String, Capsule, bool)>; 2],
+    src_ee: Vec<[Pose; 2]>,
+}
+
+fn capsule_of(tris: &[crate::robot::Tri]) -> Option<Capsule> {
+    let mut mn = [f64::INFINITY; 3];
+    let mut mx = [f64::NEG_INFINITY; 3];
+    for t in tris {
+        for p in t {
+            for k in 0..3 {
+                mn[k] = mn[k].min(p[k]);
+                mx[k] = mx[k].max(p[k]);
+            }
+        }
+    }
+    if !mn[0].is_finite() {
+        return None;
+    }
+    let ext = [mx[0] - mn[0], mx[1] - mn[1], mx[2] - mn[2]];
+    let ax = (0..3).max_by(|&a, &b| ext[a].total_cmp(&ext[b])).expect("3 axes");
+    let r = (0..3).filter(|&k| k != ax).map(|k| ext[k] / 2.0).fold(0.0, f64::max);
+    let c = Point3::new((mn[0] + mx[0]) / 2.0, (mn[1] + mx[1]) / 2.0, (mn[2] + mx[2]) / 2.0);
+    let mut d = Vector3::zeros();
+    d[ax] = (ext[ax] / 2.0 - r).max(0.0);
+    Some(Capsule { link: 0, a: c - d, b: c + d, r })
+}
+
+impl<'a> Planner<'a> {
+    pub fn new(robot: &'a RobotModel, src: &'a SourceDemo, seg: &'a SceneSeg, parsed: &'a Parsed, cfg: &'a EditConfig) -> Self {
+        let capsules = std::array::from_fn(|a| {
+            let arm = &robot.arms[a];
+            arm.arm_links.iter().map(|l| (l, false)).chain(arm.gripper_links.iter().map(|l| (l, true))).filter_map(|(l, g)| robot.link_tris.get(l).and_then(|t| capsule_of(t)).map(|c| (l.clone(), c, g))).collect()
+        });
+        let src_ee = (0..src.n).map(|t| {
+            let q = robot.values(&src.joints[t], src.head, src.waist, src.gripper[t]);
+            [robot.ee_pose(&q, 0), robot.ee_pose(&q, 1)]
+        }).collect();
+        Planner { robot, src, seg, parsed, cfg, carry: carries(src, parsed, seg), capsules, src_ee }
+    }
+
+    pub fn source_ee(&self, t: usize, a: usize) -> Pose {
+        self.src_ee[t][a]
+    }
+
+    fn values(&self, j: &[f64; 14], t: usize) -> data::robot::JointValues {
+        self.robot.values(j, self.src.head, self.src.waist, self.src.gripper[t])
+    }
+
+    /// IK for arm `a` to `target` (world), seeded from `joints`; None when it misses by > 5 mm / 3°.
+    pub fn ik(&self, joints: &[f64; 14], t: usize, a: usize, target: &Pose, restarts: usize, rng: &mut rand_chacha::ChaCha8Rng) -> Option<[f64; 14]> {
+        let names: Vec<&str> = self.robot.arms[a].joints.iter().map(|s| s.as_str()).collect();
+        let opt = IkOptions { restarts, max_iters: 100, ..IkOptions::default() };
+        let sol = solve(&self.robot.robot, &names, &self.robot.arms[a].ee_link, &Pose::identity(), target, &self.values(joints, t), &opt, rng);
+        if sol.pos_err > 5e-3 || sol.rot_err > 3f64.to_radians() {
+            return None;
+        }
+        let mut out = *joints;
+        out[7 * a..7 * a + 7].copy_from_slice(&self.robot.arm_q(&sol.q, a));
+        Some(out)
+    }
+
+    /// Contacts at joints `j`: arm links with the table (over it), grippers sinking > 1 cm into
+    /// it, the two arms with each other.
+    fn contacts(&self, j: &[f64; 14], t: usize) -> Vec<String> {
+        let fk = self.robot.robot.fk(&self.values(j, t));
+        let pl = &self.seg.plane;
+        let txy = self.seg.table_xy;
+        let world: [Vec<(String, Point3<f64>, Point3<f64>, f64, bool)>; 2] = std::array::from_fn(|a| {
+            self.capsules[a].iter().filter_map(|(l, c, g)| fk.get(l).map(|p| (l.clone(), p * c.a, p * c.b, c.r, *g))).collect()
+        });
+        let mut out = vec![];
+        for caps in &world {
+            for (l, a, b, r, g) in caps {
+                for p in [a, b] {
+                    let over = p.x > txy[0] && p.x < txy[1] && p.y > txy[2] && p.y < txy[3];
+                    let h = pl.signed_distance(&[p.x as f32, p.y as f32, p.z as f32]);
+                    if over && ((!g && h < *r) || (*g && h < -0.01)) {
+                        out.push(format!("{l} touches the table"));
+                        break;
+                    }
+                }
+            }
+        }
+        for (l1, a1, b1, r1, _) in &world[0] {
+            for (l2, a2, b2, r2, _) in &world[1] {
+                if seg_dist(a1, b1, a2, b2) < r1 + r2 {
+                    out.push(format!("{l1} hits {l2}"));
+                }
+            }
+        }
+        out
+    }
+
+    /// A contact at joints `j` that the source does not have at source frame `t` (contacts the
+    /// demonstration itself makes, e.g. a resting idle gripper, are the scene's, not the plan's).
+    pub fn collides(&self, j: &[f64; 14], t: usize) -> Option<String> {
+        let new = self.contacts(j, t);
+        if new.is_empty() {
+            return None;
+        }
+        let old = self.contacts(&self.src.joints[t], t);
+        new.into_iter().find(|c| !old.contains(c))
+    }
+
+    /// Plan one candidate layout. `Err` says why it failed.
+    pub fn plan(&self, layout: &Layout, seed: u64) -> Result<Plan, String> {
+        let src = self.src;
+        let boxes = &self.seg.objects;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let full: Vec<Pose> = (0..boxes.len()).map(|i| layout.transform(boxes, i, 1.0)).collect();
+        let mut frames: Vec<OutFrame> = vec![];
+        let mut stage_starts = vec![];
+        let mut stats = PlanStats::default();
+        let mut errs: Vec<(f64, f64)> = vec![];
+        let prepare = if self.cfg.options.smooth_relocation { self.parsed.prepare } else { 0 };
+        let id = Pose::identity();
+        if prepare > 0 {
+            stage_starts.push(("prepare".to_string(), 0));
+        }
+        for j in 0..prepare {
+            let f = j as f64 / prepare as f64;
+            frames.push(OutFrame { src: 0, stage: "prepare".into(), joints: src.joints[0], arm_t: [id; 2], object_t: (0..boxes.len()).map(|i| layout.transform(boxes, i, f)).collect(), ee_target: [None; 2] });
+        }
+        let mut cur = src.joints[0];
+        let mut engaged: [Option<Pose>; 2] = [None; 2];
+        let first = self.parsed.segments.first().map_or(src.n, |s| s.start);
+        let emit = |frames: &mut Vec<OutFrame>, s: usize, stage: &str, joints: [f64; 14], targets: [Option<Pose>; 2]| {
+            frames.push(OutFrame { src: s, stage: stage.into(), joints, arm_t: [id; 2], object_t: vec![], ee_target: targets });
+        };
+        if first > 0 {
+            stage_starts.push(("copy".into(), frames.len()));
+        }
+        for s in 0..first {
+            cur = src.joints[s];
+            emit(&mut frames, s, "copy", cur, [None; 2]);
+        }
+        for (k, sg) in self.parsed.segments.iter().enumerate() {
+            stage_starts.push((sg.name.clone(), frames.len()));
+            let a = sg.arm;
+            let b = 1 - a;
+            // The other arm: follows its object rigidly once engaged, else replays the source.
+            let follow = |j: &mut [f64; 14], s: usize, rng: &mut rand_chacha::ChaCha8Rng| -> Result<Option<Pose>, String> {
+                match engaged[b] {
+                    Some(g) => {
+                        let target = g * self.src_ee[s][b];
+                        *j = self.ik(j, s, b, &target, 2, rng).ok_or_else(|| format!("IK failed for the {} arm following its object at source frame {s}", ["left", "right"][b]))?;
+                        Ok(Some(target))
+                    }
+                    None => {
+                        j[7 * b..7 * b + 7].copy_from_slice(&src.joints[s][7 * b..7 * b + 7]);
+                        Ok(None)
+                    }
+                }
+            };
+            match sg.kind {
+                Kind::Copy => {
+                    for s in sg.start..sg.end {
+                        cur = src.joints[s];
+                        emit(&mut frames, s, &sg.name, cur, [None; 2]);
+                    }
+                }
+                Kind::Motion => {
+                    // Goal: the pose before the next skill of this arm, moved with that skill's object.
+                    let next = self.parsed.segments[k + 1..].iter().position(|s| s.arm == a && s.kind == Kind::Skill).map(|p| k + 1 + p);
+                    let g = next.and_then(|n| self.seg.skill_object[n]).map_or(id, |i| full[i]);
+                    let goal = g * self.src_ee[sg.end - 1][a];
+                    // Seeded by the source's joints at the goal frame, so the edited motion stays on
+                    // the source's IK branch (a different branch swings the arm and its camera).
+                    let mut seed = cur;
+                    seed[7 * a..7 * a + 7].copy_from_slice(&src.joints[sg.end - 1][7 * a..7 * a + 7]);
+                    let q_goal = self.ik(&seed, sg.end - 1, a, &goal, 8, &mut rng).ok_or_else(|| format!("IK failed for the goal of {}", sg.name))?;
+                    let n_src = sg.end - sg.start;
+                    let p_cur = self.robot.ee_pose(&self.values(&cur, sg.start), a).translation.vector;
+                    let d_src = (self.src_ee[sg.end - 1][a].translation.vector - self.src_ee[sg.start][a].translation.vector).norm();
+                    let n_new = if self.cfg.generation.adjust_speed && d_src > 1e-3 { ((goal.translation.vector - p_cur).norm() * n_src as f64 / d_src) as usize } else { n_src };
+                    let n_new = n_new.max(1);
+                    let path = |from: &[f64; 14], to: &[f64; 14], n: usize| -> Vec<[f64; 14]> {
+                        (0..n).map(|i| {
+                            let s = min_jerk((i + 1) as f64 / n as f64);
+                            let mut j = *from;
+                            for c in 7 * a..7 * a + 7 {
+                                j[c] = from[c] + (to[c] - from[c]) * s;
+                            }
+                            j
+                        }).collect()
+                    };
+                    let src_at = |i: usize| if n_new == 1 { sg.end - 1 } else { sg.start + i * (n_src - 1) / (n_new - 1) };
+                    let check = |p: &[[f64; 14]]| p.iter().enumerate().find_map(|(i, j)| self.collides(j, src_at(i)));
+                    let mut joints = path(&cur, &q_goal, n_new);
+                    if let Some(why) = check(&joints) {
+                        // One via-point 10 cm above the straight end-effector path's midpoint.
+                        let mid_pose = self.robot.ee_pose(&self.values(&joints[n_new / 2], src_at(n_new / 2)), a);
+                        let via_target = Pose::translation(0.0, 0.0, 0.10) * mid_pose;
+                        let q_via = self.ik(&joints[n_new / 2], src_at(n_new / 2), a, &via_target, 4, &mut rng).ok_or_else(|| format!("{}: {why}, and the via-point is out of reach", sg.name))?;
+                        let h = (n_new / 2).max(1);
+                        joints = path(&cur, &q_via, h);
+                        let last = *joints.last().expect("h ≥ 1");
+                        joints.extend(path(&last, &q_goal, n_new.saturating_sub(h).max(1)));
+                        joints.truncate(n_new.max(2));
+                        if let Some(why2) = check(&joints) {
+                            return Err(format!("{}: {why2} (also via a lifted point)", sg.name));
+                        }
+                        stats.via_points += 1;
+                    }
+                    let nj = joints.len();
+                    for (i, mut j) in joints.into_iter().enumerate() {
+                        let s = if nj == 1 { sg.end - 1 } else { sg.start + i * (n_src - 1) / (nj - 1) };
+                        let tb = follow(&mut j, s, &mut rng)?;
+                        let mut t = [None; 2];
+                        t[b] = tb;
+                        if i + 1 == nj {
+                            t[a] = Some(goal);
+                        }
+                        cur = j;
+                        emit(&mut frames, s, &sg.name, j, t);
+                    }
+                }
+                Kind::Skill => {
+                    let g = self.seg.skill_object[k].map_or(id, |i| full[i]);
+                    for s in sg.start..sg.end {
+                        let target = g * self.src_ee[s][a];
+                        let mut j = self.ik(&cur, s, a, &target, 2, &mut rng).ok_or_else(|| format!("IK failed in {} at source frame {s}", sg.name))?;
+                        let tb = follow(&mut j, s, &mut rng)?;
+                        let mut t = [None; 2];
+                        t[a] = Some(target);
+                        t[b] = tb;
+                        cur = j;
+                        emit(&mut frames, s, &sg.name, j, t);
+                    }
+                    engaged[a] = Some(g);
+                }
+            }
+        }
+        // Rigid motions per frame: arms from FK, objects by where they are in the source.
+        let mut release_t: Vec<Option<Pose>> = vec![None; boxes.len()];
+        for f in frames.iter_mut() {
+            let q = self.values(&f.joints, f.src);
+            let ee = [self.robot.ee_pose(&q, 0), self.robot.ee_pose(&q, 1)];
+            f.arm_t = std::array::from_fn(|a| ee[a] * self.src_ee[f.src][a].inverse());
+            for (a, t) in f.ee_target.iter().enumerate() {
+                if let Some(t) = t {
+                    errs.push(((ee[a].translation.vector - t.translation.vector).norm() * 1e3, (ee[a].rotation.inverse() * t.rotation).angle().to_degrees()));
+                }
+            }
+            if f.stage == "prepare" {
+                continue;
+            }
+            f.object_t = (0..boxes.len())
+                .map(|i| match self.carry[i] {
+                    Some(c) if f.src >= c.release => *release_t[i].get_or_insert(f.arm_t[c.arm]),
+                    Some(c) if f.src >= c.grasp => f.arm_t[c.arm],
+                    _ => full[i],
+                })
+                .collect();
+        }
+        stats.ik_frames = errs.len();
+        if !errs.is_empty() {
+            stats.ee_pos_mm_mean = errs.iter().map(|e| e.0).sum::<f64>() / errs.len() as f64;
+            stats.ee_pos_mm_max = errs.iter().map(|e| e.0).fold(0.0, f64::max);
+            stats.ee_rot_deg_max = errs.iter().map(|e| e.1).fold(0.0, f64::max);
+        }
+        Ok(Plan { frames, stage_starts, stats })
+    }
+
+    /// Source pose of object `i`'s points at source frame `s`, relative to frame 0.
+    pub fn object_source_motion(&self, i: usize, s: usize) -> Pose {
+        match self.carry[i] {
+            Some(c) if s >= c.grasp => {
+                let e = s.min(c.release);
+                self.src_ee[e][c.arm] * self.src_ee[c.grasp][c.arm].inverse()
+            }
+            _ => Pose::identity(),
+        }
+    }
+
+    /// The IK reachability test of layout sampling: the moved pose at the start and the end of
+    /// every skill segment.
+    pub fn reachable(&self, layout: &Layout, seed: u64) -> bool {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let boxes = &self.seg.objects;
+        for (k, s) in self.parsed.segments.iter().enumerate() {
+            let Some(i) = self.seg.skill_object[k] else { continue };
+            let g = layout.transform(boxes, i, 1.0);
+            for f in [s.start.saturating_sub(1), s.end - 1] {
+                if self.ik(&self.src.joints[f], f, s.arm, &(g * self.src_ee[f][s.arm]), 4, &mut rng).is_none() {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+}
+
+fn min_jerk(t: f64) -> f64 {
+    let t = t.clamp(0.0, 1.0);
+    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segment_distance_cases() {
+        let p = |x, y, z| Point3::new(x, y, z);
+        assert!((seg_dist(&p(0., 0., 0.), &p(1., 0., 0.), &p(0., 1., 0.), &p(1., 1., 0.)) - 1.0).abs() < 1e-12);
+        assert!((seg_dist(&p(0., 0., 0.), &p(1., 0., 0.), &p(0.5, -1., 1.), &p(0.5, 1., 1.)) - 1.0).abs() < 1e-12);
+        assert!((seg_dist(&p(0., 0., 0.), &p(1., 0., 0.), &p(2., 0., 0.), &p(3., 0., 0.)) - 1.0).abs() < 1e-12);
+        assert!(seg_dist(&p(0., 0., 0.), &p(0., 0., 0.), &p(0., 0., 0.), &p(0., 0., 0.)) < 1e-12);
+        let c = capsule_of(&data::synth::mesh::cylinder(0.05, 0.3, 16, (true, true))).unwrap();
+        assert!((c.r - 0.05).abs() < 1e-3 && ((c.b - c.a).norm() - 0.2).abs() < 2e-3);
+    }
+}

@@ -1,0 +1,142 @@
+//! A lean CPU z-buffer rasteriser for depth and a per-pixel part id (robot links), pinhole
+//! camera in OpenCV axes; pixel (i, j) samples the ray through u = i, v = j, the convention of
+//! `Intrinsics::project` and of the synthetic world's renderer. Triangles are clipped at the near
+//! plane; depth is interpolated perspective-correctly (1/z is affine in screen space).
+
+use crate::robot::Tri;
+use data::geom::{Intrinsics, Pose};
+use nalgebra::Point3;
+
+pub const NEAR: f64 = 0.02;
+
+/// Depth (metres, +inf where empty) and part id (`u16::MAX` where empty).
+pub struct DepthId {
+    pub width: usize,
+    pub height: usize,
+    pub depth: Vec<f32>,
+    pub id: Vec<u16>,
+}
+
+pub const NO_ID: u16 = u16::MAX;
+
+impl DepthId {
+    pub fn new(width: usize, height: usize) -> Self {
+        DepthId { width, height, depth: vec![f32::INFINITY; width * height], id: vec![NO_ID; width * height] }
+    }
+    pub fn covered(&self, i: usize) -> bool {
+        self.id[i] != NO_ID
+    }
+}
+
+fn clip_near(v: [Point3<f64>; 3], out: &mut Vec<[Point3<f64>; 3]>) {
+    let n_in = v.iter().filter(|p| p.z >= NEAR).count();
+    if n_in == 3 {
+        out.push(v);
+        return;
+    }
+    if n_in == 0 {
+        return;
+    }
+    let mut poly: Vec<Point3<f64>> = Vec::with_capacity(4);
+    for i in 0..3 {
+        let (a, b) = (v[i], v[(i + 1) % 3]);
+        if a.z >= NEAR {
+            poly.push(a);
+        }
+        if (a.z >= NEAR) != (b.z >= NEAR) {
+            let t = (NEAR - a.z) / (b.z - a.z);
+            poly.push(a + (b - a) * t);
+        }
+    }
+    for k in 1..poly.len() - 1 {
+        out.push([poly[0], poly[k], poly[k + 1]]);
+    }
+}
+
+/// Rasterise world-space triangles tagged with ids into `buf` (z-test against what is there).
+pub fn rasterise(buf: &mut DepthId, tris: &[(Tri, u16)], k: &Intrinsics, c2w: &Pose) {
+    let w2c = c2w.inverse();
+    let (w, h) = (buf.width as i64, buf.height as i64);
+    let mut clipped = Vec::with_capacity(2);
+    for (t, id) in tris {
+        let cam = t.map(|p| w2c * p);
+        if cam.iter().all(|p| p.z < NEAR) {
+            continue;
+        }
+        clipped.clear();
+        clip_near(cam, &mut clipped);
+        for ct in &clipped {
+            let s: [(f64, f64); 3] = ct.map(|p| (k.fx * p.x / p.z + k.ppx, k.fy * p.y / p.z + k.ppy));
+            let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[1].1 - s[0].1) * (s[2].0 - s[0].0);
+            if area.abs() < 1e-12 {
+                continue;
+            }
+            let minx = s.iter().map(|p| p.0).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
+            let maxx = s.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max).floor().min(w as f64 - 1.0) as i64;
+            let miny = s.iter().map(|p| p.1).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
+            let maxy = s.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max).floor().min(h as f64 - 1.0) as i64;
+            if minx > maxx || miny > maxy {
+                continue;
+            }
+            let iz = ct.map(|p| 1.0 / p.z);
+            let inv_area = 1.0 / area;
+            for y in miny..=maxy {
+                let py = y as f64;
+                for x in minx..=maxx {
+                    let px = x as f64;
+                    let w0 = ((s[1].0 - px) * (s[2].1 - py) - (s[1].1 - py) * (s[2].0 - px)) * inv_area;
+                    let w1 = ((s[2].0 - px) * (s[0].1 - py) - (s[2].1 - py) * (s[0].0 - px)) * inv_area;
+                    let w2 = 1.0 - w0 - w1;
+                    if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                        continue;
+                    }
+                    let z = (1.0 / (w0 * iz[0] + w1 * iz[1] + w2 * iz[2])) as f32;
+                    let i = (y * w + x) as usize;
+                    if z < buf.depth[i] {
+                        buf.depth[i] = z;
+                        buf.id[i] = *id;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Render triangles into a fresh buffer.
+pub fn render(tris: &[(Tri, u16)], k: &Intrinsics, c2w: &Pose) -> DepthId {
+    let mut b = DepthId::new(k.width as usize, k.height as usize);
+    rasterise(&mut b, tris, k, c2w);
+    b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use data::synth::mesh::sphere;
+
+    #[test]
+    fn depth_matches_the_synthetic_world_renderer_and_geometry() {
+        let k = Intrinsics { fx: 300.0, fy: 280.0, ppx: 160.0, ppy: 120.0, width: 320, height: 240 };
+        let c2w = Pose::translation(0.0, 0.0, -1.0);
+        let tris: Vec<(Tri, u16)> = sphere(0.1, 24).into_iter().map(|t| (t, 7)).collect();
+        let r = render(&tris, &k, &c2w);
+        // The ray through the principal point hits the sphere's front pole at z ≈ 0.9 m.
+        let c = 120 * 320 + 160;
+        assert_eq!(r.id[c], 7);
+        assert!((r.depth[c] - 0.9).abs() < 2e-3, "{}", r.depth[c]);
+        assert!(!r.covered(0));
+        // Same pixels and depths as the synthetic world's full renderer.
+        let mut mt = vec![];
+        data::synth::mesh::place(&mut mt, &sphere(0.1, 24), &Pose::identity(), data::synth::mesh::Material::plain([0.5; 3]), 7);
+        let light = data::synth::raster::Light { dir: nalgebra::Vector3::new(0.0, 0.0, 1.0), intensity: 1.0, ambient: 0.0, sky: [0.0; 3] };
+        let full = data::synth::raster::render(&mt, &k, &c2w, &light);
+        let mut diff = 0usize;
+        for i in 0..320 * 240 {
+            let a = if r.covered(i) { r.depth[i] } else { 0.0 };
+            if (a - full.depth.metres[i]).abs() > 1e-4 {
+                diff += 1;
+            }
+        }
+        assert!(diff < 20, "{diff} pixels differ");
+    }
+}

@@ -1,0 +1,205 @@
+//! Scene segmentation of the source's first frame without GroundingDINO/SAM2: the table plane
+//! (RANSAC, normal within 30° of world up), object boxes from masks (files from any segmenter,
+//! or the synthetic world's instance masks) or, built in, from clusters above the table assigned
+//! to objects by where the gripper is when each skill starts; the robot is excluded with masks
+//! rendered from the URDF at the source joints.
+//!
+//! Deviation: each object box reaches down to 1 cm below the table plane, so the object's
+//! bottom slice (closer to the table than `desktop_z_thres`) moves with it instead of staying
+//! behind as a ghost (the released boxes start at the clusters' lowest point).
+
+use crate::cloud::{RobotParts, Unprojector, dilate, mask_of, render_robot, voxel_components};
+use crate::config::{EditConfig, Segmenter};
+use crate::plane::{Plane, RansacOptions, ransac};
+use crate::robot::RobotModel;
+use crate::segments::{Kind, Parsed};
+use crate::source::SourceDemo;
+use crate::{EditError, Result};
+use data::camera::CAMERAS;
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use serde::Serialize;
+
+/// An axis-aligned world box (frame 0), relaxed.
+#[derive(Clone, Debug, Serialize)]
+pub struct ObjectBox {
+    pub name: String,
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+    pub points: usize,
+}
+
+impl ObjectBox {
+    pub fn centre(&self) -> Vector3<f64> {
+        Vector3::new(0.5 * (self.min[0] + self.max[0]), 0.5 * (self.min[1] + self.max[1]), 0.5 * (self.min[2] + self.max[2]))
+    }
+    #[inline]
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        (0..3).all(|k| p[k] > self.min[k] && p[k] < self.max[k])
+    }
+    pub fn corners(&self) -> [Vector3<f64>; 8] {
+        std::array::from_fn(|i| Vector3::new([self.min[0], self.max[0]][i & 1], [self.min[1], self.max[1]][(i >> 1) & 1], [self.min[2], self.max[2]][(i >> 2) & 1]))
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SceneSeg {
+    /// World table plane, normal up.
+    pub plane: Plane,
+    /// Table extent in world x/y: [x_min, x_max, y_min, y_max].
+    pub table_xy: [f64; 4],
+    /// Object, target, support object.
+    pub objects: Vec<ObjectBox>,
+    /// Per segment (index into `Parsed::segments`): the object its skill works on.
+    pub skill_object: Vec<Option<usize>>,
+}
+
+/// Tool-centre point of arm `a` at source frame `t` (world).
+pub fn tcp(robot: &RobotModel, src: &SourceDemo, t: usize, a: usize) -> Vector3<f64> {
+    let q = robot.values(&src.joints[t], src.head, src.waist, src.gripper[t]);
+    (robot.ee_pose(&q, a) * Point3::from(robot.arms[a].tcp)).coords
+}
+
+fn percentile_box(pts: &[[f32; 3]], lo: f64, hi: f64) -> ([f64; 3], [f64; 3]) {
+    let mut mn = [0.0; 3];
+    let mut mx = [0.0; 3];
+    for k in 0..3 {
+        let mut v: Vec<f32> = pts.iter().map(|p| p[k]).collect();
+        v.sort_unstable_by(|a, b| a.total_cmp(b));
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] as f64;
+        mn[k] = at(lo);
+        mx[k] = at(hi);
+    }
+    (mn, mx)
+}
+
+fn read_mask(path: &std::path::Path, w: usize, h: usize) -> Result<Vec<bool>> {
+    let img = image::open(path).map_err(|e| EditError::Input(path.into(), format!("mask: {e}")))?.to_luma8();
+    if img.width() as usize != w || img.height() as usize != h {
+        return Err(EditError::Input(path.into(), format!("mask is {}×{}, depth {w}×{h}", img.width(), img.height())));
+    }
+    Ok(img.into_raw().into_iter().map(|v| v > 127).collect())
+}
+
+/// Segment the first frame.
+pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &Parsed) -> Result<SceneSeg> {
+    let (w, h) = (src.width, src.height);
+    let parts = RobotParts::new(robot);
+    let q0 = robot.values(&src.joints[0], src.head, src.waist, src.gripper[0]);
+    let mut pts: Vec<[f32; 3]> = vec![];
+    let mut pix: Vec<(usize, usize)> = vec![];
+    for c in 0..3 {
+        let rob = dilate(&mask_of(&render_robot(robot, &parts, &q0, &src.intrinsics[c], &src.c2w[0][c]), |_| true), w, h, 3);
+        let un = Unprojector::new(&src.intrinsics[c], &src.c2w[0][c]);
+        for (i, &z) in src.depth[0][c].iter().enumerate() {
+            if z > 0.0 && !rob[i] {
+                pts.push(un.at(i, z));
+                pix.push((c, i));
+            }
+        }
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let opt = RansacOptions { threshold: 0.005, iterations: 1000 };
+    // Only points whose height is plausible for a table top take part (robot base frame, z up).
+    let band: Vec<[f32; 3]> = pts.iter().filter(|p| p[2] > 0.3 && p[2] < 1.5).copied().collect();
+    let (plane, inl) = ransac(&band, &opt, Vector3::z(), &mut rng).ok_or_else(|| EditError::Failed("no table plane found in frame 0".into()))?;
+    if plane.normal().z < 30f64.to_radians().cos() {
+        return Err(EditError::Failed(format!("the dominant plane of frame 0 is tilted {:.0}° from up; not a table", plane.normal().z.acos().to_degrees())));
+    }
+    let xs: Vec<[f32; 3]> = inl.iter().map(|&i| band[i]).collect();
+    let (tmn, tmx) = percentile_box(&xs, 0.005, 0.995);
+    let table_xy = [tmn[0], tmx[0], tmn[1], tmx[1]];
+    let names = cfg.object_names();
+    let mut groups: Vec<Vec<[f32; 3]>> = vec![vec![]; names.len()];
+    match cfg.options.segmenter {
+        Segmenter::Truth | Segmenter::Files => {
+            for (o, name) in names.iter().enumerate() {
+                for (c, cam) in CAMERAS.iter().enumerate() {
+                    let mask = if cfg.options.segmenter == Segmenter::Truth {
+                        let t = src.truth_dir.as_ref().ok_or_else(|| EditError::Config("options.segmenter = \"truth\" needs a synthetic episode with ground_truth/".into()))?;
+                        let ids: serde_json::Value = data::atomic::read_json(&t.join("instances.json"))?;
+                        let id = ids.as_object().and_then(|m| m.iter().find(|(_, v)| v.as_str() == Some(name)).map(|(k, _)| k.clone()));
+                        let id: u16 = id.and_then(|k| k.parse().ok()).ok_or_else(|| EditError::Input(t.join("instances.json"), format!("no instance named `{name}` (mask_names)")))?;
+                        let (_, _, inst) = data::synth::truth::read_instance_png(&t.join(format!("instance/{cam}/000000.png")))?;
+                        inst.into_iter().map(|v| v == id).collect::<Vec<bool>>()
+                    } else {
+                        let d = cfg.options.mask_dir.as_ref().ok_or_else(|| EditError::Config("options.segmenter = \"files\" needs options.mask_dir".into()))?;
+                        let p = ["png", "jpg"].iter().map(|e| d.join(format!("{cam}_{name}.{e}"))).find(|p| p.exists());
+                        match p {
+                            Some(p) => read_mask(&p, w, h)?,
+                            None if c == 0 => return Err(EditError::Input(d.join(format!("{cam}_{name}.png")), "mask of the head view missing".into())),
+                            None => continue,
+                        }
+                    };
+                    for (k, &(pc, i)) in pix.iter().enumerate() {
+                        if pc == c && mask[i] {
+                            groups[o].push(pts[k]);
+                        }
+                    }
+                }
+                // Keep the largest 2-cm-connected part (stray mask pixels at depth edges).
+                let comps = voxel_components(&groups[o], 0.02, 1);
+                if let Some(best) = comps.first() {
+                    groups[o] = best.iter().map(|&i| groups[o][i]).collect();
+                }
+            }
+        }
+        Segmenter::Auto => {
+            let above: Vec<[f32; 3]> = pts
+                .iter()
+                .filter(|p| plane.signed_distance(p) > cfg.desktop_z_thres && (p[0] as f64) > table_xy[0] && (p[0] as f64) < table_xy[1] && (p[1] as f64) > table_xy[2] && (p[1] as f64) < table_xy[3] && plane.signed_distance(p) < 0.5)
+                .copied()
+                .collect();
+            let comps = voxel_components(&above, 0.01, 50);
+            let centres: Vec<Vector3<f64>> = comps.iter().map(|c| c.iter().fold(Vector3::zeros(), |a, &i| a + Vector3::new(above[i][0] as f64, above[i][1] as f64, above[i][2] as f64)) / c.len() as f64).collect();
+            let mut taken: Vec<usize> = vec![];
+            for s in parsed.segments.iter().filter(|s| s.kind == Kind::Skill) {
+                if taken.len() == names.len() {
+                    break;
+                }
+                let p = tcp(robot, src, s.start.saturating_sub(1), s.arm);
+                let best = (0..comps.len()).filter(|k| !taken.contains(k)).min_by(|&a, &b| (centres[a] - p).xy().norm().total_cmp(&(centres[b] - p).xy().norm()));
+                if let Some(b) = best {
+                    // The same object grasped again (e.g. by the second arm) is not a new one.
+                    if taken.iter().any(|&t| (centres[t] - p).xy().norm() < (centres[b] - p).xy().norm()) {
+                        continue;
+                    }
+                    taken.push(b);
+                }
+            }
+            if taken.len() < names.len() {
+                return Err(EditError::Failed(format!("automatic segmentation found {} of {} objects ({} clusters above the table); give masks (options.segmenter = \"files\")", taken.len(), names.len(), comps.len())));
+            }
+            for (o, &k) in taken.iter().enumerate() {
+                groups[o] = comps[k].iter().map(|&i| above[i]).collect();
+            }
+        }
+    }
+    let table_z = |x: f64, y: f64| -(plane.n[0] * x + plane.n[1] * y + plane.d) / plane.n[2];
+    let mut objects = vec![];
+    for (o, name) in names.iter().enumerate() {
+        if groups[o].len() < 10 {
+            return Err(EditError::Failed(format!("object `{name}`: only {} points in frame 0", groups[o].len())));
+        }
+        let (mut mn, mut mx) = percentile_box(&groups[o], 0.0, 1.0);
+        let r = cfg.relax_thresholds.of(o);
+        for k in 0..3 {
+            mn[k] -= r[2 * k];
+            mx[k] += r[2 * k + 1];
+        }
+        mn[2] = mn[2].min(table_z(0.5 * (mn[0] + mx[0]), 0.5 * (mn[1] + mx[1])) - 0.01);
+        objects.push(ObjectBox { name: name.clone(), min: mn, max: mx, points: groups[o].len() });
+    }
+    // Which object each skill works on: the one nearest the tool when the skill starts.
+    let skill_object = parsed
+        .segments
+        .iter()
+        .map(|s| {
+            (s.kind == Kind::Skill).then(|| {
+                let p = tcp(robot, src, s.start.saturating_sub(1), s.arm);
+                (0..objects.len()).min_by(|&a, &b| (objects[a].centre() - p).xy().norm().total_cmp(&(objects[b].centre() - p).xy().norm())).expect("objects")
+            })
+        })
+        .collect();
+    Ok(SceneSeg { plane, table_xy, objects, skill_object })
+}

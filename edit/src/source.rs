@@ -1,0 +1,200 @@
+//! The source demonstration: an AgiBot-World episode (raw-release layout, as `infer synth`
+//! writes it) with depth for all three views from one of
+//! - `truth`: the synthetic world's exact depth and camera poses (`ground_truth/`),
+//! - `noisy`: the same with the real sensor's kind of corruption (Gaussian noise growing with
+//!   depth, dropped pixels), seeded, for measuring robustness,
+//! - a folder `<dir>/<view>/<i:06>.png` of 16-bit depth in mm (any reconstruction, e.g. per-frame
+//!   Metric-VGGT), with the episode's aligned extrinsics.
+//!
+//! World = the robot base frame of AgiBot's "aligned" extrinsics (the frame of `state/end`).
+
+use crate::{EditError, Result};
+use data::agibot::RawEpisode;
+use data::camera::CAMERAS;
+use data::depth::{DepthUnit, read_depth_png};
+use data::geom::{Intrinsics, Pose};
+use data::proprio::ProprioStats;
+use data::video::RgbFrame;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum DepthSource {
+    Truth,
+    Noisy { seed: u64 },
+    Dir(PathBuf),
+}
+
+impl std::str::FromStr for DepthSource {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "truth" => Ok(DepthSource::Truth),
+            "noisy" => Ok(DepthSource::Noisy { seed: 0 }),
+            o => Ok(DepthSource::Dir(PathBuf::from(o))),
+        }
+    }
+}
+
+pub struct SourceDemo {
+    pub name: String,
+    pub n: usize,
+    pub width: usize,
+    pub height: usize,
+    pub intrinsics: [Intrinsics; 3],
+    /// Camera-to-world per frame, [head, hand_left, hand_right].
+    pub c2w: Vec<[Pose; 3]>,
+    /// Metres per frame and view, row-major, 0 = no measurement.
+    pub depth: Vec<[Vec<f32>; 3]>,
+    /// (N, 14) arm joints, left 7 then right 7.
+    pub joints: Vec<[f64; 14]>,
+    /// `state/effector/position`: gripper state 0 (open) … 120 (closed).
+    pub gripper: Vec<[f64; 2]>,
+    pub head: [f64; 2],
+    pub waist: [f64; 2],
+    /// Colour of frame 0 per view, at the working resolution.
+    pub first_rgb: [RgbFrame; 3],
+    pub proprio: ProprioStats,
+    /// `action/effector/position` per frame (gripper command 0 … 1), where recorded.
+    pub gripper_cmd: Vec<[f64; 2]>,
+    pub task_segments: Vec<data::task_info::ActionSegment>,
+    /// The synthetic world's ground truth folder, when there is one.
+    pub truth_dir: Option<PathBuf>,
+}
+
+fn nearest_resize(f: &RgbFrame, w: usize, h: usize) -> RgbFrame {
+    if f.width as usize == w && f.height as usize == h {
+        return f.clone();
+    }
+    let mut out = RgbFrame::new(w as u32, h as u32);
+    for y in 0..h {
+        let sy = ((y as f64 + 0.5) * f.height as f64 / h as f64) as u32;
+        for x in 0..w {
+            let sx = ((x as f64 + 0.5) * f.width as f64 / w as f64) as u32;
+            let p = f.pixel(sx.min(f.width - 1), sy.min(f.height - 1));
+            out.data[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&p);
+        }
+    }
+    out
+}
+
+fn read_c2w(path: &Path, cam: &str, n: usize) -> Result<Vec<Pose>> {
+    let v: serde_json::Value = data::atomic::read_json(path)?;
+    let list = v[cam]["c2w"].as_array().ok_or_else(|| EditError::Input(path.into(), format!("missing `{cam}.c2w`")))?;
+    if list.len() < n {
+        return Err(EditError::Input(path.into(), format!("`{cam}.c2w` has {} entries, the episode {n} frames", list.len())));
+    }
+    list.iter()
+        .take(n)
+        .enumerate()
+        .map(|(i, m)| {
+            let r: Option<Vec<Vec<f64>>> = serde_json::from_value(m.clone()).ok();
+            let r = r.filter(|r| r.len() == 4 && r.iter().all(|row| row.len() == 4)).ok_or_else(|| EditError::Input(path.into(), format!("`{cam}.c2w[{i}]` is not a 4×4 matrix")))?;
+            Ok(data::geom::pose_from_rt([[r[0][0], r[0][1], r[0][2]], [r[1][0], r[1][1], r[1][2]], [r[2][0], r[2][1], r[2][2]]], [r[0][3], r[1][3], r[2][3]]))
+        })
+        .collect()
+}
+
+/// Simulated sensor corruption: σ = 2 mm + 0.5 % of depth, and 2 % of pixels dropped.
+fn corrupt(d: &mut [f32], rng: &mut impl Rng) {
+    let unit = Normal::new(0.0f32, 1.0).expect("valid");
+    for z in d.iter_mut() {
+        if *z <= 0.0 {
+            continue;
+        }
+        if rng.gen_bool(0.02) {
+            *z = 0.0;
+        } else {
+            *z += (0.002 + 0.005 * *z) * unit.sample(rng);
+        }
+    }
+}
+
+impl SourceDemo {
+    /// Open episode `episode` of task `task` under an AgiBot-World `root`, with depth from `src`.
+    /// `max_frames` truncates long episodes (for quick runs).
+    pub fn open(root: &Path, task: &str, episode: &str, src: &DepthSource, max_frames: Option<usize>) -> Result<SourceDemo> {
+        let ep = RawEpisode::open(root, task, episode)?;
+        let n = max_frames.map_or(ep.n_frames, |m| m.min(ep.n_frames));
+        let truth_dir = root.join("ground_truth").join(task).join(episode);
+        let truth_dir = truth_dir.join("done").exists().then_some(truth_dir);
+        let (depth_path, unit): (Box<dyn Fn(usize, &str) -> PathBuf + Sync>, DepthUnit) = match src {
+            DepthSource::Truth | DepthSource::Noisy { .. } => {
+                let t = truth_dir.clone().ok_or_else(|| EditError::Input(root.join("ground_truth").join(task).join(episode), "no complete ground truth here (depth `truth`/`noisy` needs an episode written by `infer synth`)".into()))?;
+                (Box::new(move |i, cam| t.join(format!("depth/{cam}/{i:06}.png"))), DepthUnit::TenthMillimetre)
+            }
+            DepthSource::Dir(d) => {
+                let d = d.clone();
+                (Box::new(move |i, cam| d.join(format!("{cam}/{i:06}.png"))), DepthUnit::Millimetre)
+            }
+        };
+        let depth: Vec<[Vec<f32>; 3]> = (0..n)
+            .into_par_iter()
+            .map(|i| -> Result<[Vec<f32>; 3]> {
+                let mut out: Vec<Vec<f32>> = vec![];
+                for cam in CAMERAS {
+                    let p = depth_path(i, cam);
+                    let d = read_depth_png(&p, unit)?;
+                    if let Some(first) = out.first() {
+                        if first.len() != d.metres.len() {
+                            return Err(EditError::Input(p, "depth size differs from the head view's".into()));
+                        }
+                    }
+                    out.push(d.metres);
+                }
+                Ok(out.try_into().expect("three views"))
+            })
+            .collect::<Result<_>>()?;
+        let first = read_depth_png(&depth_path(0, CAMERAS[0]), unit)?;
+        let (width, height) = (first.width as usize, first.height as usize);
+        let mut depth = depth;
+        if let DepthSource::Noisy { seed } = src {
+            depth.par_iter_mut().enumerate().for_each(|(i, views)| {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
+                for v in views.iter_mut() {
+                    corrupt(v, &mut rng);
+                }
+            });
+        }
+        let intrinsics = ep.intrinsics.map(|k| k.resized(width as u32, height as u32));
+        let c2w: Vec<[Pose; 3]> = match (src, &truth_dir) {
+            (DepthSource::Truth | DepthSource::Noisy { .. }, Some(t)) => {
+                let cams: Vec<Vec<Pose>> = CAMERAS.iter().map(|c| read_c2w(&t.join("cameras.json"), c, n)).collect::<Result<_>>()?;
+                (0..n).map(|i| [cams[0][i], cams[1][i], cams[2][i]]).collect()
+            }
+            _ => (0..n).map(|i| [ep.extrinsics[0][i], ep.extrinsics[1][i], ep.extrinsics[2][i]]).collect(),
+        };
+        let pp = &ep.paths.proprio;
+        let jp = &ep.proprio.joint_position;
+        if jp.row_len() != 14 {
+            return Err(EditError::Input(pp.clone(), format!("state/joint/position has {} columns, expected 14", jp.row_len())));
+        }
+        let joints = (0..n).map(|i| std::array::from_fn(|k| jp.row(i)[k])).collect();
+        let eff = &ep.proprio.effector_position;
+        let gripper = (0..n).map(|i| if eff.row_len() >= 2 { [eff.row(i)[0], eff.row(i)[1]] } else { [0.0; 2] }).collect();
+        let cmd = ep.proprio.action_effector_full(pp)?;
+        let gripper_cmd = (0..n).map(|i| if cmd.row_len() >= 2 { [cmd.row(i)[0], cmd.row(i)[1]] } else { [0.0; 2] }).collect();
+        let row2 = |a: &data::h5::Array<f64>| if a.rows() > 0 && a.row_len() >= 2 { [a.row(0)[0], a.row(0)[1]] } else { [0.0; 2] };
+        let first_rgb: Vec<RgbFrame> = (0..3).map(|c| ep.frames(c, &[0]).map(|mut f| nearest_resize(&f.remove(0), width, height))).collect::<std::result::Result<_, _>>()?;
+        Ok(SourceDemo {
+            name: format!("{task}_{episode}"),
+            n,
+            width,
+            height,
+            intrinsics,
+            c2w,
+            depth,
+            joints,
+            gripper,
+            head: row2(&ep.proprio.head_position),
+            waist: row2(&ep.proprio.waist_position),
+            first_rgb: first_rgb.try_into().map_err(|_| EditError::Failed("three views".into()))?,
+            proprio: ep.proprio.clone(),
+            gripper_cmd,
+            task_segments: ep.task.label_info.action_config.clone(),
+            truth_dir,
+        })
+    }
+}
