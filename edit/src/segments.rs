@@ -115,8 +115,12 @@ pub fn parse_auto(gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: u
     let mut marks: Vec<(usize, usize, Kind)> = vec![];
     for &a in moving {
         let mut t = 0;
-        marks.push((0, a, Kind::Motion));
-        for (f, _) in gripper_events(gripper, a) {
+        let events = gripper_events(gripper, a);
+        // An arm whose gripper never acts has no segments (it replays the source).
+        if !events.is_empty() {
+            marks.push((0, a, Kind::Motion));
+        }
+        for (f, _) in events {
             let s = f.saturating_sub(pre).max(t + 1);
             marks.push((s, a, Kind::Skill));
             t = (f + post).min(n - 1);
@@ -201,5 +205,8 @@ mod tests {
         let s: Vec<(Kind, usize, usize)> = p.segments.iter().map(|s| (s.kind, s.start, s.end)).collect();
         assert_eq!(s, vec![(Kind::Motion, 0, 60), (Kind::Skill, 60, 90), (Kind::Motion, 90, 130), (Kind::Skill, 130, 200)]);
         assert!(parse_auto(&vec![[0.0; 2]; 10], &[1], 30, 5, 5).is_err());
+        // Both arms allowed to move, only the right one acts: the left gets no segments.
+        let both = parse_auto(&g, &[0, 1], 30, 20, 10).unwrap();
+        assert!(both.segments.iter().all(|s| s.arm == 1) && both.segments[0].name == "right-motion-1");
     }
 }
