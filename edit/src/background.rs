@@ -96,37 +96,71 @@ pub fn build(src: &SourceDemo, robot: &RobotModel, seg: &SceneSeg, planner: &Pla
             v[v.len() / 2]
         })
         .collect();
-    let head_unseen = head.iter().filter(|v| !v.is_finite()).count();
-    let mut vox: HashMap<[i32; 3], ([f32; 3], u32)> = HashMap::new();
-    for f in &samples {
-        for view in f {
-            for (_, _, p) in view {
-                let k = [(p[0] / VOXEL).floor() as i32, (p[1] / VOXEL).floor() as i32, (p[2] / VOXEL).floor() as i32];
-                let e = vox.entry(k).or_insert(([0.0; 3], 0));
-                for j in 0..3 {
-                    e.0[j] += p[j];
-                }
-                e.1 += 1;
+    let points: Vec<[f32; 3]> = samples.iter().flat_map(|f| f.iter().flat_map(|v| v.iter().map(|x| x.2))).collect();
+    Background::from_parts(head, &points)
+}
+
+impl Background {
+    /// A background from a head-view depth image and world points (voxelised, celled).
+    pub fn from_parts(head: Vec<f32>, points: &[[f32; 3]]) -> Background {
+        let head_unseen = head.iter().filter(|v| !v.is_finite()).count();
+        let mut vox: HashMap<[i32; 3], ([f32; 3], u32)> = HashMap::new();
+        for p in points {
+            let k = [(p[0] / VOXEL).floor() as i32, (p[1] / VOXEL).floor() as i32, (p[2] / VOXEL).floor() as i32];
+            let e = vox.entry(k).or_insert(([0.0; 3], 0));
+            for j in 0..3 {
+                e.0[j] += p[j];
+            }
+            e.1 += 1;
+        }
+        let mut by_cell: HashMap<[i32; 3], Vec<[f32; 3]>> = HashMap::new();
+        for (s, n) in vox.into_values() {
+            let p = [s[0] / n as f32, s[1] / n as f32, s[2] / n as f32];
+            by_cell.entry([(p[0] / CELL).floor() as i32, (p[1] / CELL).floor() as i32, (p[2] / CELL).floor() as i32]).or_default().push(p);
+        }
+        let mut cloud = vec![];
+        let mut cells = vec![];
+        let mut keys: Vec<[i32; 3]> = by_cell.keys().copied().collect();
+        keys.sort();
+        for k in keys {
+            let pts = &by_cell[&k];
+            let c = [(k[0] as f32 + 0.5) * CELL, (k[1] as f32 + 0.5) * CELL, (k[2] as f32 + 0.5) * CELL];
+            let start = cloud.len();
+            cloud.extend_from_slice(pts);
+            cells.push((c, CELL * 0.87, start..cloud.len()));
+        }
+        Background { head, cloud, cells, head_unseen }
+    }
+}
+
+/// An externally inpainted background: `<dir>/{view}.png` (16-bit mm depth of the scene without
+/// robot and objects, seen by the frame-0 cameras, from any inpainter + depth model), each view
+/// rescaled by the released plane alignment against frame 0's table pixels.
+pub fn external(src: &SourceDemo, seg: &SceneSeg, dir: &std::path::Path) -> crate::Result<(Background, [f64; 3])> {
+    let mut head = vec![];
+    let mut points = vec![];
+    let mut scales = [1.0; 3];
+    for (c, cam) in data::camera::CAMERAS.iter().enumerate() {
+        let p = dir.join(format!("{cam}.png"));
+        let d = data::depth::read_depth_png(&p, data::depth::DepthUnit::Millimetre)?;
+        if d.width as usize != src.width || d.height as usize != src.height {
+            return Err(crate::EditError::Input(p, format!("background depth is {}×{}, the source {}×{}", d.width, d.height, src.width, src.height)));
+        }
+        let un = Unprojector::new(&src.intrinsics[c], &src.c2w[0][c]);
+        let desk: Vec<bool> = src.depth[0][c].iter().enumerate().map(|(i, &z)| z > 0.0 && seg.plane.signed_distance(&un.at(i, z)).abs() < 0.005).collect();
+        let s = plane_scale(&src.depth[0][c], &d.metres, &desk, &src.intrinsics[c]).ok_or_else(|| crate::EditError::Input(p.clone(), "no table plane in the background depth".into()))?;
+        scales[c] = s;
+        let scaled: Vec<f32> = d.metres.iter().map(|&z| if z > 0.0 { z * s as f32 } else { f32::INFINITY }).collect();
+        for (i, &z) in scaled.iter().enumerate() {
+            if z.is_finite() {
+                points.push(un.at(i, z));
             }
         }
+        if c == 0 {
+            head = scaled;
+        }
     }
-    let mut by_cell: HashMap<[i32; 3], Vec<[f32; 3]>> = HashMap::new();
-    for (s, n) in vox.into_values() {
-        let p = [s[0] / n as f32, s[1] / n as f32, s[2] / n as f32];
-        by_cell.entry([(p[0] / CELL).floor() as i32, (p[1] / CELL).floor() as i32, (p[2] / CELL).floor() as i32]).or_default().push(p);
-    }
-    let mut cloud = vec![];
-    let mut cells = vec![];
-    let mut keys: Vec<[i32; 3]> = by_cell.keys().copied().collect();
-    keys.sort();
-    for k in keys {
-        let pts = &by_cell[&k];
-        let c = [(k[0] as f32 + 0.5) * CELL, (k[1] as f32 + 0.5) * CELL, (k[2] as f32 + 0.5) * CELL];
-        let start = cloud.len();
-        cloud.extend_from_slice(pts);
-        cells.push((c, CELL * 0.87, start..cloud.len()));
-    }
-    Background { head, cloud, cells, head_unseen }
+    Ok((Background::from_parts(head, &points), scales))
 }
 
 /// Fill holes (+inf) of a depth image with the ray–plane depth where the ray meets the table

@@ -24,10 +24,17 @@ pub struct EditArgs {
     /// Episode id; the task's first episode when omitted.
     #[arg(long)]
     pub episode: Option<String>,
-    /// Depth of the source: `truth`, `noisy` (synthetic ground truth, clean or corrupted) or a
-    /// folder `<dir>/<view>/<i:06>.png` of 16-bit mm depth.
+    /// Depth of the source: `truth`, `noisy` (synthetic ground truth, clean or corrupted),
+    /// `recon` (Metric-VGGT on every frame, needs --weights) or a folder
+    /// `<dir>/<view>/<i:06>.png` of 16-bit mm depth.
     #[arg(long, default_value = "truth")]
     pub depth: String,
+    /// Metric-VGGT checkpoint for `--depth recon` (.safetensors, .pt, .pth or .bpk).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Network size for `--depth recon`: vggt_1b, mid or tiny.
+    #[arg(long, default_value = "vggt_1b")]
+    pub preset: String,
     #[arg(long)]
     pub out: PathBuf,
     /// Demos to generate (default: the config's `generation.n_gen_per_source`).
@@ -56,9 +63,26 @@ pub fn run(a: EditArgs) -> Result<()> {
         Some(e) => e.clone(),
         None => first_episode(&a.root, &a.task)?,
     };
-    let depth: DepthSource = a.depth.parse().map_err(|e: String| anyhow::anyhow!(e))?;
     let t0 = std::time::Instant::now();
-    let src = SourceDemo::open(&a.root, &a.task, &episode, &depth, a.max_frames).with_context(|| format!("loading source episode {}/{episode}", a.task))?;
+    let src = if a.depth == "recon" {
+        use train::backend::{Inner, device};
+        let weights = a.weights.as_ref().context("--depth recon needs --weights")?;
+        let vcfg = models::vggt::VggtConfig::preset(&a.preset).with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{}`", a.preset))?;
+        let dev = device::<Inner>();
+        let mut model = vcfg.init::<Inner>(&dev);
+        model.load_checkpoint(weights).with_context(|| format!("loading {}", weights.display()))?;
+        let bar = ProgressBar::new(0);
+        bar.set_style(ProgressStyle::with_template("{spinner} recon [{bar:30}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("template").progress_chars("=> "));
+        let s = SourceDemo::reconstruct(&a.root, &a.task, &episode, &model, &dev, cfg.confidence_thres, a.max_frames, &|d, n| {
+            bar.set_length(n as u64);
+            bar.set_position(d as u64);
+        });
+        bar.finish_and_clear();
+        s.with_context(|| format!("reconstructing source episode {}/{episode}", a.task))?
+    } else {
+        let depth: DepthSource = a.depth.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+        SourceDemo::open(&a.root, &a.task, &episode, &depth, a.max_frames).with_context(|| format!("loading source episode {}/{episode}", a.task))?
+    };
     let load_s = t0.elapsed().as_secs_f64();
     tracing::info!("source {}: {} frames, 3 × {}×{}, loaded in {load_s:.1} s", src.name, src.n, src.width, src.height);
     let base = a.config.parent().unwrap_or(Path::new("."));

@@ -136,8 +136,8 @@ impl<'a> Composer<'a> {
             let k = &src.intrinsics[c];
             let cam = Projector::new(k, &cams[c]);
             let mut bg = match (opts.background, self.bg) {
-                (BgMode::Complete, Some(b)) if c == 0 => b.head.clone(),
-                (BgMode::Complete, Some(b)) => {
+                (BgMode::Complete | BgMode::External, Some(b)) if c == 0 => b.head.clone(),
+                (BgMode::Complete | BgMode::External, Some(b)) => {
                     let mut v = vec![f32::INFINITY; w * h];
                     b.splat_into(&mut v, &cam);
                     v
@@ -146,7 +146,7 @@ impl<'a> Composer<'a> {
             };
             // With the completed background, the static head camera needs no static points (its
             // background image holds the static scene); the wrist cameras take every view's.
-            let complete = opts.background == BgMode::Complete && self.bg.is_some();
+            let complete = opts.background != BgMode::None && self.bg.is_some();
             if !(complete && c == 0) {
                 for pts in &stat {
                     splat(&mut bg, &cam, pts);
@@ -154,12 +154,13 @@ impl<'a> Composer<'a> {
             }
             let mut fg = vec![f32::INFINITY; w * h];
             splat(&mut fg, &cam, &moved);
+            // Background completion ends with the table plane; then the fill rule.
+            if opts.background != BgMode::None {
+                plane_complete(&mut bg, k, &cams[c], &self.seg.plane, self.seg.table_xy);
+            }
             match opts.fill {
                 Fill::Released => fill_released(&mut bg, w, h),
                 Fill::EdgeAware => {
-                    if opts.background == BgMode::Complete {
-                        plane_complete(&mut bg, k, &cams[c], &self.seg.plane, self.seg.table_xy);
-                    }
                     fill_median(&mut bg, w, h, 16);
                     repair_see_through(&mut fg, &bg, w, h, 2);
                 }

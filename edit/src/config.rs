@@ -190,6 +190,9 @@ pub enum Background {
     Complete,
     /// Only what the current source frame shows (holes filled by the fill rule).
     None,
+    /// An externally inpainted background depth (`options.background_dir/{view}.png`, mm, at the
+    /// frame-0 cameras), aligned by the released plane-scale rule.
+    External,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
@@ -237,12 +240,21 @@ pub struct Options {
     pub segmenter: Segmenter,
     #[serde(default)]
     pub mask_dir: Option<PathBuf>,
+    #[serde(default)]
+    pub background_dir: Option<PathBuf>,
     /// A texture image that replaces the table in the first frame's colour images.
     #[serde(default)]
     pub texture: Option<PathBuf>,
+    /// Size of one texture tile on the table (m).
+    #[serde(default = "tile")]
+    pub texture_tile: f64,
     /// Source frames between background samples.
     #[serde(default = "d8")]
     pub background_stride: usize,
+    /// Without `parsing_frames`: `gripper` (automatic, from the gripper signal) or `task_info`
+    /// (the episode's action segments, split at their gripper event).
+    #[serde(default = "parsing")]
+    pub parsing: Parsing,
     /// Automatic parsing: frames before a grasp/release where the skill starts, and after it
     /// where the next motion starts.
     #[serde(default = "d30u")]
@@ -254,6 +266,17 @@ pub struct Options {
     pub previews: bool,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Parsing {
+    Gripper,
+    TaskInfo,
+}
+
+fn parsing() -> Parsing {
+    Parsing::Gripper
+}
+
 fn bg() -> Background {
     Background::Complete
 }
@@ -262,6 +285,9 @@ fn fill() -> Fill {
 }
 fn seg() -> Segmenter {
     Segmenter::Auto
+}
+fn tile() -> f64 {
+    0.25
 }
 fn d8() -> usize {
     8

@@ -28,6 +28,7 @@ pub mod robot;
 pub mod segment;
 pub mod segments;
 pub mod source;
+pub mod texture;
 
 use std::path::PathBuf;
 

@@ -88,6 +88,7 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     let moving = cfg.moving_arms();
     let parsed = match &cfg.parsing_frames {
         Some(f) => segments::parse_manual(f, &moving, src.n)?,
+        None if cfg.options.parsing == crate::config::Parsing::TaskInfo => segments::parse_task_info(&src.task_segments, &src.gripper, &moving, 30, cfg.options.auto_pre)?,
         None => segments::parse_auto(&src.gripper, &moving, 30, cfg.options.auto_pre, cfg.options.auto_post)?,
     };
     let seg = segment::segment(src, robot, cfg, &parsed)?;
@@ -95,7 +96,16 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     tm.segment_s = secs(t);
     on(Event::Stage("background"));
     let t = Instant::now();
-    let bg: Option<Background> = (cfg.options.background == BgMode::Complete).then(|| background::build(src, robot, &seg, &planner, cfg.options.background_stride));
+    let bg: Option<Background> = match cfg.options.background {
+        BgMode::Complete => Some(background::build(src, robot, &seg, &planner, cfg.options.background_stride)),
+        BgMode::External => {
+            let dir = cfg.options.background_dir.as_ref().ok_or_else(|| EditError::Config("options.background = \"external\" needs options.background_dir".into()))?;
+            let (b, scales) = background::external(src, &seg, dir)?;
+            tracing::info!("external background {} aligned to frame 0 by plane scales {scales:.4?}", dir.display());
+            Some(b)
+        }
+        BgMode::None => None,
+    };
     tm.background_s = secs(t);
     let truth = if job.eval_every > 0 { Some(Truth::load(src, robot)?) } else { None };
     let object_map: Vec<usize> = match &truth {
@@ -103,6 +113,15 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
         None => vec![],
     };
     let composer = Composer::new(src, robot, &seg, &planner, bg.as_ref(), cfg);
+    let first_rgb = match &cfg.options.texture {
+        Some(p) => {
+            let tex = image::open(p).map_err(|e| EditError::Input(p.clone(), format!("texture: {e}")))?.to_rgb8();
+            let (f, n) = crate::texture::retexture(src, robot, &seg, &tex, cfg.options.texture_tile);
+            tracing::info!("table retextured with {} in {n} first-frame pixels", p.display());
+            f
+        }
+        None => src.first_rgb.clone(),
+    };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.generation.seed);
     let cands = layout::candidates(cfg, seg.objects.len(), &mut rng);
     let mut rej = Rejections::default();
@@ -152,7 +171,7 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
         };
         tm.plan_s += secs(t);
         on(Event::Demo { index: idx, total: job.n_demos, frames: plan.frames.len() });
-        let d = write_demo(job, &composer, &plan, &l, k, &name, &seg, truth.as_ref(), &object_map, &mut tm, on)?;
+        let d = write_demo(job, &composer, &plan, &l, k, &name, &seg, truth.as_ref(), &object_map, &first_rgb, &mut tm, on)?;
         demos.push(d);
     }
     if demos.len() < job.n_demos {
@@ -162,7 +181,7 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize, name: &str, seg: &SceneSeg, truth: Option<&Truth>, object_map: &[usize], tm: &mut Timings, on: &(dyn Fn(Event) + Sync)) -> Result<DemoSummary> {
+fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize, name: &str, seg: &SceneSeg, truth: Option<&Truth>, object_map: &[usize], first_rgb: &[data::video::RgbFrame; 3], tm: &mut Timings, on: &(dyn Fn(Event) + Sync)) -> Result<DemoSummary> {
     let (cfg, src) = (job.cfg, job.src);
     let (w, h) = (src.width, src.height);
     let n = plan.frames.len();
@@ -173,10 +192,11 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
     let mut max_step = 0f64;
     let mut first_jump = 0f64;
     let mut sheet: Vec<(usize, [Vec<f32>; 3], [Vec<f32>; 3])> = vec![];
-    for c0 in (0..n).step_by(CHUNK) {
-        let c1 = (c0 + CHUNK).min(n);
+    type Done = (Composed, [Vec<u8>; 3], [f64; 3], Option<(Report, [Vec<f32>; 3])>);
+    let compose = |c0: usize| -> (Vec<Done>, f64) {
         let t = Instant::now();
-        let out: Vec<(Composed, [Vec<u8>; 3], [f64; 3], Option<(Report, [Vec<f32>; 3])>)> = (c0..c1)
+        let c1 = (c0 + CHUNK).min(n);
+        let out = (c0..c1)
             .into_par_iter()
             .map(|i| {
                 let t0 = Instant::now();
@@ -193,36 +213,61 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
                 (c, e, [tc, te, t2.elapsed().as_secs_f64()], r)
             })
             .collect();
-        let wall = secs(t);
+        (out, secs(t))
+    };
+    // Chunk k is written, then chunk k + 1 composed.
+    let mut pending: Option<(usize, Vec<Done>)> = None;
+    let mut next = 0;
+    loop {
+        let write = |pending: Option<(usize, Vec<Done>)>, writer: &mut DemoWriter| -> Result<(Option<(usize, Vec<Done>)>, f64)> {
+            let t = Instant::now();
+            if let Some((_, out)) = &pending {
+                for (c, e, _, _) in out {
+                    writer.push(c, e)?;
+                }
+            }
+            Ok((pending, secs(t)))
+        };
+        let (written, composed) = if next < n {
+            // Sequential: on two cores, writing (page-cache copies, u16 packing) competes with
+            // composition for the same CPUs; overlapping them measured slower.
+            let a = write(pending.take(), &mut writer)?;
+            (a, Some(compose(next)))
+        } else {
+            (write(pending.take(), &mut writer)?, None)
+        };
+        tm.write_s += written.1;
+        if let Some((c0, out)) = written.0 {
+            for (i, (c, _, _, r)) in out.into_iter().enumerate() {
+                if let (Some(rep), Some((r, gt))) = (report.as_mut(), r) {
+                    rep.merge(&r);
+                    let fi = c0 + i;
+                    if sheet.len() < 4 && (sheet.is_empty() || fi >= sheet.len() * n / 4) {
+                        sheet.push((fi, c.depth.clone(), gt));
+                    }
+                }
+                if let Some(p) = &prev_head {
+                    let m = p.iter().zip(&c.depth[0]).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / p.len() as f64;
+                    max_step = max_step.max(m);
+                } else {
+                    first_jump = src.depth[0][0].iter().zip(&c.depth[0]).filter(|(a, _)| **a > 0.0).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / (w * h) as f64;
+                }
+                prev_head = Some(c.depth[0].clone());
+                if c0 + i == 0 {
+                    first = Some(c);
+                }
+            }
+            on(Event::Frames { done: (c0 + CHUNK).min(n), total: n });
+        }
+        let Some((out, wall)) = composed else { break };
         // Split the chunk's wall time between composition, Canny and scoring by their CPU time.
         let cpu: [f64; 3] = out.iter().fold([0.0; 3], |a, o| [a[0] + o.2[0], a[1] + o.2[1], a[2] + o.2[2]]);
         let total = (cpu[0] + cpu[1] + cpu[2]).max(1e-9);
         tm.compose_s += wall * cpu[0] / total;
         tm.canny_s += wall * cpu[1] / total;
         tm.eval_s += wall * cpu[2] / total;
-        let t = Instant::now();
-        for (i, (c, e, _, r)) in out.into_iter().enumerate() {
-            writer.push(&c, &e)?;
-            if let (Some(rep), Some((r, gt))) = (report.as_mut(), r) {
-                rep.merge(&r);
-                let fi = c0 + i;
-                if sheet.len() < 4 && (sheet.is_empty() || fi >= sheet.len() * n / 4) {
-                    sheet.push((fi, c.depth.clone(), gt));
-                }
-            }
-            if let Some(p) = &prev_head {
-                let m = p.iter().zip(&c.depth[0]).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / p.len() as f64;
-                max_step = max_step.max(m);
-            } else {
-                first_jump = src.depth[0][0].iter().zip(&c.depth[0]).filter(|(a, _)| **a > 0.0).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / (w * h) as f64;
-            }
-            prev_head = Some(c.depth[0].clone());
-            if c0 + i == 0 {
-                first = Some(c);
-            }
-        }
-        tm.write_s += secs(t);
-        on(Event::Frames { done: c1, total: n });
+        pending = Some((next, out));
+        next += CHUNK;
     }
     let eval = report.as_ref().map(|r| r.summary());
     let meta = serde_json::json!({
@@ -242,7 +287,7 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
         crate::eval::preview(&job.out.join(".staging").join(name).join("eval_preview.png"), &sheet, w, h)?;
     }
     let t = Instant::now();
-    let path = writer.finish(src, job.robot, plan, meta, first.as_ref(), &src.first_rgb)?;
+    let path = writer.finish(src, job.robot, plan, meta, first.as_ref(), first_rgb)?;
     tm.write_s += secs(t);
     Ok(DemoSummary { name: name.into(), path, frames: n, resumed: false, eval, report, step_jump: Some([first_jump, max_step]) })
 }

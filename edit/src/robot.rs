@@ -285,7 +285,7 @@ mod tests {
     }
 
     #[test]
-    fn meshes_load_from_stl_and_obj_with_scale_and_origin() {
+    fn meshes_load_from_stl_obj_and_dae_with_scale_and_origin() {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("t.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n").unwrap();
         // ASCII STL, one triangle.
@@ -300,6 +300,22 @@ mod tests {
         assert_eq!(tris["a"].len(), 2);
         assert_eq!(tris["a"][0][1], Point3::new(0.5, 0.0, 1.0));
         assert_eq!(tris["b"][0][1], Point3::new(2.0, 0.0, 0.0));
+        // COLLADA (one triangle).
+        let dae = r##"<?xml version="1.0"?>
+<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">
+<library_geometries><geometry id="g"><mesh>
+<source id="p"><float_array id="pa" count="9">0 0 0 3 0 0 0 3 0</float_array>
+<technique_common><accessor source="#pa" count="3" stride="3"><param name="X" type="float"/><param name="Y" type="float"/><param name="Z" type="float"/></accessor></technique_common></source>
+<vertices id="v"><input semantic="POSITION" source="#p"/></vertices>
+<triangles count="1"><input semantic="VERTEX" source="#v" offset="0"/><p>0 1 2</p></triangles>
+</mesh></geometry></library_geometries>
+<library_visual_scenes><visual_scene id="s"><node><instance_geometry url="#g"/></node></visual_scene></library_visual_scenes>
+<scene><instance_visual_scene url="#s"/></scene>
+</COLLADA>"##;
+        std::fs::write(dir.path().join("t.dae"), dae).unwrap();
+        let t = load_mesh(&dir.path().join("t.dae")).unwrap();
+        assert_eq!(t.len(), 1);
+        assert!(t[0].iter().any(|p| (p.x - 3.0).abs() < 1e-6));
         let e = load_mesh(&dir.path().join("missing.stl")).unwrap_err().to_string();
         assert!(e.contains("missing.stl"), "{e}");
     }

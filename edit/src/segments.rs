@@ -7,6 +7,9 @@
 //! (accepted: the other arm follows whenever it has engaged) and `copy` (replayed unchanged).
 //! An unprefixed key of a dual-arm task belongs to the arm of the segment before it.
 //!
+//! From `task_info` (`parse_task_info`): the recorded action segments split at the gripper event
+//! inside each.
+//!
 //! Automatic: from each moving arm's gripper signal, a skill starts `pre` frames before every
 //! close and every open of the gripper and the next motion `post` frames after it; the last
 //! skill runs to the end.
@@ -156,6 +159,42 @@ pub fn parse_auto(gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: u
     Ok(Parsed { prepare, segments })
 }
 
+/// Parsing from AgiBot `task_info` action segments: within each action segment of a moving
+/// arm, the motion runs until `pre` frames before the gripper's close/open inside it and the
+/// skill from there to the segment's end (an action segment without a gripper event is a skill).
+pub fn parse_task_info(actions: &[data::task_info::ActionSegment], gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: usize) -> Result<Parsed> {
+    let n = gripper.len();
+    if actions.is_empty() {
+        return Err(EditError::Failed("task_info has no action segments; give parsing_frames".into()));
+    }
+    let events: Vec<(usize, usize)> = moving.iter().flat_map(|&a| gripper_events(gripper, a).into_iter().map(move |(t, _)| (t, a))).collect();
+    let mut segments = vec![];
+    let mut count = [[0usize; 2]; 2];
+    for act in actions {
+        let (s, e) = (act.start_frame.min(n), act.end_frame.min(n));
+        if e <= s {
+            continue;
+        }
+        let ev = events.iter().find(|(t, _)| *t >= s && *t < e).copied();
+        let arm = ev.map_or(*moving.first().unwrap_or(&1), |x| x.1);
+        let name = |kind: Kind, c: usize| {
+            let k = if kind == Kind::Motion { "motion" } else { "skill" };
+            if moving.len() == 1 { format!("{k}-{c}") } else { format!("{}-{k}-{c}", ["left", "right"][arm]) }
+        };
+        let split = ev.map_or(s, |(t, _)| t.saturating_sub(pre).max(s));
+        if split > s {
+            count[arm][0] += 1;
+            segments.push(Segment { name: name(Kind::Motion, count[arm][0]), arm, kind: Kind::Motion, start: s, end: split });
+        }
+        count[arm][1] += 1;
+        segments.push(Segment { name: name(Kind::Skill, count[arm][1]), arm, kind: Kind::Skill, start: split, end: e });
+    }
+    if let Some(last) = segments.last_mut() {
+        last.end = n;
+    }
+    Ok(Parsed { prepare, segments })
+}
+
 impl Ord for Kind {
     fn cmp(&self, o: &Self) -> std::cmp::Ordering {
         (*self as u8).cmp(&(*o as u8))
@@ -208,5 +247,10 @@ mod tests {
         // Both arms allowed to move, only the right one acts: the left gets no segments.
         let both = parse_auto(&g, &[0, 1], 30, 20, 10).unwrap();
         assert!(both.segments.iter().all(|s| s.arm == 1) && both.segments[0].name == "right-motion-1");
+        // From task_info: Pick [0, 120), Place [120, 200).
+        let seg = |a, b, s: &str| data::task_info::ActionSegment { start_frame: a, end_frame: b, action_text: String::new(), skill: s.into() };
+        let p = parse_task_info(&[seg(0, 120, "Pick"), seg(120, 200, "Place")], &g, &[1], 30, 20).unwrap();
+        let s: Vec<(Kind, usize, usize)> = p.segments.iter().map(|s| (s.kind, s.start, s.end)).collect();
+        assert_eq!(s, vec![(Kind::Motion, 0, 60), (Kind::Skill, 60, 120), (Kind::Motion, 120, 130), (Kind::Skill, 130, 200)]);
     }
 }

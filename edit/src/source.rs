@@ -3,8 +3,9 @@
 //! - `truth`: the synthetic world's exact depth and camera poses (`ground_truth/`),
 //! - `noisy`: the same with the real sensor's kind of corruption (Gaussian noise growing with
 //!   depth, dropped pixels), seeded, for measuring robustness,
-//! - a folder `<dir>/<view>/<i:06>.png` of 16-bit depth in mm (any reconstruction, e.g. per-frame
-//!   Metric-VGGT), with the episode's aligned extrinsics.
+//! - a folder `<dir>/<view>/<i:06>.png` of 16-bit depth in mm (any reconstruction), with the
+//!   episode's aligned extrinsics,
+//! - Metric-VGGT run on every frame (`SourceDemo::reconstruct`).
 //!
 //! World = the robot base frame of AgiBot's "aligned" extrinsics (the frame of `state/end`).
 
@@ -166,6 +167,60 @@ impl SourceDemo {
             }
             _ => (0..n).map(|i| [ep.extrinsics[0][i], ep.extrinsics[1][i], ep.extrinsics[2][i]]).collect(),
         };
+        let first_rgb: Vec<RgbFrame> = (0..3).map(|c| ep.frames(c, &[0]).map(|mut f| nearest_resize(&f.remove(0), width, height))).collect::<std::result::Result<_, _>>()?;
+        let first_rgb: [RgbFrame; 3] = first_rgb.try_into().map_err(|_| EditError::Failed("three views".into()))?;
+        Self::assemble(&ep, n, width, height, intrinsics, c2w, depth, first_rgb, truth_dir)
+    }
+
+    /// Source from Metric-VGGT run on every frame's three views (crop mode, known intrinsics):
+    /// depth below the `conf_percentile`-th confidence percentile of its view (or ≤ 0.1) is
+    /// dropped, as released; VGGT's world (the head camera of each call) is lifted to the robot
+    /// world with the head's aligned extrinsics of that frame.
+    pub fn reconstruct<B: burn::prelude::Backend>(root: &Path, task: &str, episode: &str, model: &models::vggt::Vggt<B>, device: &B::Device, conf_percentile: f64, max_frames: Option<usize>, progress: &dyn Fn(usize, usize)) -> Result<SourceDemo> {
+        let ep = RawEpisode::open(root, task, episode)?;
+        let n = max_frames.map_or(ep.n_frames, |m| m.min(ep.n_frames));
+        let (mut depth, mut c2w) = (vec![], vec![]);
+        let mut geometry: Option<(usize, usize, [Intrinsics; 3], [RgbFrame; 3])> = None;
+        const BATCH: usize = 16;
+        for f0 in (0..n).step_by(BATCH) {
+            let idx: Vec<usize> = (f0..(f0 + BATCH).min(n)).collect();
+            let views: Vec<Vec<RgbFrame>> = (0..3).map(|c| ep.frames(c, &idx)).collect::<std::result::Result<_, _>>()?;
+            for (k, &i) in idx.iter().enumerate() {
+                let imgs: Vec<RgbFrame> = (0..3).map(|c| views[c][k].clone()).collect();
+                let r = crate::recon::reconstruct(model, &imgs, Some(&ep.intrinsics), device);
+                let mut d3: Vec<Vec<f32>> = vec![];
+                for c in 0..3 {
+                    let mut d = r.depth[c].metres.clone();
+                    let mut sorted = r.conf[c].clone();
+                    sorted.sort_unstable_by(|a, b| a.total_cmp(b));
+                    let thr = sorted[((sorted.len() - 1) as f64 * conf_percentile / 100.0).round() as usize].max(0.1);
+                    for (z, &cf) in d.iter_mut().zip(&r.conf[c]) {
+                        if cf < thr || !z.is_finite() {
+                            *z = 0.0;
+                        }
+                    }
+                    d3.push(d);
+                }
+                // Relative to the predicted head camera (VGGT is trained to put the first camera
+                // at the origin, but nothing enforces it), then into the world by the head's
+                // aligned pose.
+                let head = ep.extrinsics[0][i];
+                c2w.push(std::array::from_fn(|c| head * r.w2c[0] * r.w2c[c].inverse()));
+                if geometry.is_none() {
+                    let (w, h) = (r.depth[0].width as usize, r.depth[0].height as usize);
+                    geometry = Some((w, h, [r.intrinsics[0], r.intrinsics[1], r.intrinsics[2]], [r.images[0].clone(), r.images[1].clone(), r.images[2].clone()]));
+                }
+                depth.push(d3.try_into().expect("three views"));
+                progress(i + 1, n);
+            }
+        }
+        let (width, height, intrinsics, first_rgb) = geometry.ok_or_else(|| EditError::Failed("no frames".into()))?;
+        Self::assemble(&ep, n, width, height, intrinsics, c2w, depth, first_rgb, None)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(ep: &RawEpisode, n: usize, width: usize, height: usize, intrinsics: [Intrinsics; 3], c2w: Vec<[Pose; 3]>, depth: Vec<[Vec<f32>; 3]>, first_rgb: [RgbFrame; 3], truth_dir: Option<PathBuf>) -> Result<SourceDemo> {
+        let (task, episode) = (&ep.task_id, &ep.episode_id);
         let pp = &ep.paths.proprio;
         let jp = &ep.proprio.joint_position;
         if jp.row_len() != 14 {
@@ -177,7 +232,6 @@ impl SourceDemo {
         let cmd = ep.proprio.action_effector_full(pp)?;
         let gripper_cmd = (0..n).map(|i| if cmd.row_len() >= 2 { [cmd.row(i)[0], cmd.row(i)[1]] } else { [0.0; 2] }).collect();
         let row2 = |a: &data::h5::Array<f64>| if a.rows() > 0 && a.row_len() >= 2 { [a.row(0)[0], a.row(0)[1]] } else { [0.0; 2] };
-        let first_rgb: Vec<RgbFrame> = (0..3).map(|c| ep.frames(c, &[0]).map(|mut f| nearest_resize(&f.remove(0), width, height))).collect::<std::result::Result<_, _>>()?;
         Ok(SourceDemo {
             name: format!("{task}_{episode}"),
             n,
@@ -190,7 +244,7 @@ impl SourceDemo {
             gripper,
             head: row2(&ep.proprio.head_position),
             waist: row2(&ep.proprio.waist_position),
-            first_rgb: first_rgb.try_into().map_err(|_| EditError::Failed("three views".into()))?,
+            first_rgb,
             proprio: ep.proprio.clone(),
             gripper_cmd,
             task_segments: ep.task.label_info.action_config.clone(),

@@ -165,3 +165,28 @@ fn bad_input_names_the_file_or_key() {
     let e = run(&Job { cfg: &cfg, src: &src, robot: &robot, out: &tmp.path().join("e"), n_demos: 1, eval_every: 0 }, &|_| {}).err().unwrap().to_string();
     assert!(e.contains("head_mug.png") && e.contains("10×10"), "{e}");
 }
+
+#[test]
+fn texture_hook_replaces_only_the_table_in_the_first_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = source(&tmp.path().join("synth"));
+    let cfg = config(&[]);
+    let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
+    let parsed = edit::segments::parse_auto(&src.gripper, &cfg.moving_arms(), 30, 40, 40).unwrap();
+    let seg = edit::segment::segment(&src, &robot, &cfg, &parsed).unwrap();
+    let tex = image::RgbImage::from_pixel(8, 8, image::Rgb([255, 0, 255]));
+    let (frames, n) = edit::texture::retexture(&src, &robot, &seg, &tex, 0.25);
+    assert!(n > 1000, "{n} pixels");
+    // Truth: changed pixels are table pixels (instance 1) of frame 0.
+    let (_, _, inst) = data::synth::truth::read_instance_png(&src.truth_dir.as_ref().unwrap().join("instance/head/000000.png")).unwrap();
+    let (mut changed, mut on_table) = (0, 0);
+    for i in 0..src.width * src.height {
+        if frames[0].data[3 * i..3 * i + 3] != src.first_rgb[0].data[3 * i..3 * i + 3] {
+            changed += 1;
+            if inst[i] == data::synth::scene::ID_TABLE {
+                on_table += 1;
+            }
+        }
+    }
+    assert!(changed > 500 && on_table as f64 > 0.97 * changed as f64, "{on_table} of {changed} changed pixels are table");
+}
