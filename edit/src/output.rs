@@ -11,7 +11,7 @@
 //! | `meta_info.json` | stage starts in the output timeline, object centres, translations, rotation angles, plan statistics |
 //! | `depthmap.npz` | `arr_0` (T, 3, H, W) uint16 mm |
 //! | `depthmap_canny.npz` | `arr_0` (T, 3, H, W) uint8 (editing Canny) |
-//! | `depth_preview.mp4`, `canny_preview.mp4` | three views side by side, half size (optional) |
+//! | `depth_preview.mp4`, `canny_preview.mp4` | three views side by side, AV1, half size above 256 rows (optional) |
 //! | `first_frame.ply` | the edited first frame's points, coloured by height (optional) |
 //!
 //! Deviation: `timestamp` holds the source timestamps of the output frames (released: empty).
@@ -42,13 +42,19 @@ pub struct DemoWriter {
     pub c2w: Vec<[Pose; 3]>,
 }
 
+/// Preview downscale: half size for images taller than 256 px (the encoder needs ≥ 64 px).
+fn preview_step(h: usize) -> usize {
+    if h > 256 { 2 } else { 1 }
+}
+
 fn half_sheet(views: &[Vec<[u8; 3]>; 3], w: usize, h: usize) -> RgbFrame {
-    let (hw, hh) = (w / 2 / 2 * 2, h / 2 / 2 * 2);
+    let st = preview_step(h);
+    let (hw, hh) = (w / st / 2 * 2, h / st / 2 * 2);
     let mut f = RgbFrame::new((3 * hw) as u32, hh as u32);
     for (c, v) in views.iter().enumerate() {
         for y in 0..hh {
             for x in 0..hw {
-                let p = v[(2 * y).min(h - 1) * w + (2 * x).min(w - 1)];
+                let p = v[(st * y).min(h - 1) * w + (st * x).min(w - 1)];
                 let i = (y * 3 * hw + c * hw + x) * 3;
                 f.data[i..i + 3].copy_from_slice(&p);
             }
@@ -67,7 +73,8 @@ impl DemoWriter {
         let depth = NpzWriter::create(&stage.join("depthmap.npz"), "<u2", &[n, 3, h, w])?;
         let canny = NpzWriter::create(&stage.join("depthmap_canny.npz"), "|u1", &[n, 3, h, w])?;
         let videos = if previews {
-            let (vw, vh) = (3 * (w / 2 / 2 * 2), h / 2 / 2 * 2);
+            let st = preview_step(h);
+            let (vw, vh) = (3 * (w / st / 2 * 2), h / st / 2 * 2);
             Some([
                 VideoWriter::create(&stage.join("depth_preview.mp4"), VideoCodec::Av1, vw as u32, vh as u32, 30)?,
                 VideoWriter::create(&stage.join("canny_preview.mp4"), VideoCodec::Av1, vw as u32, vh as u32, 30)?,

@@ -35,18 +35,19 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
     let tmp = tempfile::tempdir().unwrap();
     let src = source(&tmp.path().join("synth"));
     let out = tmp.path().join("edit");
-    let cfg = config(&["options.previews=false"]);
+    let cfg = config(&[]);
     let s = edit(&src, &cfg, &out, 2);
     assert_eq!(s.demos.len(), 2, "rejections {:?}, failures {:?}", s.rejections, s.failed_plans);
     assert_eq!(s.parsed.segments.len(), 4, "{:?}", s.parsed);
     assert_eq!(s.segmentation.objects.len(), 2);
     for d in &s.demos {
         let dir = &d.path;
-        for f in ["head_frame.png", "hand_left_frame.png", "hand_right_frame.png", "head_extrinsic_params_aligned.json", "hand_left_extrinsic_params_aligned.json", "head_intrinsic_params.json", "aligned_joints.h5", "meta_info.json", "depthmap.npz", "depthmap_canny.npz", "first_frame.ply", "eval_preview.png"] {
+        for f in ["head_frame.png", "hand_left_frame.png", "hand_right_frame.png", "head_extrinsic_params_aligned.json", "hand_left_extrinsic_params_aligned.json", "head_intrinsic_params.json", "aligned_joints.h5", "meta_info.json", "depthmap.npz", "depthmap_canny.npz", "first_frame.ply", "eval_preview.png", "depth_preview.mp4", "canny_preview.mp4"] {
             assert!(dir.join(f).exists(), "{} missing", dir.join(f).display());
         }
         let meta: serde_json::Value = data::atomic::read_json(&dir.join("meta_info.json")).unwrap();
         let t = meta["n_frames"].as_u64().unwrap() as usize;
+        assert_eq!(data::video::probe(&dir.join("depth_preview.mp4")).unwrap().frames, t);
         assert_eq!(t, d.frames);
         assert_eq!(meta["stage_starts"][0], serde_json::json!(["prepare", 0]));
         assert_eq!(meta["stage_starts"][1][1], 30, "30 prepare frames");
@@ -70,6 +71,16 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
             assert!((0..3).all(|i| (e[i] - rec[i]).abs() < 1e-9));
         }
         assert_eq!(data::camera::read_extrinsics_aligned(&dir.join("hand_right_extrinsic_params_aligned.json")).unwrap().len(), t);
+        // Joint limits hold on every frame.
+        for k in 0..t {
+            for (a, arm) in robot.arms.iter().enumerate() {
+                for (i, name) in arm.joints.iter().enumerate() {
+                    let j = robot.robot.joint(name).unwrap();
+                    let v = p.joint_position.row(k)[7 * a + i];
+                    assert!(v >= j.lower - 1e-9 && v <= j.upper + 1e-9, "frame {k} {name} = {v}");
+                }
+            }
+        }
         // Kinematics: the planned end-effector poses are reached.
         assert!(meta["plan"]["ee_pos_mm_max"].as_f64().unwrap() < 5.0, "{}", meta["plan"]);
     }
@@ -189,4 +200,44 @@ fn texture_hook_replaces_only_the_table_in_the_first_frame() {
         }
     }
     assert!(changed > 500 && on_table as f64 > 0.97 * changed as f64, "{on_table} of {changed} changed pixels are table");
+}
+
+#[test]
+fn dual_arm_segments_and_unreachable_layouts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = source(&tmp.path().join("synth"));
+    // Both arms listed: the right one works on the mug, then the left one moves while the right
+    // (engaged) follows the mug rigidly with per-frame IK.
+    let cfg = config(&["fixed_arms=[]", "options.segmenter=\"truth\"", "parsing_frames={prepare=10, \"right-motion-1\"=0, \"right-skill-1\"=40, \"left-motion-1\"=90, end=119}"]);
+    let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
+    let parsed = edit::segments::parse_manual(cfg.parsing_frames.as_ref().unwrap(), &cfg.moving_arms(), src.n).unwrap();
+    let seg = edit::segment::segment(&src, &robot, &cfg, &parsed).unwrap();
+    let planner = edit::plan::Planner::new(&robot, &src, &seg, &parsed, &cfg);
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let (l, plan) = edit::layout::candidates(&cfg, 2, &mut rng)
+        .into_iter()
+        .filter(|l| edit::layout::geometric_reject(&cfg, &seg, l).is_none() && planner.reachable(l, 1))
+        .find_map(|l| planner.plan(&l, 1).ok().map(|p| (l, p)))
+        .expect("a plannable layout among the candidates");
+    let following: Vec<&edit::plan::OutFrame> = plan.frames.iter().filter(|f| f.stage == "left-motion-1").collect();
+    assert!(!following.is_empty());
+    let mug = l.transform(&seg.objects, 0, 1.0);
+    for f in following {
+        let target = f.ee_target[1].expect("the engaged right arm has an IK target");
+        let want = mug * planner.source_ee(f.src, 1);
+        assert!((target.translation.vector - want.translation.vector).norm() < 1e-9);
+        let q = robot.values(&f.joints, src.head, src.waist, src.gripper[f.src]);
+        assert!((robot.ee_pose(&q, 1).translation.vector - want.translation.vector).norm() < 5e-3);
+    }
+    assert!(plan.stats.ee_pos_mm_max < 5.0, "{:?}", plan.stats);
+    // Layouts far out of reach: every candidate is rejected and counted; nothing is written.
+    let far = config(&["generation.trans_range.object=[[0.6,0.6,0.0],[0.7,0.7,0.0]]", "generation.trans_range.target=[[-0.7,-0.7,0.0],[-0.6,-0.6,0.0]]", "generation.check_multiply=2", "options.previews=false"]);
+    let out = tmp.path().join("far");
+    let s = edit(&src, &far, &out, 2);
+    assert!(s.demos.is_empty());
+    assert_eq!(s.rejections.checked, 8);
+    assert_eq!(s.rejections.ik + s.rejections.overlap + s.rejections.order + s.failed_plans.len(), 8, "{:?}", s.rejections);
+    let written = std::fs::read_dir(&out).map(|r| r.filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains("_trans_")).count()).unwrap_or(0);
+    assert_eq!(written, 0);
 }
