@@ -88,6 +88,13 @@ pub fn run(a: EditArgs) -> Result<()> {
     let base = a.config.parent().unwrap_or(Path::new("."));
     let robot = edit::robot::RobotModel::load(&cfg.robot, base)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // Resuming into a folder written with another config would mix demos of two recipes.
+    let prev = a.out.join("config.resolved.toml");
+    if prev.exists() {
+        let old = std::fs::read_to_string(&prev).with_context(|| format!("reading {}", prev.display()))?;
+        let body = |s: &str| s.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n");
+        anyhow::ensure!(body(&old) == body(&loaded.resolved()), "{} was written with another config; use another --out or the same config to resume", prev.display());
+    }
     loaded.write_resolved(&a.out)?;
     let n_demos = a.demos.unwrap_or(cfg.generation.n_gen_per_source);
     let multi = MultiProgress::new();

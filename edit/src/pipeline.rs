@@ -136,10 +136,16 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
         let dest = job.out.join(&name);
         if dest.exists() {
             let meta: serde_json::Value = data::atomic::read_json(&dest.join("meta_info.json"))?;
-            if meta["candidate"].as_u64() == Some(k as u64) {
-                demos.push(DemoSummary { name, path: dest, frames: meta["n_frames"].as_u64().unwrap_or(0) as usize, resumed: true, eval: meta.get("eval").cloned(), report: None, step_jump: None });
-                continue;
+            match meta["candidate"].as_u64() {
+                Some(c) if c == k as u64 => {
+                    demos.push(DemoSummary { name, path: dest, frames: meta["n_frames"].as_u64().unwrap_or(0) as usize, resumed: true, eval: meta.get("eval").cloned(), report: None, step_jump: None });
+                    continue;
+                }
+                // Candidates before the kept one were rejected by the earlier (identical) run.
+                Some(c) if c > k as u64 => continue,
+                _ => {}
             }
+            return Err(EditError::Input(dest, format!("holds candidate {} of another run, this run's demo {idx} is candidate {k} (config or source changed?); remove it or use another --out", meta["candidate"])));
         }
         let t = Instant::now();
         rej.checked += 1;
