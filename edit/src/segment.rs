@@ -81,6 +81,48 @@ fn read_mask(path: &std::path::Path, w: usize, h: usize) -> Result<Vec<bool>> {
     Ok(img.into_raw().into_iter().map(|v| v > 127).collect())
 }
 
+/// Points of seed `o` in a cluster that several seeds (`rivals`) picked: the cluster is
+/// re-clustered on finer voxels until it falls apart into at least as many parts; each seed takes
+/// the part nearest to it and the remaining fragments join the nearest taken part. When it does
+/// not fall apart, the points go to their nearest seed.
+fn split_touching(pts: &[[f32; 3]], rivals: &[usize], seeds: &[Vector3<f64>], o: usize) -> Vec<[f32; 3]> {
+    let xy = |p: &[f32; 3]| nalgebra::Vector2::new(p[0] as f64, p[1] as f64);
+    let centroid = |c: &[usize]| c.iter().fold(nalgebra::Vector2::zeros(), |a, &i| a + xy(&pts[i])) / c.len() as f64;
+    for voxel in [0.006, 0.004, 0.003] {
+        let sub = voxel_components(pts, voxel, 20);
+        if sub.len() < rivals.len() {
+            continue;
+        }
+        // Greedy: the closest (seed, part) pairs first.
+        let mut pairs: Vec<(f64, usize, usize)> = vec![];
+        for &r in rivals {
+            for (k, c) in sub.iter().enumerate() {
+                let d = c.iter().map(|&i| (xy(&pts[i]) - seeds[r].xy()).norm()).fold(f64::INFINITY, f64::min);
+                pairs.push((d, r, k));
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut owner: Vec<Option<usize>> = vec![None; sub.len()];
+        let mut done: Vec<usize> = vec![];
+        for (_, r, k) in pairs {
+            if !done.contains(&r) && owner[k].is_none() {
+                owner[k] = Some(r);
+                done.push(r);
+            }
+        }
+        let taken: Vec<(usize, nalgebra::Vector2<f64>)> = (0..sub.len()).filter_map(|k| owner[k].map(|r| (r, centroid(&sub[k])))).collect();
+        let mut out = vec![];
+        for (k, c) in sub.iter().enumerate() {
+            let r = owner[k].unwrap_or_else(|| taken.iter().min_by(|a, b| (a.1 - centroid(c)).norm().total_cmp(&(b.1 - centroid(c)).norm())).map(|t| t.0).expect("taken parts"));
+            if r == o {
+                out.extend(c.iter().map(|&i| pts[i]));
+            }
+        }
+        return out;
+    }
+    pts.iter().filter(|p| rivals.iter().min_by(|&&a, &&b| (xy(p) - seeds[a].xy()).norm().total_cmp(&(xy(p) - seeds[b].xy()).norm())) == Some(&o)).copied().collect()
+}
+
 /// Segment the first frame.
 pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &Parsed) -> Result<SceneSeg> {
     let (w, h) = (src.width, src.height);
@@ -151,27 +193,29 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
                 .copied()
                 .collect();
             let comps = voxel_components(&above, 0.01, 50);
-            let centres: Vec<Vector3<f64>> = comps.iter().map(|c| c.iter().fold(Vector3::zeros(), |a, &i| a + Vector3::new(above[i][0] as f64, above[i][1] as f64, above[i][2] as f64)) / c.len() as f64).collect();
-            let mut taken: Vec<usize> = vec![];
+            // One seed per object: where the tool is just before each skill (in order), skipping a
+            // seed within 5 cm of an earlier one (the same object worked on again).
+            let mut seeds: Vec<Vector3<f64>> = vec![];
             for s in parsed.segments.iter().filter(|s| s.kind == Kind::Skill) {
-                if taken.len() == names.len() {
-                    break;
-                }
                 let p = tcp(robot, src, s.start.saturating_sub(1), s.arm);
-                let best = (0..comps.len()).filter(|k| !taken.contains(k)).min_by(|&a, &b| (centres[a] - p).xy().norm().total_cmp(&(centres[b] - p).xy().norm()));
-                if let Some(b) = best {
-                    // The same object grasped again (e.g. by the second arm) is not a new one.
-                    if taken.iter().any(|&t| (centres[t] - p).xy().norm() < (centres[b] - p).xy().norm()) {
-                        continue;
-                    }
-                    taken.push(b);
+                if seeds.len() < names.len() && seeds.iter().all(|q| (q - p).xy().norm() > 0.05) {
+                    seeds.push(p);
                 }
             }
-            if taken.len() < names.len() {
-                return Err(EditError::Failed(format!("automatic segmentation found {} of {} objects ({} clusters above the table); give masks (options.segmenter = \"files\")", taken.len(), names.len(), comps.len())));
+            if seeds.len() < names.len() || comps.is_empty() {
+                return Err(EditError::Failed(format!("automatic segmentation: {} skill positions and {} clusters above the table for {} objects; give masks (options.segmenter = \"files\")", seeds.len(), comps.len(), names.len())));
             }
-            for (o, &k) in taken.iter().enumerate() {
-                groups[o] = comps[k].iter().map(|&i| above[i]).collect();
+            let xy = |p: &[f32; 3]| nalgebra::Vector2::new(p[0] as f64, p[1] as f64);
+            // Each seed takes the cluster with the point nearest to it; seeds that take the same
+            // cluster (objects touching) split it by nearest seed.
+            let pick: Vec<usize> = seeds.iter().map(|q| (0..comps.len()).min_by(|&a, &b| {
+                let d = |c: usize| comps[c].iter().map(|&i| (xy(&above[i]) - q.xy()).norm()).fold(f64::INFINITY, f64::min);
+                d(a).total_cmp(&d(b))
+            }).expect("clusters")).collect();
+            for (o, &c) in pick.iter().enumerate() {
+                let rivals: Vec<usize> = (0..seeds.len()).filter(|&k| pick[k] == c).collect();
+                let pts: Vec<[f32; 3]> = comps[c].iter().map(|&i| above[i]).collect();
+                groups[o] = if rivals.len() == 1 { pts } else { split_touching(&pts, &rivals, &seeds, o) };
             }
         }
     }
@@ -202,4 +246,32 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
         })
         .collect();
     Ok(SceneSeg { plane, table_xy, objects, skill_object })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn touching_objects_are_split_at_their_gap_not_halfway_between_seeds() {
+        // A small cube (mug) 8 mm from a large one (basket): one 1-cm cluster, two objects.
+        let mut pts = vec![];
+        let grid = |x0: f32, y0: f32, n: usize, out: &mut Vec<[f32; 3]>| {
+            for i in 0..n {
+                for j in 0..n {
+                    out.push([x0 + i as f32 * 0.003, y0 + j as f32 * 0.003, 0.75]);
+                }
+            }
+        };
+        grid(0.0, 0.0, 20, &mut pts); // 6 cm
+        let small = pts.len();
+        grid(0.068, 0.0, 60, &mut pts); // 18 cm, starting 8 mm after the small one ends
+        assert_eq!(voxel_components(&pts, 0.01, 1).len(), 1, "merged at 1 cm");
+        let seeds = vec![Vector3::new(0.03, 0.03, 0.8), Vector3::new(0.16, 0.09, 0.8)];
+        let a = split_touching(&pts, &[0, 1], &seeds, 0);
+        let b = split_touching(&pts, &[0, 1], &seeds, 1);
+        assert_eq!(a.len(), small);
+        assert_eq!(a.len() + b.len(), pts.len());
+        assert!(a.iter().all(|p| p[0] < 0.06));
+    }
 }
