@@ -5,6 +5,9 @@
 //! arm) over the completed background, holes repaired, and the arm links re-rendered at the new
 //! joints with a z-test (or pasted over, as released).
 //!
+//! Moved points are splatted as surfels covering their source pixel's footprint (up to 5×5 px),
+//! so an object seen from nearer than in the source does not tear into see-through dots.
+//!
 //! A pixel belongs to a robot part when the part, rendered from the URDF at the source joints,
 //! covers it (mask dilated by 2 px) and the measured depth is within `ROBOT_TOL` of the rendered
 //! surface: what is in front of the arm (a held object) or behind it (the table at its rim) stays.
@@ -20,7 +23,7 @@ pub const ROBOT_TOL: f32 = 0.04;
 use crate::background::{Background, plane_complete};
 use crate::cloud::{Affine32, PosedBox, RobotParts, Unprojector, min_filter, part_depth, render_robot};
 use crate::config::{Background as BgMode, EditConfig, Fill};
-use crate::depthops::{Projector, drop_flying, fill_median, fill_released, repair_see_through, splat};
+use crate::depthops::{Projector, drop_flying, fill_median, fill_released, repair_see_through, splat, splat_sized};
 use crate::plan::{OutFrame, Planner};
 use crate::raster;
 use crate::robot::RobotModel;
@@ -93,6 +96,8 @@ impl<'a> Composer<'a> {
         let arm_t: [Affine32; 2] = f.arm_t.map(|t| Affine32::new(&t));
         let mut stat: [Vec<[f32; 3]>; 3] = Default::default();
         let mut moved: Vec<[f32; 3]> = Vec::with_capacity(w * h / 2);
+        // World size of each moved point's source pixel (its footprint), for surfel splatting.
+        let mut sizes: Vec<f32> = Vec::with_capacity(w * h / 2);
         for c in 0..3 {
             let rob = render_robot(self.robot, &self.parts, &q_src, &src.intrinsics[c], &src.c2w[s][c]);
             let render_grip = opts.render_gripper && opts.pose_correction;
@@ -104,6 +109,7 @@ impl<'a> Composer<'a> {
                 drop_flying(&mut d, w, h, 0.03);
             }
             let un = Unprojector::new(&src.intrinsics[c], &src.c2w[s][c]);
+            let inv_f = 1.0 / src.intrinsics[c].fx.min(src.intrinsics[c].fy) as f32;
             for (i, &z) in d.iter().enumerate() {
                 if z <= 0.0 {
                     continue;
@@ -114,15 +120,20 @@ impl<'a> Composer<'a> {
                 let p = un.at(i, z);
                 if let Some(a) = (0..2).find(|&a| (z - grip_d[a][i]).abs() < ROBOT_TOL) {
                     moved.push(arm_t[a].apply(&p));
+                    sizes.push(z * inv_f);
                     continue;
                 }
                 if let Some(o) = obj_boxes.iter().position(|b| b.contains(&p)) {
                     moved.push(obj_t[o].apply(&p));
+                    sizes.push(z * inv_f);
                     continue;
                 }
                 // Near a gripper (an in-hand object, the pads): moves with it.
                 match (0..2).find(|&a| grip_boxes[a].contains(&p)) {
-                    Some(a) => moved.push(arm_t[a].apply(&p)),
+                    Some(a) => {
+                        moved.push(arm_t[a].apply(&p));
+                        sizes.push(z * inv_f);
+                    }
                     None => stat[c].push(p),
                 }
             }
@@ -153,7 +164,8 @@ impl<'a> Composer<'a> {
                 }
             }
             let mut fg = vec![f32::INFINITY; w * h];
-            splat(&mut fg, &cam, &moved);
+            // Moved points land where no source camera looked from: each covers its footprint.
+            splat_sized(&mut fg, &cam, &moved, &sizes);
             // Background completion ends with the table plane; then the fill rule.
             if opts.background != BgMode::None {
                 plane_complete(&mut bg, k, &cams[c], &self.seg.plane, self.seg.table_xy);

@@ -86,6 +86,31 @@ pub fn splat(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]]) {
     }
 }
 
+/// Surfel splat: point k covers a square of its footprint `size[k]` (m) at its depth, at most
+/// 5×5 pixels (a (2r+1)² square for a footprint of at least 2r+1 px); under 3 px, one pixel.
+pub fn splat_sized(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]], size: &[f32]) {
+    let (w, h) = (cam.width as i64, cam.height as i64);
+    for (p, &s) in points.iter().zip(size) {
+        let Some((i, z)) = cam.project(p) else { continue };
+        let r = ((cam.fx.max(cam.fy) * s / z - 1.0) / 2.0).floor().clamp(0.0, 2.0) as i64;
+        if r == 0 {
+            if z < buf[i] {
+                buf[i] = z;
+            }
+            continue;
+        }
+        let (x, y) = ((i as i64) % w, (i as i64) / w);
+        for yy in (y - r).max(0)..=(y + r).min(h - 1) {
+            for xx in (x - r).max(0)..=(x + r).min(w - 1) {
+                let j = (yy * w + xx) as usize;
+                if z < buf[j] {
+                    buf[j] = z;
+                }
+            }
+        }
+    }
+}
+
 #[inline]
 fn neighbours(w: usize, h: usize, i: usize, mut f: impl FnMut(usize)) {
     let (x, y) = (i % w, i / w);
@@ -273,6 +298,17 @@ mod tests {
         r[0] = f32::INFINITY;
         fill_released(&mut r, w, h);
         assert_eq!(r[0], 1.0);
+    }
+
+    #[test]
+    fn surfels_cover_their_footprint() {
+        let k = Intrinsics { fx: 100.0, fy: 100.0, ppx: 10.0, ppy: 10.0, width: 21, height: 21 };
+        let cam = Projector::new(&k, &Pose::identity());
+        let mut b = vec![f32::INFINITY; 21 * 21];
+        // 5 cm at 1 m with f = 100: 5 px, splatted as 5×5.
+        splat_sized(&mut b, &cam, &[[0.0, 0.0, 1.0], [0.001, 0.0, 2.0]], &[0.05, 0.001]);
+        assert_eq!(b.iter().filter(|v| v.is_finite()).count(), 25);
+        assert_eq!(b[10 * 21 + 10], 1.0);
     }
 
     #[test]
