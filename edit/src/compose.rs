@@ -103,7 +103,8 @@ impl<'a> Composer<'a> {
             let render_grip = opts.render_gripper && opts.pose_correction;
             // Surfaces removed (re-rendered later) and gripper surfaces whose points move.
             let removed = min_filter(&part_depth(&rob, |i| self.parts.is_arm(i) || (render_grip && self.parts.is_gripper(i).is_some())), w, h, 2);
-            let grip_d: [Vec<f32>; 2] = std::array::from_fn(|a| if render_grip { vec![f32::INFINITY; w * h] } else { min_filter(&part_depth(&rob, |i| self.parts.is_gripper(i) == Some(a)), w, h, 2) });
+            // Gripper surfaces whose points move (only when the gripper is not re-rendered).
+            let grip_d: Option<[Vec<f32>; 2]> = (!render_grip).then(|| std::array::from_fn(|a| min_filter(&part_depth(&rob, |i| self.parts.is_gripper(i) == Some(a)), w, h, 2)));
             let mut d = src.depth[s][c].clone();
             if opts.depth_filter {
                 drop_flying(&mut d, w, h, 0.03);
@@ -118,7 +119,7 @@ impl<'a> Composer<'a> {
                     continue;
                 }
                 let p = un.at(i, z);
-                if let Some(a) = (0..2).find(|&a| (z - grip_d[a][i]).abs() < ROBOT_TOL) {
+                if let Some(a) = grip_d.as_ref().and_then(|g| (0..2).find(|&a| (z - g[a][i]).abs() < ROBOT_TOL)) {
                     moved.push(arm_t[a].apply(&p));
                     sizes.push(z * inv_f);
                     continue;

@@ -68,9 +68,15 @@ pub fn canny(img: &[u8], w: usize, h: usize, low: f32, high: f32) -> Vec<u8> {
     let mut mag = vec![0i32; w * h];
     for y in 0..h as i64 {
         for x in 0..w as i64 {
-            let gx = px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x - 1, y) - px(x - 1, y + 1);
-            let gy = px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x, y - 1) - px(x + 1, y - 1);
             let i = y as usize * w + x as usize;
+            let (gx, gy) = if x > 0 && y > 0 && x + 1 < w as i64 && y + 1 < h as i64 {
+                // Interior: direct indexing (the clamped reads below are for the border).
+                let a = |j: usize| img[j] as i32;
+                let (u, d) = (i - w, i + w);
+                (a(u + 1) + 2 * a(i + 1) + a(d + 1) - a(u - 1) - 2 * a(i - 1) - a(d - 1), a(d - 1) + 2 * a(d) + a(d + 1) - a(u - 1) - 2 * a(u) - a(u + 1))
+            } else {
+                (px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x - 1, y) - px(x - 1, y + 1), px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x, y - 1) - px(x + 1, y - 1))
+            };
             dx[i] = gx;
             dy[i] = gy;
             mag[i] = gx.abs() + gy.abs();
