@@ -2,5 +2,6 @@
 //! (in later issues) Metric-VGGT, the multi-view Cosmos DiT and the Wan2.1 VAE. Knows nothing of
 //! the data layer.
 
+pub mod diffusion;
 pub mod nn;
 pub mod vggt;
