@@ -5,6 +5,7 @@
 pub mod agibot;
 pub mod atomic;
 pub mod camera;
+pub mod conditions;
 pub mod depth;
 pub mod digital_world;
 pub mod error;

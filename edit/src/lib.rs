@@ -12,7 +12,8 @@
 pub mod background;
 pub mod cloud;
 pub mod compose;
-pub mod conditions;
+/// The conditions of video generation live in `data` (shared with `train videogen`).
+pub use data::conditions;
 pub mod config;
 pub mod depthops;
 pub mod eval;

@@ -38,5 +38,12 @@ fn ray_maps_and_global_depth_normalisation_match_the_reference() {
         edit::conditions::normalize_global(&mut got);
         let e = rel_max_err("depth_norm", &s, &got, &s2, &want);
         assert!(e < 1e-5, "{}: depth_norm {e:.2e}", dir.display());
+        let (si, cin) = read_tensor(&out, "cond_in");
+        let (so, want) = read_tensor(&out, "cond_resized");
+        // Future frames go to T_lat = T_f/4 + 1 latent frames: n_mem + (T − n_mem)/4 + 1 = T_out.
+        let n_mem = (0..si[3]).find(|m| m + (si[3] - m) / 4 + 1 == so[3]).expect("a memory-frame count fits the shapes");
+        let (got, gs) = edit::conditions::resize_conditions(&cin, [si[0], si[1], si[2], si[3], si[4], si[5]], n_mem, so[3] - n_mem, so[4], so[5]);
+        let e = rel_max_err("cond_resized", &gs, &got, &so, &want);
+        assert!(e < 1e-5, "{}: cond_resized {e:.2e} (memory frames {n_mem})", dir.display());
     }
 }

@@ -7,9 +7,11 @@
 //! - trajectory/action maps: grey 50 canvas, per arm a filled circle of radius 50 px coloured by
 //!   matplotlib Greens (left) / Reds (right) at gripper/120 at the tool point (+0.23 m along the
 //!   end effector's z for A2D), and three 8-px lines to the 0.1 m axis points;
-//! - global depth normalisation over a clip and its views → [−1, 1].
+//! - global depth normalisation over a clip and its views → [−1, 1];
+//! - resizing to the latent grid (`resize_conditions`): memory frames bilinear per frame, future
+//!   frames trilinear in time and space, `align_corners = False` (torch's `interpolate`).
 
-use data::geom::{Intrinsics, Pose};
+use crate::geom::{Intrinsics, Pose};
 use nalgebra::{Point3, Vector3};
 
 /// Depth → u8 as `cv2.normalize(NORM_MINMAX, 0, 255)` then `astype(uint8)`; invalid (≤ 0 or
@@ -166,6 +168,63 @@ pub fn normalize_global(values: &mut [f32]) {
     for v in values.iter_mut() {
         *v = ((*v - lo) / span - 0.5) / 0.5;
     }
+}
+
+/// Linear resampling weights along one axis as torch's `interpolate(align_corners=False)` for
+/// linear modes: source = max(0, (dst + 0.5)·in/out − 0.5), neighbours ⌊source⌋ and the next
+/// (clamped), no antialiasing.
+fn linear_taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f32)> {
+    let scale = n_in as f64 / n_out as f64;
+    (0..n_out)
+        .map(|o| {
+            let s = ((o as f64 + 0.5) * scale - 0.5).max(0.0);
+            let i0 = (s.floor() as usize).min(n_in - 1);
+            let i1 = (i0 + 1).min(n_in - 1);
+            (i0, i1, (s - i0 as f64) as f32)
+        })
+        .collect()
+}
+
+/// Resample axis `axis` of a C-order array of `shape` to `n_out` entries (linear).
+pub fn resize_axis(data: &[f32], shape: &[usize], axis: usize, n_out: usize) -> (Vec<f32>, Vec<usize>) {
+    let n_in = shape[axis];
+    let outer: usize = shape[..axis].iter().product();
+    let inner: usize = shape[axis + 1..].iter().product();
+    let taps = linear_taps(n_in, n_out);
+    let mut out = vec![0f32; outer * n_out * inner];
+    for o in 0..outer {
+        for (k, &(i0, i1, l)) in taps.iter().enumerate() {
+            let (a, b) = ((o * n_in + i0) * inner, (o * n_in + i1) * inner);
+            let dst = (o * n_out + k) * inner;
+            for j in 0..inner {
+                out[dst + j] = data[a + j] * (1.0 - l) + data[b + j] * l;
+            }
+        }
+    }
+    let mut s = shape.to_vec();
+    s[axis] = n_out;
+    (out, s)
+}
+
+/// The authors' `resize_traj_and_ray` on `(B, C, V, T, H, W)`: the first `n_mem` frames are
+/// resized bilinearly to `h`×`w` one by one, the remaining frames trilinearly to `t_future`×`h`×`w`;
+/// the two are concatenated in time.
+pub fn resize_conditions(data: &[f32], shape: [usize; 6], n_mem: usize, t_future: usize, h: usize, w: usize) -> (Vec<f32>, [usize; 6]) {
+    let [b, c, v, t, hi, wi] = shape;
+    let outer = b * c * v;
+    let frame = hi * wi;
+    let mut out = Vec::with_capacity(outer * (n_mem + t_future) * h * w);
+    for o in 0..outer {
+        let clip = &data[o * t * frame..(o + 1) * t * frame];
+        let (m, _) = resize_axis(&clip[..n_mem * frame], &[n_mem, hi, wi], 1, h);
+        let (m, _) = resize_axis(&m, &[n_mem, h, wi], 2, w);
+        let (f, _) = resize_axis(&clip[n_mem * frame..], &[t - n_mem, hi, wi], 0, t_future);
+        let (f, _) = resize_axis(&f, &[t_future, hi, wi], 1, h);
+        let (f, _) = resize_axis(&f, &[t_future, h, wi], 2, w);
+        out.extend_from_slice(&m);
+        out.extend_from_slice(&f);
+    }
+    (out, [b, c, v, n_mem + t_future, h, w])
 }
 
 const GREENS: [u32; 9] = [0xf7fcf5, 0xe5f5e0, 0xc7e9c0, 0xa1d99b, 0x74c476, 0x41ab5d, 0x238b45, 0x006d2c, 0x00441b];
