@@ -3,3 +3,4 @@
 
 pub mod config;
 pub mod dropout;
+pub mod objective;
