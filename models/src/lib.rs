@@ -4,4 +4,5 @@
 
 pub mod diffusion;
 pub mod nn;
+pub mod videogen;
 pub mod vggt;
