@@ -52,12 +52,12 @@ fn check_result(path: &Path, r: burn::store::ApplyResult, allow_unused: &[&str])
     Ok(())
 }
 
-fn remapper(prefix: &str) -> Result<burn::store::KeyRemapper, String> {
+fn remapper(prefix: &str, keys: &[(&str, &str)]) -> Result<burn::store::KeyRemapper, String> {
     let mut r = burn::store::KeyRemapper::new();
     if !prefix.is_empty() {
         r = r.add_pattern(format!("^{}", regex_escape(prefix)), "").map_err(|e| e.to_string())?;
     }
-    for (from, to) in KEYS {
+    for (from, to) in keys {
         r = r.add_pattern(*from, *to).map_err(|e| e.to_string())?;
     }
     Ok(r)
@@ -66,8 +66,13 @@ fn remapper(prefix: &str) -> Result<burn::store::KeyRemapper, String> {
 /// Load the keys under `prefix` (e.g. `aggregator.`) of an upstream safetensors file into `module`.
 /// Keys outside `prefix` must start with one of `allow_unused`.
 pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path, prefix: &str, allow_unused: &[&str]) -> Result<(), ImportError> {
+    load_safetensors_mapped(module, path, prefix, KEYS, allow_unused)
+}
+
+/// `load_safetensors` with another network's upstream → burn remap table.
+pub fn load_safetensors_mapped<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path, prefix: &str, keys: &[(&str, &str)], allow_unused: &[&str]) -> Result<(), ImportError> {
     let err = |m: String| ImportError::Store { path: path.into(), msg: m };
-    let mut store = SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter).allow_partial(true).remap(remapper(prefix).map_err(err)?);
+    let mut store = SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter).allow_partial(true).remap(remapper(prefix, keys).map_err(err)?);
     let r = module.load_from(&mut store).map_err(|e| err(e.to_string()))?;
     check_result(path, r, allow_unused)
 }
@@ -77,7 +82,7 @@ pub fn load_safetensors<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &m
 pub fn load_pytorch<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path, top_level_key: Option<&str>, prefix: &str, allow_unused: &[&str]) -> Result<(), ImportError> {
     let err = |m: String| ImportError::Store { path: path.into(), msg: m };
     // Index renumbering would turn `output_conv2.2` into `output_conv2.1`: keep upstream indices.
-    let mut store = burn_store::PytorchStore::from_file(path).allow_partial(true).map_indices_contiguous(false).remap(remapper(prefix).map_err(err)?);
+    let mut store = burn_store::PytorchStore::from_file(path).allow_partial(true).map_indices_contiguous(false).remap(remapper(prefix, KEYS).map_err(err)?);
     if let Some(k) = top_level_key {
         store = store.with_top_level_key(k);
     }

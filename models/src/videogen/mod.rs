@@ -1,3 +1,5 @@
-//! The multi-view Cosmos-Predict2 / GE-Sim video DiT (in progress: the 3-D RoPE tables).
+//! The multi-view Cosmos-Predict2 / GE-Sim video DiT (in progress: the input embeddings and the
+//! 3-D RoPE tables).
 
+pub mod embed;
 pub mod rope;
