@@ -96,9 +96,21 @@ pub fn sinusoid<B: Backend>(t: Tensor<B, 1>, dim: usize) -> Tensor<B, 2> {
 }
 
 impl<B: Backend> Embeddings<B> {
-    /// Patch tokens `[BV, T', H', W', D]` from `x` `[BV, C, T, H, W]` (latents and conditions),
-    /// the condition mask `[BV, 1, T, H, W]` and the padding mask `[1, 1, Hp, Wp]`.
     pub fn patchify(&self, cfg: &EmbedConfig, x: Tensor<B, 5>, cond_mask: Tensor<B, 5>, padding: Option<Tensor<B, 4>>) -> Tensor<B, 5> {
+        patchify(&self.patch_embed, cfg, x, cond_mask, padding)
+    }
+    pub fn time(&self, t: Tensor<B, 1>, dim: usize) -> (Tensor<B, 2>, Tensor<B, 2>) {
+        time(&self.time_embed, t, dim)
+    }
+    pub fn view(&self, rows: usize) -> Option<Tensor<B, 2>> {
+        view(self.view_embed.as_ref(), self.view_ada.as_ref(), rows)
+    }
+}
+
+/// Patch tokens `[BV, T', H', W', D]` from `x` `[BV, C, T, H, W]` (latents and conditions), the
+/// condition mask `[BV, 1, T, H, W]` and the padding mask `[1, 1, Hp, Wp]`.
+pub fn patchify<B: Backend>(pe: &PatchEmbed<B>, cfg: &EmbedConfig, x: Tensor<B, 5>, cond_mask: Tensor<B, 5>, padding: Option<Tensor<B, 4>>) -> Tensor<B, 5> {
+    {
         let [bv, _, t, h, w] = x.dims();
         let mut parts = vec![x, cond_mask];
         if cfg.concat_padding_mask {
@@ -117,24 +129,23 @@ impl<B: Backend> Embeddings<B> {
         // [BV, C, T', pt, H', ph, W', pw] → [BV, T', H', W', C, pt, ph, pw].
         let x: Tensor<B, 8> = x.reshape([bv, c, t / pt, pt, h / ph, ph, w / pw, pw]).permute([0, 2, 4, 6, 1, 3, 5, 7]);
         let x = x.reshape([bv, t / pt, h / ph, w / pw, c * pt * ph * pw]);
-        crate::nn::fast::linear(&self.patch_embed.proj, x)
+        crate::nn::fast::linear(&pe.proj, x)
     }
+}
 
-    /// (temb `[N, 3D]`, embedded_timestep `[N, D]`) for per-frame timesteps `t` (N).
-    pub fn time(&self, t: Tensor<B, 1>, dim: usize) -> (Tensor<B, 2>, Tensor<B, 2>) {
-        let s = sinusoid(t, dim);
-        let te = &self.time_embed;
-        let temb = crate::nn::fast::linear(&te.t_embedder.linear_2, silu(crate::nn::fast::linear(&te.t_embedder.linear_1, s.clone())));
-        (temb, te.norm.forward(s, 1e-6))
-    }
+/// (temb `[N, 3D]`, embedded_timestep `[N, D]`) for per-frame timesteps `t` (N).
+pub fn time<B: Backend>(te: &TimeEmbed<B>, t: Tensor<B, 1>, dim: usize) -> (Tensor<B, 2>, Tensor<B, 2>) {
+    let s = sinusoid(t, dim);
+    let temb = crate::nn::fast::linear(&te.t_embedder.linear_2, silu(crate::nn::fast::linear(&te.t_embedder.linear_1, s.clone())));
+    (temb, te.norm.forward(s, 1e-6))
+}
 
-    /// `view_ada(SiLU(view_embed[v]))` for each row of a batch of `rows` (row = b·V + v): `[rows, 3D]`.
-    pub fn view(&self, rows: usize) -> Option<Tensor<B, 2>> {
-        let (e, ada) = (self.view_embed.as_ref()?, self.view_ada.as_ref()?);
-        let e = e.val();
-        let v = e.dims()[0];
-        let idx: Vec<i64> = (0..rows).map(|r| (r % v) as i64).collect();
-        let picked = e.clone().select(0, Tensor::<B, 1, Int>::from_ints(idx.as_slice(), &e.device()));
-        Some(crate::nn::fast::linear(ada, silu(picked)))
-    }
+/// `view_ada(SiLU(view_embed[v]))` for each row of a batch of `rows` (row = b·V + v): `[rows, 3D]`.
+pub fn view<B: Backend>(view_embed: Option<&Param<Tensor<B, 2>>>, view_ada: Option<&Linear<B>>, rows: usize) -> Option<Tensor<B, 2>> {
+    let (e, ada) = (view_embed?, view_ada?);
+    let e = e.val();
+    let v = e.dims()[0];
+    let idx: Vec<i64> = (0..rows).map(|r| (r % v) as i64).collect();
+    let picked = e.clone().select(0, Tensor::<B, 1, Int>::from_ints(idx.as_slice(), &e.device()));
+    Some(crate::nn::fast::linear(ada, silu(picked)))
 }

@@ -1,0 +1,196 @@
+//! The multi-view Cosmos DiT blocks and output head (diffusers names; `to_out.0`, `ff.net.0.proj`
+//! and `ff.net.2` remapped by `KEYS`), as the authors' `MultiViewCosmosTransformer3DModel`:
+//! per block, adaLN-LoRA modulation `(shift, scale, gate) = chunk3(linear_2(linear_1(SiLU(et))) + temb)`
+//! around a non-affine LayerNorm (ε 1e-6); self-attention with per-head RMS qk-norm (ε 1e-5) and
+//! rotate-half RoPE, run jointly over all views (`(b v) l → b (v l)`) in blocks whose index is
+//! divisible by `cross_view_every` and per view otherwise; text cross-attention with one text
+//! sequence per sample shared by its views; exact-GELU MLP; then the adaLN output norm and
+//! `proj_out`, unpatchified from (p_h, p_w, p_t, C).
+
+use super::embed::RmsNorm;
+use crate::nn::fast::linear;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::{gelu, silu, softmax};
+
+/// diffusers → burn names of the blocks.
+pub const KEYS: &[(&str, &str)] = &[(r"\.to_out\.0\.", ".to_out."), (r"\.ff\.net\.0\.proj\.", ".ff.proj_in."), (r"\.ff\.net\.2\.", ".ff.proj_out.")];
+
+#[derive(Module, Debug)]
+pub struct AdaLnLora<B: Backend> {
+    pub linear_1: Linear<B>,
+    pub linear_2: Linear<B>,
+}
+
+impl<B: Backend> AdaLnLora<B> {
+    /// Modulation chunks from `et` `[N, D]` plus `temb` `[N, k·D]` (its first k·D channels).
+    fn chunks(&self, et: Tensor<B, 3>, temb: Tensor<B, 3>) -> Vec<Tensor<B, 3>> {
+        let d = et.dims()[2];
+        let m = linear(&self.linear_2, linear(&self.linear_1, silu(et)));
+        let k = m.dims()[2];
+        let temb = if k < temb.dims()[2] { temb.narrow(2, 0, k) } else { temb };
+        (m + temb).chunk(k / d, 2)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Attention<B: Backend> {
+    pub to_q: Linear<B>,
+    pub to_k: Linear<B>,
+    pub to_v: Linear<B>,
+    pub to_out: Linear<B>,
+    pub norm_q: RmsNorm<B>,
+    pub norm_k: RmsNorm<B>,
+}
+
+#[derive(Module, Debug)]
+pub struct FeedForward<B: Backend> {
+    pub proj_in: Linear<B>,
+    pub proj_out: Linear<B>,
+}
+
+#[derive(Module, Debug)]
+pub struct CosmosBlock<B: Backend> {
+    pub norm1: AdaLnLora<B>,
+    pub attn1: Attention<B>,
+    pub norm2: AdaLnLora<B>,
+    pub attn2: Attention<B>,
+    pub norm3: AdaLnLora<B>,
+    pub ff: FeedForward<B>,
+}
+
+#[derive(Module, Debug)]
+pub struct OutHead<B: Backend> {
+    pub norm_out: AdaLnLora<B>,
+    pub proj_out: Linear<B>,
+}
+
+/// Sizes of the blocks.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockConfig {
+    pub hidden: usize,
+    pub heads: usize,
+    pub text_dim: usize,
+    pub lora: usize,
+    pub mlp_ratio: f64,
+    pub cross_view_every: usize,
+}
+
+impl BlockConfig {
+    pub fn init<B: Backend>(&self, device: &B::Device) -> CosmosBlock<B> {
+        let d = self.hidden;
+        let hd = d / self.heads;
+        let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
+        let ada = || AdaLnLora { linear_1: lin(d, self.lora), linear_2: lin(self.lora, 3 * d) };
+        let attn = |kv: usize| Attention { to_q: lin(d, d), to_k: lin(kv, d), to_v: lin(kv, d), to_out: lin(d, d), norm_q: RmsNorm::new(hd, device), norm_k: RmsNorm::new(hd, device) };
+        let inner = (d as f64 * self.mlp_ratio) as usize;
+        CosmosBlock { norm1: ada(), attn1: attn(d), norm2: ada(), attn2: attn(self.text_dim), norm3: ada(), ff: FeedForward { proj_in: lin(d, inner), proj_out: lin(inner, d) } }
+    }
+    pub fn init_head<B: Backend>(&self, out_features: usize, device: &B::Device) -> OutHead<B> {
+        let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
+        OutHead { norm_out: AdaLnLora { linear_1: lin(self.hidden, self.lora), linear_2: lin(self.lora, 2 * self.hidden) }, proj_out: lin(self.hidden, out_features) }
+    }
+}
+
+fn layer_norm<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 3> {
+    let mean = x.clone().mean_dim(2);
+    let c = x - mean;
+    let var = c.clone().powi_scalar(2).mean_dim(2);
+    c / var.add_scalar(1e-6).sqrt()
+}
+
+fn rotate_half<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
+    let d = x.dims()[3];
+    let (a, b) = (x.clone().narrow(3, 0, d / 2), x.narrow(3, d / 2, d / 2));
+    Tensor::cat(vec![b.neg(), a], 3)
+}
+
+/// softmax(q·kᵀ/√d)·v on `[B, H, L, d]`.
+fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
+    let d = q.dims()[3] as f64;
+    softmax(q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt()), 3).matmul(v)
+}
+
+/// Per-block taps for parity: (self-attention output, cross-attention output).
+pub struct Taps<B: Backend> {
+    pub attn1: Tensor<B, 3>,
+    pub attn2: Tensor<B, 3>,
+}
+
+impl<B: Backend> Attention<B> {
+    fn heads(&self, x: Tensor<B, 3>, l: &Linear<B>, norm: &RmsNorm<B>, h: usize) -> Tensor<B, 4> {
+        let [n, len, _] = x.dims();
+        let y = linear(l, x);
+        let d = y.dims()[2] / h;
+        norm.forward(y.reshape([n, len, h, d]), 1e-5).swap_dims(1, 2)
+    }
+    fn merge(&self, o: Tensor<B, 4>) -> Tensor<B, 3> {
+        let [n, h, len, d] = o.dims();
+        linear(&self.to_out, o.swap_dims(1, 2).reshape([n, len, h * d]))
+    }
+}
+
+impl<B: Backend> CosmosBlock<B> {
+    /// `x` `[BV, L, D]`; `et` `[BV, L, D]`, `temb` `[BV, L, 3D]` broadcast per token; `rope` (cos,
+    /// sin) `[L, head_dim]`; `text` `[B, L_txt, text_dim]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(&self, x: Tensor<B, 3>, et: Tensor<B, 3>, temb: Tensor<B, 3>, rope: (&Tensor<B, 2>, &Tensor<B, 2>), text: &Tensor<B, 3>, heads: usize, views: usize, cross_view: bool) -> (Tensor<B, 3>, Taps<B>) {
+        let [bv, l, dm] = x.dims();
+        let b = bv / views;
+        let m = self.norm1.chunks(et.clone(), temb.clone());
+        let y = layer_norm(x.clone()) * (m[1].clone() + 1.0) + m[0].clone();
+        let a = &self.attn1;
+        let hd = dm / heads;
+        let (cos, sin) = (rope.0.clone().reshape([1, 1, l, hd]), rope.1.clone().reshape([1, 1, l, hd]));
+        let rot = |t: Tensor<B, 4>| t.clone() * cos.clone() + rotate_half(t) * sin.clone();
+        let q = rot(a.heads(y.clone(), &a.to_q, &a.norm_q, heads));
+        let k = rot(a.heads(y.clone(), &a.to_k, &a.norm_k, heads));
+        let v = {
+            let t = linear(&a.to_v, y);
+            t.reshape([bv, l, heads, hd]).swap_dims(1, 2)
+        };
+        let o = if cross_view {
+            // (b v) h l d → b h (v l) d
+            let g = |t: Tensor<B, 4>| t.reshape([b, views, heads, l, hd]).swap_dims(1, 2).reshape([b, heads, views * l, hd]);
+            let o = sdpa(g(q), g(k), g(v));
+            o.reshape([b, heads, views, l, hd]).swap_dims(1, 2).reshape([bv, heads, l, hd])
+        } else {
+            sdpa(q, k, v)
+        };
+        let attn1 = a.merge(o);
+        let x = x + m[2].clone() * attn1.clone();
+        // Cross-attention: one text sequence per sample, queries of all its views together.
+        let m = self.norm2.chunks(et.clone(), temb.clone());
+        let y = layer_norm(x.clone()) * (m[1].clone() + 1.0) + m[0].clone();
+        let a = &self.attn2;
+        let yq = y.reshape([b, views * l, dm]);
+        let q = a.heads(yq, &a.to_q, &a.norm_q, heads);
+        let k = a.heads(text.clone(), &a.to_k, &a.norm_k, heads);
+        let lt = text.dims()[1];
+        let v = linear(&a.to_v, text.clone()).reshape([b, lt, heads, hd]).swap_dims(1, 2);
+        let attn2 = a.merge(sdpa(q, k, v)).reshape([bv, l, dm]);
+        let x = x + m[2].clone() * attn2.clone();
+        let m = self.norm3.chunks(et, temb);
+        let y = layer_norm(x.clone()) * (m[1].clone() + 1.0) + m[0].clone();
+        let f = linear(&self.ff.proj_out, gelu(linear(&self.ff.proj_in, y)));
+        (x + m[2].clone() * f, Taps { attn1, attn2 })
+    }
+}
+
+impl<B: Backend> OutHead<B> {
+    /// (normed tokens, projected tokens) for `x` `[BV, L, D]`.
+    pub fn forward(&self, x: Tensor<B, 3>, et: Tensor<B, 3>, temb: Tensor<B, 3>) -> (Tensor<B, 3>, Tensor<B, 3>) {
+        let m = self.norm_out.chunks(et, temb);
+        let y = layer_norm(x) * (m[1].clone() + 1.0) + m[0].clone();
+        (y.clone(), linear(&self.proj_out, y))
+    }
+}
+
+/// Tokens `[BV, T'·H'·W', p_h·p_w·p_t·C]` → `[BV, C, T, H, W]`.
+pub fn unpatchify<B: Backend>(x: Tensor<B, 3>, grid: [usize; 3], patch: [usize; 3], c: usize) -> Tensor<B, 5> {
+    let bv = x.dims()[0];
+    let ([t, h, w], [pt, ph, pw]) = (grid, patch);
+    let x: Tensor<B, 8> = x.reshape([bv, t, h, w, ph, pw, pt, c]);
+    // → [BV, C, T', pt, H', ph, W', pw]
+    x.permute([0, 7, 1, 6, 2, 4, 3, 5]).reshape([bv, c, t * pt, h * ph, w * pw])
+}

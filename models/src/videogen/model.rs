@@ -1,0 +1,95 @@
+//! The whole multi-view DiT forward (`MultiViewCosmosTransformer3DModel`), keys as diffusers
+//! writes them (remaps: `view_ada.1` → `view_ada`, `to_out.0`, `ff.net.{0.proj,2}`).
+
+use super::dit::{AdaLnLora, BlockConfig, CosmosBlock, OutHead, Taps, unpatchify};
+use super::embed::{EmbedConfig, PatchEmbed, TimeEmbed, patchify, time, view};
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::prelude::*;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct CosmosMvConfig {
+    pub embed: EmbedConfig,
+    pub block: BlockConfig,
+    pub num_layers: usize,
+    pub out_channels: usize,
+    pub rope_scale: [f64; 3],
+}
+
+#[derive(Module, Debug)]
+pub struct CosmosMvDit<B: Backend> {
+    pub patch_embed: PatchEmbed<B>,
+    pub time_embed: TimeEmbed<B>,
+    pub view_embed: Option<Param<Tensor<B, 2>>>,
+    pub view_ada: Option<Linear<B>>,
+    pub transformer_blocks: Vec<CosmosBlock<B>>,
+    pub norm_out: AdaLnLora<B>,
+    pub proj_out: Linear<B>,
+}
+
+/// Every remap the checkpoint needs.
+pub fn keys() -> Vec<(&'static str, &'static str)> {
+    super::embed::KEYS.iter().chain(super::dit::KEYS).copied().collect()
+}
+
+/// Intermediate tensors for parity checks.
+pub struct Trace<B: Backend> {
+    pub patch_tokens: Tensor<B, 5>,
+    pub blocks: Vec<(Taps<B>, Tensor<B, 3>)>,
+    pub norm_out: Tensor<B, 3>,
+    pub proj_out: Tensor<B, 3>,
+}
+
+impl CosmosMvConfig {
+    pub fn init<B: Backend>(&self, device: &B::Device) -> CosmosMvDit<B> {
+        let e = self.embed.init::<B>(device);
+        let head: OutHead<B> = self.block.init_head(self.out_channels * self.embed.patch.iter().product::<usize>(), device);
+        CosmosMvDit {
+            patch_embed: e.patch_embed,
+            time_embed: e.time_embed,
+            view_embed: e.view_embed,
+            view_ada: e.view_ada,
+            transformer_blocks: (0..self.num_layers).map(|_| self.block.init(device)).collect(),
+            norm_out: head.norm_out,
+            proj_out: head.proj_out,
+        }
+    }
+}
+
+impl<B: Backend> CosmosMvDit<B> {
+    /// `x` `[B·V, C, T, H, W]` (latents + conditions), `cond_mask` `[B·V, 1, T, H, W]`, `t`
+    /// `[B·V, T]` per-frame timesteps, `text` `[B, L, text_dim]`, `padding` `[1, 1, Hp, Wp]`;
+    /// returns the velocity `[B·V, C_out, T, H, W]` and the trace.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(&self, cfg: &CosmosMvConfig, x: Tensor<B, 5>, cond_mask: Tensor<B, 5>, t: Tensor<B, 2>, text: Tensor<B, 3>, padding: Option<Tensor<B, 4>>, views: usize, fps: Option<f64>) -> (Tensor<B, 5>, Trace<B>) {
+        let dev = x.device();
+        let [bv, _, nt, _, _] = x.dims();
+        let d = cfg.embed.hidden;
+        let tokens = patchify(&self.patch_embed, &cfg.embed, x, cond_mask, padding);
+        let [_, tp, hp, wp, _] = tokens.dims();
+        let l = tp * hp * wp;
+        let heads = cfg.block.heads;
+        let (cos, sin) = super::rope::tables(d / heads, tp, hp, wp, fps, cfg.rope_scale);
+        let cos = Tensor::<B, 1>::from_floats(cos.as_slice(), &dev).reshape([l, d / heads]);
+        let sin = Tensor::<B, 1>::from_floats(sin.as_slice(), &dev).reshape([l, d / heads]);
+        let (temb, et) = time(&self.time_embed, t.reshape([bv * nt]), d);
+        let mut temb = temb.reshape([bv, nt, 3 * d]);
+        if let Some(v) = view(self.view_embed.as_ref(), self.view_ada.as_ref(), bv) {
+            temb = temb + v.reshape([bv, 1, 3 * d]);
+        }
+        // Per frame → per token (tokens in (t, h, w) order; p_t = 1 frames per token row).
+        let per_token = |e: Tensor<B, 3>, k: usize| e.reshape([bv, nt, 1, k]).expand([bv, nt, hp * wp, k]).reshape([bv, l, k]);
+        let (temb, et) = (per_token(temb, 3 * d), per_token(et.reshape([bv, nt, d]), d));
+        let mut h = tokens.clone().reshape([bv, l, d]);
+        let mut blocks = vec![];
+        for (i, b) in self.transformer_blocks.iter().enumerate() {
+            let (nh, taps) = b.forward(h, et.clone(), temb.clone(), (&cos, &sin), &text, heads, views, i % cfg.block.cross_view_every == 0);
+            h = nh;
+            blocks.push((taps, h.clone()));
+        }
+        let head = OutHead { norm_out: self.norm_out.clone(), proj_out: self.proj_out.clone() };
+        let (norm_out, proj_out) = head.forward(h, et, temb);
+        let out = unpatchify(proj_out.clone(), [tp, hp, wp], cfg.embed.patch, cfg.out_channels);
+        (out, Trace { patch_tokens: tokens, blocks, norm_out, proj_out })
+    }
+}
