@@ -41,6 +41,32 @@ pub struct Trace<B: Backend> {
 }
 
 impl CosmosMvConfig {
+    fn preset(in_channels: usize, hidden: usize, heads: usize, layers: usize, text_dim: usize, lora: usize, views: Option<usize>) -> Self {
+        CosmosMvConfig {
+            embed: EmbedConfig { in_channels, hidden, patch: [1, 2, 2], concat_padding_mask: true, views },
+            block: BlockConfig { hidden, heads, text_dim, lora, mlp_ratio: 4.0, cross_view_every: 3 },
+            num_layers: layers,
+            out_channels: 16,
+            rope_scale: [1.0, 3.0, 3.0],
+        }
+    }
+    /// The authors' video model: 32 input channels (16 VAE + 3 trajectory + 6 ray + 1 padding-mask
+    /// slot + 3 depth + 3 Canny, with the condition mask inside), 16 × 128 heads, 28 blocks.
+    pub fn r2e2r_2b(views: usize) -> Self {
+        Self::preset(32, 2048, 16, 28, 1024, 256, Some(views))
+    }
+    /// GE-Sim's released transformer (26 input channels).
+    pub fn ge_sim_2b(views: usize) -> Self {
+        Self::preset(26, 2048, 16, 28, 1024, 256, Some(views))
+    }
+    /// A CPU-sized model with the same structure (two cross-view blocks of four).
+    pub fn tiny(views: usize) -> Self {
+        Self::preset(32, 64, 2, 4, 64, 16, Some(views))
+    }
+    /// Upstream parameter name of one of ours (the inverse of `keys()`).
+    pub fn upstream_name(ours: &str) -> String {
+        ours.replace("view_ada.", "view_ada.1.").replace(".to_out.", ".to_out.0.").replace(".ff.proj_in.", ".ff.net.0.proj.").replace(".ff.proj_out.", ".ff.net.2.")
+    }
     pub fn init<B: Backend>(&self, device: &B::Device) -> CosmosMvDit<B> {
         let e = self.embed.init::<B>(device);
         let head: OutHead<B> = self.block.init_head(self.out_channels * self.embed.patch.iter().product::<usize>(), device);
