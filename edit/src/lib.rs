@@ -11,6 +11,7 @@
 
 pub mod background;
 pub mod cloud;
+pub mod collision;
 pub mod compose;
 /// The conditions of video generation live in `data` (shared with `train videogen`).
 pub use data::conditions;
