@@ -3,5 +3,6 @@
 
 pub mod dit;
 pub mod embed;
+pub mod import;
 pub mod model;
 pub mod rope;
