@@ -4,5 +4,6 @@
 
 pub mod diffusion;
 pub mod nn;
+pub mod vae;
 pub mod videogen;
 pub mod vggt;

@@ -1,0 +1,49 @@
+//! Parity of the Wan 2.1 VAE with every `wan_vae_*` fixture (upstream-named weights, missing or
+//! unused keys are errors): posterior moments of a clip and of a single frame, the clamped
+//! logvar, the normalised mean (and back), and a non-tiled decode. Sizes from config.json and the tensors. Tolerance 1e-4 of scale.
+
+use burn::backend::Flex;
+use burn::prelude::*;
+use models::vae::{KEYS, WanVaeConfig};
+use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+
+fn tensor(path: &std::path::Path, name: &str) -> Tensor<Flex, 5> {
+    let (s, v) = read_tensor(path, name);
+    Tensor::<Flex, 1>::from_floats(v.as_slice(), &Default::default()).reshape([s[0], s[1], s[2], s[3], s[4]])
+}
+
+fn check(dir: &std::path::Path, name: &str, t: Tensor<Flex, 5>) {
+    let (gs, g) = (t.dims().to_vec(), t.into_data().to_vec::<f32>().unwrap());
+    let (ws, w) = read_tensor(&dir.join("outputs.safetensors"), name);
+    let e = rel_max_err(name, &gs, &g, &ws, &w);
+    assert!(e < 1e-4, "{}: {name} {e:.2e}", dir.display());
+}
+
+#[test]
+fn wan_vae_encode_and_decode_match_the_reference() {
+    for dir in fixture_dirs("wan_vae_") {
+        let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        let us = |k: &str| -> Vec<usize> { c[k].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect() };
+        let fs = |k: &str| -> Vec<f32> { c[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect() };
+        let cfg = WanVaeConfig {
+            base_dim: c["base_dim"].as_u64().unwrap() as usize,
+            z_dim: c["z_dim"].as_u64().unwrap() as usize,
+            dim_mult: us("dim_mult"),
+            num_res_blocks: c["num_res_blocks"].as_u64().unwrap() as usize,
+            temperal_downsample: c["temperal_downsample"].as_array().unwrap().iter().map(|v| v.as_bool().unwrap()).collect(),
+            latents_mean: fs("latents_mean"),
+            latents_std: fs("latents_std"),
+        };
+        let mut vae = cfg.init::<Flex>(&Default::default());
+        models::vggt::import::load_safetensors_mapped(&mut vae, &dir.join("weights.safetensors"), "", KEYS, &[]).unwrap();
+        let inp = dir.join("inputs.safetensors");
+        check(&dir, "video_moments", vae.encode_moments(tensor(&inp, "video")));
+        check(&dir, "image_moments", vae.encode_moments(tensor(&inp, "image")));
+        let (mean, logvar) = vae.encode(tensor(&inp, "video"));
+        check(&dir, "video_logvar", logvar);
+        check(&dir, "video_mean_normalized", vae.normalize(&cfg, mean.clone()));
+        let back = vae.denormalize(&cfg, vae.normalize(&cfg, mean.clone()));
+        check(&dir, "video_mean", back);
+        check(&dir, "decoded", vae.decode(tensor(&inp, "z")));
+    }
+}
