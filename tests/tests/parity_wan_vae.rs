@@ -1,6 +1,7 @@
 //! Parity of the Wan 2.1 VAE with every `wan_vae_*` fixture (upstream-named weights, missing or
 //! unused keys are errors): posterior moments of a clip and of a single frame, the clamped
-//! logvar, the normalised mean (and back), and a non-tiled decode. Sizes from config.json and the tensors. Tolerance 1e-4 of scale.
+//! logvar, the normalised mean (and back), the non-tiled decode, and tiled encode/decode with the
+//! fixture's tiling (and their untiled twins). Sizes from config.json and the tensors. Tolerance 1e-4 of scale.
 
 use burn::backend::Flex;
 use burn::prelude::*;
@@ -45,5 +46,12 @@ fn wan_vae_encode_and_decode_match_the_reference() {
         let back = vae.denormalize(&cfg, vae.normalize(&cfg, mean.clone()));
         check(&dir, "video_mean", back);
         check(&dir, "decoded", vae.decode(tensor(&inp, "z")));
+        // Tiled paths with the fixture's tiling (sample tile/stride), and their untiled twins.
+        let t = &c["_tiling_for_*48"];
+        let tiling = models::vae::Tiling { tile: t["tile_sample_min_height"].as_u64().unwrap() as usize, stride: t["tile_sample_stride_height"].as_u64().unwrap() as usize };
+        check(&dir, "tiled_video48_moments", vae.encode_moments_tiled(tensor(&inp, "video48"), tiling));
+        check(&dir, "tiled_decoded48", vae.decode_tiled(tensor(&inp, "z48"), tiling));
+        check(&dir, "untiled_video48_moments", vae.encode_moments(tensor(&inp, "video48")));
+        check(&dir, "untiled_decoded48", vae.decode(tensor(&inp, "z48")));
     }
 }

@@ -3,13 +3,16 @@
 //! convolutions over the whole clip, with each `downsample3d` keeping frame 0 and running its
 //! stride-2 time convolution over all frames, and each `upsample3d` passing frame 0 and running
 //! its causal time convolution over frames 1… (the released cache starts empty there).
-//! Tiled encode/decode (the released 256/192-px tiles with linear blending) is not built yet.
+//! Tiled encode/decode (the released 256/192-px tiles with linear blending) is in `tiled`.
 
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{silu, softmax};
+
+pub mod tiled;
+pub use tiled::Tiling;
 
 /// diffusers → burn names.
 pub const KEYS: &[(&str, &str)] = &[(r"\.resample\.1\.", ".resample.")];
@@ -316,6 +319,10 @@ impl<B: Backend> WanVae<B> {
     }
     /// Decode raw latents `[B, z, T, h, w]` to video in [−1, 1] (clamped, as the non-tiled path).
     pub fn decode(&self, z: Tensor<B, 5>) -> Tensor<B, 5> {
+        self.decode_raw(z).clamp(-1.0, 1.0)
+    }
+    /// Decode without the final clamp.
+    pub fn decode_raw(&self, z: Tensor<B, 5>) -> Tensor<B, 5> {
         let dcd = &self.decoder;
         let mut h = causal(&dcd.conv_in, self.post_quant_conv.forward(z));
         h = dcd.mid_block.forward(h);
@@ -327,6 +334,6 @@ impl<B: Backend> WanVae<B> {
                 h = u.forward(h);
             }
         }
-        causal(&dcd.conv_out, silu(dcd.norm_out.forward(h))).clamp(-1.0, 1.0)
+        causal(&dcd.conv_out, silu(dcd.norm_out.forward(h)))
     }
 }
