@@ -2,5 +2,6 @@
 //! Real2Edit2Real pipeline configures it (`flow_match`).
 
 pub mod flow_match;
+pub mod sampler;
 
 pub use flow_match::FlowMatch;
