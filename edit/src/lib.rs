@@ -9,6 +9,7 @@
 //! → `conditions` (Canny, rays, action maps) → `output` (the authors' demo folder). `eval`
 //! scores edited synthetic demos against re-rendered ground truth.
 
+pub mod annotate;
 pub mod background;
 pub mod cloud;
 pub mod collision;

@@ -97,6 +97,26 @@ enum Cmd {
     /// planned trajectories, corrected robot pose and the depth/Canny conditions, in the
     /// authors' folder format; prints where the time went.
     Edit(cli_edit::EditArgs),
+    /// Annotate AgiBot-World episodes for video-model training as the authors do: Metric-VGGT
+    /// depth (`{view}_depth_ori/`, mm), its Canny (`{view}_depth_canny/`) and extrinsics relative
+    /// to the head (`{view}_extrinsic.npy`). Complete episodes are kept.
+    Annotate {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, default_value = "vggt_1b")]
+        preset: String,
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long)]
+        task: String,
+        /// Episode ids; every episode of the task when omitted.
+        #[arg(long, value_delimiter = ',')]
+        episodes: Vec<String>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        max_frames: Option<usize>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -127,6 +147,33 @@ fn main() -> Result<()> {
             tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
         Cmd::Edit(a) => cli_edit::run(a)?,
+        Cmd::Annotate { weights, preset, root, task, episodes, out, max_frames } => {
+            use train::backend::{Inner, device};
+            let cfg = models::vggt::VggtConfig::preset(&preset).with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{preset}`"))?;
+            let dev = device::<Inner>();
+            let mut model = cfg.init::<Inner>(&dev);
+            model.load_checkpoint(&weights).with_context(|| format!("loading {}", weights.display()))?;
+            let eps = if episodes.is_empty() {
+                let dir = root.join("observations").join(&task);
+                let mut v: Vec<String> = std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))?.filter_map(|e| e.ok()).filter(|e| e.path().is_dir()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+                v.sort();
+                v
+            } else {
+                episodes
+            };
+            let bar = ProgressBar::new(0);
+            bar.set_style(ProgressStyle::with_template("{spinner} annotate {msg} [{bar:30}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("valid template").progress_chars("=> "));
+            for ep in &eps {
+                bar.set_message(ep.clone());
+                let d = edit::annotate::annotate(&root, &task, ep, &model, &dev, &out, max_frames, &|k, n| {
+                    bar.set_length(n as u64);
+                    bar.set_position(k as u64);
+                })
+                .with_context(|| format!("annotating {task}/{ep}"))?;
+                tracing::info!("{}", d.display());
+            }
+            bar.finish_and_clear();
+        }
     }
     Ok(())
 }

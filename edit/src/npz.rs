@@ -5,7 +5,8 @@ use crate::{EditError, Result};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
-fn header(descr: &str, shape: &[usize]) -> Vec<u8> {
+/// The `.npy` header of a C-order array (64-byte aligned, version 1.0).
+pub fn header(descr: &str, shape: &[usize]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let shape = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
     let mut dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");

@@ -1,0 +1,53 @@
+//! `infer annotate` end to end on a short synthetic episode with the `vggt_A` tiny weights
+//! (random, so the layout and the geometry conventions are checked, not the depth's accuracy).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+#[test]
+fn annotate_writes_the_authors_layout() {
+    let fx = std::env::var_os("R2E_FIXTURES").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"));
+    let weights = fx.join("vggt_A/weights.safetensors");
+    assert!(weights.exists(), "{} not found (set R2E_FIXTURES)", weights.display());
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_infer");
+    let root = tmp.path().join("synth");
+    let o = Command::new(bin).args(["synth", "--frames", "60", "--width", "640", "--height", "480", "--out"]).arg(&root).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = tmp.path().join("ann");
+    let ann = || Command::new(bin).args(["annotate", "--preset", "tiny", "--weights"]).arg(&weights).arg("--root").arg(&root).args(["--task", "9001", "--max-frames", "3", "--out"]).arg(&out).output().unwrap();
+    let o = ann();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ep = out.join("9001/1");
+    for cam in ["head", "hand_left", "hand_right"] {
+        for t in 0..3 {
+            let d = image::open(ep.join(format!("{cam}_depth_ori/{t}.png"))).unwrap();
+            assert_eq!((d.width(), d.height()), (518, 392));
+            assert!(matches!(d, image::DynamicImage::ImageLuma16(_)));
+            let c = image::open(ep.join(format!("{cam}_depth_canny/{t}.png"))).unwrap().to_luma8();
+            assert!(c.pixels().all(|p| p[0] == 0 || p[0] == 255));
+        }
+        let npy = std::fs::read(ep.join(format!("{cam}_extrinsic.npy"))).unwrap();
+        let hl = u16::from_le_bytes([npy[8], npy[9]]) as usize;
+        let head = std::str::from_utf8(&npy[10..10 + hl]).unwrap();
+        assert!(head.contains("'<f4'") && head.contains("(3, 3, 4)"), "{head}");
+        let v: Vec<f32> = npy[10 + hl..].chunks(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        assert_eq!(v.len(), 36);
+        if cam == "head" {
+            // Relative to the head camera: the head's own extrinsic is [I | 0].
+            for t in 0..3 {
+                for i in 0..3 {
+                    for j in 0..4 {
+                        let want = if i == j { 1.0 } else { 0.0 };
+                        assert!((v[t * 12 + i * 4 + j] - want).abs() < 1e-5);
+                    }
+                }
+            }
+        }
+    }
+    assert!(!out.join(".staging").read_dir().map(|mut r| r.next().is_some()).unwrap_or(false));
+    // A complete episode is kept.
+    let before = std::fs::metadata(ep.join("head_extrinsic.npy")).unwrap().modified().unwrap();
+    assert!(ann().status.success());
+    assert_eq!(std::fs::metadata(ep.join("head_extrinsic.npy")).unwrap().modified().unwrap(), before);
+}
