@@ -56,16 +56,21 @@ enum Cmd {
     /// into burn's native `.bpk` (fast to load) or into `.safetensors` with upstream key names
     /// (for PyTorch users).
     Convert {
-        /// Network: `vggt`.
+        /// Network: `vggt` or `dit` (the multi-view video transformer).
         #[arg(long, default_value = "vggt")]
         model: String,
-        /// Size preset: `vggt_1b`, `mid` or `tiny`.
+        /// Size preset: `vggt_1b`, `mid`, `tiny` (vggt); `r2e2r_2b`, `ge_sim_2b`, `tiny` or
+        /// `json:<config.json>` (dit).
         #[arg(long, default_value = "vggt_1b")]
         preset: String,
         #[arg(long)]
         from: PathBuf,
         #[arg(long)]
         to: PathBuf,
+        /// dit: re-initialise a patch embedding of another input width (GE-Sim's 26 channels
+        /// into the 32-channel model) instead of failing; logged.
+        #[arg(long)]
+        reinit_patch_embed: bool,
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
@@ -114,7 +119,13 @@ fn main() -> Result<()> {
         }
         Cmd::ReconFigure { config, sets, runs, sample, out } => recon_figure(&config, &sets, &runs, sample, &out)?,
         Cmd::Bench { what, tokens, frames, torch } => run_bench(&what, &tokens, frames, torch.as_deref())?,
-        Cmd::Convert { model, preset, from, to } => convert(&model, &preset, &from, &to)?,
+        Cmd::Convert { model, preset, from, to, reinit_patch_embed } => {
+            if model == "dit" {
+                convert_dit(&preset, &from, &to, reinit_patch_embed)?
+            } else {
+                convert(&model, &preset, &from, &to)?
+            }
+        }
     }
     Ok(())
 }
@@ -213,6 +224,24 @@ fn convert(model: &str, preset: &str, from: &Path, to: &Path) -> Result<()> {
         Some("safetensors") => import::export_safetensors(&m, to)?,
         _ => bail!("--to must end in .bpk (burn) or .safetensors (upstream names)"),
     }
+    tracing::info!("wrote {}", to.display());
+    Ok(())
+}
+
+fn convert_dit(preset: &str, from: &Path, to: &Path, reinit: bool) -> Result<()> {
+    use models::videogen::import::Reinit;
+    use models::videogen::model::CosmosMvConfig;
+    use train::backend::{Inner, device};
+    let cfg = CosmosMvConfig::preset(preset, 3).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
+    anyhow::ensure!(to.extension().and_then(|e| e.to_str()) == Some("bpk"), "--to must end in .bpk");
+    let t0 = std::time::Instant::now();
+    let mut m = cfg.init::<Inner>(&device::<Inner>());
+    let rep = m.load_checkpoint(&cfg, from, if reinit { Reinit::PatchEmbed } else { Reinit::Strict }).with_context(|| format!("loading {}", from.display()))?;
+    for (k, s) in &rep.reinitialised {
+        tracing::warn!("{k}: the checkpoint's {s:?} does not fit the model's input width ({} channels); re-initialised", cfg.embed.in_channels);
+    }
+    tracing::info!("loaded {} in {:.1} s", from.display(), t0.elapsed().as_secs_f64());
+    models::vggt::import::save_burnpack(&m, to)?;
     tracing::info!("wrote {}", to.display());
     Ok(())
 }

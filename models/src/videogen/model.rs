@@ -41,7 +41,7 @@ pub struct Trace<B: Backend> {
 }
 
 impl CosmosMvConfig {
-    fn preset(in_channels: usize, hidden: usize, heads: usize, layers: usize, text_dim: usize, lora: usize, views: Option<usize>) -> Self {
+    fn sized(in_channels: usize, hidden: usize, heads: usize, layers: usize, text_dim: usize, lora: usize, views: Option<usize>) -> Self {
         CosmosMvConfig {
             embed: EmbedConfig { in_channels, hidden, patch: [1, 2, 2], concat_padding_mask: true, views },
             block: BlockConfig { hidden, heads, text_dim, lora, mlp_ratio: 4.0, cross_view_every: 3 },
@@ -53,15 +53,49 @@ impl CosmosMvConfig {
     /// The authors' video model: 32 input channels (16 VAE + 3 trajectory + 6 ray + 1 padding-mask
     /// slot + 3 depth + 3 Canny, with the condition mask inside), 16 × 128 heads, 28 blocks.
     pub fn r2e2r_2b(views: usize) -> Self {
-        Self::preset(32, 2048, 16, 28, 1024, 256, Some(views))
+        Self::sized(32, 2048, 16, 28, 1024, 256, Some(views))
     }
     /// GE-Sim's released transformer (26 input channels).
     pub fn ge_sim_2b(views: usize) -> Self {
-        Self::preset(26, 2048, 16, 28, 1024, 256, Some(views))
+        Self::sized(26, 2048, 16, 28, 1024, 256, Some(views))
     }
     /// A CPU-sized model with the same structure (two cross-view blocks of four).
     pub fn tiny(views: usize) -> Self {
-        Self::preset(32, 64, 2, 4, 64, 16, Some(views))
+        Self::sized(32, 64, 2, 4, 64, 16, Some(views))
+    }
+    /// From a diffusers `config.json` of the transformer (the checkpoint's own, or a fixture's);
+    /// `views` when the file does not say (`_call.n_view`).
+    pub fn from_diffusers_json(path: &std::path::Path, views: usize) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        let u = |k: &str| v[k].as_u64().map(|x| x as usize).ok_or_else(|| format!("{}: missing field `{k}`", path.display()));
+        let arr = |k: &str| -> Result<Vec<f64>, String> { v[k].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).ok_or_else(|| format!("{}: missing field `{k}`", path.display())) };
+        let (patch, rs) = (arr("patch_size")?, arr("rope_scale")?);
+        if patch.len() != 3 || rs.len() != 3 {
+            return Err(format!("{}: `patch_size` and `rope_scale` need 3 entries", path.display()));
+        }
+        let heads = u("num_attention_heads")?;
+        let hidden = heads * u("attention_head_dim")?;
+        let views = v["_call"]["n_view"].as_u64().map_or(views, |x| x as usize);
+        Ok(CosmosMvConfig {
+            embed: EmbedConfig { in_channels: u("in_channels")?, hidden, patch: [patch[0] as usize, patch[1] as usize, patch[2] as usize], concat_padding_mask: v["concat_padding_mask"].as_bool().unwrap_or(true), views: v["use_view_embed"].as_bool().unwrap_or(true).then_some(views) },
+            block: BlockConfig { hidden, heads, text_dim: u("text_embed_dim")?, lora: u("adaln_lora_dim")?, mlp_ratio: v["mlp_ratio"].as_f64().unwrap_or(4.0), cross_view_every: 3 },
+            num_layers: u("num_layers")?,
+            out_channels: u("out_channels")?,
+            rope_scale: [rs[0], rs[1], rs[2]],
+        })
+    }
+    /// A preset by name: `r2e2r_2b`, `ge_sim_2b`, `tiny`, or `json:<config.json>`.
+    pub fn preset(name: &str, views: usize) -> Result<Self, String> {
+        match name {
+            "r2e2r_2b" => Ok(Self::r2e2r_2b(views)),
+            "ge_sim_2b" => Ok(Self::ge_sim_2b(views)),
+            "tiny" => Ok(Self::tiny(views)),
+            o => match o.strip_prefix("json:") {
+                Some(p) => Self::from_diffusers_json(std::path::Path::new(p), views),
+                None => Err(format!("preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, json:<config.json>)")),
+            },
+        }
     }
     /// Upstream parameter name of one of ours (the inverse of `keys()`).
     pub fn upstream_name(ours: &str) -> String {
