@@ -38,3 +38,37 @@ fn ablations_change_only_what_they_name() {
     assert_eq!((v.loss.kind, v.loss.camera, v.loss.vggt_scale_by_points), (train::recon::loss::LossKind::Vggt, 5.0, true));
     assert_eq!(v.optim.lr_heads, paper.optim.lr_heads, "everything else is inherited");
 }
+
+#[test]
+fn videogen_ablations_change_only_what_they_name() {
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/videogen");
+    let get = |n: &str| -> serde_json::Value {
+        let c: train::videogen::config::VideogenConfig = train::config::load(&base.join(n), &[]).unwrap().parse().unwrap();
+        serde_json::to_value(c).unwrap()
+    };
+    fn diff(a: &serde_json::Value, b: &serde_json::Value, at: &str, out: &mut Vec<String>) {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                for (k, v) in x {
+                    diff(v, &y[k], &format!("{at}{k}."), out);
+                }
+            }
+            _ if a != b => out.push(at.trim_end_matches('.').to_string()),
+            _ => {}
+        }
+    }
+    let paper = get("r2e2r.toml");
+    for (file, changed) in [
+        ("no_depth.toml", vec!["conditions.depth"]),
+        ("no_canny.toml", vec!["conditions.canny"]),
+        ("no_action.toml", vec!["conditions.traj"]),
+        ("no_rays.toml", vec!["conditions.rays"]),
+        ("no_dropout.toml", vec!["conditions.all_dropout", "conditions.canny_dropout", "conditions.depth_dropout"]),
+    ] {
+        let mut d = vec![];
+        diff(&paper, &get(file), "", &mut d);
+        d.retain(|k| k != "run.name");
+        d.sort();
+        assert_eq!(d, changed, "{file}");
+    }
+}
