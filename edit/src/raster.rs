@@ -5,9 +5,9 @@
 
 use crate::robot::Tri;
 use data::geom::{Intrinsics, Pose};
-use nalgebra::Point3;
 
-pub const NEAR: f64 = 0.02;
+/// The near plane (shared with the synthetic world's renderer, whose clipping this uses).
+pub const NEAR: f64 = data::synth::raster::NEAR;
 
 /// Depth (metres, +inf where empty) and part id (`u16::MAX` where empty).
 pub struct DepthId {
@@ -28,44 +28,16 @@ impl DepthId {
     }
 }
 
-fn clip_near(v: [Point3<f64>; 3], out: &mut Vec<[Point3<f64>; 3]>) {
-    let n_in = v.iter().filter(|p| p.z >= NEAR).count();
-    if n_in == 3 {
-        out.push(v);
-        return;
-    }
-    if n_in == 0 {
-        return;
-    }
-    let mut poly: Vec<Point3<f64>> = Vec::with_capacity(4);
-    for i in 0..3 {
-        let (a, b) = (v[i], v[(i + 1) % 3]);
-        if a.z >= NEAR {
-            poly.push(a);
-        }
-        if (a.z >= NEAR) != (b.z >= NEAR) {
-            let t = (NEAR - a.z) / (b.z - a.z);
-            poly.push(a + (b - a) * t);
-        }
-    }
-    for k in 1..poly.len() - 1 {
-        out.push([poly[0], poly[k], poly[k + 1]]);
-    }
-}
-
 /// Rasterise world-space triangles tagged with ids into `buf` (z-test against what is there).
 pub fn rasterise(buf: &mut DepthId, tris: &[(Tri, u16)], k: &Intrinsics, c2w: &Pose) {
     let w2c = c2w.inverse();
     let (w, h) = (buf.width as i64, buf.height as i64);
-    let mut clipped = Vec::with_capacity(2);
     for (t, id) in tris {
         let cam = t.map(|p| w2c * p);
         if cam.iter().all(|p| p.z < NEAR) {
             continue;
         }
-        clipped.clear();
-        clip_near(cam, &mut clipped);
-        for ct in &clipped {
+        for ct in &data::synth::raster::clip_near(cam) {
             let s: [(f64, f64); 3] = ct.map(|p| (k.fx * p.x / p.z + k.ppx, k.fy * p.y / p.z + k.ppy));
             let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[1].1 - s[0].1) * (s[2].0 - s[0].0);
             if area.abs() < 1e-12 {

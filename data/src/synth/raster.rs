@@ -54,7 +54,7 @@ fn shade(t: &Triangle, world: &Point3<f64>, n: &Vector3<f64>, light: &Light) -> 
 }
 
 /// Clip a camera-space triangle against z = NEAR; returns 0, 1 or 2 triangles.
-fn clip_near(v: [Point3<f64>; 3]) -> Vec<[Point3<f64>; 3]> {
+pub fn clip_near(v: [Point3<f64>; 3]) -> Vec<[Point3<f64>; 3]> {
     let inside: Vec<bool> = v.iter().map(|p| p.z >= NEAR).collect();
     let n_in = inside.iter().filter(|b| **b).count();
     if n_in == 3 {
