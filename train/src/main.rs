@@ -7,6 +7,9 @@ use std::path::{Path, PathBuf};
 use train::bench;
 use train::config::{Loaded, load};
 
+mod convert;
+use convert::{convert, convert_dit};
+
 #[derive(Parser)]
 #[command(name = "train", about = "r2e2r training: Metric-VGGT (recon), the multi-view video DiT (videogen), benchmarks")]
 struct Cli {
@@ -207,42 +210,6 @@ fn recon_figure(config: &Path, sets: &[String], runs: &[PathBuf], sample: usize,
     let img = figure::render(&panels, 320, &|img, x, y, t| train::plot::text(img, x, y, t, image::Rgb([0, 0, 0])));
     ::data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| ::data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))?;
     tracing::info!("wrote {}", out.display());
-    Ok(())
-}
-
-fn convert(model: &str, preset: &str, from: &Path, to: &Path) -> Result<()> {
-    use models::vggt::{VggtConfig, import};
-    use train::backend::{Inner, device};
-    anyhow::ensure!(model == "vggt", "--model: only `vggt` is available so far, not `{model}`");
-    let Some(cfg) = VggtConfig::preset(preset) else { bail!("--preset must be vggt_1b, mid or tiny, not `{preset}`") };
-    let t0 = std::time::Instant::now();
-    let mut m = cfg.init::<Inner>(&device::<Inner>());
-    m.load_checkpoint(from).with_context(|| format!("loading {}", from.display()))?;
-    tracing::info!("loaded {} in {:.1} s", from.display(), t0.elapsed().as_secs_f64());
-    match to.extension().and_then(|e| e.to_str()) {
-        Some("bpk") => import::save_burnpack(&m, to)?,
-        Some("safetensors") => import::export_safetensors(&m, to)?,
-        _ => bail!("--to must end in .bpk (burn) or .safetensors (upstream names)"),
-    }
-    tracing::info!("wrote {}", to.display());
-    Ok(())
-}
-
-fn convert_dit(preset: &str, from: &Path, to: &Path, reinit: bool) -> Result<()> {
-    use models::videogen::import::Reinit;
-    use models::videogen::model::CosmosMvConfig;
-    use train::backend::{Inner, device};
-    let cfg = CosmosMvConfig::preset(preset, 3).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
-    anyhow::ensure!(to.extension().and_then(|e| e.to_str()) == Some("bpk"), "--to must end in .bpk");
-    let t0 = std::time::Instant::now();
-    let mut m = cfg.init::<Inner>(&device::<Inner>());
-    let rep = m.load_checkpoint(&cfg, from, if reinit { Reinit::PatchEmbed } else { Reinit::Strict }).with_context(|| format!("loading {}", from.display()))?;
-    for (k, s) in &rep.reinitialised {
-        tracing::warn!("{k}: the checkpoint's {s:?} does not fit the model's input width ({} channels); re-initialised", cfg.embed.in_channels);
-    }
-    tracing::info!("loaded {} in {:.1} s", from.display(), t0.elapsed().as_secs_f64());
-    models::vggt::import::save_burnpack(&m, to)?;
-    tracing::info!("wrote {}", to.display());
     Ok(())
 }
 
