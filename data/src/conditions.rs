@@ -278,6 +278,12 @@ fn thick_line(img: &mut [u8], w: usize, h: usize, a: (f64, f64), b: (f64, f64), 
 /// One view's action map (RGB, H·W·3) for end-effector poses `ee` (world, [left, right]) with
 /// tool offsets `tcp` and gripper states 0…120.
 pub fn action_map(k: &Intrinsics, c2w: &Pose, ee: &[Pose; 2], tcp: &[[f64; 3]; 2], gripper: [f64; 2]) -> Vec<u8> {
+    action_map_sized(k, c2w, ee, tcp, gripper, 50.0, 8.0)
+}
+
+/// `action_map` with another disc radius and line width (the released 50 / 8 px belong to
+/// 384×512 maps; smaller maps scale both with the width).
+pub fn action_map_sized(k: &Intrinsics, c2w: &Pose, ee: &[Pose; 2], tcp: &[[f64; 3]; 2], gripper: [f64; 2], radius: f64, width: f64) -> Vec<u8> {
     let (w, h) = (k.width as usize, k.height as usize);
     let mut img = vec![50u8; w * h * 3];
     let w2c = c2w.inverse();
@@ -288,12 +294,12 @@ pub fn action_map(k: &Intrinsics, c2w: &Pose, ee: &[Pose; 2], tcp: &[[f64; 3]; 2
         if o.0 < 0.0 || o.1 < 0.0 || o.0 >= w as f64 || o.1 >= h as f64 {
             continue;
         }
-        disc(&mut img, w, h, o.0, o.1, 50.0, colormap(a == 0, gripper[a] / 120.0));
+        disc(&mut img, w, h, o.0, o.1, radius, colormap(a == 0, gripper[a] / 120.0));
         for (ax, col) in AXIS_COLOURS[a].iter().enumerate() {
             let mut p = Point3::origin();
             p[ax] = 0.1;
             if let Some(e) = proj(p) {
-                thick_line(&mut img, w, h, o, e, 8.0, *col);
+                thick_line(&mut img, w, h, o, e, width, *col);
             }
         }
     }

@@ -19,6 +19,7 @@ pub mod synth;
 pub mod task_info;
 pub mod torch_pt;
 pub mod transform;
+pub mod vgep;
 pub mod video;
 
 pub use error::{DataError, Result};

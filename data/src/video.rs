@@ -18,6 +18,20 @@ pub struct RgbFrame {
 }
 
 impl RgbFrame {
+    /// Nearest-neighbour enlargement by an integer factor (video encoders need ≥ 64 px).
+    pub fn upscaled(&self, s: u32) -> RgbFrame {
+        if s <= 1 {
+            return self.clone();
+        }
+        let mut o = RgbFrame::new(self.width * s, self.height * s);
+        for y in 0..o.height {
+            for x in 0..o.width {
+                let (i, j) = (((y * o.width + x) * 3) as usize, (((y / s) * self.width + x / s) * 3) as usize);
+                o.data[i..i + 3].copy_from_slice(&self.data[j..j + 3]);
+            }
+        }
+        o
+    }
     pub fn new(width: u32, height: u32) -> Self {
         RgbFrame { width, height, data: vec![0; (width * height * 3) as usize] }
     }

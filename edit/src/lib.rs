@@ -32,6 +32,7 @@ pub mod segment;
 pub mod segments;
 pub mod source;
 pub mod texture;
+pub mod videogen;
 
 use std::path::PathBuf;
 

@@ -3,6 +3,7 @@
 //! (depth-reliable spatial editing).
 
 mod cli_edit;
+mod cli_videogen;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -97,6 +98,9 @@ enum Cmd {
     /// planned trajectories, corrected robot pose and the depth/Canny conditions, in the
     /// authors' folder format; prints where the time went.
     Edit(cli_edit::EditArgs),
+    /// Generate the videos of edited demos with a trained video model (chunk by chunk, four
+    /// memory frames); or of AgiBot-World episodes, measured against their true frames.
+    Videogen(cli_videogen::VideogenArgs),
     /// Annotate AgiBot-World episodes for video-model training as the authors do: Metric-VGGT
     /// depth (`{view}_depth_ori/`, mm), its Canny (`{view}_depth_canny/`) and extrinsics relative
     /// to the head (`{view}_extrinsic.npy`). Complete episodes are kept.
@@ -147,6 +151,7 @@ fn main() -> Result<()> {
             tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
         Cmd::Edit(a) => cli_edit::run(a)?,
+        Cmd::Videogen(a) => cli_videogen::run(a)?,
         Cmd::Annotate { weights, preset, root, task, episodes, out, max_frames } => {
             use train::backend::{Inner, device};
             let cfg = models::vggt::VggtConfig::preset(&preset).with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{preset}`"))?;

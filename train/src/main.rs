@@ -1,12 +1,13 @@
 #![recursion_limit = "256"]
 //! `train`: Metric-VGGT fine-tuning (`recon`), video-model training (`videogen`) and benchmarks.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use train::bench;
 use train::config::{Loaded, load};
 
+mod cli_videogen;
 mod convert;
 use convert::{convert, convert_dit};
 
@@ -115,9 +116,9 @@ fn main() -> Result<()> {
             }
         }
         Cmd::Videogen(a) => {
-            let (_cfg, _l, dir) = prepare_run::<train::videogen::config::VideogenConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            let (cfg, loaded, dir) = prepare_run::<train::videogen::config::VideogenConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
             if !a.dry_run {
-                bail!("the video-model training loop is not part of this build yet (issue #6); the config is valid and {} is prepared (use --dry-run to stop here)", dir.display());
+                cli_videogen::run_videogen(&cfg, &loaded, &dir, a.resume.is_some())?;
             }
         }
         Cmd::ReconFigure { config, sets, runs, sample, out } => recon_figure(&config, &sets, &runs, sample, &out)?,
@@ -134,7 +135,7 @@ fn main() -> Result<()> {
 }
 
 /// The TOML body of a resolved config (its `#` header names files and the git revision).
-fn config_body(s: &str) -> String {
+pub(crate) fn config_body(s: &str) -> String {
     s.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n")
 }
 

@@ -150,3 +150,26 @@ pub fn plot_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataErr
     }
     data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))
 }
+
+/// Render a `train videogen` `metrics.jsonl` (loss; held-out PSNR and SSIM) into `out`.
+pub fn plot_videogen_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataError> {
+    let s = std::fs::read_to_string(jsonl).map_err(|e| data::error::DataError::io(jsonl, e))?;
+    let (mut loss, mut psnr, mut ssim) = (vec![], vec![], vec![]);
+    for (i, l) in s.lines().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(l).map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
+        let step = v["step"].as_f64().unwrap_or(0.0);
+        match v["event"].as_str() {
+            Some("step") => loss.extend(v["loss"].as_f64().map(|x| (step, x))),
+            Some("eval") => {
+                psnr.extend(v["psnr"].as_f64().map(|x| (step, x)));
+                ssim.extend(v["ssim"].as_f64().map(|x| (step, x)));
+            }
+            _ => {}
+        }
+    }
+    let mut img = RgbImage::from_pixel(W * 2, H * 2, Rgb([255, 255, 255]));
+    panel(&mut img, 0, 0, "TRAINING LOSS", &[(Rgb([0, 0, 0]), loss)]);
+    panel(&mut img, W, 0, "HELD-OUT PSNR DB", &[(Rgb([230, 120, 0]), psnr)]);
+    panel(&mut img, 0, H, "HELD-OUT SSIM", &[(Rgb([30, 90, 220]), ssim)]);
+    data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))
+}

@@ -11,7 +11,9 @@ use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{silu, softmax};
 
+pub mod load;
 pub mod tiled;
+pub use load::load_vae;
 pub use tiled::Tiling;
 
 /// diffusers → burn names.

@@ -11,7 +11,7 @@ use super::embed::RmsNorm;
 use crate::nn::fast::linear;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{gelu, silu, softmax};
+use burn::tensor::activation::{gelu, silu};
 
 /// diffusers → burn names of the blocks.
 pub const KEYS: &[(&str, &str)] = &[(r"\.to_out\.0\.", ".to_out."), (r"\.ff\.net\.0\.proj\.", ".ff.proj_in."), (r"\.ff\.net\.2\.", ".ff.proj_out.")];
@@ -108,7 +108,23 @@ fn rotate_half<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
 /// softmax(q·kᵀ/√d)·v on `[B, H, L, d]`.
 fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
     let d = q.dims()[3] as f64;
-    softmax(q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt()), 3).matmul(v)
+    softmax_rows(q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt())).matmul(v)
+}
+
+/// Softmax over the last axis with the row statistics broadcast by matrix products (a column of
+/// ones) instead of stride-0 views: on CPU backends a broadcast elementwise op and its backward
+/// walk the score matrix element by element, a product with ones runs in the GEMM kernel, and
+/// the backward of everything here is again products and contiguous elementwise ops. The row
+/// maximum is a constant (softmax is shift-invariant, its gradient through the shift is zero).
+pub fn softmax_rows<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
+    let [b, h, _, n] = x.dims();
+    let dev = x.device();
+    let row = Tensor::<B, 4>::ones([1, 1, 1, n], &dev).expand([b, h, 1, n]);
+    let col = Tensor::<B, 4>::ones([1, 1, n, 1], &dev).expand([b, h, n, 1]);
+    let m = x.clone().detach().max_dim(3);
+    let e = (x - m.matmul(row.clone())).exp();
+    let s = e.clone().matmul(col);
+    e / s.matmul(row)
 }
 
 /// Per-block taps for parity: (self-attention output, cross-attention output).

@@ -63,6 +63,17 @@ impl CosmosMvConfig {
     pub fn tiny(views: usize) -> Self {
         Self::sized(32, 64, 2, 4, 64, 16, Some(views))
     }
+    /// The CPU model on pixel "latents" (no VAE): RGB in [−1, 1] plus the 15 condition
+    /// channels and the condition mask (19 in), 4×4 pixel patches, 3 out. The width (64) must
+    /// stay above a patch's output values (4·4·3 = 48): with 8×8 patches (192 values) the
+    /// velocity's noise part cannot pass the bottleneck and the loss stalls at ~2/3 of its
+    /// start (measured).
+    pub fn tiny_pixel(views: usize) -> Self {
+        let mut c = Self::sized(19, 64, 2, 4, 64, 16, Some(views));
+        c.embed.patch = [1, 4, 4];
+        c.out_channels = 3;
+        c
+    }
     /// From a diffusers `config.json` of the transformer (the checkpoint's own, or a fixture's);
     /// `views` when the file does not say (`_call.n_view`).
     pub fn from_diffusers_json(path: &std::path::Path, views: usize) -> Result<Self, String> {
@@ -91,9 +102,10 @@ impl CosmosMvConfig {
             "r2e2r_2b" => Ok(Self::r2e2r_2b(views)),
             "ge_sim_2b" => Ok(Self::ge_sim_2b(views)),
             "tiny" => Ok(Self::tiny(views)),
+            "tiny_pixel" => Ok(Self::tiny_pixel(views)),
             o => match o.strip_prefix("json:") {
                 Some(p) => Self::from_diffusers_json(std::path::Path::new(p), views),
-                None => Err(format!("preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, json:<config.json>)")),
+                None => Err(format!("preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, tiny_pixel, json:<config.json>)")),
             },
         }
     }

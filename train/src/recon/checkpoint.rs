@@ -9,7 +9,7 @@ use crate::optim::{AdamW, Moments};
 use burn::prelude::*;
 use burn::tensor::TensorData;
 use burn::tensor::backend::AutodiffBackend;
-use models::vggt::Vggt;
+use burn::store::ModuleSnapshot;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -93,8 +93,9 @@ fn load_moments<B: Backend>(path: &Path, device: &B::Device) -> Result<(u64, std
     Ok((step, out))
 }
 
-/// Write the checkpoint of `step` atomically; returns its folder.
-pub fn save<B: AutodiffBackend>(run: &Path, model: &Vggt<B>, opt: &AdamW<B>, state: &RunState) -> Result<PathBuf, CheckpointError> {
+/// Write the checkpoint of `step` atomically (any network: Metric-VGGT, the video DiT); returns
+/// its folder.
+pub fn save<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(run: &Path, model: &M, opt: &AdamW<B>, state: &RunState) -> Result<PathBuf, CheckpointError> {
     let dir = step_dir(run, state.step);
     data::atomic::build_dir(&dir, |tmp| {
         let io = |e: CheckpointError| data::error::DataError::Invalid { path: tmp.into(), msg: e.to_string() };
@@ -106,7 +107,7 @@ pub fn save<B: AutodiffBackend>(run: &Path, model: &Vggt<B>, opt: &AdamW<B>, sta
 }
 
 /// Load a checkpoint folder into `model` and `opt`; returns its state.
-pub fn load<B: AutodiffBackend>(dir: &Path, model: &mut Vggt<B>, opt: &mut AdamW<B>, device: &B::Device) -> Result<RunState, CheckpointError> {
+pub fn load<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(dir: &Path, model: &mut M, opt: &mut AdamW<B>, device: &B::Device) -> Result<RunState, CheckpointError> {
     let state: RunState = data::atomic::read_json(&dir.join("state.json"))?;
     models::vggt::import::load_burnpack(model, &dir.join("model.bpk"))?;
     let p = dir.join("optim.safetensors");

@@ -114,14 +114,14 @@ fn crop_window(k: &Intrinsics, w: u32, h: u32, target_aspect: f64, sx: f64, sy: 
 }
 
 #[derive(Clone, Copy, Debug)]
-struct Jitter {
-    on: bool,
-    b: f32,
-    c: f32,
-    s: f32,
-    hue: f32,
-    gray: bool,
-    blur: Option<f32>,
+pub(crate) struct Jitter {
+    pub on: bool,
+    pub b: f32,
+    pub c: f32,
+    pub s: f32,
+    pub hue: f32,
+    pub gray: bool,
+    pub blur: Option<f32>,
 }
 
 fn draw_jitter(rng: &mut impl Rng, aug: &AugConfig) -> Jitter {
@@ -142,7 +142,7 @@ fn luma(p: [f32; 3]) -> f32 {
 
 /// Colour jitter (torchvision order b, c, s, h), grayscale and a 5-tap Gaussian blur, on
 /// `[3, H, W]` floats in [0, 1].
-fn apply_colour(img: &mut [f32], w: usize, h: usize, j: &Jitter) {
+pub(crate) fn apply_colour(img: &mut [f32], w: usize, h: usize, j: &Jitter) {
     let n = w * h;
     let px = |img: &[f32], i: usize| [img[i], img[n + i], img[2 * n + i]];
     let set = |img: &mut [f32], i: usize, p: [f32; 3]| {

@@ -1,6 +1,10 @@
-//! `train videogen`: the multi-view Cosmos DiT with condition dropout (the loop lands with its
-//! own issue; the config schema, run-folder plumbing and condition dropout are here).
+//! `train videogen`: the multi-view Cosmos DiT trained as the authors' trainer does (data,
+//! codec, objective, dropout, loop) and the long-episode generation `infer videogen` runs.
 
+pub mod codec;
 pub mod config;
+pub mod data;
 pub mod dropout;
+pub mod generate;
 pub mod objective;
+pub mod trainer;

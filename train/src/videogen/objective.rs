@@ -19,21 +19,23 @@ pub fn memory_ratios(n_mem: usize, max: f64, rng: &mut impl Rng) -> Vec<f64> {
     (0..n_mem).map(|k| if n_mem == 1 { a } else { a + (b - a) * k as f64 / (n_mem - 1) as f64 }).collect()
 }
 
-/// Per-frame multipliers of the memory-frame mix: returns (x0 weight, noise weight) per frame.
-fn frame_weights(n_frames: usize, ratios: &[f64]) -> (Vec<f32>, Vec<f32>) {
-    let kx = (0..n_frames).map(|f| ratios.get(f).map_or(0.0, |r| 1.0 - r) as f32).collect();
-    let kn = (0..n_frames).map(|f| ratios.get(f).map_or(1.0, |r| *r) as f32).collect();
+/// Per-row, per-frame multipliers of the memory-frame mix: (x0 weight, noise weight), `[BV·T]`.
+fn frame_weights(n_frames: usize, ratios: &[Vec<f64>]) -> (Vec<f32>, Vec<f32>) {
+    let kx = ratios.iter().flat_map(|r| (0..n_frames).map(move |f| r.get(f).map_or(0.0, |r| 1.0 - r) as f32)).collect();
+    let kn = ratios.iter().flat_map(|r| (0..n_frames).map(move |f| r.get(f).map_or(1.0, |r| *r) as f32)).collect();
     (kx, kn)
 }
 
-/// `x0`, `noise`: `[B·V, C, T, H, W]`; `sigma[b]` per sample (rows b·V … b·V+V−1); `ratios` for
-/// the first frames. Returns (noisy input, velocity target).
-pub fn noisy_and_target<B: Backend>(x0: Tensor<B, 5>, noise: Tensor<B, 5>, sigma: &[f64], views: usize, ratios: &[f64]) -> (Tensor<B, 5>, Tensor<B, 5>) {
+/// `x0`, `noise`: `[B·V, C, T, H, W]`; `sigma[b]` per sample (rows b·V … b·V+V−1); `ratios[r]`
+/// the memory-frame noise ratios of row r (drawn per (b, v) row as released). Returns (noisy
+/// input, velocity target).
+pub fn noisy_and_target<B: Backend>(x0: Tensor<B, 5>, noise: Tensor<B, 5>, sigma: &[f64], views: usize, ratios: &[Vec<f64>]) -> (Tensor<B, 5>, Tensor<B, 5>) {
     let [bv, _, t, _, _] = x0.dims();
+    assert_eq!(ratios.len(), bv, "one ratio list per row");
     let dev = x0.device();
     let (kx, kn) = frame_weights(t, ratios);
-    let kx = Tensor::<B, 1>::from_floats(kx.as_slice(), &dev).reshape([1, 1, t, 1, 1]);
-    let kn = Tensor::<B, 1>::from_floats(kn.as_slice(), &dev).reshape([1, 1, t, 1, 1]);
+    let kx = Tensor::<B, 1>::from_floats(kx.as_slice(), &dev).reshape([bv, 1, t, 1, 1]);
+    let kn = Tensor::<B, 1>::from_floats(kn.as_slice(), &dev).reshape([bv, 1, t, 1, 1]);
     let noise_t = x0.clone() * kx + noise * kn;
     let s: Vec<f32> = (0..bv).map(|r| sigma[r / views] as f32).collect();
     let s = Tensor::<B, 1>::from_floats(s.as_slice(), &dev).reshape([bv, 1, 1, 1, 1]);
@@ -62,7 +64,7 @@ mod tests {
         let x0 = Tensor::<Flex, 5>::ones([bv, c, t, h, w], &dev).mul_scalar(2.0);
         let n = Tensor::<Flex, 5>::ones([bv, c, t, h, w], &dev).mul_scalar(-1.0);
         // Two samples × 2 views; sample 0 at σ = 1 (pure noise tensor), sample 1 at σ = 0.25.
-        let (noisy, target) = noisy_and_target(x0.clone(), n.clone(), &[1.0, 0.25], 2, &[0.0, 0.5]);
+        let (noisy, target) = noisy_and_target(x0.clone(), n.clone(), &[1.0, 0.25], 2, &vec![vec![0.0, 0.5]; 4]);
         let v = |x: Tensor<Flex, 5>, r: usize, f: usize| x.slice([r..r + 1, 0..1, f..f + 1, 0..1, 0..1]).into_scalar();
         // Memory frame 0 with r = 0 stays clean at any σ; frame 1 (r = 0.5) carries σ·r noise.
         assert_eq!(v(noisy.clone(), 0, 0), 2.0);

@@ -1,0 +1,522 @@
+//! Episodes as the video model sees them: colour of the three views, metric depth and its
+//! Canny map, camera intrinsics and per-frame camera-to-world poses, end-effector poses and
+//! gripper states — from
+//! - an AgiBot-World episode annotated by `infer annotate` (`{view}_depth_ori/{t}.png` mm,
+//!   `{view}_depth_canny/{t}.png`, `{view}_extrinsic.npy` w2c relative to the head: hand c2w =
+//!   head_c2w · inv(w2c_hand), as the authors' loader with `use_ori_extrinsic: False`),
+//! - a synthetic-world episode with its ground-truth depth of all views (optionally corrupted
+//!   like a sensor: σ = 2 mm + 0.5 % of depth, 2 % of pixels dropped), Canny made from it with
+//!   the annotation settings (no blur, thresholds 0 / 50),
+//! - memory (an edited demo, assembled by `edit`).
+//!
+//! `window` turns frames of an episode into the network's pixel-space inputs: video in [−1, 1]
+//! and the 15 condition channels (trajectory 3, rays 6, depth 3, Canny 3), with one crop per
+//! view, intrinsics following the crop and the resize.
+
+use crate::agibot::RawEpisode;
+use crate::camera::CAMERAS;
+use crate::conditions::{action_map_sized, depth_canny_annotate, normalize_global, ray_map};
+use crate::depth::{DepthUnit, read_depth_png};
+use crate::error::{DataError, Result};
+use crate::geom::{Intrinsics, Pose, QuatOrder, pose_from_pq, pose_from_rt};
+use crate::video::{RgbFrame, decode_each};
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use std::path::{Path, PathBuf};
+
+/// `Gripper2EEFCvt`: the tool point 0.23 m along the flange z axis.
+pub const TOOL_OFFSET: f64 = 0.23;
+/// `EEF2CamLeft/Right`: the flange frame turned by ∓30° about z ("Link7 → hand").
+pub const FLANGE_YAW: f64 = 0.5236;
+/// Condition channels: trajectory 3, rays 6, depth 3, Canny 3.
+pub const COND_CHANNELS: usize = 15;
+
+/// Where an episode's depth comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DepthKind {
+    /// The synthetic world's ground truth (`ground_truth/<task>/<episode>/depth/{view}/`).
+    Truth,
+    /// The same with sensor-like corruption, seeded per frame.
+    Noisy { seed: u64 },
+    /// `infer annotate` output under this root (`<root>/<task>/<episode>/{view}_depth_ori/`).
+    Annotated(PathBuf),
+}
+
+enum Rgb {
+    Videos([PathBuf; 3]),
+    Memory(Vec<[RgbFrame; 3]>),
+}
+
+enum Depth {
+    Files { dirs: [PathBuf; 3], padded: bool, unit: DepthUnit, noise: Option<u64>, canny: Option<[PathBuf; 3]> },
+    /// Metres and Canny (u8) per frame and view.
+    Memory { depth: Vec<[Vec<f32>; 3]>, canny: Vec<[Vec<u8>; 3]>, w: usize, h: usize },
+}
+
+pub struct Episode {
+    pub name: String,
+    pub n: usize,
+    /// At the colour resolution.
+    pub intrinsics: [Intrinsics; 3],
+    pub c2w: Vec<[Pose; 3]>,
+    /// Flange poses `state/end` [left, right] (world = robot base).
+    pub ee: Vec<[Pose; 2]>,
+    /// `state/effector/position`, 0 open … 120 closed.
+    pub gripper: Vec<[f64; 2]>,
+    rgb: Rgb,
+    depth: Depth,
+}
+
+/// One view-frame of depth with its Canny map.
+pub struct DepthFrame {
+    pub w: usize,
+    pub h: usize,
+    pub metres: Vec<f32>,
+    pub canny: Vec<u8>,
+}
+
+/// Read a `.npy` of little-endian f32 (C order); returns (shape, values).
+pub fn read_npy_f32(path: &Path) -> Result<(Vec<usize>, Vec<f32>)> {
+    let buf = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    let bad = |m: &str| DataError::invalid(path, m.to_string());
+    if buf.len() < 10 || &buf[..6] != b"\x93NUMPY" {
+        return Err(bad("not an npy file"));
+    }
+    let (hl, off) = if buf[6] == 1 { (u16::from_le_bytes([buf[8], buf[9]]) as usize, 10) } else { (u32::from_le_bytes([buf[8], buf[9], buf[10], buf[11]]) as usize, 12) };
+    let head = buf.get(off..off + hl).and_then(|h| std::str::from_utf8(h).ok()).ok_or_else(|| bad("truncated npy header"))?;
+    if !head.contains("'descr': '<f4'") || head.contains("'fortran_order': True") {
+        return Err(bad("expected a C-order little-endian float32 array"));
+    }
+    let shape: Vec<usize> = head.split("'shape': (").nth(1).and_then(|s| s.split(')').next()).ok_or_else(|| bad("npy header has no shape"))?.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    let n: usize = shape.iter().product();
+    let body = &buf[off + hl..];
+    if body.len() < 4 * n {
+        return Err(bad(&format!("truncated: {} values of shape {shape:?} need {} bytes, found {}", n, 4 * n, body.len())));
+    }
+    Ok((shape, body[..4 * n].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()))
+}
+
+/// Sensor-like corruption: σ = 2 mm + 0.5 % of depth, 2 % of pixels dropped.
+pub fn corrupt_depth(d: &mut [f32], rng: &mut impl Rng) {
+    let unit = rand_distr::Normal::new(0.0f32, 1.0).expect("valid");
+    for z in d.iter_mut() {
+        if *z <= 0.0 {
+            continue;
+        }
+        if rng.gen_bool(0.02) {
+            *z = 0.0;
+        } else {
+            *z += (0.002 + 0.005 * *z) * rand_distr::Distribution::sample(&unit, rng);
+        }
+    }
+}
+
+fn rows(path: &Path, a: &crate::h5::Array<f64>, width: usize) -> Result<Vec<Vec<f64>>> {
+    let n = a.shape.first().copied().unwrap_or(0);
+    if a.data.len() != n * width {
+        return Err(DataError::invalid(path, format!("expected {width} values per frame, found shape {:?}", a.shape)));
+    }
+    Ok(a.data.chunks_exact(width).map(|c| c.to_vec()).collect())
+}
+
+/// End-effector poses and grippers from proprio arrays (`state/end/*`, `state/effector/position`).
+pub fn arms(path: &Path, p: &crate::proprio::ProprioStats, n: usize) -> Result<(Vec<[Pose; 2]>, Vec<[f64; 2]>)> {
+    let (pos, ori, eff) = (rows(path, &p.end_position, 6)?, rows(path, &p.end_orientation, 8)?, rows(path, &p.effector_position, 2)?);
+    if pos.len() < n || ori.len() < n || eff.len() < n {
+        return Err(DataError::invalid(path, format!("state/end or state/effector has fewer than {n} frames")));
+    }
+    let ee = (0..n).map(|i| [0, 1].map(|a| pose_from_pq([pos[i][3 * a], pos[i][3 * a + 1], pos[i][3 * a + 2]], [ori[i][4 * a], ori[i][4 * a + 1], ori[i][4 * a + 2], ori[i][4 * a + 3]], QuatOrder::Xyzw))).collect();
+    Ok((ee, (0..n).map(|i| [eff[i][0], eff[i][1]]).collect()))
+}
+
+impl Episode {
+    /// Open an AgiBot-World episode (raw-release layout) with depth from `kind`; `cache` decodes
+    /// every colour frame once and keeps them (small synthetic episodes; real episodes decode the
+    /// requested frames on demand).
+    pub fn open(root: &Path, task: &str, episode: &str, kind: &DepthKind, cache: bool) -> Result<Episode> {
+        let ep = RawEpisode::open(root, task, episode)?;
+        let n = ep.n_frames;
+        let (ee, gripper) = arms(&ep.paths.proprio, &ep.proprio, n)?;
+        let mut c2w: Vec<[Pose; 3]> = (0..n).map(|i| [ep.extrinsics[0][i], ep.extrinsics[1][i], ep.extrinsics[2][i]]).collect();
+        let depth = match kind {
+            DepthKind::Truth | DepthKind::Noisy { .. } => {
+                let t = root.join("ground_truth").join(task).join(episode);
+                if !t.join("done").exists() {
+                    return Err(DataError::invalid(&t, "no complete ground truth (depth `truth`/`noisy` needs an episode written by `infer synth`)"));
+                }
+                let noise = if let DepthKind::Noisy { seed } = kind { Some(*seed) } else { None };
+                Depth::Files { dirs: CAMERAS.map(|c| t.join("depth").join(c)), padded: true, unit: DepthUnit::TenthMillimetre, noise, canny: None }
+            }
+            DepthKind::Annotated(ann) => {
+                let d = ann.join(task).join(episode);
+                for (v, cam) in CAMERAS.iter().enumerate().skip(1) {
+                    let p = d.join(format!("{cam}_extrinsic.npy"));
+                    let (shape, w2c) = read_npy_f32(&p)?;
+                    if shape.len() != 3 || shape[0] < n || shape[1] != 3 || shape[2] != 4 {
+                        return Err(DataError::invalid(&p, format!("expected ({n}, 3, 4) w2c relative to the head, found {shape:?}")));
+                    }
+                    for (i, row) in c2w.iter_mut().enumerate() {
+                        let m = &w2c[12 * i..12 * i + 12];
+                        let rel = pose_from_rt([[m[0], m[1], m[2]], [m[4], m[5], m[6]], [m[8], m[9], m[10]]].map(|r| r.map(|x| x as f64)), [m[3] as f64, m[7] as f64, m[11] as f64]);
+                        row[v] = row[0] * rel.inverse();
+                    }
+                }
+                Depth::Files { dirs: CAMERAS.map(|c| d.join(format!("{c}_depth_ori"))), padded: false, unit: DepthUnit::Millimetre, noise: None, canny: Some(CAMERAS.map(|c| d.join(format!("{c}_depth_canny")))) }
+            }
+        };
+        let rgb = if cache {
+            let mut per_view: Vec<Vec<RgbFrame>> = vec![];
+            for p in &ep.paths.videos {
+                let mut v = vec![];
+                decode_each(p, |_, f| {
+                    v.push(f);
+                    true
+                })?;
+                if v.len() < n {
+                    return Err(DataError::invalid(p, format!("decoded {} frames, the episode has {n}", v.len())));
+                }
+                per_view.push(v);
+            }
+            Rgb::Memory((0..n).map(|i| [per_view[0][i].clone(), per_view[1][i].clone(), per_view[2][i].clone()]).collect())
+        } else {
+            Rgb::Videos(ep.paths.videos.clone())
+        };
+        Ok(Episode { name: format!("{task}/{episode}"), n, intrinsics: ep.intrinsics, c2w, ee, gripper, rgb, depth })
+    }
+
+    /// An episode held in memory (an edited demo): `frames` may hold only the first frame(s).
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_memory(name: &str, intrinsics: [Intrinsics; 3], c2w: Vec<[Pose; 3]>, ee: Vec<[Pose; 2]>, gripper: Vec<[f64; 2]>, frames: Vec<[RgbFrame; 3]>, depth: Vec<[Vec<f32>; 3]>, canny: Vec<[Vec<u8>; 3]>, (w, h): (usize, usize)) -> Result<Episode> {
+        let n = depth.len();
+        let p = PathBuf::from(name);
+        if c2w.len() != n || ee.len() != n || gripper.len() != n || canny.len() != n {
+            return Err(DataError::invalid(&p, format!("{n} depth frames but {} poses, {} end-effector poses, {} gripper states, {} Canny frames", c2w.len(), ee.len(), gripper.len(), canny.len())));
+        }
+        if depth.iter().flatten().any(|d| d.len() != w * h) || canny.iter().flatten().any(|d| d.len() != w * h) {
+            return Err(DataError::invalid(&p, format!("depth/Canny frames are not {w}×{h}")));
+        }
+        Ok(Episode { name: name.into(), n, intrinsics, c2w, ee, gripper, rgb: Rgb::Memory(frames), depth: Depth::Memory { depth, canny, w, h } })
+    }
+
+    /// Colour frames `idx` of the three views.
+    pub fn rgb(&self, idx: &[usize]) -> Result<Vec<[RgbFrame; 3]>> {
+        match &self.rgb {
+            Rgb::Memory(v) => idx
+                .iter()
+                .map(|&i| v.get(i).cloned().ok_or_else(|| DataError::invalid(Path::new(&self.name), format!("colour frame {i} not held (have {})", v.len()))))
+                .collect(),
+            Rgb::Videos(paths) => {
+                let views: Vec<Vec<RgbFrame>> = paths.iter().map(|p| crate::video::read_frames(p, idx)).collect::<Result<_>>()?;
+                Ok((0..idx.len()).map(|k| [views[0][k].clone(), views[1][k].clone(), views[2][k].clone()]).collect())
+            }
+        }
+    }
+
+    /// Depth (metres, 0 = none) and Canny of frame `i`, three views.
+    pub fn depth(&self, i: usize) -> Result<[DepthFrame; 3]> {
+        match &self.depth {
+            Depth::Memory { depth, canny, w, h } => {
+                let (d, c) = (depth.get(i).ok_or_else(|| DataError::invalid(Path::new(&self.name), format!("depth frame {i} of {}", depth.len())))?, &canny[i]);
+                Ok([0, 1, 2].map(|v| DepthFrame { w: *w, h: *h, metres: d[v].clone(), canny: c[v].clone() }))
+            }
+            Depth::Files { dirs, padded, unit, noise, canny } => {
+                let name = |i: usize| if *padded { format!("{i:06}.png") } else { format!("{i}.png") };
+                let mut out = vec![];
+                for v in 0..3 {
+                    let d = read_depth_png(&dirs[v].join(name(i)), *unit)?;
+                    let (w, h) = (d.width as usize, d.height as usize);
+                    let mut metres = d.metres;
+                    if let Some(seed) = noise {
+                        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add((i * 3 + v) as u64));
+                        corrupt_depth(&mut metres, &mut rng);
+                    }
+                    let c = match canny {
+                        Some(cd) => {
+                            let p = cd[v].join(name(i));
+                            let img = image::open(&p).map_err(|e| DataError::image(&p, e))?.to_luma8();
+                            if (img.width() as usize, img.height() as usize) != (w, h) {
+                                return Err(DataError::invalid(&p, format!("Canny is {}×{}, depth {w}×{h}", img.width(), img.height())));
+                            }
+                            img.into_raw()
+                        }
+                        None => depth_canny_annotate(&metres, w, h),
+                    };
+                    out.push(DepthFrame { w, h, metres, canny: c });
+                }
+                Ok(out.try_into().map_err(|_| DataError::invalid(Path::new(&self.name), "three views"))?)
+            }
+        }
+    }
+
+    /// Tool poses (flange turned by ∓30°, then 0.23 m along z) of frame `i` [left, right].
+    pub fn tools(&self, i: usize) -> [Pose; 2] {
+        [0, 1].map(|a| {
+            let e = self.ee[i][a];
+            let yaw = if a == 0 { -FLANGE_YAW } else { FLANGE_YAW };
+            let turned = Pose::from_parts(e.translation, e.rotation * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw));
+            turned * Pose::translation(0.0, 0.0, TOOL_OFFSET)
+        })
+    }
+}
+
+/// A crop window on the colour image of one view (pixels).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Crop {
+    pub x0: u32,
+    pub y0: u32,
+    pub w: u32,
+    pub h: u32,
+}
+
+impl Crop {
+    pub fn full(k: &Intrinsics) -> Crop {
+        Crop { x0: 0, y0: 0, w: k.width, h: k.height }
+    }
+    /// The released `gen_crop_config`: start ≤ 1/8 of the side, size ≥ 7/8 (within the image).
+    pub fn random(k: &Intrinsics, rng: &mut impl Rng) -> Crop {
+        let (w, h) = (k.width, k.height);
+        let y0 = rng.gen_range(0..=h / 8);
+        let x0 = rng.gen_range(0..=w / 8);
+        let ch = rng.gen_range((7 * h / 8).min(h - y0)..=h - y0);
+        let cw = rng.gen_range((7 * w / 8).min(w - x0)..=w - x0);
+        Crop { x0, y0, w: cw, h: ch }
+    }
+}
+
+/// Bilinear crop-and-resize (half-pixel centres, no antialiasing) of a `c`-channel interleaved
+/// image `w`×`h`; the crop is given in a frame of `ref_w`×`ref_h` (the colour image) and scaled
+/// to this image's size. Returns planar `c × oh × ow`.
+pub fn crop_resize(img: &[f32], c: usize, (w, h): (usize, usize), crop: &Crop, (ref_w, ref_h): (u32, u32), (ow, oh): (usize, usize)) -> Vec<f32> {
+    let (sx, sy) = (w as f64 / ref_w as f64, h as f64 / ref_h as f64);
+    let (x0, y0, cw, ch) = (crop.x0 as f64 * sx, crop.y0 as f64 * sy, crop.w as f64 * sx, crop.h as f64 * sy);
+    let taps = |o: usize, n_out: usize, start: f64, len: f64, n_in: usize| {
+        let s = (start + (o as f64 + 0.5) * len / n_out as f64 - 0.5).clamp(0.0, (n_in - 1) as f64);
+        let i0 = s.floor() as usize;
+        (i0, (i0 + 1).min(n_in - 1), (s - i0 as f64) as f32)
+    };
+    let xs: Vec<_> = (0..ow).map(|o| taps(o, ow, x0, cw, w)).collect();
+    let ys: Vec<_> = (0..oh).map(|o| taps(o, oh, y0, ch, h)).collect();
+    let mut out = vec![0f32; c * oh * ow];
+    for (oy, &(y0, y1, ly)) in ys.iter().enumerate() {
+        for (ox, &(x0, x1, lx)) in xs.iter().enumerate() {
+            for k in 0..c {
+                let at = |x: usize, y: usize| img[(y * w + x) * c + k];
+                let top = at(x0, y0) * (1.0 - lx) + at(x1, y0) * lx;
+                let bot = at(x0, y1) * (1.0 - lx) + at(x1, y1) * lx;
+                out[(k * oh + oy) * ow + ox] = top * (1.0 - ly) + bot * ly;
+            }
+        }
+    }
+    out
+}
+
+/// Which conditions to compute (the rest stay zero, as the authors' `--no_*` switches).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Enabled {
+    pub traj: bool,
+    pub rays: bool,
+    pub depth: bool,
+    pub canny: bool,
+}
+
+impl Enabled {
+    pub const ALL: Enabled = Enabled { traj: true, rays: true, depth: true, canny: true };
+}
+
+/// Pixel-space network inputs of a window: `video` (V, 3, T, H, W) in [−1, 1] (frames whose
+/// colour is not held are zero) and `cond` (V, 15, T, H, W).
+pub struct Window {
+    pub t: usize,
+    pub h: usize,
+    pub w: usize,
+    pub video: Vec<f32>,
+    pub cond: Vec<f32>,
+}
+
+/// Intrinsics of view `v` after `crop` and the resize to `w`×`h`.
+pub fn window_intrinsics(k: &Intrinsics, crop: &Crop, (w, h): (usize, usize)) -> Intrinsics {
+    k.cropped(crop.x0, crop.y0, crop.w, crop.h).resized(w as u32, h as u32)
+}
+
+/// Build the inputs of frames `idx` (repeats allowed) at `h`×`w`; `colour` lists the positions
+/// in `idx` whose colour is read. Depth is min–max normalised over the whole window (all views
+/// and frames), as the released loader does per training sample, or over `range` (the
+/// released inference normalises over the whole episode: see `depth_range`).
+#[allow(clippy::too_many_arguments)]
+pub fn window(ep: &Episode, idx: &[usize], crops: &[Crop; 3], (h, w): (usize, usize), on: Enabled, colour: &[usize], range: Option<(f32, f32)>) -> Result<Window> {
+    let t = idx.len();
+    let plane = h * w;
+    let mut video = vec![0f32; 3 * 3 * t * plane];
+    let mut cond = vec![0f32; 3 * COND_CHANNELS * t * plane];
+    let at = |v: usize, c: usize, f: usize| ((v * COND_CHANNELS + c) * t + f) * plane;
+    if !colour.is_empty() {
+        let frames = ep.rgb(&colour.iter().map(|&p| idx[p]).collect::<Vec<_>>())?;
+        for (k, &p) in colour.iter().enumerate() {
+            for v in 0..3 {
+                let f = &frames[k][v];
+                let img: Vec<f32> = f.data.iter().map(|&x| x as f32 / 127.5 - 1.0).collect();
+                let r = crop_resize(&img, 3, (f.width as usize, f.height as usize), &crops[v], (ep.intrinsics[v].width, ep.intrinsics[v].height), (w, h));
+                for c in 0..3 {
+                    let dst = ((v * 3 + c) * t + p) * plane;
+                    video[dst..dst + plane].copy_from_slice(&r[c * plane..(c + 1) * plane]);
+                }
+            }
+        }
+    }
+    let ks: Vec<Intrinsics> = (0..3).map(|v| window_intrinsics(&ep.intrinsics[v], &crops[v], (w, h))).collect();
+    let radius = 50.0 * w as f64 / 512.0;
+    let line = (8.0 * w as f64 / 512.0).max(1.0);
+    let mut depth_all: Vec<f32> = Vec::with_capacity(3 * t * plane);
+    for (f, &i) in idx.iter().enumerate() {
+        if i >= ep.n {
+            return Err(DataError::invalid(Path::new(&ep.name), format!("frame {i} out of range 0..{}", ep.n)));
+        }
+        let d = if on.depth || on.canny { Some(ep.depth(i)?) } else { None };
+        for v in 0..3 {
+            if on.traj {
+                let m = action_map_sized(&ks[v], &ep.c2w[i][v], &ep.tools(i), &[[0.0; 3]; 2], ep.gripper[i], radius, line);
+                for c in 0..3 {
+                    let dst = at(v, c, f);
+                    for p in 0..plane {
+                        cond[dst + p] = m[p * 3 + c] as f32 / 127.5 - 1.0;
+                    }
+                }
+            }
+            if on.rays {
+                let (o, dir) = ray_map(&ks[v], &ep.c2w[i][v]);
+                for c in 0..3 {
+                    let (so, sd) = (at(v, 3 + c, f), at(v, 6 + c, f));
+                    for p in 0..plane {
+                        cond[so + p] = o[p][c];
+                        cond[sd + p] = dir[p][c];
+                    }
+                }
+            }
+            if let Some(d) = &d {
+                let df = &d[v];
+                if on.canny {
+                    let img: Vec<f32> = df.canny.iter().map(|&x| x as f32 / 255.0).collect();
+                    let r = crop_resize(&img, 1, (df.w, df.h), &crops[v], (ep.intrinsics[v].width, ep.intrinsics[v].height), (w, h));
+                    for c in 0..3 {
+                        let dst = at(v, 12 + c, f);
+                        for p in 0..plane {
+                            cond[dst + p] = (r[p] - 0.5) / 0.5;
+                        }
+                    }
+                }
+                if on.depth {
+                    depth_all.extend(crop_resize(&df.metres, 1, (df.w, df.h), &crops[v], (ep.intrinsics[v].width, ep.intrinsics[v].height), (w, h)));
+                }
+            }
+        }
+    }
+    if on.depth {
+        match range {
+            None => normalize_global(&mut depth_all),
+            Some((lo, hi)) => {
+                let span = (hi - lo).max(f32::MIN_POSITIVE);
+                depth_all.iter_mut().for_each(|v| *v = ((*v - lo) / span - 0.5) / 0.5);
+            }
+        }
+        // depth_all is (T, V, H, W) in push order.
+        for f in 0..t {
+            for v in 0..3 {
+                let src = &depth_all[(f * 3 + v) * plane..(f * 3 + v + 1) * plane];
+                for c in 0..3 {
+                    let dst = at(v, 9 + c, f);
+                    cond[dst..dst + plane].copy_from_slice(src);
+                }
+            }
+        }
+    }
+    Ok(Window { t, h, w, video, cond })
+}
+
+/// Min and max depth over frames `idx` of all views (at the stored resolution).
+pub fn depth_range(ep: &Episode, idx: &[usize]) -> Result<(f32, f32)> {
+    let mut r = (f32::INFINITY, f32::NEG_INFINITY);
+    for &i in idx {
+        for d in ep.depth(i)? {
+            for &z in &d.metres {
+                r = (r.0.min(z), r.1.max(z));
+            }
+        }
+    }
+    Ok(r)
+}
+
+/// PSNR (dB) of two images in [−1, 1] (peak-to-peak 2).
+pub fn psnr(a: &[f32], b: &[f32]) -> f64 {
+    let mse = a.iter().zip(b).map(|(x, y)| ((x.clamp(-1.0, 1.0) - y.clamp(-1.0, 1.0)) as f64).powi(2)).sum::<f64>() / a.len().max(1) as f64;
+    10.0 * (4.0 / mse.max(1e-12)).log10()
+}
+
+/// Mean SSIM (Gaussian window 11, σ 1.5, C₁ = (0.01·2)², C₂ = (0.03·2)²) of planar `c`×`h`×`w`
+/// images in [−1, 1], averaged over channels.
+pub fn ssim(a: &[f32], b: &[f32], c: usize, h: usize, w: usize) -> f64 {
+    let g: Vec<f64> = (-5..=5).map(|i: i32| (-(i * i) as f64 / (2.0 * 1.5 * 1.5)).exp()).collect();
+    let gs: f64 = g.iter().sum();
+    let g: Vec<f64> = g.iter().map(|x| x / gs).collect();
+    let blur = |x: &[f64]| -> Vec<f64> {
+        let mut tmp = vec![0.0; h * w];
+        let mut out = vec![0.0; h * w];
+        for y in 0..h {
+            for xx in 0..w {
+                tmp[y * w + xx] = (0..11).map(|k| g[k] * x[y * w + (xx as i64 + k as i64 - 5).clamp(0, w as i64 - 1) as usize]).sum();
+            }
+        }
+        for y in 0..h {
+            for xx in 0..w {
+                out[y * w + xx] = (0..11).map(|k| g[k] * tmp[(y as i64 + k as i64 - 5).clamp(0, h as i64 - 1) as usize * w + xx]).sum();
+            }
+        }
+        out
+    };
+    let (c1, c2) = (0.02f64.powi(2), 0.06f64.powi(2));
+    let mut total = 0.0;
+    for k in 0..c {
+        let x: Vec<f64> = a[k * h * w..(k + 1) * h * w].iter().map(|v| v.clamp(-1.0, 1.0) as f64).collect();
+        let y: Vec<f64> = b[k * h * w..(k + 1) * h * w].iter().map(|v| v.clamp(-1.0, 1.0) as f64).collect();
+        let (mx, my) = (blur(&x), blur(&y));
+        let sxx = blur(&x.iter().map(|v| v * v).collect::<Vec<_>>());
+        let syy = blur(&y.iter().map(|v| v * v).collect::<Vec<_>>());
+        let sxy = blur(&x.iter().zip(&y).map(|(p, q)| p * q).collect::<Vec<_>>());
+        let mut s = 0.0;
+        for i in 0..h * w {
+            let (vx, vy, cxy) = (sxx[i] - mx[i] * mx[i], syy[i] - my[i] * my[i], sxy[i] - mx[i] * my[i]);
+            s += ((2.0 * mx[i] * my[i] + c1) * (2.0 * cxy + c2)) / ((mx[i] * mx[i] + my[i] * my[i] + c1) * (vx + vy + c2));
+        }
+        total += s / (h * w) as f64;
+    }
+    total / c as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crop_resize_identity_and_shift() {
+        let (w, h) = (8, 6);
+        let img: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
+        let k = Intrinsics { fx: 10.0, fy: 10.0, ppx: 4.0, ppy: 3.0, width: w as u32, height: h as u32 };
+        assert_eq!(crop_resize(&img, 1, (w, h), &Crop::full(&k), (8, 6), (w, h)), img);
+        let c = Crop { x0: 2, y0: 1, w: 4, h: 3 };
+        let r = crop_resize(&img, 1, (w, h), &c, (8, 6), (4, 3));
+        assert_eq!(r[0], img[w + 2]);
+        // The intrinsics follow: the principal point moves with the crop.
+        let kc = window_intrinsics(&k, &c, (4, 3));
+        assert_eq!((kc.ppx, kc.ppy, kc.width), (2.0, 2.0, 4));
+    }
+
+    #[test]
+    fn psnr_and_ssim_of_equal_and_different_images() {
+        let a: Vec<f32> = (0..3 * 16 * 16).map(|i| ((i * 37 % 101) as f32 / 60.0) - 0.8).collect();
+        assert!(psnr(&a, &a) > 100.0);
+        assert!((ssim(&a, &a, 3, 16, 16) - 1.0).abs() < 1e-9);
+        let b: Vec<f32> = a.iter().map(|x| x + 0.1).collect();
+        assert!((psnr(&a, &b) - 10.0 * (4.0f64 / 0.01).log10()).abs() < 0.2);
+        let zeros = vec![0.0f32; a.len()];
+        assert!(ssim(&a, &zeros, 3, 16, 16) < 0.2);
+    }
+}

@@ -1,0 +1,44 @@
+//! `train videogen`: the loop of `train::videogen::trainer` with a progress bar; the trained
+//! DiT is written as `model.bpk` (with `prompt.safetensors` beside it, read by `infer videogen`).
+
+use anyhow::Result;
+use std::path::Path;
+use train::config::Loaded;
+use train::videogen::config::VideogenConfig;
+
+pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressStyle};
+    use train::backend::{NAME, Train, device};
+    use train::videogen::trainer::{Event, train};
+    let resolved = loaded.resolved();
+    if resume {
+        if let Some(ck) = train::recon::checkpoint::latest(dir) {
+            let st: train::recon::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
+            anyhow::ensure!(crate::config_body(&st.config) == crate::config_body(&resolved), "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values", dir.display(), ck.join("state.json").display());
+            tracing::info!("resuming from {} (step {})", ck.display(), st.step);
+        }
+    }
+    tracing::info!("backend `{NAME}`, run folder {}", dir.display());
+    let bar = ProgressBar::new(cfg.run.steps as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    let mut on = |e: &Event| match e {
+        Event::Start { first_step, train_episodes, val_episodes, parameters, .. } => {
+            bar.set_position(*first_step);
+            tracing::info!("{train_episodes} training / {val_episodes} held-out episodes, {parameters} parameters");
+        }
+        Event::Log { msg } => bar.println(msg),
+        Event::Step { step, loss, lr, samples_per_s, .. } => {
+            bar.set_position(*step);
+            bar.set_message(format!("loss {loss:.4}  lr {lr:.2e}  {samples_per_s:.2} samples/s"));
+        }
+        Event::Eval { step, psnr, ssim, video } => bar.println(format!("step {step} held-out first chunk: PSNR {psnr:.2} dB  SSIM {ssim:.4}  ({})", video.display())),
+        Event::Checkpoint { dir, .. } => bar.println(format!("checkpoint {}", dir.display())),
+    };
+    let model = train::<Train>(cfg, &resolved, dir, resume, None, &device::<Train>(), &mut on)?;
+    bar.finish();
+    models::vggt::import::save_burnpack(&model, &dir.join("model.bpk"))?;
+    let png = dir.join("metrics.png");
+    train::plot::plot_videogen_metrics(&dir.join("metrics.jsonl"), &png)?;
+    tracing::info!("wrote {} and {}", dir.join("model.bpk").display(), png.display());
+    Ok(())
+}

@@ -1,0 +1,353 @@
+//! The `train videogen` loop, step for step the authors' `ActionDepthCannyWMTrainer.train`:
+//! condition dropout (per batch as released, per sample as an option) → latents (memory frames
+//! encoded one by one, the future chunk as a clip; pixels for `codec = "pixel"`) → conditions
+//! resized to the latent grid (memory bilinear, future trilinear) → memory frames partly noised
+//! (`noise_to_first_frame`), σ from the training table shared by a sample's views → velocity
+//! MSE on future frames → AdamW (β 0.9/0.95, wd 5e-5) at a constant LR after a linear warm-up,
+//! global-norm clipping. Batches are prepared ahead by worker threads and depend only on
+//! (seed, step), so a resumed run draws exactly the batches of the uninterrupted one.
+//! Validation: the first chunk of each held-out episode generated from its first frame (as
+//! `infer videogen` does), PSNR/SSIM against the true frames, and a side-by-side video.
+//!
+//! Deviations: the released 8-bit AdamW (bitsandbytes) is a full-precision AdamW here; the
+//! warm-up is `lr·(t+1)/warmup` (torch's `constant_with_warmup` starts from 0 at step 0).
+
+use super::codec::Codec;
+use super::config::VideogenConfig;
+use super::data::{Batch, episodes, sample, train_batch};
+use super::dropout::{DropoutRates, Kept, apply, draw_batch};
+use super::generate::{GenOptions, Generator, latent_conditions};
+use super::objective::{masked_mse, memory_ratios, noisy_and_target};
+use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
+use crate::recon::checkpoint::{self, RunState};
+use crate::recon::data::rng_for;
+use crate::recon::trainer::TrainError;
+use burn::module::AutodiffModule;
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+use burn::tensor::backend::AutodiffBackend;
+use data::vgep::{COND_CHANNELS, Enabled, Episode};
+use models::diffusion::FlowMatch;
+use models::videogen::import::Reinit;
+use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
+use rand::Rng;
+use rand_distr::Distribution;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, mpsc};
+
+#[derive(Clone, Debug, serde::Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    Start { first_step: u64, steps: u64, train_episodes: usize, val_episodes: usize, parameters: usize },
+    Log { msg: String },
+    Step { step: u64, loss: f64, lr: f64, grad_norm: f64, samples_per_s: f64 },
+    Eval { step: u64, psnr: f64, ssim: f64, video: PathBuf },
+    Checkpoint { step: u64, dir: PathBuf },
+}
+
+/// The DiT configuration of `cfg`, checked against the codec's latent channels.
+pub fn model_config(cfg: &VideogenConfig, latent_channels: usize) -> Result<CosmosMvConfig, TrainError> {
+    let m = CosmosMvConfig::preset(&cfg.model.preset, cfg.model.views).map_err(TrainError::Config)?;
+    let want = latent_channels + COND_CHANNELS + 1;
+    if m.embed.in_channels != want || m.out_channels != latent_channels {
+        return Err(TrainError::Config(format!(
+            "model.preset `{}` takes {} input / {} output channels; codec `{}` needs {want} (latent {latent_channels} + 15 conditions + mask) / {latent_channels}",
+            cfg.model.preset, m.embed.in_channels, m.out_channels, cfg.model.codec
+        )));
+    }
+    Ok(m)
+}
+
+/// The codec of `cfg` (`pixel`, or `wan` from the `model.vae` folder).
+pub fn codec<B: Backend>(cfg: &VideogenConfig, device: &B::Device) -> Result<Codec<B>, TrainError> {
+    match cfg.model.codec.as_str() {
+        "pixel" => Ok(Codec::Pixel),
+        "wan" => {
+            if cfg.model.vae.is_empty() {
+                return Err(TrainError::Config("model.codec = \"wan\" needs model.vae (the Cosmos-Predict2 `vae/` folder)".into()));
+            }
+            let (c, vae) = models::vae::load_vae::<B>(Path::new(&cfg.model.vae), device)?;
+            let tiling = (cfg.data.sample_size[0] > 256).then(models::vae::Tiling::default);
+            Ok(Codec::Wan { cfg: c, vae, tiling })
+        }
+        o => Err(TrainError::Config(format!("model.codec `{o}` is not known (wan, pixel)"))),
+    }
+}
+
+/// The constant prompt embedding `[1, L, text_dim]`: `model.prompt` (tensor `prompt`) or a
+/// seeded N(0, 1) constant.
+pub fn prompt(cfg: &VideogenConfig, text_dim: usize) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
+    if cfg.model.prompt.is_empty() {
+        let mut rng = rng_for(cfg.run.seed, 0x7e47);
+        let n = cfg.model.prompt_tokens.max(1);
+        return Ok((vec![1, n, text_dim], (0..n * text_dim).map(|_| rand_distr::StandardNormal.sample(&mut rng)).collect()));
+    }
+    read_prompt(Path::new(&cfg.model.prompt), text_dim)
+}
+
+/// Read a prompt file (safetensors, f32 tensor `prompt` of shape `[1, L, text_dim]`).
+pub fn read_prompt(path: &Path, text_dim: usize) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
+    let bad = |m: String| TrainError::Data(data::DataError::invalid(path, m));
+    let bytes = std::fs::read(path).map_err(|e| data::DataError::io(path, e))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let t = st.tensor("prompt").map_err(|e| bad(format!("tensor `prompt`: {e}")))?;
+    let shape = t.shape().to_vec();
+    if t.dtype() != safetensors::Dtype::F32 || shape.len() != 3 || shape[0] != 1 || shape[2] != text_dim {
+        return Err(bad(format!("tensor `prompt` must be f32 [1, L, {text_dim}], found {:?} {shape:?}", t.dtype())));
+    }
+    let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(bad("tensor `prompt` holds NaN or infinite values".into()));
+    }
+    Ok((shape, v))
+}
+
+/// Write the prompt beside the checkpoints (inference reads it from the run folder).
+pub fn write_prompt(path: &Path, shape: &[usize], v: &[f32]) -> Result<(), TrainError> {
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.to_vec(), &bytes).map_err(|e| TrainError::Config(e.to_string()))?;
+    let out = safetensors::serialize(vec![("prompt".to_string(), view)], None).map_err(|e| TrainError::Config(e.to_string()))?;
+    data::atomic::write_bytes(path, &out)?;
+    Ok(())
+}
+
+pub fn dropout_rates(cfg: &VideogenConfig) -> DropoutRates {
+    let c = &cfg.conditions;
+    DropoutRates { depth: c.depth_dropout, canny: c.canny_dropout, all: c.all_dropout, traj: c.traj_dropout, rays: c.rays_dropout }
+}
+
+const CHANNELS: [(std::ops::Range<usize>, fn(&Kept) -> bool); 4] = [(0..3, |k| k.traj), (3..9, |k| k.rays), (9..12, |k| k.depth), (12..15, |k| k.canny)];
+
+/// The released loss of one batch (differentiable in the DiT).
+pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, codec: &Codec<B::InnerBackend>, prompt: &Tensor<B::InnerBackend, 3>, b: &Batch, cfg: &VideogenConfig, rng: &mut impl Rng) -> Tensor<B, 1> {
+    let dev = prompt.device();
+    let (v, np) = (cfg.model.views, cfg.data.n_previous);
+    let rows = b.samples * v;
+    let video = Tensor::<B::InnerBackend, 1>::from_floats(b.video.as_slice(), &dev).reshape([rows, 3, b.t, b.h, b.w]);
+    let lat = codec.encode(video, np, true);
+    let [_, c, t, lh, lw] = lat.dims();
+    // Dropout on the pixel-space conditions, then resize to the latent grid.
+    let kept = draw_batch(&dropout_rates(cfg), b.samples, cfg.conditions.per_sample_dropout, rng);
+    let mut cond = b.cond.clone();
+    let per_row = COND_CHANNELS * b.t * b.h * b.w;
+    for r in 0..rows {
+        apply(&mut cond[r * per_row..(r + 1) * per_row], &kept[r / v], &CHANNELS, b.t * b.h * b.w);
+    }
+    let cond = latent_conditions(&cond, rows, (b.t, b.h, b.w), np, t - np, (lh, lw));
+    let cond = Tensor::<B::InnerBackend, 1>::from_floats(cond.as_slice(), &dev).reshape([rows, COND_CHANNELS, t, lh, lw]);
+    let fm = FlowMatch::cosmos();
+    let sigma: Vec<f64> = (0..b.samples).map(|_| fm.train_sigma(rng.r#gen::<f64>())).collect();
+    let ratios: Vec<Vec<f64>> = (0..rows).map(|_| memory_ratios(np, cfg.conditions.noise_to_first_frame, rng)).collect();
+    let noise: Vec<f32> = (0..rows * c * t * lh * lw).map(|_| rand_distr::StandardNormal.sample(rng)).collect();
+    let noise = Tensor::<B::InnerBackend, 1>::from_floats(noise.as_slice(), &dev).reshape([rows, c, t, lh, lw]);
+    let (noisy, target) = noisy_and_target(lat, noise, &sigma, v, &ratios);
+    let mask_f: Vec<f32> = (0..t).map(|k| if k < np { 1.0 } else { 0.0 }).collect();
+    let mask = Tensor::<B::InnerBackend, 1>::from_floats(mask_f.as_slice(), &dev).reshape([1, 1, t, 1, 1]).expand([rows, 1, t, lh, lw]);
+    // Network timestep: σ on future frames (RF t = σ in training), σ_cond's t on memory frames.
+    let tc = FlowMatch::model_t(fm.sigma_cond) as f32;
+    let tv: Vec<f32> = (0..rows).flat_map(|r| (0..t).map(|k| if k < np { tc } else { sigma[r / v] as f32 }).collect::<Vec<_>>()).collect();
+    let tt = Tensor::<B::InnerBackend, 1>::from_floats(tv.as_slice(), &dev).reshape([rows, t]);
+    let text = prompt.clone().expand([b.samples, prompt.dims()[1], prompt.dims()[2]]);
+    let pad = Tensor::<B::InnerBackend, 4>::zeros([1, 1, lh, lw], &dev);
+    let x = Tensor::<B, 5>::from_inner(Tensor::cat(vec![noisy, cond], 1));
+    let (pred, _) = dit.forward(m, x, Tensor::from_inner(mask), Tensor::from_inner(tt), Tensor::from_inner(text), Some(Tensor::from_inner(pad)), v, Some(30.0));
+    masked_mse(pred, Tensor::from_inner(target), &mask_f)
+}
+
+/// Frames as RGB images with the three views side by side (and the truth above, when given).
+pub fn side_by_side(frames: &[[Vec<f32>; 3]], truth: Option<&[[Vec<f32>; 3]]>, (h, w): (usize, usize)) -> Vec<data::video::RgbFrame> {
+    let rows = 1 + truth.is_some() as usize;
+    frames
+        .iter()
+        .enumerate()
+        .map(|(f, views)| {
+            let mut img = data::video::RgbFrame::new((3 * w) as u32, (rows * h) as u32);
+            for (row, src) in std::iter::once(truth.map(|t| &t[f])).flatten().chain(std::iter::once(views)).enumerate() {
+                for (v, planar) in src.iter().enumerate() {
+                    for y in 0..h {
+                        for x in 0..w {
+                            let i = ((row * h + y) * 3 * w + v * w + x) * 3;
+                            for c in 0..3 {
+                                img.data[i + c] = ((planar[(c * h + y) * w + x].clamp(-1.0, 1.0) + 1.0) * 127.5).round() as u8;
+                            }
+                        }
+                    }
+                }
+            }
+            img
+        })
+        .collect()
+}
+
+/// Generate the first chunk of every held-out episode; mean PSNR/SSIM over its future frames and
+/// the side-by-side video (truth above) of the first episode.
+pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &VideogenConfig, video: &Path) -> Result<(f64, f64), TrainError> {
+    let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
+    let c = &cfg.conditions;
+    let o = GenOptions { size: (h, w), chunk: cfg.data.chunk, n_prev: cfg.data.n_previous, steps: cfg.conditions.sample_steps, on: Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny }, off_by_four: false, max_frames: Some(cfg.data.chunk + 1), seed: cfg.run.seed };
+    let (mut p, mut s, mut k) = (0.0, 0.0, 0usize);
+    for (e, ep) in val.iter().enumerate() {
+        let made = g.episode(ep, &o, &mut |_, _| {})?;
+        let n = made.len();
+        let truth = sample(ep, &(0..n).collect::<Vec<_>>(), cfg, false, &mut rng_for(0, 0))?;
+        let tf: Vec<[Vec<f32>; 3]> = (0..n).map(|f| std::array::from_fn(|v| (0..3).flat_map(|ch| truth.video[((v * 3 + ch) * n + f) * h * w..((v * 3 + ch) * n + f + 1) * h * w].iter().copied()).collect())).collect();
+        for f in 1..n {
+            for v in 0..3 {
+                p += data::vgep::psnr(&made[f][v], &tf[f][v]);
+                s += data::vgep::ssim(&made[f][v], &tf[f][v], 3, h, w);
+                k += 1;
+            }
+        }
+        if e == 0 {
+            let s = 64u32.div_ceil(2 * h as u32).max(1);
+            let sheets: Vec<_> = side_by_side(&made, Some(&tf), (h, w)).iter().map(|f| f.upscaled(s)).collect();
+            data::video::write_video(video, data::video::VideoCodec::Av1, 10, &sheets)?;
+        }
+    }
+    Ok((p / k.max(1) as f64, s / k.max(1) as f64))
+}
+
+fn prefetch(eps: Vec<Arc<Episode>>, cfg: VideogenConfig, first: u64, end: u64) -> Vec<mpsc::Receiver<data::Result<Batch>>> {
+    let w = cfg.data.workers.max(1) as u64;
+    (0..w)
+        .map(|wi| {
+            let (tx, rx) = mpsc::sync_channel(2);
+            let (eps, cfg) = (eps.clone(), cfg.clone());
+            std::thread::spawn(move || {
+                let mut k = first + (wi + w - first % w) % w;
+                while k < end {
+                    if tx.send(train_batch(&eps, &cfg, &mut rng_for(cfg.run.seed, k))).is_err() {
+                        return;
+                    }
+                    k += w;
+                }
+            });
+            rx
+        })
+        .collect()
+}
+
+/// Build the DiT (random init, or `model.init` loaded strictly / with the GE-Sim patch
+/// re-initialisation when `model.reinit_patch_embed`).
+pub fn build<B: Backend>(cfg: &VideogenConfig, m: &CosmosMvConfig, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<CosmosMvDit<B>, TrainError> {
+    B::seed(device, cfg.run.seed);
+    let mut dit = m.init::<B>(device);
+    if !cfg.model.init.is_empty() {
+        let p = Path::new(&cfg.model.init);
+        if p.extension().is_some_and(|e| e == "bpk") {
+            models::vggt::import::load_burnpack(&mut dit, p)?;
+        } else {
+            let r = dit.load_checkpoint(m, p, if cfg.model.reinit_patch_embed { Reinit::PatchEmbed } else { Reinit::Strict })?;
+            for (k, s) in r.reinitialised {
+                on(&Event::Log { msg: format!("{}: `{k}` has shape {s:?} there; re-initialised (model.reinit_patch_embed)", p.display()) });
+            }
+        }
+    }
+    Ok(dit)
+}
+
+/// Run (or resume) training into `run_dir`; `stop_after` ends early after that many steps.
+pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<CosmosMvDit<B>, TrainError> {
+    std::fs::create_dir_all(run_dir.join("samples")).map_err(|e| data::DataError::io(run_dir, e))?;
+    let (tr, val) = episodes(cfg)?;
+    if tr.is_empty() {
+        return Err(TrainError::Config("no training episodes in data.roots".into()));
+    }
+    let codec = codec::<B::InnerBackend>(cfg, device)?;
+    let m = model_config(cfg, codec.channels())?;
+    let f = codec.spatial_factor() * m.embed.patch[1];
+    if cfg.data.sample_size[0] % f != 0 || cfg.data.sample_size[1] % f != 0 {
+        return Err(TrainError::Config(format!("data.sample_size {:?} must be divisible by {f} (codec × patch)", cfg.data.sample_size)));
+    }
+    let mut dit = build::<B>(cfg, &m, device, on)?;
+    let (ps, pv) = prompt(cfg, m.block.text_dim)?;
+    write_prompt(&run_dir.join("prompt.safetensors"), &ps, &pv)?;
+    let prompt_t = Tensor::<B::InnerBackend, 1>::from_floats(pv.as_slice(), device).reshape([ps[0], ps[1], ps[2]]);
+    let o = &cfg.optim;
+    let mut opt = AdamW::<B>::new(AdamWConfig { betas: o.betas, eps: o.eps, weight_decay: o.weight_decay, clip_grad_norm: o.clip_grad_norm, groups: vec![Group { prefix: String::new(), lr: o.lr, frozen: false }] });
+    let mut step = 0u64;
+    if resume && let Some(dir) = checkpoint::latest(run_dir) {
+        step = checkpoint::load(&dir, &mut dit, &mut opt, device)?.step;
+    }
+    if o.bf16 {
+        on(&Event::Log { msg: "optim.bf16: burn has no autocast; this run computes in f32 (see README, videogen)".into() });
+    }
+    let total = cfg.run.steps as u64;
+    // Constant after the warm-up: a cosine from lr to min_lr = lr.
+    let sched = Schedule { total, warmup: o.warmup_steps as u64, min_lr: o.lr };
+    let end = stop_after.map_or(total, |n| (step + n).min(total));
+    on(&Event::Start { first_step: step, steps: total, train_episodes: tr.len(), val_episodes: val.len(), parameters: dit.num_params() });
+    let rx = prefetch(tr, cfg.clone(), step, end);
+    let metrics = run_dir.join("metrics.jsonl");
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&metrics).map_err(|e| data::DataError::io(&metrics, e))?;
+    let write = |e: &Event, log: &mut std::fs::File| {
+        use std::io::Write;
+        let _ = writeln!(log, "{}", serde_json::to_string(e).unwrap_or_default());
+    };
+    let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved.to_string() };
+    while step < end {
+        let t0 = std::time::Instant::now();
+        let b = rx[(step % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
+        let mut rng = rng_for(cfg.run.seed ^ 0x5eed, step);
+        let loss = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
+        let value = loss.clone().into_scalar().elem::<f64>();
+        if !value.is_finite() {
+            return Err(TrainError::NonFinite { step, value });
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &dit);
+        let (d, norm) = opt.step(&sched, dit, grads);
+        dit = d;
+        step += 1;
+        let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: b.samples as f64 / t0.elapsed().as_secs_f64() };
+        if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
+            write(&ev, &mut log);
+        }
+        on(&ev);
+        let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
+        if every(cfg.run.eval_every) && !val.is_empty() {
+            let inner = dit.valid();
+            let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone() };
+            let video = run_dir.join("samples").join(format!("step_{step:07}.mp4"));
+            let (psnr, ssim) = validate(&g, &val, cfg, &video)?;
+            let ev = Event::Eval { step, psnr, ssim, video };
+            write(&ev, &mut log);
+            on(&ev);
+        }
+        if every(cfg.run.checkpoint_every) || step == end {
+            let dir = checkpoint::save(run_dir, &dit, &opt, &state(step))?;
+            on(&Event::Checkpoint { step, dir });
+        }
+    }
+    Ok(dit)
+}
+
+/// A trained run loaded for generation: its config, the DiT, the codec and the prompt.
+pub struct Trained<B: Backend> {
+    pub cfg: VideogenConfig,
+    pub model: CosmosMvConfig,
+    pub dit: CosmosMvDit<B>,
+    pub codec: Codec<B>,
+    pub prompt: Tensor<B, 3>,
+}
+
+/// Load a `train videogen` run folder (`config.resolved.toml`, `prompt.safetensors`, and
+/// `model.bpk` or its latest checkpoint), or a checkpoint folder inside one.
+pub fn load_run<B: Backend>(run: &Path, device: &B::Device) -> Result<Trained<B>, TrainError> {
+    let (root, weights) = if run.join("state.json").is_file() {
+        (run.parent().and_then(|p| p.parent()).map(Path::to_path_buf).unwrap_or_default(), run.join("model.bpk"))
+    } else if run.join("model.bpk").is_file() {
+        (run.to_path_buf(), run.join("model.bpk"))
+    } else {
+        let ck = checkpoint::latest(run).ok_or_else(|| TrainError::Config(format!("{}: no model.bpk and no complete checkpoint (is this a `train videogen` run folder?)", run.display())))?;
+        (run.to_path_buf(), ck.join("model.bpk"))
+    };
+    let cfg_path = root.join("config.resolved.toml");
+    let cfg: VideogenConfig = crate::config::load(&cfg_path, &[]).and_then(|l| l.parse()).map_err(|e| TrainError::Config(format!("{}: {e}", cfg_path.display())))?;
+    let codec = codec::<B>(&cfg, device)?;
+    let model = model_config(&cfg, codec.channels())?;
+    let mut dit = model.init::<B>(device);
+    models::vggt::import::load_burnpack(&mut dit, &weights)?;
+    let (ps, pv) = read_prompt(&root.join("prompt.safetensors"), model.block.text_dim)?;
+    let prompt = Tensor::<B, 1>::from_floats(pv.as_slice(), device).reshape([ps[0], ps[1], ps[2]]);
+    Ok(Trained { cfg, model, dit, codec, prompt })
+}
