@@ -19,6 +19,8 @@ use crate::conditions::{action_map_sized, depth_canny_annotate, normalize_global
 use crate::depth::{DepthUnit, read_depth_png};
 use crate::error::{DataError, Result};
 use crate::geom::{Intrinsics, Pose, QuatOrder, pose_from_pq, pose_from_rt};
+pub use crate::crop::{Crop, crop_resize, window_intrinsics};
+pub use crate::metrics::{psnr, ssim};
 use crate::video::{RgbFrame, decode_each};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -152,9 +154,11 @@ impl Episode {
                 for (v, cam) in CAMERAS.iter().enumerate().skip(1) {
                     let p = d.join(format!("{cam}_extrinsic.npy"));
                     let (shape, w2c) = read_npy_f32(&p)?;
-                    if shape.len() != 3 || shape[0] < n || shape[1] != 3 || shape[2] != 4 {
-                        return Err(DataError::invalid(&p, format!("expected ({n}, 3, 4) w2c relative to the head, found {shape:?}")));
+                    if shape.len() != 3 || shape[0] == 0 || shape[1] != 3 || shape[2] != 4 {
+                        return Err(DataError::invalid(&p, format!("expected (T, 3, 4) w2c relative to the head, found {shape:?}")));
                     }
+                    // A partial annotation (`--max-frames`) covers the episode's first frames.
+                    c2w.truncate(shape[0]);
                     for (i, row) in c2w.iter_mut().enumerate() {
                         let m = &w2c[12 * i..12 * i + 12];
                         let rel = pose_from_rt([[m[0], m[1], m[2]], [m[4], m[5], m[6]], [m[8], m[9], m[10]]].map(|r| r.map(|x| x as f64)), [m[3] as f64, m[7] as f64, m[11] as f64]);
@@ -181,6 +185,10 @@ impl Episode {
         } else {
             Rgb::Videos(ep.paths.videos.clone())
         };
+        let n = c2w.len();
+        let (mut ee, mut gripper) = (ee, gripper);
+        ee.truncate(n);
+        gripper.truncate(n);
         Ok(Episode { name: format!("{task}/{episode}"), n, intrinsics: ep.intrinsics, c2w, ee, gripper, rgb, depth })
     }
 
@@ -259,57 +267,6 @@ impl Episode {
     }
 }
 
-/// A crop window on the colour image of one view (pixels).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Crop {
-    pub x0: u32,
-    pub y0: u32,
-    pub w: u32,
-    pub h: u32,
-}
-
-impl Crop {
-    pub fn full(k: &Intrinsics) -> Crop {
-        Crop { x0: 0, y0: 0, w: k.width, h: k.height }
-    }
-    /// The released `gen_crop_config`: start ≤ 1/8 of the side, size ≥ 7/8 (within the image).
-    pub fn random(k: &Intrinsics, rng: &mut impl Rng) -> Crop {
-        let (w, h) = (k.width, k.height);
-        let y0 = rng.gen_range(0..=h / 8);
-        let x0 = rng.gen_range(0..=w / 8);
-        let ch = rng.gen_range((7 * h / 8).min(h - y0)..=h - y0);
-        let cw = rng.gen_range((7 * w / 8).min(w - x0)..=w - x0);
-        Crop { x0, y0, w: cw, h: ch }
-    }
-}
-
-/// Bilinear crop-and-resize (half-pixel centres, no antialiasing) of a `c`-channel interleaved
-/// image `w`×`h`; the crop is given in a frame of `ref_w`×`ref_h` (the colour image) and scaled
-/// to this image's size. Returns planar `c × oh × ow`.
-pub fn crop_resize(img: &[f32], c: usize, (w, h): (usize, usize), crop: &Crop, (ref_w, ref_h): (u32, u32), (ow, oh): (usize, usize)) -> Vec<f32> {
-    let (sx, sy) = (w as f64 / ref_w as f64, h as f64 / ref_h as f64);
-    let (x0, y0, cw, ch) = (crop.x0 as f64 * sx, crop.y0 as f64 * sy, crop.w as f64 * sx, crop.h as f64 * sy);
-    let taps = |o: usize, n_out: usize, start: f64, len: f64, n_in: usize| {
-        let s = (start + (o as f64 + 0.5) * len / n_out as f64 - 0.5).clamp(0.0, (n_in - 1) as f64);
-        let i0 = s.floor() as usize;
-        (i0, (i0 + 1).min(n_in - 1), (s - i0 as f64) as f32)
-    };
-    let xs: Vec<_> = (0..ow).map(|o| taps(o, ow, x0, cw, w)).collect();
-    let ys: Vec<_> = (0..oh).map(|o| taps(o, oh, y0, ch, h)).collect();
-    let mut out = vec![0f32; c * oh * ow];
-    for (oy, &(y0, y1, ly)) in ys.iter().enumerate() {
-        for (ox, &(x0, x1, lx)) in xs.iter().enumerate() {
-            for k in 0..c {
-                let at = |x: usize, y: usize| img[(y * w + x) * c + k];
-                let top = at(x0, y0) * (1.0 - lx) + at(x1, y0) * lx;
-                let bot = at(x0, y1) * (1.0 - lx) + at(x1, y1) * lx;
-                out[(k * oh + oy) * ow + ox] = top * (1.0 - ly) + bot * ly;
-            }
-        }
-    }
-    out
-}
-
 /// Which conditions to compute (the rest stay zero, as the authors' `--no_*` switches).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Enabled {
@@ -331,11 +288,6 @@ pub struct Window {
     pub w: usize,
     pub video: Vec<f32>,
     pub cond: Vec<f32>,
-}
-
-/// Intrinsics of view `v` after `crop` and the resize to `w`×`h`.
-pub fn window_intrinsics(k: &Intrinsics, crop: &Crop, (w, h): (usize, usize)) -> Intrinsics {
-    k.cropped(crop.x0, crop.y0, crop.w, crop.h).resized(w as u32, h as u32)
 }
 
 /// Build the inputs of frames `idx` (repeats allowed) at `h`×`w`; `colour` lists the positions
@@ -443,80 +395,4 @@ pub fn depth_range(ep: &Episode, idx: &[usize]) -> Result<(f32, f32)> {
         }
     }
     Ok(r)
-}
-
-/// PSNR (dB) of two images in [−1, 1] (peak-to-peak 2).
-pub fn psnr(a: &[f32], b: &[f32]) -> f64 {
-    let mse = a.iter().zip(b).map(|(x, y)| ((x.clamp(-1.0, 1.0) - y.clamp(-1.0, 1.0)) as f64).powi(2)).sum::<f64>() / a.len().max(1) as f64;
-    10.0 * (4.0 / mse.max(1e-12)).log10()
-}
-
-/// Mean SSIM (Gaussian window 11, σ 1.5, C₁ = (0.01·2)², C₂ = (0.03·2)²) of planar `c`×`h`×`w`
-/// images in [−1, 1], averaged over channels.
-pub fn ssim(a: &[f32], b: &[f32], c: usize, h: usize, w: usize) -> f64 {
-    let g: Vec<f64> = (-5..=5).map(|i: i32| (-(i * i) as f64 / (2.0 * 1.5 * 1.5)).exp()).collect();
-    let gs: f64 = g.iter().sum();
-    let g: Vec<f64> = g.iter().map(|x| x / gs).collect();
-    let blur = |x: &[f64]| -> Vec<f64> {
-        let mut tmp = vec![0.0; h * w];
-        let mut out = vec![0.0; h * w];
-        for y in 0..h {
-            for xx in 0..w {
-                tmp[y * w + xx] = (0..11).map(|k| g[k] * x[y * w + (xx as i64 + k as i64 - 5).clamp(0, w as i64 - 1) as usize]).sum();
-            }
-        }
-        for y in 0..h {
-            for xx in 0..w {
-                out[y * w + xx] = (0..11).map(|k| g[k] * tmp[(y as i64 + k as i64 - 5).clamp(0, h as i64 - 1) as usize * w + xx]).sum();
-            }
-        }
-        out
-    };
-    let (c1, c2) = (0.02f64.powi(2), 0.06f64.powi(2));
-    let mut total = 0.0;
-    for k in 0..c {
-        let x: Vec<f64> = a[k * h * w..(k + 1) * h * w].iter().map(|v| v.clamp(-1.0, 1.0) as f64).collect();
-        let y: Vec<f64> = b[k * h * w..(k + 1) * h * w].iter().map(|v| v.clamp(-1.0, 1.0) as f64).collect();
-        let (mx, my) = (blur(&x), blur(&y));
-        let sxx = blur(&x.iter().map(|v| v * v).collect::<Vec<_>>());
-        let syy = blur(&y.iter().map(|v| v * v).collect::<Vec<_>>());
-        let sxy = blur(&x.iter().zip(&y).map(|(p, q)| p * q).collect::<Vec<_>>());
-        let mut s = 0.0;
-        for i in 0..h * w {
-            let (vx, vy, cxy) = (sxx[i] - mx[i] * mx[i], syy[i] - my[i] * my[i], sxy[i] - mx[i] * my[i]);
-            s += ((2.0 * mx[i] * my[i] + c1) * (2.0 * cxy + c2)) / ((mx[i] * mx[i] + my[i] * my[i] + c1) * (vx + vy + c2));
-        }
-        total += s / (h * w) as f64;
-    }
-    total / c as f64
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn crop_resize_identity_and_shift() {
-        let (w, h) = (8, 6);
-        let img: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
-        let k = Intrinsics { fx: 10.0, fy: 10.0, ppx: 4.0, ppy: 3.0, width: w as u32, height: h as u32 };
-        assert_eq!(crop_resize(&img, 1, (w, h), &Crop::full(&k), (8, 6), (w, h)), img);
-        let c = Crop { x0: 2, y0: 1, w: 4, h: 3 };
-        let r = crop_resize(&img, 1, (w, h), &c, (8, 6), (4, 3));
-        assert_eq!(r[0], img[w + 2]);
-        // The intrinsics follow: the principal point moves with the crop.
-        let kc = window_intrinsics(&k, &c, (4, 3));
-        assert_eq!((kc.ppx, kc.ppy, kc.width), (2.0, 2.0, 4));
-    }
-
-    #[test]
-    fn psnr_and_ssim_of_equal_and_different_images() {
-        let a: Vec<f32> = (0..3 * 16 * 16).map(|i| ((i * 37 % 101) as f32 / 60.0) - 0.8).collect();
-        assert!(psnr(&a, &a) > 100.0);
-        assert!((ssim(&a, &a, 3, 16, 16) - 1.0).abs() < 1e-9);
-        let b: Vec<f32> = a.iter().map(|x| x + 0.1).collect();
-        assert!((psnr(&a, &b) - 10.0 * (4.0f64 / 0.01).log10()).abs() < 0.2);
-        let zeros = vec![0.0f32; a.len()];
-        assert!(ssim(&a, &zeros, 3, 16, 16) < 0.2);
-    }
 }

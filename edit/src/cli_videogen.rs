@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use burn::backend::Flex;
 use data::vgep::Enabled;
-use edit::videogen::{measure, open_demo, write_generated};
+use edit::videogen::{contact_sheet, measure, open_demo, write_generated};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use train::videogen::generate::{GenOptions, Generator};
@@ -92,7 +92,7 @@ pub fn run(a: VideogenArgs) -> Result<()> {
             tracing::info!("{name}: {} frames, PSNR {p:.2} dB (head {:.2}, left {:.2}, right {:.2}), SSIM {s:.4}", frames.len(), pv[0], pv[1], pv[2]);
             let m = serde_json::json!({ "frames": frames.len(), "psnr": p, "ssim": s, "psnr_per_view": pv, "depth": a.depth, "steps": a.steps, "seed": a.seed, "off_by_four": a.off_by_four, "conditions": { "depth": on.depth, "canny": on.canny, "traj": on.traj, "rays": on.rays } });
             summary.push(m.clone());
-            Some(m)
+            Some((m, contact_sheet(ep, &frames, size, 10)?))
         } else {
             None
         };

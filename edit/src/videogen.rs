@@ -6,7 +6,8 @@
 //! - `camera/{k}/{view}_color.jpg`, k = 0 … N − 1 (k = 0 is the input first frame), the layout
 //!   the authors' generation script writes;
 //! - `preview.mp4`: the three views side by side (AV1; upscaled to ≥ 64 rows for the encoder);
-//! - `metrics.json` when measured against an episode's true frames (PSNR, SSIM per view).
+//! - `metrics.json` and `compare.png` when measured against an episode's true frames (PSNR,
+//!   SSIM per view; ten frames spread over the episode, truth above generated, per view).
 //!
 //! Deviation: the trajectory maps use the demo's `state/effector/position` (0–120), the value
 //! the model is trained on; the released script rescales `action/*_effector/position`·85 + 35.
@@ -103,8 +104,34 @@ pub fn measure(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize)) -
     Ok((p / (3.0 * k), s / (3.0 * k), pv.map(|x| x / k)))
 }
 
+/// Truth above generated for each view, at `cols` frames spread over the episode (×4 nearest).
+pub fn contact_sheet(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize), cols: usize) -> Result<image::RgbImage> {
+    let n = frames.len();
+    let ks: Vec<usize> = (0..cols).map(|j| j * (n - 1) / (cols - 1).max(1)).collect();
+    let crops: [Crop; 3] = std::array::from_fn(|v| Crop::full(&ep.intrinsics[v]));
+    let off = Enabled { traj: false, rays: false, depth: false, canny: false };
+    let t = ks.len();
+    let win = window(ep, &ks, &crops, (h, w), off, &(0..t).collect::<Vec<_>>(), None)?;
+    let mut img = image::RgbImage::from_pixel((cols * w) as u32, (6 * h) as u32, image::Rgb([255, 255, 255]));
+    for (j, &k) in ks.iter().enumerate() {
+        for v in 0..3 {
+            let truth: Vec<f32> = (0..3).flat_map(|c| win.video[((v * 3 + c) * t + j) * h * w..((v * 3 + c) * t + j + 1) * h * w].iter().copied()).collect();
+            for (r, src) in [(2 * v, &truth), (2 * v + 1, &frames[k][v])] {
+                let f = to_rgb(src, (h, w));
+                for y in 0..h {
+                    for x in 0..w {
+                        let i = (y * w + x) * 3;
+                        img.put_pixel((j * w + x) as u32, (r * h + y) as u32, image::Rgb([f.data[i], f.data[i + 1], f.data[i + 2]]));
+                    }
+                }
+            }
+        }
+    }
+    Ok(image::imageops::resize(&img, img.width() * 4, img.height() * 4, image::imageops::FilterType::Nearest))
+}
+
 /// Write one generated demo (frames `[N][3 views]`, planar [−1, 1]) to `<out>/<name>/`.
-pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (usize, usize), metrics: Option<serde_json::Value>) -> Result<PathBuf> {
+pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (usize, usize), metrics: Option<(serde_json::Value, image::RgbImage)>) -> Result<PathBuf> {
     let dest = out.join(name);
     if dest.exists() {
         return Err(EditError::Input(dest, "already exists (remove it to generate again)".into()));
@@ -132,8 +159,10 @@ pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (
         preview.push(sheet.upscaled(s));
     }
     write_video(&stage.join("preview.mp4"), VideoCodec::Av1, 30, &preview)?;
-    if let Some(m) = metrics {
+    if let Some((m, sheet)) = metrics {
         data::atomic::write_json(&stage.join("metrics.json"), &m)?;
+        let p = stage.join("compare.png");
+        sheet.save(&p).map_err(|e| data::DataError::image(&p, e))?;
     }
     std::fs::rename(&stage, &dest).map_err(|e| data::DataError::io(&dest, e))?;
     Ok(dest)

@@ -73,6 +73,7 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
     let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fixed.join("metrics.json")).unwrap()).unwrap();
     assert!(metrics["psnr"].as_f64().unwrap().is_finite() && metrics["ssim"].as_f64().unwrap().is_finite());
     assert_eq!(metrics["frames"], 10);
+    assert_eq!(image::open(fixed.join("compare.png")).unwrap().to_rgb8().dimensions(), (10 * 32 * 4, 6 * 24 * 4));
     for k in 1..=4 {
         assert_eq!(jpg(&fixed.join(format!("camera/{k}/head_color.jpg"))), jpg(&released.join(format!("camera/{k}/head_color.jpg"))), "chunk 0, frame {k}");
     }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use train::bench;
 use train::config::{Loaded, load};
 
+mod bench_dit;
 mod cli_videogen;
 mod convert;
 use convert::{convert, convert_dit};
@@ -78,7 +79,8 @@ enum Cmd {
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
-        /// Comma-separated: backend, decode, synth, vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16
+        /// Comma-separated: backend, decode, synth, vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16,
+        /// dit (video DiT forward / training step), dit-2b-memory[:BLOCKS] (r2e2r_2b forward memory)
         /// (run the two vggt-1b rows as separate invocations: the default dtype is per process).
         #[arg(long, default_value = "backend,decode,synth")]
         what: String,
@@ -233,6 +235,12 @@ fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&str>) -> Re
             println!("| {NAME} | {g:.1} | pre-norm, exact GELU | {t} | {f:.0} | {ff:.0} | {b:.0} | {bf:.0} |");
         }
         println!();
+    }
+    if what.contains(&"dit") {
+        bench_dit::bench_dit(torch)?;
+    }
+    if let Some(l) = what.iter().find_map(|w| w.strip_prefix("dit-2b-memory")) {
+        bench_dit::bench_2b_memory(l.trim_start_matches(':').parse().unwrap_or(28))?;
     }
     if what.contains(&"vggt") {
         bench_vggt(torch)?;

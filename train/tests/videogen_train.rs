@@ -139,8 +139,9 @@ fn training_logs_validates_resumes_exactly_and_loads_back() {
     let metrics = std::fs::read_to_string(tmp.path().join("loop/metrics.jsonl")).unwrap();
     assert_eq!(metrics.lines().filter(|l| l.contains("\"loss\"")).count(), 10);
 
-    // Resume: 3 steps, stop, resume to 6 == 6 straight.
-    let (cfg, res) = config(&root, &["run.steps=6", "run.eval_every=0", "run.checkpoint_every=3"]);
+    // Resume (with two accumulated micro-batches per step): 3 steps, stop, resume to 6 == 6
+    // straight.
+    let (cfg, res) = config(&root, &["run.steps=6", "run.eval_every=0", "run.checkpoint_every=3", "run.accum_steps=2"]);
     let straight = train::<A>(&cfg, &res, &tmp.path().join("a"), false, None, &dev, &mut |_| {}).unwrap();
     train::<A>(&cfg, &res, &tmp.path().join("b"), false, Some(3), &dev, &mut |_| {}).unwrap();
     let resumed = train::<A>(&cfg, &res, &tmp.path().join("b"), true, None, &dev, &mut |_| {}).unwrap();

@@ -106,9 +106,20 @@ fn rotate_half<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
 }
 
 /// softmax(q·kᵀ/√d)·v on `[B, H, L, d]`.
+/// Without autodiff the backend's fused attention runs (flex: a KV-tiled CPU kernel that never
+/// holds the score matrix — the 25 344-token cross-view blocks of the 2B model would need
+/// 16·25 344² scores); with autodiff (whose `attention` backward is the decomposed form anyway)
+/// the written-out form below.
 fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
     let d = q.dims()[3] as f64;
-    softmax_rows(q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt())).matmul(v)
+    if !B::ad_enabled(&q.device()) {
+        return burn::tensor::module::attention(q, k, v, None, None, burn::tensor::ops::AttentionModuleOptions { scale: Some(1.0 / d.sqrt()), softcap: None, is_causal: false });
+    }
+    let s = q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt());
+    // The product form pays off where broadcasts are slow (flex); libtorch and the GPU backends
+    // broadcast natively and run their own softmax faster.
+    let s = if B::name(&s.device()).contains("flex") { softmax_rows(s) } else { burn::tensor::activation::softmax(s, 3) };
+    s.matmul(v)
 }
 
 /// Softmax over the last axis with the row statistics broadcast by matrix products (a column of

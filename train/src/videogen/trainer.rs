@@ -277,7 +277,8 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
     let sched = Schedule { total, warmup: o.warmup_steps as u64, min_lr: o.lr };
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     on(&Event::Start { first_step: step, steps: total, train_episodes: tr.len(), val_episodes: val.len(), parameters: dit.num_params() });
-    let rx = prefetch(tr, cfg.clone(), step, end);
+    let accum = cfg.run.accum_steps.max(1) as u64;
+    let rx = prefetch(tr, cfg.clone(), step * accum, end * accum);
     let metrics = run_dir.join("metrics.jsonl");
     let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&metrics).map_err(|e| data::DataError::io(&metrics, e))?;
     let write = |e: &Event, log: &mut std::fs::File| {
@@ -287,18 +288,30 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
     let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved.to_string() };
     while step < end {
         let t0 = std::time::Instant::now();
-        let b = rx[(step % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
-        let mut rng = rng_for(cfg.run.seed ^ 0x5eed, step);
-        let loss = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
-        let value = loss.clone().into_scalar().elem::<f64>();
-        if !value.is_finite() {
-            return Err(TrainError::NonFinite { step, value });
+        // `accum_steps` micro-batches per optimizer step (batch k = step·accum + micro), each
+        // loss divided by their count: the update of one batch of accum × batch_size samples.
+        let accum = cfg.run.accum_steps.max(1) as u64;
+        let mut acc = burn::optim::GradientsAccumulator::<CosmosMvDit<B>>::new();
+        let (mut value, mut samples) = (0.0, 0);
+        for micro in 0..accum {
+            let k = step * accum + micro;
+            let b = rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
+            let mut rng = rng_for(cfg.run.seed ^ 0x5eed, k);
+            let loss = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
+            let loss = if accum > 1 { loss.div_scalar(accum as f64) } else { loss };
+            let v = loss.clone().into_scalar().elem::<f64>();
+            if !v.is_finite() {
+                return Err(TrainError::NonFinite { step, value: v });
+            }
+            value += v;
+            samples += b.samples;
+            acc.accumulate(&dit, GradientsParams::from_grads(loss.backward(), &dit));
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &dit);
+        let grads = acc.grads();
         let (d, norm) = opt.step(&sched, dit, grads);
         dit = d;
         step += 1;
-        let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: b.samples as f64 / t0.elapsed().as_secs_f64() };
+        let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: samples as f64 / t0.elapsed().as_secs_f64() };
         if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
             write(&ev, &mut log);
         }
