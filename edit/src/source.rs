@@ -16,8 +16,7 @@ use data::depth::{DepthUnit, read_depth_png};
 use data::geom::{Intrinsics, Pose};
 use data::proprio::ProprioStats;
 use data::video::RgbFrame;
-use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
+use rand::SeedableRng;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -98,21 +97,6 @@ fn read_c2w(path: &Path, cam: &str, n: usize) -> Result<Vec<Pose>> {
         .collect()
 }
 
-/// Simulated sensor corruption: σ = 2 mm + 0.5 % of depth, and 2 % of pixels dropped.
-fn corrupt(d: &mut [f32], rng: &mut impl Rng) {
-    let unit = Normal::new(0.0f32, 1.0).expect("valid");
-    for z in d.iter_mut() {
-        if *z <= 0.0 {
-            continue;
-        }
-        if rng.gen_bool(0.02) {
-            *z = 0.0;
-        } else {
-            *z += (0.002 + 0.005 * *z) * unit.sample(rng);
-        }
-    }
-}
-
 impl SourceDemo {
     /// Open episode `episode` of task `task` under an AgiBot-World `root`, with depth from `src`.
     /// `max_frames` truncates long episodes (for quick runs).
@@ -155,7 +139,7 @@ impl SourceDemo {
             depth.par_iter_mut().enumerate().for_each(|(i, views)| {
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
                 for v in views.iter_mut() {
-                    corrupt(v, &mut rng);
+                    data::vgep::corrupt_depth(v, &mut rng);
                 }
             });
         }
