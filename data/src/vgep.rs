@@ -384,6 +384,28 @@ pub fn window(ep: &Episode, idx: &[usize], crops: &[Crop; 3], (h, w): (usize, us
     Ok(Window { t, h, w, video, cond })
 }
 
+/// View `v`, frame `f` of a planar `(V, 3, T, H, W)` buffer of `t` frames of `plane` pixels:
+/// `3 × H × W`.
+pub fn view_frame(buf: &[f32], t: usize, plane: usize, v: usize, f: usize) -> Vec<f32> {
+    (0..3).flat_map(|c| buf[((v * 3 + c) * t + f) * plane..((v * 3 + c) * t + f + 1) * plane].iter().copied()).collect()
+}
+
+/// All three views of frame `f` of such a buffer.
+pub fn views_frame(buf: &[f32], t: usize, plane: usize, f: usize) -> [Vec<f32>; 3] {
+    std::array::from_fn(|v| view_frame(buf, t, plane, v, f))
+}
+
+/// Planar `3 × H × W` in [−1, 1] → RGB8.
+pub fn to_rgb(planar: &[f32], (h, w): (usize, usize)) -> RgbFrame {
+    let mut f = RgbFrame::new(w as u32, h as u32);
+    for i in 0..h * w {
+        for c in 0..3 {
+            f.data[i * 3 + c] = ((planar[c * h * w + i].clamp(-1.0, 1.0) + 1.0) * 127.5).round() as u8;
+        }
+    }
+    f
+}
+
 /// Min and max depth over frames `idx` of all views (at the stored resolution).
 pub fn depth_range(ep: &Episode, idx: &[usize]) -> Result<(f32, f32)> {
     let mut r = (f32::INFINITY, f32::NEG_INFINITY);

@@ -17,7 +17,7 @@ use data::camera::{CAMERAS, read_extrinsics_aligned, read_intrinsics};
 use data::geom::Pose;
 use data::proprio::ProprioStats;
 use data::video::{RgbFrame, VideoCodec, write_video};
-use data::vgep::{Crop, Enabled, Episode, arms, psnr, ssim, window};
+use data::vgep::{Crop, Enabled, Episode, arms, psnr, ssim, to_rgb, view_frame, window};
 use std::path::{Path, PathBuf};
 
 fn npz_array(path: &Path, descr: &str) -> Result<(Vec<usize>, Vec<u8>)> {
@@ -67,17 +67,6 @@ pub fn open_demo(dir: &Path) -> Result<Episode> {
     Ok(Episode::from_memory(&name, ks.try_into().map_err(|_| EditError::Failed("three views".into()))?, c2w, ee, gripper, vec![first], depth, canny, (w, h))?)
 }
 
-/// Planar [−1, 1] → RGB8.
-pub fn to_rgb(planar: &[f32], (h, w): (usize, usize)) -> RgbFrame {
-    let mut f = RgbFrame::new(w as u32, h as u32);
-    for i in 0..h * w {
-        for c in 0..3 {
-            f.data[i * 3 + c] = ((planar[c * h * w + i].clamp(-1.0, 1.0) + 1.0) * 127.5).round() as u8;
-        }
-    }
-    f
-}
-
 /// PSNR / SSIM of generated frames 1 … N − 1 against the episode's true frames (full frame at
 /// the working size): (mean PSNR, mean SSIM, per-view PSNR).
 pub fn measure(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize)) -> Result<(f64, f64, [f64; 3])> {
@@ -91,7 +80,7 @@ pub fn measure(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize)) -
         let win = window(ep, &idx, &crops, (h, w), off, &(0..t).collect::<Vec<_>>(), None)?;
         for (j, &f) in idx.iter().enumerate() {
             for v in 0..3 {
-                let truth: Vec<f32> = (0..3).flat_map(|c| win.video[((v * 3 + c) * t + j) * h * w..((v * 3 + c) * t + j + 1) * h * w].iter().copied()).collect();
+                let truth = view_frame(&win.video, t, h * w, v, j);
                 let q = psnr(&frames[f][v], &truth);
                 p += q;
                 pv[v] += q;
@@ -115,7 +104,7 @@ pub fn contact_sheet(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usi
     let mut img = image::RgbImage::from_pixel((cols * w) as u32, (6 * h) as u32, image::Rgb([255, 255, 255]));
     for (j, &k) in ks.iter().enumerate() {
         for v in 0..3 {
-            let truth: Vec<f32> = (0..3).flat_map(|c| win.video[((v * 3 + c) * t + j) * h * w..((v * 3 + c) * t + j + 1) * h * w].iter().copied()).collect();
+            let truth = view_frame(&win.video, t, h * w, v, j);
             for (r, src) in [(2 * v, &truth), (2 * v + 1, &frames[k][v])] {
                 let f = to_rgb(src, (h, w));
                 for y in 0..h {
@@ -140,24 +129,18 @@ pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (
     if stage.exists() {
         std::fs::remove_dir_all(&stage).map_err(|e| data::DataError::io(&stage, e))?;
     }
-    let (h, w) = size;
+    let h = size.0;
     let s = 64u32.div_ceil(h as u32).max(1);
-    let mut preview = vec![];
     for (k, views) in frames.iter().enumerate() {
         let d = stage.join("camera").join(k.to_string());
         std::fs::create_dir_all(&d).map_err(|e| data::DataError::io(&d, e))?;
-        let mut sheet = RgbFrame::new(3 * w as u32, h as u32);
         for (v, cam) in CAMERAS.iter().enumerate() {
             let f = to_rgb(&views[v], size);
             let p = d.join(format!("{cam}_color.jpg"));
-            image::RgbImage::from_raw(f.width, f.height, f.data.clone()).ok_or_else(|| EditError::Failed("frame size".into()))?.save(&p).map_err(|e| data::DataError::image(&p, e))?;
-            for y in 0..h {
-                let (a, b) = ((y * 3 * w + v * w) * 3, (y * w) * 3);
-                sheet.data[a..a + 3 * w].copy_from_slice(&f.data[b..b + 3 * w]);
-            }
+            image::RgbImage::from_raw(f.width, f.height, f.data).ok_or_else(|| EditError::Failed("frame size".into()))?.save(&p).map_err(|e| data::DataError::image(&p, e))?;
         }
-        preview.push(sheet.upscaled(s));
     }
+    let preview: Vec<RgbFrame> = train::videogen::trainer::side_by_side(frames, None, size).iter().map(|f| f.upscaled(s)).collect();
     write_video(&stage.join("preview.mp4"), VideoCodec::Av1, 30, &preview)?;
     if let Some((m, sheet)) = metrics {
         data::atomic::write_json(&stage.join("metrics.json"), &m)?;

@@ -12,11 +12,7 @@ pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: b
     use train::videogen::trainer::{Event, train};
     let resolved = loaded.resolved();
     if resume {
-        if let Some(ck) = train::recon::checkpoint::latest(dir) {
-            let st: train::recon::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
-            anyhow::ensure!(crate::config_body(&st.config) == crate::config_body(&resolved), "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values", dir.display(), ck.join("state.json").display());
-            tracing::info!("resuming from {} (step {})", ck.display(), st.step);
-        }
+        crate::check_resume(dir, &resolved)?;
     }
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
     let bar = ProgressBar::new(cfg.run.steps as u64);

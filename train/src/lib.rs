@@ -7,4 +7,5 @@ pub mod config;
 pub mod optim;
 pub mod plot;
 pub mod recon;
+pub mod run;
 pub mod videogen;

@@ -137,8 +137,21 @@ fn main() -> Result<()> {
 }
 
 /// The TOML body of a resolved config (its `#` header names files and the git revision).
-pub(crate) fn config_body(s: &str) -> String {
+fn config_body(s: &str) -> String {
     s.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n")
+}
+
+/// `--resume DIR`: the latest checkpoint must come from the same resolved config.
+pub(crate) fn check_resume(dir: &Path, resolved: &str) -> Result<()> {
+    match train::recon::checkpoint::latest(dir) {
+        Some(ck) => {
+            let st: train::recon::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
+            anyhow::ensure!(config_body(&st.config) == config_body(resolved), "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values", dir.display(), ck.join("state.json").display());
+            tracing::info!("resuming from {} (step {})", ck.display(), st.step);
+        }
+        None => tracing::info!("--resume {}: no checkpoint yet, starting from step 0", dir.display()),
+    }
+    Ok(())
 }
 
 fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
@@ -147,13 +160,7 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
     use train::recon::trainer::{Event, train};
     let resolved = loaded.resolved();
     if resume {
-        if let Some(ck) = train::recon::checkpoint::latest(dir) {
-            let st: train::recon::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
-            anyhow::ensure!(config_body(&st.config) == config_body(&resolved), "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values", dir.display(), ck.join("state.json").display());
-            tracing::info!("resuming from {} (step {})", ck.display(), st.step);
-        } else {
-            tracing::info!("--resume {}: no checkpoint yet, starting from step 0", dir.display());
-        }
+        check_resume(dir, &resolved)?;
     }
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
     let bar = ProgressBar::new(cfg.run.steps as u64);

@@ -18,7 +18,6 @@ use burn::tensor::backend::AutodiffBackend;
 use data::frames::Variant;
 use models::vggt::{Vggt, VggtConfig};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -173,28 +172,6 @@ fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconCon
     Ok(Some(acc.finish()))
 }
 
-/// Batches `first..` in order, prepared by `workers` threads (batch k by worker k mod W).
-fn prefetch(mix: Mixture, cfg: ReconConfig, first: u64, end: u64) -> Vec<mpsc::Receiver<Result<Batch, data::error::DataError>>> {
-    let w = cfg.data.workers.max(1) as u64;
-    (0..w)
-        .map(|wi| {
-            let (tx, rx) = mpsc::sync_channel(2);
-            let (mix, cfg) = (mix.clone(), cfg.clone());
-            std::thread::spawn(move || {
-                let mut k = first + (wi + w - first % w) % w;
-                while k < end {
-                    let b = train_batch(&mix, &cfg.data.aug, cfg.data.samples_per_batch, cfg.data.images_per_sample, cfg.run.seed, k).map(|b| prepare(b, &cfg));
-                    if tx.send(b).is_err() {
-                        return;
-                    }
-                    k += w;
-                }
-            });
-            rx
-        })
-        .collect()
-}
-
 /// Run (or resume) training into `run_dir`; `stop_after` ends early after that many optimizer
 /// steps of this invocation (for tests that interrupt a run). Returns the trained model.
 /// `devices[0]` holds the model and the optimizer; with more devices the micro-batches of an
@@ -222,14 +199,10 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
     let accum = cfg.run.accum_steps.max(1) as u64;
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     on(&Event::Start { first_step: step, steps: total, train_samples: mix.len() });
-    let rx = prefetch(mix, cfg.clone(), step * accum, end * accum);
-    let metrics_path = run_dir.join("metrics.jsonl");
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| data::error::DataError::io(&metrics_path, e))?;
+    let c = cfg.clone();
+    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| train_batch(&mix, &c.data.aug, c.data.samples_per_batch, c.data.images_per_sample, c.run.seed, k).map(|b| prepare(b, &c)));
+    let mut log = crate::run::MetricsLog::open(run_dir)?;
     let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved_config.to_string() };
-    let write = |e: &Event, log: &mut std::fs::File| {
-        use std::io::Write;
-        let _ = writeln!(log, "{}", serde_json::to_string(e).unwrap_or_default());
-    };
     while step < end {
         let t0 = std::time::Instant::now();
         let mut batches = vec![];
@@ -248,7 +221,7 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
         let rate = (accum as usize * cfg.data.samples_per_batch) as f64 / t0.elapsed().as_secs_f64();
         let ev = Event::Step { step, lr_heads: sched.lr(cfg.optim.lr_heads, step - 1), lr_backbone: sched.lr(cfg.optim.lr_backbone, step - 1), grad_norm: norm, samples_per_s: rate, terms: sums };
         if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
-            write(&ev, &mut log);
+            log.write(&ev);
         }
         on(&ev);
         let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
@@ -256,7 +229,7 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
             for (set, srcs) in [("real", &eval_real), ("sim", &eval_sim)] {
                 if let Some(metrics) = eval_set(&model, srcs, cfg, device)? {
                     let ev = Event::Eval { step, set: set.into(), metrics };
-                    write(&ev, &mut log);
+                    log.write(&ev);
                     on(&ev);
                 }
             }

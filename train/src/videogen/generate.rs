@@ -14,7 +14,7 @@
 use super::codec::Codec;
 use burn::prelude::*;
 use data::conditions::resize_conditions;
-use data::vgep::{COND_CHANNELS, Crop, Enabled, Episode, depth_range, window};
+use data::vgep::{COND_CHANNELS, Crop, Enabled, Episode, depth_range, views_frame, window};
 use models::diffusion::{FlowMatch, sampler};
 use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
 use rand::SeedableRng;
@@ -99,7 +99,7 @@ impl<B: Backend> Generator<'_, B> {
         let dev = self.prompt.device();
         let first = window(ep, &[0], &crops, (h, w), Enabled { traj: false, rays: false, depth: false, canny: false }, &[0], None)?;
         let plane = h * w;
-        let frame_of = |buf: &[f32], t: usize, f: usize| -> [Vec<f32>; 3] { std::array::from_fn(|v| (0..3).flat_map(|c| buf[((v * 3 + c) * t + f) * plane..((v * 3 + c) * t + f + 1) * plane].iter().copied()).collect()) };
+        let frame_of = |buf: &[f32], t: usize, f: usize| views_frame(buf, t, plane, f);
         let mut frames: Vec<[Vec<f32>; 3]> = vec![frame_of(&first.video, 1, 0)];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
         let chunks = (n - 1).div_ceil(o.chunk);

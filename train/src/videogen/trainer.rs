@@ -33,7 +33,7 @@ use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
 use rand::Rng;
 use rand_distr::Distribution;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, mpsc};
+use std::sync::Arc;
 
 #[derive(Clone, Debug, serde::Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
@@ -164,13 +164,10 @@ pub fn side_by_side(frames: &[[Vec<f32>; 3]], truth: Option<&[[Vec<f32>; 3]]>, (
             let mut img = data::video::RgbFrame::new((3 * w) as u32, (rows * h) as u32);
             for (row, src) in std::iter::once(truth.map(|t| &t[f])).flatten().chain(std::iter::once(views)).enumerate() {
                 for (v, planar) in src.iter().enumerate() {
+                    let rgb = data::vgep::to_rgb(planar, (h, w));
                     for y in 0..h {
-                        for x in 0..w {
-                            let i = ((row * h + y) * 3 * w + v * w + x) * 3;
-                            for c in 0..3 {
-                                img.data[i + c] = ((planar[(c * h + y) * w + x].clamp(-1.0, 1.0) + 1.0) * 127.5).round() as u8;
-                            }
-                        }
+                        let (a, b) = (((row * h + y) * 3 * w + v * w) * 3, y * w * 3);
+                        img.data[a..a + 3 * w].copy_from_slice(&rgb.data[b..b + 3 * w]);
                     }
                 }
             }
@@ -190,7 +187,7 @@ pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &Vi
         let made = g.episode(ep, &o, &mut |_, _| {})?;
         let n = made.len();
         let truth = sample(ep, &(0..n).collect::<Vec<_>>(), cfg, false, &mut rng_for(0, 0))?;
-        let tf: Vec<[Vec<f32>; 3]> = (0..n).map(|f| std::array::from_fn(|v| (0..3).flat_map(|ch| truth.video[((v * 3 + ch) * n + f) * h * w..((v * 3 + ch) * n + f + 1) * h * w].iter().copied()).collect())).collect();
+        let tf: Vec<[Vec<f32>; 3]> = (0..n).map(|f| data::vgep::views_frame(&truth.video, n, h * w, f)).collect();
         for f in 1..n {
             for v in 0..3 {
                 p += data::vgep::psnr(&made[f][v], &tf[f][v]);
@@ -205,26 +202,6 @@ pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &Vi
         }
     }
     Ok((p / k.max(1) as f64, s / k.max(1) as f64))
-}
-
-fn prefetch(eps: Vec<Arc<Episode>>, cfg: VideogenConfig, first: u64, end: u64) -> Vec<mpsc::Receiver<data::Result<Batch>>> {
-    let w = cfg.data.workers.max(1) as u64;
-    (0..w)
-        .map(|wi| {
-            let (tx, rx) = mpsc::sync_channel(2);
-            let (eps, cfg) = (eps.clone(), cfg.clone());
-            std::thread::spawn(move || {
-                let mut k = first + (wi + w - first % w) % w;
-                while k < end {
-                    if tx.send(train_batch(&eps, &cfg, &mut rng_for(cfg.run.seed, k))).is_err() {
-                        return;
-                    }
-                    k += w;
-                }
-            });
-            rx
-        })
-        .collect()
 }
 
 /// Build the DiT (random init, or `model.init` loaded strictly / with the GE-Sim patch
@@ -278,13 +255,9 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     on(&Event::Start { first_step: step, steps: total, train_episodes: tr.len(), val_episodes: val.len(), parameters: dit.num_params() });
     let accum = cfg.run.accum_steps.max(1) as u64;
-    let rx = prefetch(tr, cfg.clone(), step * accum, end * accum);
-    let metrics = run_dir.join("metrics.jsonl");
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&metrics).map_err(|e| data::DataError::io(&metrics, e))?;
-    let write = |e: &Event, log: &mut std::fs::File| {
-        use std::io::Write;
-        let _ = writeln!(log, "{}", serde_json::to_string(e).unwrap_or_default());
-    };
+    let c = cfg.clone();
+    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| train_batch(&tr, &c, &mut rng_for(c.run.seed, k)));
+    let mut log = crate::run::MetricsLog::open(run_dir)?;
     let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved.to_string() };
     while step < end {
         let t0 = std::time::Instant::now();
@@ -313,7 +286,7 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         step += 1;
         let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: samples as f64 / t0.elapsed().as_secs_f64() };
         if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
-            write(&ev, &mut log);
+            log.write(&ev);
         }
         on(&ev);
         let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
@@ -323,7 +296,7 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
             let video = run_dir.join("samples").join(format!("step_{step:07}.mp4"));
             let (psnr, ssim) = validate(&g, &val, cfg, &video)?;
             let ev = Event::Eval { step, psnr, ssim, video };
-            write(&ev, &mut log);
+            log.write(&ev);
             on(&ev);
         }
         if every(cfg.run.checkpoint_every) || step == end {

@@ -1,0 +1,42 @@
+//! Plumbing shared by the training loops: batches prepared ahead by worker threads, and the
+//! append-only `metrics.jsonl`.
+
+use std::path::Path;
+use std::sync::mpsc;
+
+/// Batches `first..end` in order, made by `workers` threads (batch k by worker k mod W, at most
+/// two ahead each); receive batch k from `rx[k % rx.len()]`. `make(k)` must depend only on k
+/// (and its captures), so a resumed run draws the batches of the uninterrupted one.
+pub fn prefetch<T: Send + 'static>(workers: usize, first: u64, end: u64, make: impl Fn(u64) -> T + Send + Clone + 'static) -> Vec<mpsc::Receiver<T>> {
+    let w = workers.max(1) as u64;
+    (0..w)
+        .map(|wi| {
+            let (tx, rx) = mpsc::sync_channel(2);
+            let make = make.clone();
+            std::thread::spawn(move || {
+                let mut k = first + (wi + w - first % w) % w;
+                while k < end {
+                    if tx.send(make(k)).is_err() {
+                        return;
+                    }
+                    k += w;
+                }
+            });
+            rx
+        })
+        .collect()
+}
+
+/// `<run>/metrics.jsonl`, one JSON event per line, appended (a resumed run continues the file).
+pub struct MetricsLog(std::fs::File);
+
+impl MetricsLog {
+    pub fn open(run_dir: &Path) -> data::Result<MetricsLog> {
+        let p = run_dir.join("metrics.jsonl");
+        Ok(MetricsLog(std::fs::OpenOptions::new().create(true).append(true).open(&p).map_err(|e| data::DataError::io(&p, e))?))
+    }
+    pub fn write(&mut self, e: &impl serde::Serialize) {
+        use std::io::Write;
+        let _ = writeln!(self.0, "{}", serde_json::to_string(e).unwrap_or_default());
+    }
+}
