@@ -222,6 +222,11 @@ impl Episode {
 
     /// Depth (metres, 0 = none) and Canny of frame `i`, three views.
     pub fn depth(&self, i: usize) -> Result<[DepthFrame; 3]> {
+        self.load_depth(i, true)
+    }
+
+    /// `depth` with the Canny maps left empty when `with_canny` is false.
+    fn load_depth(&self, i: usize, with_canny: bool) -> Result<[DepthFrame; 3]> {
         match &self.depth {
             Depth::Memory { depth, canny, w, h } => {
                 let (d, c) = (depth.get(i).ok_or_else(|| DataError::invalid(Path::new(&self.name), format!("depth frame {i} of {}", depth.len())))?, &canny[i]);
@@ -239,6 +244,7 @@ impl Episode {
                         corrupt_depth(&mut metres, &mut rng);
                     }
                     let c = match canny {
+                        _ if !with_canny => vec![],
                         Some(cd) => {
                             let p = cd[v].join(name(i));
                             let img = image::open(&p).map_err(|e| DataError::image(&p, e))?.to_luma8();
@@ -323,7 +329,7 @@ pub fn window(ep: &Episode, idx: &[usize], crops: &[Crop; 3], (h, w): (usize, us
         if i >= ep.n {
             return Err(DataError::invalid(Path::new(&ep.name), format!("frame {i} out of range 0..{}", ep.n)));
         }
-        let d = if on.depth || on.canny { Some(ep.depth(i)?) } else { None };
+        let d = if on.depth || on.canny { Some(ep.load_depth(i, on.canny)?) } else { None };
         for v in 0..3 {
             if on.traj {
                 let m = action_map_sized(&ks[v], &ep.c2w[i][v], &ep.tools(i), &[[0.0; 3]; 2], ep.gripper[i], radius, line);
@@ -410,7 +416,7 @@ pub fn to_rgb(planar: &[f32], (h, w): (usize, usize)) -> RgbFrame {
 pub fn depth_range(ep: &Episode, idx: &[usize]) -> Result<(f32, f32)> {
     let mut r = (f32::INFINITY, f32::NEG_INFINITY);
     for &i in idx {
-        for d in ep.depth(i)? {
+        for d in ep.load_depth(i, false)? {
             for &z in &d.metres {
                 r = (r.0.min(z), r.1.max(z));
             }

@@ -4,7 +4,6 @@
 //! missing a block tensor is refused naming it.
 
 use burn::backend::Flex;
-use burn::prelude::*;
 use models::videogen::import::Reinit;
 use models::videogen::model::CosmosMvConfig;
 use std::collections::HashMap;

@@ -42,7 +42,6 @@ fn convert_round_trips_the_fixture_weights() {
 #[test]
 fn convert_dit_loads_strictly_and_reinitialises_the_patch_embedding_only_when_asked() {
     use burn::backend::Flex;
-    use burn::prelude::*;
     let root = std::env::var_os("R2E_FIXTURES").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"));
     let dir = root.join("cosmos_mv_tiny");
     let preset = format!("json:{}", dir.join("config.json").display());

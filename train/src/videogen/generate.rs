@@ -49,17 +49,17 @@ pub fn memory_positions(g: usize, n: usize) -> Vec<usize> {
 
 /// The latent-resolution conditions `[V, 15, n_mem + F', h, w]` of pixel-space conditions
 /// `[V, 15, n_mem + chunk, H, W]` (memory frames bilinear, future trilinear).
-pub fn latent_conditions(cond: &[f32], rows: usize, (t, h, w): (usize, usize, usize), n_mem: usize, lf: usize, (lh, lw): (usize, usize)) -> Vec<f32> {
+pub fn latent_conditions(cond: Vec<f32>, rows: usize, (t, h, w): (usize, usize, usize), n_mem: usize, lf: usize, (lh, lw): (usize, usize)) -> Vec<f32> {
     if t == n_mem + lf && (h, w) == (lh, lw) {
-        return cond.to_vec();
+        return cond;
     }
-    resize_conditions(cond, [rows, COND_CHANNELS, 1, t, h, w], n_mem, lf, lh, lw).0
+    resize_conditions(&cond, [rows, COND_CHANNELS, 1, t, h, w], n_mem, lf, lh, lw).0
 }
 
 impl<B: Backend> Generator<'_, B> {
     /// One chunk: `mem` pixel frames `[V, 3, n_prev, H, W]`, pixel conditions `[V, 15, n_prev +
     /// chunk, H, W]`; returns the future frames `[V, 3, chunk', H, W]` in [−1, 1].
-    pub fn chunk(&self, mem: Tensor<B, 5>, cond: &[f32], chunk: usize, steps: usize, rng: &mut impl rand::Rng) -> Tensor<B, 5> {
+    pub fn chunk(&self, mem: Tensor<B, 5>, cond: Vec<f32>, chunk: usize, steps: usize, rng: &mut impl rand::Rng) -> Tensor<B, 5> {
         let dev = mem.device();
         let [v, _, n_prev, h, w] = mem.dims();
         let f = self.codec.spatial_factor();
@@ -124,7 +124,7 @@ impl<B: Backend> Generator<'_, B> {
                 }
             }
             let mem_t = Tensor::<B, 1>::from_floats(mv.as_slice(), &dev).reshape([3, 3, np, h, w]);
-            let fut = self.chunk(mem_t, &win.cond, o.chunk, o.steps, &mut rng);
+            let fut = self.chunk(mem_t, win.cond, o.chunk, o.steps, &mut rng);
             let vals: Vec<f32> = fut.into_data().convert::<f32>().into_vec().expect("f32");
             for f in 0..o.chunk {
                 if frames.len() < n {

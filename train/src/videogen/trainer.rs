@@ -133,7 +133,7 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     for r in 0..rows {
         apply(&mut cond[r * per_row..(r + 1) * per_row], &kept[r / v], &CHANNELS, b.t * b.h * b.w);
     }
-    let cond = latent_conditions(&cond, rows, (b.t, b.h, b.w), np, t - np, (lh, lw));
+    let cond = latent_conditions(cond, rows, (b.t, b.h, b.w), np, t - np, (lh, lw));
     let cond = Tensor::<B::InnerBackend, 1>::from_floats(cond.as_slice(), &dev).reshape([rows, COND_CHANNELS, t, lh, lw]);
     let fm = FlowMatch::cosmos();
     let sigma: Vec<f64> = (0..b.samples).map(|_| fm.train_sigma(rng.r#gen::<f64>())).collect();
