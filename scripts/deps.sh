@@ -1,25 +1,98 @@
 #!/usr/bin/env bash
-# System packages the build needs: FFmpeg's libraries (AV1 decode via libdav1d, AV1/H.264/HEVC
-# encode via libsvtav1/libx264/libx265) and libclang for ffmpeg-sys-next's bindgen.
-# Installs them with apt-get when missing; does nothing when they are present.
+# System packages the build and the tests need, installed with apt-get only when missing:
+#   - FFmpeg's development libraries (found by ffmpeg-sys-next through pkg-config:
+#     libavcodec, libavformat, libavutil, libswscale), with the codecs the project uses at run
+#     time (libdav1d decode; libsvtav1, libx264, libx265 encode; Debian's libavcodec links all four),
+#   - libclang for ffmpeg-sys-next's bindgen: a file bindgen loads (libclang.so, libclang-N.so,
+#     libclang.so.N or libclang-N.so.N; libclang-cpp.so.N is another library and does not count)
+#     and clang's own headers (lib/clang/<v>/include/stddef.h) that bindgen parses with,
+#   - pkg-config, and Python's venv module,
+# then a Python venv outside the clone with h5py and NumPy (the interoperability tests).
+#
+#   bash scripts/deps.sh            install what is missing
+#   bash scripts/deps.sh --dry-run  print the packages that would be installed (one line), install nothing
+#
+# R2E_DEPS_ROOT=DIR makes every check look under DIR instead of / (library folders, pkg-config
+# folders, headers): the test suite runs --dry-run against fake roots.
 set -euo pipefail
+dry=0
+[ "${1:-}" = "--dry-run" ] && dry=1
+root="${R2E_DEPS_ROOT:-}"
+
+# The folders clang-sys searches on Linux, under the root.
+lib_dirs() {
+  local d
+  for d in "$root"/usr/local/llvm*/lib* "$root"/usr/local/lib*/*/* "$root"/usr/local/lib*/* "$root"/usr/local/lib* \
+    "$root"/usr/lib*/*/* "$root"/usr/lib*/* "$root"/usr/lib*; do
+    [ -d "$d" ] && echo "$d"
+  done
+  if [ -z "$root" ] && [ -n "${LIBCLANG_PATH:-}" ]; then echo "$LIBCLANG_PATH"; fi
+}
+
+# A libclang that bindgen loads: the four name patterns it tries, libclang-cpp excluded.
+have_libclang() {
+  local d f n
+  while read -r d; do
+    for f in "$d"/libclang.so "$d"/libclang.so.* "$d"/libclang-*.so "$d"/libclang-*.so.*; do
+      [ -e "$f" ] || continue
+      n=$(basename "$f")
+      case "$n" in libclang-cpp*) continue ;; esac
+      return 0
+    done
+  done < <(lib_dirs)
+  return 1
+}
+
+have_clang_headers() {
+  local f
+  for f in "$root"/usr/lib/llvm-*/lib/clang/*/include/stddef.h "$root"/usr/lib/clang/*/include/stddef.h \
+    "$root"/usr/local/lib/clang/*/include/stddef.h; do
+    [ -e "$f" ] && return 0
+  done
+  return 1
+}
+
+have_pkgconfig_modules() {
+  command -v pkg-config >/dev/null || return 1
+  if [ -n "$root" ]; then
+    PKG_CONFIG_SYSROOT_DIR="$root" PKG_CONFIG_LIBDIR="$root/usr/lib/x86_64-linux-gnu/pkgconfig:$root/usr/lib/pkgconfig:$root/usr/share/pkgconfig" \
+      pkg-config --exists libavcodec libavformat libavutil libswscale 2>/dev/null
+  else
+    pkg-config --exists libavcodec libavformat libavutil libswscale 2>/dev/null
+  fi
+}
+
 need=()
-pkg-config --exists libavcodec libavformat libavutil libswscale 2>/dev/null || need+=(libavcodec-dev libavformat-dev libavutil-dev libswscale-dev)
-command -v pkg-config >/dev/null || need+=(pkg-config)
-ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || ls /usr/lib/x86_64-linux-gnu/libclang*.so* >/dev/null 2>&1 || need+=(libclang-dev)
+if [ -n "$root" ]; then
+  [ -e "$root/usr/bin/pkg-config" ] || need+=(pkg-config)
+else
+  command -v pkg-config >/dev/null || need+=(pkg-config)
+fi
+have_pkgconfig_modules || need+=(libavcodec-dev libavformat-dev libavutil-dev libswscale-dev)
+{ have_libclang && have_clang_headers; } || need+=(libclang-dev)
+if [ -z "$root" ]; then
+  python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need+=(python3-venv)
+fi
+
+if [ "$dry" -eq 1 ]; then
+  echo "${need[*]}"
+  exit 0
+fi
+
 if [ ${#need[@]} -gt 0 ]; then
   sudo=""
   [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  echo "installing: ${need[*]}" >&2
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}" pkg-config >&2
+  echo "deps.sh: installing ${need[*]}" >&2
+  $sudo apt-get update -qq >&2
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+  have_libclang || { echo "deps.sh: libclang-dev installed but no libclang.so that bindgen loads was found" >&2; exit 1; }
 fi
 
-# Python with h5py for the HDF5 interoperability test (files written by h5py read here, and ours
-# read by h5py). Kept outside the clone.
+# Python with h5py and NumPy for the interoperability tests (files written by h5py and NumPy read
+# here, and ours read by them). Kept outside the clone.
 py="${R2E_PY_VENV:-$HOME/.cache/r2e2r-py}"
 if ! "$py/bin/python" -c "import h5py, numpy" >/dev/null 2>&1; then
-  echo "creating $py with h5py" >&2
+  echo "deps.sh: creating $py with h5py and numpy" >&2
   python3 -m venv "$py" >&2
   "$py/bin/pip" install -q h5py numpy >&2
 fi
