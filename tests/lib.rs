@@ -79,3 +79,20 @@ pub fn read_f64_scalar(path: &Path, name: &str) -> f64 {
     assert_eq!((t.dtype(), t.data().len()), (safetensors::Dtype::F64, 8), "{}: `{name}` is not an f64 scalar", path.display());
     f64::from_le_bytes(t.data().try_into().expect("8 bytes"))
 }
+
+/// The Python of the interoperability tests (h5py, NumPy): `$R2E_PYTHON`, else the venv that
+/// `scripts/deps.sh` makes, else `python3`.
+pub fn python() -> String {
+    std::env::var("R2E_PYTHON").unwrap_or_else(|_| {
+        let venv = PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/r2e2r-py/bin/python");
+        if venv.exists() { venv.display().to_string() } else { "python3".into() }
+    })
+}
+
+/// Run a Python snippet; its stdout. A failure (no Python, a missing module, an exception)
+/// fails the test with Python's stderr.
+pub fn run_py(code: &str) -> String {
+    let out = std::process::Command::new(python()).arg("-c").arg(code).output().unwrap_or_else(|e| panic!("cannot run {} (set R2E_PYTHON to a Python with h5py and numpy): {e}", python()));
+    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}

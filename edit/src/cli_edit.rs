@@ -145,6 +145,11 @@ fn report(s: &Summary, load_s: f64, secs: f64, out: &Path) -> Result<()> {
     if frames > 0 {
         println!("\n{frames} output frames × 3 views: {:.1} frames/s end to end, {:.1} frames/s for compose + canny + write", frames as f64 / secs, frames as f64 / (t.compose_s + t.canny_s + t.write_s));
     }
+    if let Some(d) = new.first() {
+        let mb = |p: &Path| data::atomic::tree_bytes(p) as f64 / 1e6;
+        let file = |f: &str| std::fs::metadata(d.path.join(f)).map(|m| m.len() as f64 / 1e6).unwrap_or(0.0);
+        println!("size per demo: {:.1} MB (depthmap.npz {:.1} MB, depthmap_canny.npz {:.1} MB)", mb(&d.path), file("depthmap.npz"), file("depthmap_canny.npz"));
+    }
     for d in &s.demos {
         if let Some(e) = &d.eval {
             println!("{}: {}", d.name, e);

@@ -264,6 +264,10 @@ pub struct Options {
     /// Write preview videos (depth, Canny) and the first frame's PLY.
     #[serde(default = "yes")]
     pub previews: bool,
+    /// `depthmap.npz` / `depthmap_canny.npz`: `deflate` (default, `np.load` reads it as is) or
+    /// `stored` (the released byte layout, ~5× larger).
+    #[serde(default)]
+    pub npz: crate::npz::NpzStorage,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]

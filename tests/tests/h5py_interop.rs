@@ -4,20 +4,7 @@
 //! Python with h5py (`scripts/deps.sh` makes one); without it this test fails.
 
 use data::proprio::ProprioStats;
-use std::process::Command;
-
-fn python() -> String {
-    std::env::var("R2E_PYTHON").unwrap_or_else(|_| {
-        let venv = std::path::PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/r2e2r-py/bin/python");
-        if venv.exists() { venv.display().to_string() } else { "python3".into() }
-    })
-}
-
-fn run_py(code: &str) -> String {
-    let out = Command::new(python()).arg("-c").arg(code).output().unwrap_or_else(|e| panic!("cannot run {} (set R2E_PYTHON to a Python with h5py): {e}", python()));
-    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use r2e2r_tests::run_py;
 
 const WRITE: &str = r#"
 import h5py, numpy as np, sys
