@@ -72,3 +72,79 @@ pub fn build_dir(dir: &Path, f: impl FnOnce(&Path) -> Result<()>) -> Result<()> 
         }
     }
 }
+
+/// A result folder assembled under `<out>/.staging/<key>/` and moved into place by `commit`.
+/// Dropped uncommitted (an error, a rejected result) its staging folder is removed; either way
+/// `<out>/.staging` is removed once empty, so after a run no output folder holds it (the
+/// authors' scripts parse every entry of an output folder as a demo or a task).
+pub struct Staged {
+    out: PathBuf,
+    path: PathBuf,
+    done: bool,
+}
+
+impl Staged {
+    /// A fresh (emptied, created) `<out>/.staging/<key>/`.
+    pub fn new(out: &Path, key: &str) -> Result<Staged> {
+        let path = out.join(".staging").join(key);
+        if path.exists() {
+            std::fs::remove_dir_all(&path).map_err(|e| DataError::io(&path, e))?;
+        }
+        std::fs::create_dir_all(&path).map_err(|e| DataError::io(&path, e))?;
+        Ok(Staged { out: out.into(), path, done: false })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Move the folder to `dest`; an existing `dest` is an error unless `replace`.
+    pub fn commit(mut self, dest: &Path, replace: bool) -> Result<PathBuf> {
+        self.move_tree(Path::new(""), dest, replace)?;
+        self.done = true;
+        Ok(dest.into())
+    }
+
+    /// Move each sub-tree `<stage>/<rel>` to `<root>/<rel>` (replacing a stale one).
+    pub fn commit_trees(mut self, root: &Path, rels: &[PathBuf]) -> Result<()> {
+        for r in rels {
+            self.move_tree(r, &root.join(r), true)?;
+        }
+        self.done = true;
+        Ok(())
+    }
+
+    fn move_tree(&mut self, rel: &Path, dest: &Path, replace: bool) -> Result<()> {
+        if dest.exists() {
+            if !replace {
+                return Err(DataError::invalid(dest, "already exists"));
+            }
+            std::fs::remove_dir_all(dest).map_err(|e| DataError::io(dest, e))?;
+        }
+        ensure_parent(dest)?;
+        std::fs::rename(self.path.join(rel), dest).map_err(|e| DataError::io(dest, e))
+    }
+}
+
+impl Drop for Staged {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.path);
+        let _ = std::fs::remove_dir(self.out.join(".staging"));
+    }
+}
+
+/// Removes `<out>/.staging` when it is empty (what a killed run may have left).
+pub fn remove_empty_staging(out: &Path) {
+    let _ = std::fs::remove_dir(out.join(".staging"));
+}
+
+/// Bytes of every file under `dir` (0 for a missing folder).
+pub fn tree_bytes(dir: &Path) -> u64 {
+    let Ok(rd) = std::fs::read_dir(dir) else { return 0 };
+    rd.flatten()
+        .map(|e| match e.file_type() {
+            Ok(t) if t.is_dir() => tree_bytes(&e.path()),
+            _ => e.metadata().map(|m| m.len()).unwrap_or(0),
+        })
+        .sum()
+}

@@ -20,10 +20,8 @@ pub fn annotate<B: Backend>(root: &Path, task: &str, episode: &str, model: &mode
     }
     let ep = RawEpisode::open(root, task, episode)?;
     let n = max_frames.map_or(ep.n_frames, |m| m.min(ep.n_frames));
-    let stage = out.join(".staging").join(format!("{task}_{episode}"));
-    if stage.exists() {
-        std::fs::remove_dir_all(&stage).map_err(|e| data::error::DataError::io(&stage, e))?;
-    }
+    let staged = data::atomic::Staged::new(out, &format!("{task}_{episode}"))?;
+    let stage = staged.path();
     let io = |p: &Path, e: std::io::Error| EditError::from(data::error::DataError::io(p, e));
     let mut extr: [Vec<f32>; 3] = Default::default();
     const BATCH: usize = 16;
@@ -58,7 +56,5 @@ pub fn annotate<B: Backend>(root: &Path, task: &str, episode: &str, model: &mode
         let p = stage.join(format!("{cam}_extrinsic.npy"));
         std::fs::write(&p, bytes).map_err(|e| io(&p, e))?;
     }
-    std::fs::create_dir_all(dest.parent().expect("task folder")).map_err(|e| io(&dest, e))?;
-    std::fs::rename(&stage, &dest).map_err(|e| io(&dest, e))?;
-    Ok(dest)
+    Ok(staged.commit(&dest, true)?)
 }

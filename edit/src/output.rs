@@ -9,7 +9,7 @@
 //! | `{view}_intrinsic_params.json` | intrinsics at the depth resolution (AgiBot format) |
 //! | `aligned_joints.h5` | edited `state/end` (xyzw), `state/joint/position`, gripper from the source frame of each output frame, `action/{left,right}_effector/position` |
 //! | `meta_info.json` | stage starts in the output timeline, object centres, translations, rotation angles, plan statistics |
-//! | `depthmap.npz` | `arr_0` (T, 3, H, W) uint16 mm |
+//! | `depthmap.npz` | `arr_0` (T, 3, H, W) uint16 mm (deflated unless `options.npz = "stored"`) |
 //! | `depthmap_canny.npz` | `arr_0` (T, 3, H, W) uint8 (editing Canny) |
 //! | `depth_preview.mp4`, `canny_preview.mp4` | three views side by side, AV1, half size above 256 rows (optional) |
 //! | `first_frame.ply` | the edited first frame's points, coloured by height (optional) |
@@ -31,7 +31,7 @@ use std::path::{Path, PathBuf};
 
 pub struct DemoWriter {
     pub name: String,
-    stage: PathBuf,
+    staged: data::atomic::Staged,
     dest: PathBuf,
     depth: NpzWriter,
     canny: NpzWriter,
@@ -64,15 +64,12 @@ fn half_sheet(views: &[Vec<[u8; 3]>; 3], w: usize, h: usize) -> RgbFrame {
 }
 
 impl DemoWriter {
-    pub fn create(out: &Path, name: &str, n: usize, w: usize, h: usize, previews: bool) -> Result<DemoWriter> {
-        let stage = out.join(".staging").join(name);
-        if stage.exists() {
-            std::fs::remove_dir_all(&stage).map_err(|e| data::error::DataError::io(&stage, e))?;
-        }
-        std::fs::create_dir_all(&stage).map_err(|e| data::error::DataError::io(&stage, e))?;
-        let depth = NpzWriter::create(&stage.join("depthmap.npz"), "<u2", &[n, 3, h, w])?;
-        let canny = NpzWriter::create(&stage.join("depthmap_canny.npz"), "|u1", &[n, 3, h, w])?;
-        let videos = if previews {
+    pub fn create(out: &Path, name: &str, n: usize, (w, h): (usize, usize), opt: &crate::config::Options) -> Result<DemoWriter> {
+        let staged = data::atomic::Staged::new(out, name)?;
+        let stage = staged.path();
+        let depth = NpzWriter::create(&stage.join("depthmap.npz"), "<u2", &[n, 3, h, w], opt.npz)?;
+        let canny = NpzWriter::create(&stage.join("depthmap_canny.npz"), "|u1", &[n, 3, h, w], opt.npz)?;
+        let videos = if opt.previews {
             let st = preview_step(h);
             let (vw, vh) = (3 * (w / st / 2 * 2), h / st / 2 * 2);
             Some([
@@ -82,7 +79,12 @@ impl DemoWriter {
         } else {
             None
         };
-        Ok(DemoWriter { name: name.into(), stage, dest: out.join(name), depth, canny, videos, w, h, pushed: 0, c2w: vec![] })
+        Ok(DemoWriter { name: name.into(), staged, dest: out.join(name), depth, canny, videos, w, h, pushed: 0, c2w: vec![] })
+    }
+
+    /// The staging folder (files written there move with the demo).
+    pub fn stage(&self) -> &Path {
+        self.staged.path()
     }
 
     /// Append one frame (in output order).
@@ -110,7 +112,8 @@ impl DemoWriter {
 
     /// Write everything else and move the demo into place.
     pub fn finish(self, src: &SourceDemo, robot: &RobotModel, plan: &Plan, meta: serde_json::Value, first: Option<&Composed>, first_rgb: &[RgbFrame; 3]) -> Result<PathBuf> {
-        let st = &self.stage;
+        let st = self.staged.path().to_path_buf();
+        let st = &st;
         if self.pushed != plan.frames.len() {
             return Err(EditError::Failed(format!("{}: {} frames written, plan has {}", self.name, self.pushed, plan.frames.len())));
         }
@@ -147,11 +150,7 @@ impl DemoWriter {
             }
             crate::cloud::write_ply(&st.join("first_frame.ply"), &pts, &col)?;
         }
-        if self.dest.exists() {
-            return Err(EditError::Input(self.dest.clone(), "already exists".into()));
-        }
-        std::fs::rename(st, &self.dest).map_err(|e| data::error::DataError::io(&self.dest, e))?;
-        Ok(self.dest)
+        Ok(self.staged.commit(&self.dest, false)?)
     }
 }
 

@@ -191,7 +191,7 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
     let (cfg, src) = (job.cfg, job.src);
     let (w, h) = (src.width, src.height);
     let n = plan.frames.len();
-    let mut writer = DemoWriter::create(job.out, name, n, w, h, cfg.options.previews)?;
+    let mut writer = DemoWriter::create(job.out, name, n, (w, h), &cfg.options)?;
     let mut first: Option<Composed> = None;
     let mut report = truth.map(|_| Report::default());
     let mut prev_head: Option<Vec<f32>> = None;
@@ -290,7 +290,7 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
         "options": {"pose_correction": cfg.options.pose_correction, "arm_overwrite": cfg.options.arm_overwrite, "smooth_relocation": cfg.options.smooth_relocation, "background": cfg.options.background, "fill": cfg.options.fill},
     });
     if !sheet.is_empty() {
-        crate::eval::preview(&job.out.join(".staging").join(name).join("eval_preview.png"), &sheet, w, h)?;
+        crate::eval::preview(&writer.stage().join("eval_preview.png"), &sheet, w, h)?;
     }
     let t = Instant::now();
     let path = writer.finish(src, job.robot, plan, meta, first.as_ref(), first_rgb)?;

@@ -125,10 +125,8 @@ pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (
     if dest.exists() {
         return Err(EditError::Input(dest, "already exists (remove it to generate again)".into()));
     }
-    let stage = out.join(".staging").join(name);
-    if stage.exists() {
-        std::fs::remove_dir_all(&stage).map_err(|e| data::DataError::io(&stage, e))?;
-    }
+    let staged = data::atomic::Staged::new(out, name)?;
+    let stage = staged.path();
     let h = size.0;
     let s = 64u32.div_ceil(h as u32).max(1);
     for (k, views) in frames.iter().enumerate() {
@@ -147,6 +145,5 @@ pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (
         let p = stage.join("compare.png");
         sheet.save(&p).map_err(|e| data::DataError::image(&p, e))?;
     }
-    std::fs::rename(&stage, &dest).map_err(|e| data::DataError::io(&dest, e))?;
-    Ok(dest)
+    Ok(staged.commit(&dest, false)?)
 }

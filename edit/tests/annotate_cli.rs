@@ -4,6 +4,8 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+mod common;
+
 #[test]
 fn annotate_writes_the_authors_layout() {
     let fx = std::env::var_os("R2E_FIXTURES").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"));
@@ -45,7 +47,8 @@ fn annotate_writes_the_authors_layout() {
             }
         }
     }
-    assert!(!out.join(".staging").read_dir().map(|mut r| r.next().is_some()).unwrap_or(false));
+    // The authors' loader counts every entry of the annotation root as a task.
+    common::assert_clean_output(&out, false);
     // The video model's loader reads it back: depth in metres, the Canny PNGs, and the wrist
     // cameras as head c2w · inv(w2c relative to the head).
     let e = data::vgep::Episode::open(&root, "9001", "1", &data::vgep::DepthKind::Annotated(out.clone()), false).unwrap();

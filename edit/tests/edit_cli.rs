@@ -3,6 +3,8 @@
 
 use std::process::Command;
 
+mod common;
+
 #[test]
 fn edit_cli_prints_the_profile_resumes_and_refuses_a_changed_config() {
     let tmp = tempfile::tempdir().unwrap();
@@ -24,9 +26,13 @@ fn edit_cli_prints_the_profile_resumes_and_refuses_a_changed_config() {
     assert!(stdout.contains("| compose frames |") && stdout.contains("frames/s") && stdout.contains("demos: 1 (1 new"), "{stdout}");
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("edit_summary.json")).unwrap()).unwrap();
     assert!(summary["demos"][0]["eval"]["arm"]["mae_m"].as_f64().unwrap() < 2e-3);
+    assert!(stdout.contains("size per demo:"), "{stdout}");
+    common::assert_clean_output(&out, true);
+    common::assert_clean_output(&root, false);
     let o = edit(&[]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("0 new, 1 kept"), "{}", String::from_utf8_lossy(&o.stdout));
     let o = edit(&["--set", "options.fill=\"released\""]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("config.resolved.toml"), "{err}");
+    common::assert_clean_output(&out, true);
 }

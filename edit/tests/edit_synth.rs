@@ -84,7 +84,7 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
         // Kinematics: the planned end-effector poses are reached.
         assert!(meta["plan"]["ee_pos_mm_max"].as_f64().unwrap() < 5.0, "{}", meta["plan"]);
     }
-    assert!(!out.join(".staging").read_dir().map(|mut r| r.next().is_some()).unwrap_or(false), "no half demo left behind");
+    assert!(!out.join(".staging").exists(), "no staging folder (nor half demo) left behind");
     // Against the truth: the re-rendered arm is exact, the rest within centimetres, few ghosts.
     assert!(region(&s, "arm", "mae_m") < 2e-3, "{:?}", s.demos[0].eval);
     assert!(region(&s, "rest", "mae_m") < 0.02, "{:?}", s.demos[0].eval);
@@ -101,6 +101,7 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
     assert_eq!(mtime(&again.demos[0].path.join("depthmap.npz")), before);
     let (_, shape, _) = edit::npz::read(&again.demos[1].path.join("depthmap.npz")).unwrap();
     assert_eq!(shape[0], again.demos[1].frames);
+    assert!(!out.join(".staging").exists(), "the half demo's staging folder is gone after the resume");
 
     // Ablations move the numbers the way the paper says (same seed, same candidates).
     let off = edit(&src, &config(&["options.previews=false", "options.pose_correction=false"]), &tmp.path().join("no_pose"), 2);

@@ -6,6 +6,8 @@ use burn::backend::{Autodiff, Flex};
 use std::path::Path;
 use std::process::Command;
 
+mod common;
+
 fn jpg(p: &Path) -> image::RgbImage {
     image::open(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).to_rgb8()
 }
@@ -91,4 +93,10 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("depthmap.npz"), "{err}");
     assert!(!tmp.path().join("gen2/broken").exists());
+    let gen2 = tmp.path().join("gen2");
+    for (d, numbered) in [(root.as_path(), false), (edits.as_path(), true), (out.as_path(), true), (fixed.parent().unwrap(), false), (gen2.as_path(), false)] {
+        if d.exists() {
+            common::assert_clean_output(d, numbered);
+        }
+    }
 }

@@ -1,20 +1,11 @@
-//! What both episode writers share: a fresh staging folder, the render → encode → ground-truth
-//! pass over all frames, and the final move of the finished trees into place.
+//! What both episode writers share: the render → encode → ground-truth pass over all frames
+//! (staging and the final move are `atomic::Staged`).
 
 use super::raster::Render;
 use super::{EpisodeWorld, truth};
-use crate::error::{DataError, Result};
+use crate::error::Result;
 use crate::video::{VideoCodec, VideoWriter};
 use std::path::{Path, PathBuf};
-
-/// `<root>/.staging/<id>`, emptied.
-pub fn fresh(root: &Path, id: &str) -> Result<PathBuf> {
-    let stage = root.join(format!(".staging/{id}"));
-    if stage.exists() {
-        std::fs::remove_dir_all(&stage).map_err(|e| DataError::io(&stage, e))?;
-    }
-    Ok(stage)
-}
 
 /// Render every frame; encode the three views into `videos` (view order); write per-frame
 /// ground truth into `gt` plus whatever `extra(t, renders)` writes (on worker threads); then write
@@ -42,20 +33,4 @@ pub fn render_episode(w: &EpisodeWorld, n: usize, videos: &[PathBuf; 3], codec: 
         wr.finish()?;
     }
     super::preview::write_sheet(&gt.join("preview.png"), &rows, (k.width / 160).max(1))
-}
-
-/// Move each finished tree `stage/<rel>` to `root/<rel>` (replacing a stale one), then remove
-/// the staging folder.
-pub fn commit(root: &Path, stage: &Path, rels: &[PathBuf]) -> Result<()> {
-    for r in rels {
-        let dst = root.join(r);
-        if dst.exists() {
-            std::fs::remove_dir_all(&dst).map_err(|e| DataError::io(&dst, e))?;
-        }
-        crate::atomic::ensure_parent(&dst)?;
-        std::fs::rename(stage.join(r), &dst).map_err(|e| DataError::io(&dst, e))?;
-    }
-    let _ = std::fs::remove_dir_all(stage);
-    let _ = std::fs::remove_dir(root.join(".staging"));
-    Ok(())
 }

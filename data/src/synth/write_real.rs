@@ -91,7 +91,8 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
     }
     let world = EpisodeWorld::new(cfg, episode_seed(cfg, k));
     let mut rng = ChaCha8Rng::seed_from_u64(episode_seed(cfg, k) ^ 0xDEAD_BEEF);
-    let stage = super::stage::fresh(root, &ep.to_string())?;
+    let staged = crate::atomic::Staged::new(root, &ep.to_string())?;
+    let stage = staged.path().to_path_buf();
     let rel = trees(cfg, ep);
     let obs = stage.join(&rel[0]);
     let gt = stage.join(&rel[3]);
@@ -115,7 +116,7 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
     }
     proprio(&world, n, QuatOrder::Xyzw).write(&stage.join(&rel[2]).join("proprio_stats.h5"))?;
     truth::write_episode(&gt, &world, n)?;
-    super::stage::commit(root, &stage, &rel)?;
+    staged.commit_trees(root, &rel)?;
     let tpath = root.join(format!("task_info/task_{}.json", cfg.task_id));
     let mut eps = if tpath.exists() { read_task_file(&tpath)? } else { vec![] };
     eps.retain(|e| e.episode_key() != ep.to_string());

@@ -98,7 +98,8 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
         return Ok(id);
     }
     let world = EpisodeWorld::new(cfg, episode_seed(cfg, k));
-    let stage = super::stage::fresh(root, &id)?;
+    let staged = crate::atomic::Staged::new(root, &id)?;
+    let stage = staged.path().to_path_buf();
     let (meta, obs, gt) = (stage.join(&rel[0]), stage.join(&rel[1]), stage.join(&rel[2]));
     let videos = CAMERAS.map(|cam| obs.join(format!("video/{cam}.mp4")));
     let depth = |t: usize, r: &[super::raster::Render; 3]| -> Result<()> {
@@ -128,6 +129,6 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
     };
     crate::atomic::write_json(&meta.join("task_info.json"), &info)?;
     truth::write_episode(&gt, &world, n)?;
-    super::stage::commit(root, &stage, &rel)?;
+    staged.commit_trees(root, &rel)?;
     Ok(id)
 }
