@@ -59,12 +59,72 @@ pub struct VideoInfo {
     pub codec: String,
 }
 
+/// Whether the video libraries may talk: only when `RUST_LOG` asks for debug or trace.
+pub fn library_logs_verbose() -> bool {
+    std::env::var("RUST_LOG").map(|v| v.contains("debug") || v.contains("trace")).unwrap_or(false)
+}
+
+/// SVT-AV1 prints banners (`Svt[info]: …`) straight to stderr at every encoder start, with its
+/// level read from `SVT_LOG`: errors only, unless `RUST_LOG` asks for debug (or `SVT_LOG` is set).
+///
+/// # Safety
+/// It sets an environment variable: call it at the start of `main`, before any other thread
+/// exists.
+pub unsafe fn quiet_encoder_logs() {
+    if std::env::var_os("SVT_LOG").is_none() {
+        let level = if library_logs_verbose() { "4" } else { "1" };
+        // SAFETY: the caller guarantees that no other thread reads or writes the environment.
+        unsafe { std::env::set_var("SVT_LOG", level) };
+    }
+}
+
 fn init() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let _ = ff::init();
-        ff::log::set_level(if std::env::var_os("R2E_FFMPEG_LOG").is_some() { ff::log::Level::Info } else { ff::log::Level::Fatal });
+        ff::log::set_level(if library_logs_verbose() { ff::log::Level::Debug } else { ff::log::Level::Fatal });
     });
+}
+
+/// What a command will decode or encode, checked once at its start: a missing codec is one
+/// message naming the FFmpeg library and the Debian package, not a failure mid-episode.
+pub fn check_codecs(decode_av1: bool, encode: &[VideoCodec]) -> Result<()> {
+    init();
+    let has_dec = |n: &str| ff::decoder::find_by_name(n).is_some();
+    let has_enc = |n: &str| ff::encoder::find_by_name(n).is_some();
+    codec_report(decode_av1, encode, &has_dec, &has_enc)
+}
+
+fn codec_report(decode_av1: bool, encode: &[VideoCodec], has_dec: &dyn Fn(&str) -> bool, has_enc: &dyn Fn(&str) -> bool) -> Result<()> {
+    let mut missing = vec![];
+    if decode_av1 && !has_dec("libdav1d") {
+        missing.push("the libdav1d AV1 decoder (Debian: libdav1d6)");
+    }
+    for c in encode {
+        if !has_enc(c.encoder_name()) {
+            missing.push(match c {
+                VideoCodec::Av1 => "the libsvtav1 AV1 encoder (Debian: libsvtav1enc1)",
+                VideoCodec::H264 => "the libx264 H.264 encoder (Debian: libx264-164)",
+                VideoCodec::Hevc => "the libx265 HEVC encoder (Debian: libx265-199)",
+            });
+        }
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let msg = format!("this FFmpeg lacks {}: install an FFmpeg built with it (Debian/Ubuntu: `bash scripts/deps.sh` installs libavcodec-dev, whose libavcodec links all four)", missing.join(", "));
+    Err(DataError::video(Path::new("libavcodec"), msg))
+}
+
+impl VideoCodec {
+    /// FFmpeg's name of the encoder used for this codec.
+    pub fn encoder_name(self) -> &'static str {
+        match self {
+            VideoCodec::Av1 => "libsvtav1",
+            VideoCodec::H264 => "libx264",
+            VideoCodec::Hevc => "libx265",
+        }
+    }
 }
 
 fn open_input(path: &Path) -> Result<ff::format::context::Input> {
@@ -172,11 +232,7 @@ impl VideoWriter {
         let tmp = crate::atomic::temp_path(path);
         let err = |e: ff::Error| DataError::video(path, e);
         let mut octx = ff::format::output_as(&tmp, "mp4").map_err(err)?;
-        let name = match codec {
-            VideoCodec::Av1 => "libsvtav1",
-            VideoCodec::H264 => "libx264",
-            VideoCodec::Hevc => "libx265",
-        };
+        let name = codec.encoder_name();
         let c = ff::encoder::find_by_name(name).ok_or_else(|| DataError::video(path, format!("FFmpeg has no {name} encoder")))?;
         let global = octx.format().flags().contains(ff::format::Flags::GLOBAL_HEADER);
         let mut ost = octx.add_stream(c).map_err(err)?;
@@ -311,5 +367,17 @@ mod tests {
         std::fs::write(&p, b"this is not an mp4 file at all").unwrap();
         let e = probe(&p).unwrap_err().to_string();
         assert!(e.contains("head_color.mp4"), "{e}");
+    }
+
+    #[test]
+    fn missing_codecs_are_named_with_their_package_at_start() {
+        check_codecs(true, &[VideoCodec::Av1, VideoCodec::H264, VideoCodec::Hevc]).expect("this machine's FFmpeg has every codec the project uses");
+        let no_svt = |n: &str| n != "libsvtav1";
+        let yes = |_: &str| true;
+        let e = codec_report(true, &[VideoCodec::H264, VideoCodec::Av1], &yes, &no_svt).unwrap_err().to_string();
+        assert!(e.contains("libsvtav1") && e.contains("libsvtav1enc1") && !e.contains("libx264-164"), "{e}");
+        let e = codec_report(true, &[], &|n: &str| n != "libdav1d", &yes).unwrap_err().to_string();
+        assert!(e.contains("libdav1d6"), "{e}");
+        assert!(codec_report(false, &[], &|_: &str| false, &|_: &str| false).is_ok(), "nothing needed, nothing asked");
     }
 }

@@ -8,6 +8,7 @@ mod cli_videogen;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use data::synth::{Flavor, ParamLayout, SynthConfig};
+use data::video::VideoCodec;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -123,9 +124,28 @@ enum Cmd {
     },
 }
 
+impl Cmd {
+    /// What the command decodes (AV1, the release codec) and encodes, checked at its start.
+    fn codecs(&self) -> (bool, Vec<VideoCodec>) {
+        match self {
+            Cmd::Synth { flavor: Flavor::Real, .. } => (false, vec![VideoCodec::Av1]),
+            Cmd::Synth { .. } => (false, vec![VideoCodec::Hevc]),
+            Cmd::Recon { episode, .. } => (episode.is_some(), vec![]),
+            Cmd::Frames { flavor, .. } => (*flavor == Flavor::Real, vec![]),
+            Cmd::Edit(_) | Cmd::Videogen(_) => (true, vec![VideoCodec::Av1]),
+            Cmd::Annotate { .. } => (true, vec![]),
+        }
+    }
+}
+
 fn main() -> Result<()> {
+    // SAFETY: first statement of main, before any thread is started.
+    unsafe { data::video::quiet_encoder_logs() };
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
-    match Cli::parse().cmd {
+    let cmd = Cli::parse().cmd;
+    let (decode_av1, encode) = cmd.codecs();
+    data::video::check_codecs(decode_av1, &encode)?;
+    match cmd {
         Cmd::Synth { out, episodes, flavor, seed, frames, width, height, task_id, with_cup, param_layout } => {
             let param_layout = match param_layout.as_str() {
                 "alpha" => ParamLayout::Alpha,

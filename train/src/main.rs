@@ -109,6 +109,8 @@ fn prepare_run<T: serde::de::DeserializeOwned>(a: &RunArgs, name_of: impl Fn(&T)
 }
 
 fn main() -> Result<()> {
+    // SAFETY: first statement of main, before any thread is started.
+    unsafe { data::video::quiet_encoder_logs() };
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
     match Cli::parse().cmd {
         Cmd::Recon(a) => {
