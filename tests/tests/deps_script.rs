@@ -1,0 +1,58 @@
+//! `scripts/deps.sh --dry-run` against fake system roots (`R2E_DEPS_ROOT`): the detection must
+//! ask for exactly what the build lacks. A fresh Debian 12 has `libclang-cpp.so.14` (not a
+//! libclang that bindgen loads) and no FFmpeg development files.
+
+use std::path::Path;
+use std::process::Command;
+
+fn dry_run(root: &Path) -> Vec<String> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/deps.sh");
+    let out = Command::new("bash").arg(&script).arg("--dry-run").env("R2E_DEPS_ROOT", root).output().expect("bash runs");
+    assert!(out.status.success(), "deps.sh --dry-run failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).split_whitespace().map(String::from).collect()
+}
+
+fn touch(root: &Path, rel: &str, body: &str) {
+    let p = root.join(rel);
+    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+    std::fs::write(p, body).unwrap();
+}
+
+const AV: [&str; 4] = ["libavcodec", "libavformat", "libavutil", "libswscale"];
+
+#[test]
+fn libclang_cpp_alone_is_not_libclang() {
+    let root = tempfile::tempdir().unwrap();
+    touch(root.path(), "usr/lib/x86_64-linux-gnu/libclang-cpp.so.14", "");
+    touch(root.path(), "usr/lib/llvm-14/lib/libclang-cpp.so.1", "");
+    let need = dry_run(root.path());
+    assert!(need.contains(&"libclang-dev".to_string()), "{need:?}");
+    for p in ["libavcodec-dev", "libavformat-dev", "libavutil-dev", "libswscale-dev", "pkg-config"] {
+        assert!(need.contains(&p.to_string()), "{p} not asked for: {need:?}");
+    }
+}
+
+#[test]
+fn a_complete_root_needs_nothing_and_each_missing_piece_is_named() {
+    if Command::new("pkg-config").arg("--version").output().is_err() {
+        panic!("pkg-config is not installed: run scripts/deps.sh");
+    }
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    touch(r, "usr/bin/pkg-config", "");
+    touch(r, "usr/lib/x86_64-linux-gnu/libclang-cpp.so.14", "");
+    for m in AV {
+        touch(r, &format!("usr/lib/x86_64-linux-gnu/pkgconfig/{m}.pc"), &format!("Name: {m}\nDescription: fake\nVersion: 59.37.100\n"));
+    }
+    // bindgen's runtime loading takes a suffix-versioned libclang; the headers are clang's own.
+    touch(r, "usr/lib/llvm-14/lib/libclang.so.1", "");
+    assert_eq!(dry_run(r), vec!["libclang-dev"], "libclang without clang's headers is not enough");
+    touch(r, "usr/lib/llvm-14/lib/clang/14.0.6/include/stddef.h", "");
+    assert!(dry_run(r).is_empty(), "{:?}", dry_run(r));
+    std::fs::remove_file(r.join("usr/lib/x86_64-linux-gnu/pkgconfig/libswscale.pc")).unwrap();
+    assert_eq!(dry_run(r), vec!["libavcodec-dev", "libavformat-dev", "libavutil-dev", "libswscale-dev"]);
+    touch(r, "usr/lib/x86_64-linux-gnu/pkgconfig/libswscale.pc", "Name: libswscale\nDescription: fake\nVersion: 6.7.100\n");
+    std::fs::remove_file(r.join("usr/lib/llvm-14/lib/libclang.so.1")).unwrap();
+    touch(r, "usr/lib/x86_64-linux-gnu/libclang-14.so.1", "");
+    assert!(dry_run(r).is_empty(), "libclang-N.so.N is one of bindgen's names");
+}
