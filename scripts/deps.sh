@@ -84,7 +84,8 @@ if [ ${#need[@]} -gt 0 ]; then
   [ "$(id -u)" -eq 0 ] || sudo="sudo"
   echo "deps.sh: installing ${need[*]}" >&2
   $sudo apt-get update -qq >&2
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+  # apt's own chatter (package lists, debconf's note without apt-utils) stays out of the way.
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null 2> >(grep -v '^debconf:' >&2)
   have_libclang || { echo "deps.sh: libclang-dev installed but no libclang.so that bindgen loads was found" >&2; exit 1; }
 fi
 
