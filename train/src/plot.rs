@@ -155,11 +155,17 @@ pub fn plot_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataErr
 pub fn plot_videogen_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataError> {
     let s = std::fs::read_to_string(jsonl).map_err(|e| data::error::DataError::io(jsonl, e))?;
     let (mut loss, mut psnr, mut ssim) = (vec![], vec![], vec![]);
+    let mut by_sigma: Vec<Vec<(f64, f64)>> = vec![vec![]; 8];
     for (i, l) in s.lines().enumerate() {
         let v: serde_json::Value = serde_json::from_str(l).map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
         let step = v["step"].as_f64().unwrap_or(0.0);
         match v["event"].as_str() {
-            Some("step") => loss.extend(v["loss"].as_f64().map(|x| (step, x))),
+            Some("step") => {
+                loss.extend(v["loss"].as_f64().map(|x| (step, x)));
+                for (b, s) in by_sigma.iter_mut().enumerate() {
+                    s.extend(v["loss_by_sigma"].get(b).and_then(|x| x.as_f64()).map(|x| (step, x)));
+                }
+            }
             Some("eval") => {
                 psnr.extend(v["psnr"].as_f64().map(|x| (step, x)));
                 ssim.extend(v["ssim"].as_f64().map(|x| (step, x)));
@@ -171,5 +177,8 @@ pub fn plot_videogen_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error
     panel(&mut img, 0, 0, "TRAINING LOSS", &[(Rgb([0, 0, 0]), loss)]);
     panel(&mut img, W, 0, "HELD-OUT PSNR DB", &[(Rgb([230, 120, 0]), psnr)]);
     panel(&mut img, 0, H, "HELD-OUT SSIM", &[(Rgb([30, 90, 220]), ssim)]);
+    // σ buckets from low (light) to high (dark) noise.
+    let series: Vec<(Rgb<u8>, Vec<(f64, f64)>)> = by_sigma.into_iter().enumerate().map(|(b, s)| (Rgb([(220 - 27 * b) as u8, (160 - 20 * b) as u8, 40]), s)).collect();
+    panel(&mut img, W, H, "LOSS BY SIGMA BUCKET  LIGHT LOW  DARK HIGH", &series);
     data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))
 }

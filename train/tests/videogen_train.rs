@@ -14,20 +14,8 @@ use train::videogen::trainer::{Event, load_run, train};
 
 type A = Autodiff<Flex>;
 
-fn world(dir: &Path, episodes: usize) -> std::path::PathBuf {
-    let root = dir.join("world");
-    let cfg = SynthConfig { flavor: Flavor::Real, episodes, frames: 60, seed: 21, width: 96, height: 72, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta };
-    data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episodes");
-    root
-}
-
-fn config(root: &Path, extra: &[&str]) -> (VideogenConfig, String) {
-    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/videogen/synth_tiny.toml");
-    let mut sets = vec![format!("data.roots=[\"{}\"]", root.display()), "data.sample_size=[24, 32]".into(), "data.sample_n_frames=12".into(), "data.batch_size=2".into(), "data.val_episodes=1".into(), "run.log_every=1".into()];
-    sets.extend(extra.iter().map(|s| s.to_string()));
-    let l = train::config::load(&base, &sets).expect("config");
-    (l.parse().expect("schema"), l.resolved())
-}
+mod common;
+use common::{config, world};
 
 fn params(m: &impl Module<Flex>) -> Vec<f32> {
     let mut v = vec![];
@@ -105,7 +93,7 @@ fn the_objective_overfits_one_clip() {
     let mut losses = vec![];
     for step in 0..150u64 {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(step);
-        let loss = train::videogen::trainer::batch_loss::<A>(&m, &dit, &codec, &prompt, &batch, &cfg, &mut r);
+        let loss = train::videogen::trainer::batch_loss::<A>(&m, &dit, &codec, &prompt, &batch, &cfg, &mut r).loss;
         losses.push(loss.clone().into_scalar().elem::<f64>());
         let g = burn::optim::GradientsParams::from_grads(loss.backward(), &dit);
         dit = opt.step(&sched, dit, g).0;

@@ -45,10 +45,42 @@ pub fn noisy_and_target<B: Backend>(x0: Tensor<B, 5>, noise: Tensor<B, 5>, sigma
 
 /// The released masked velocity MSE; `cond_mask[f]` is 1 for memory frames.
 pub fn masked_mse<B: Backend>(pred: Tensor<B, 5>, target: Tensor<B, 5>, cond_mask: &[f32]) -> Tensor<B, 1> {
+    masked_mse_rows(pred, target, cond_mask).mean()
+}
+
+/// The masked MSE of each row `[B·V]` (its mean over rows is `masked_mse`).
+pub fn masked_mse_rows<B: Backend>(pred: Tensor<B, 5>, target: Tensor<B, 5>, cond_mask: &[f32]) -> Tensor<B, 1> {
     let t = cond_mask.len();
+    let rows = pred.dims()[0];
     let keep: Vec<f32> = cond_mask.iter().map(|m| 1.0 - m).collect();
     let keep = Tensor::<B, 1>::from_floats(keep.as_slice(), &pred.device()).reshape([1, 1, t, 1, 1]);
-    ((pred - target).powi_scalar(2) * keep).mean()
+    ((pred - target).powi_scalar(2) * keep).reshape([rows as i32, -1]).mean_dim(1).reshape([rows])
+}
+
+/// Training loss per noise level: `BUCKETS` equal-width σ buckets over (0, 1], averaged over
+/// the samples that fell in each since the last `take`.
+#[derive(Clone, Debug, Default)]
+pub struct SigmaBuckets {
+    sum: [f64; SigmaBuckets::N],
+    count: [usize; SigmaBuckets::N],
+}
+
+impl SigmaBuckets {
+    pub const N: usize = 8;
+    pub fn bucket(sigma: f64) -> usize {
+        ((sigma * Self::N as f64).ceil() as usize).clamp(1, Self::N) - 1
+    }
+    pub fn add(&mut self, sigma: f64, loss: f64) {
+        let b = Self::bucket(sigma);
+        self.sum[b] += loss;
+        self.count[b] += 1;
+    }
+    /// The means (None for an empty bucket), and a reset.
+    pub fn take(&mut self) -> Vec<Option<f64>> {
+        let out = (0..Self::N).map(|b| (self.count[b] > 0).then(|| self.sum[b] / self.count[b] as f64)).collect();
+        *self = Self::default();
+        out
+    }
 }
 
 #[cfg(test)]
@@ -82,6 +114,15 @@ mod tests {
         assert!(masked_mse(pred, target.clone(), &mask).into_scalar().abs() < 1e-9);
         let off = masked_mse(target.clone() + 1.0, target, &mask).into_scalar();
         assert!((off - 0.6).abs() < 1e-6, "{off}");
+        let rows = masked_mse_rows(target.clone() + 1.0, target, &mask).into_data().convert::<f32>().into_vec::<f32>().unwrap();
+        assert_eq!(rows.len(), bv);
+        assert!(rows.iter().all(|r| (r - 0.6).abs() < 1e-6), "{rows:?}");
+        let mut b = SigmaBuckets::default();
+        for (s, l) in [(1.0, 2.0), (0.9, 4.0), (0.001, 1.0), (0.125, 3.0), (0.126, 5.0)] {
+            b.add(s, l);
+        }
+        assert_eq!(b.take(), vec![Some(2.0), Some(5.0), None, None, None, None, None, Some(3.0)]);
+        assert!(b.take().iter().all(Option::is_none), "taken buckets are reset");
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for _ in 0..100 {
             let r = memory_ratios(4, 0.2, &mut rng);

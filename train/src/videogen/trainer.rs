@@ -17,7 +17,7 @@ use super::config::VideogenConfig;
 use super::data::{Batch, episodes, sample, train_batch};
 use super::dropout::{DropoutRates, Kept, apply, draw_batch};
 use super::generate::{GenOptions, Generator, latent_conditions};
-use super::objective::{masked_mse, memory_ratios, noisy_and_target};
+use super::objective::{SigmaBuckets, masked_mse_rows, memory_ratios, noisy_and_target};
 use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
 use crate::recon::checkpoint::{self, RunState};
 use crate::recon::data::rng_for;
@@ -40,7 +40,9 @@ use std::sync::Arc;
 pub enum Event {
     Start { first_step: u64, steps: u64, train_episodes: usize, val_episodes: usize, parameters: usize },
     Log { msg: String },
-    Step { step: u64, loss: f64, lr: f64, grad_norm: f64, samples_per_s: f64 },
+    /// `loss_by_sigma`: the mean loss of the samples in each of 8 σ buckets over (0, 1] since
+    /// the last logged step (null where none fell).
+    Step { step: u64, loss: f64, lr: f64, grad_norm: f64, samples_per_s: f64, loss_by_sigma: Vec<Option<f64>> },
     Eval { step: u64, psnr: f64, ssim: f64, video: PathBuf },
     Checkpoint { step: u64, dir: PathBuf },
 }
@@ -118,8 +120,14 @@ pub fn dropout_rates(cfg: &VideogenConfig) -> DropoutRates {
 
 const CHANNELS: [(std::ops::Range<usize>, fn(&Kept) -> bool); 4] = [(0..3, |k| k.traj), (3..9, |k| k.rays), (9..12, |k| k.depth), (12..15, |k| k.canny)];
 
+/// The loss of one batch (differentiable in the DiT) and, per sample, (σ, its loss).
+pub struct BatchLoss<B: Backend> {
+    pub loss: Tensor<B, 1>,
+    pub by_sigma: Vec<(f64, f64)>,
+}
+
 /// The released loss of one batch (differentiable in the DiT).
-pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, codec: &Codec<B::InnerBackend>, prompt: &Tensor<B::InnerBackend, 3>, b: &Batch, cfg: &VideogenConfig, rng: &mut impl Rng) -> Tensor<B, 1> {
+pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, codec: &Codec<B::InnerBackend>, prompt: &Tensor<B::InnerBackend, 3>, b: &Batch, cfg: &VideogenConfig, rng: &mut impl Rng) -> BatchLoss<B> {
     let dev = prompt.device();
     let (v, np) = (cfg.model.views, cfg.data.n_previous);
     let rows = b.samples * v;
@@ -151,7 +159,10 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     let pad = Tensor::<B::InnerBackend, 4>::zeros([1, 1, lh, lw], &dev);
     let x = Tensor::<B, 5>::from_inner(Tensor::cat(vec![noisy, cond], 1));
     let (pred, _) = dit.forward(m, x, Tensor::from_inner(mask), Tensor::from_inner(tt), Tensor::from_inner(text), Some(Tensor::from_inner(pad)), v, Some(30.0));
-    masked_mse(pred, Tensor::from_inner(target), &mask_f)
+    let per_row = masked_mse_rows(pred, Tensor::from_inner(target), &mask_f);
+    let rows_v: Vec<f32> = per_row.clone().inner().into_data().convert::<f32>().into_vec().expect("f32 losses");
+    let by_sigma = (0..b.samples).map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64)).collect();
+    BatchLoss { loss: per_row.mean(), by_sigma }
 }
 
 /// Frames as RGB images with the three views side by side (and the truth above, when given).
@@ -258,6 +269,7 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
     let c = cfg.clone();
     let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| train_batch(&tr, &c, &mut rng_for(c.run.seed, k)));
     let mut log = crate::run::MetricsLog::open(run_dir)?;
+    let mut buckets = SigmaBuckets::default();
     let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved.to_string() };
     while step < end {
         let t0 = std::time::Instant::now();
@@ -270,7 +282,10 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
             let k = step * accum + micro;
             let b = rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
             let mut rng = rng_for(cfg.run.seed ^ 0x5eed, k);
-            let loss = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
+            let BatchLoss { loss, by_sigma } = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
+            for (s, l) in by_sigma {
+                buckets.add(s, l);
+            }
             let loss = if accum > 1 { loss.div_scalar(accum as f64) } else { loss };
             let v = loss.clone().into_scalar().elem::<f64>();
             if !v.is_finite() {
@@ -284,8 +299,10 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         let (d, norm) = opt.step(&sched, dit, grads);
         dit = d;
         step += 1;
-        let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: samples as f64 / t0.elapsed().as_secs_f64() };
-        if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
+        let logged = step % cfg.run.log_every.max(1) as u64 == 0 || step == end;
+        let loss_by_sigma = if logged { buckets.take() } else { vec![] };
+        let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: samples as f64 / t0.elapsed().as_secs_f64(), loss_by_sigma };
+        if logged {
             log.write(&ev);
         }
         on(&ev);
