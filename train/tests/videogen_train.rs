@@ -5,11 +5,8 @@
 use burn::backend::{Autodiff, Flex};
 use burn::module::{AutodiffModule, Module};
 use burn::prelude::*;
-use data::synth::{Flavor, ParamLayout, SynthConfig};
 use data::vgep::{COND_CHANNELS, window_intrinsics};
 use rand::SeedableRng;
-use std::path::Path;
-use train::videogen::config::VideogenConfig;
 use train::videogen::trainer::{Event, load_run, train};
 
 type A = Autodiff<Flex>;

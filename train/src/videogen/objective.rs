@@ -112,7 +112,7 @@ mod tests {
         let mut pred = target.clone();
         pred = pred.slice_assign([0..bv, 0..c, 0..2, 0..h, 0..w], Tensor::zeros([bv, c, 2, h, w], &dev));
         assert!(masked_mse(pred, target.clone(), &mask).into_scalar().abs() < 1e-9);
-        let off = masked_mse(target.clone() + 1.0, target, &mask).into_scalar();
+        let off = masked_mse(target.clone() + 1.0, target.clone(), &mask).into_scalar();
         assert!((off - 0.6).abs() < 1e-6, "{off}");
         let rows = masked_mse_rows(target.clone() + 1.0, target, &mask).into_data().convert::<f32>().into_vec::<f32>().unwrap();
         assert_eq!(rows.len(), bv);

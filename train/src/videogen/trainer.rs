@@ -13,7 +13,7 @@
 //! warm-up is `lr·(t+1)/warmup` (torch's `constant_with_warmup` starts from 0 at step 0).
 
 use super::codec::Codec;
-use super::config::VideogenConfig;
+use super::config::{Prediction, VideogenConfig};
 use super::data::{Batch, episodes, sample, train_batch};
 use super::dropout::{DropoutRates, Kept, apply, draw_batch};
 use super::generate::{GenOptions, Generator, latent_conditions};
@@ -148,6 +148,7 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     let ratios: Vec<Vec<f64>> = (0..rows).map(|_| memory_ratios(np, cfg.conditions.noise_to_first_frame, rng)).collect();
     let noise: Vec<f32> = (0..rows * c * t * lh * lw).map(|_| rand_distr::StandardNormal.sample(rng)).collect();
     let noise = Tensor::<B::InnerBackend, 1>::from_floats(noise.as_slice(), &dev).reshape([rows, c, t, lh, lw]);
+    let x0 = lat.clone();
     let (noisy, target) = noisy_and_target(lat, noise, &sigma, v, &ratios);
     let mask_f: Vec<f32> = (0..t).map(|k| if k < np { 1.0 } else { 0.0 }).collect();
     let mask = Tensor::<B::InnerBackend, 1>::from_floats(mask_f.as_slice(), &dev).reshape([1, 1, t, 1, 1]).expand([rows, 1, t, lh, lw]);
@@ -159,6 +160,11 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     let pad = Tensor::<B::InnerBackend, 4>::zeros([1, 1, lh, lw], &dev);
     let x = Tensor::<B, 5>::from_inner(Tensor::cat(vec![noisy, cond], 1));
     let (pred, _) = dit.forward(m, x, Tensor::from_inner(mask), Tensor::from_inner(tt), Tensor::from_inner(text), Some(Tensor::from_inner(pad)), v, Some(30.0));
+    // x0 prediction: the loss is the x0 MSE (uniform over σ).
+    let target = match cfg.model.prediction {
+        Prediction::Velocity => target,
+        Prediction::X0 => x0,
+    };
     let per_row = masked_mse_rows(pred, Tensor::from_inner(target), &mask_f);
     let rows_v: Vec<f32> = per_row.clone().inner().into_data().convert::<f32>().into_vec().expect("f32 losses");
     let by_sigma = (0..b.samples).map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64)).collect();
@@ -309,7 +315,7 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
         if every(cfg.run.eval_every) && !val.is_empty() {
             let inner = dit.valid();
-            let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone() };
+            let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone(), prediction: cfg.model.prediction };
             let video = run_dir.join("samples").join(format!("step_{step:07}.mp4"));
             let (psnr, ssim) = validate(&g, &val, cfg, &video)?;
             let ev = Event::Eval { step, psnr, ssim, video };

@@ -1,0 +1,21 @@
+//! What the video-model tests share: a small synthetic world and the tiny CPU config over it.
+
+use std::path::{Path, PathBuf};
+use train::videogen::config::VideogenConfig;
+
+/// `episodes` synthetic 60-frame episodes at 96×72 (seed 21) under `dir/world`.
+pub fn world(dir: &Path, episodes: usize) -> PathBuf {
+    let root = dir.join("world");
+    let cfg = data::synth::SynthConfig { flavor: data::synth::Flavor::Real, episodes, frames: 60, seed: 21, width: 96, height: 72, task_id: 9001, with_cup: false, param_layout: data::synth::ParamLayout::Beta };
+    data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episodes");
+    root
+}
+
+/// `configs/videogen/synth_tiny.toml` over `root` at 24×32, with `extra` overrides.
+pub fn config(root: &Path, extra: &[&str]) -> (VideogenConfig, String) {
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/videogen/synth_tiny.toml");
+    let mut sets = vec![format!("data.roots=[\"{}\"]", root.display()), "data.sample_size=[24, 32]".into(), "data.sample_n_frames=12".into(), "data.batch_size=2".into(), "data.val_episodes=1".into(), "run.log_every=1".into()];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    let l = train::config::load(&base, &sets).expect("config");
+    (l.parse().expect("schema"), l.resolved())
+}
