@@ -58,7 +58,7 @@ pub fn run(a: VideogenArgs) -> Result<()> {
     let on = Enabled { traj: c.traj && !a.no_action, rays: c.rays && !a.no_raymap, depth: c.depth && !a.no_depth, canny: c.canny && !a.no_canny };
     let size = (t.cfg.data.sample_size[0], t.cfg.data.sample_size[1]);
     let o = GenOptions { size, chunk: t.cfg.data.chunk, n_prev: t.cfg.data.n_previous, steps: a.steps, on, off_by_four: a.off_by_four, max_frames: a.max_frames, seed: a.seed };
-    let g = Generator { cfg: &t.model, dit: &t.dit, codec: &t.codec, prompt: t.prompt.clone() };
+    let g = Generator { cfg: &t.model, dit: &t.dit, codec: &t.codec, prompt: t.prompt.clone(), prediction: t.cfg.model.prediction };
     let mut jobs: Vec<(String, data::vgep::Episode, bool)> = vec![];
     for d in &a.demo {
         jobs.push((d.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), open_demo(d).with_context(|| format!("reading demo {}", d.display()))?, false));

@@ -35,6 +35,29 @@ pub struct VideoModel {
     pub prompt: String,
     #[serde(default = "eight")]
     pub prompt_tokens: usize,
+    /// What the network's output means: `velocity` (released: ε − x0) or `x0` (the clean
+    /// latents; the loss stays the velocity MSE, with v̂ = (x_t − x̂0)/max(t, 0.05)).
+    #[serde(default)]
+    pub prediction: Prediction,
+}
+
+/// The network's output parameterisation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Prediction {
+    /// v = ε − x0, as the authors' Cosmos-Predict2 / GE-Sim models.
+    #[default]
+    Velocity,
+    /// x0 directly. Deviation for small models: a velocity head must carry the input's noise
+    /// through to its output (v = (x_t − x0)/t), which a network narrower than its patch
+    /// (48 values per 4×4 RGB patch against 64 channels) cannot do; an x0 head need not
+    /// (Li & He 2025, "Back to Basics: Let Denoising Generative Models Denoise").
+    X0,
+}
+
+impl Prediction {
+    /// The smallest t the velocity of an x0 prediction divides by in the loss.
+    pub const T_MIN: f64 = 0.05;
 }
 
 fn wan() -> String {

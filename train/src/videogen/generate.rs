@@ -40,6 +40,7 @@ pub struct Generator<'a, B: Backend> {
     pub codec: &'a Codec<B>,
     /// `[1, L, text_dim]`.
     pub prompt: Tensor<B, 3>,
+    pub prediction: super::config::Prediction,
 }
 
 /// Memory positions among `g` generated frames: ⌊linspace(0, g − 1, n)⌋.
@@ -81,8 +82,13 @@ impl<B: Backend> Generator<'_, B> {
         let out = sampler::sample(&fm, steps, eps, &mem_lat, |inp, tt| {
             let tv: Vec<f32> = (0..v).flat_map(|_| tt.iter().map(|x| *x as f32)).collect();
             let tt = Tensor::<B, 1>::from_floats(tv.as_slice(), &dev).reshape([v, t]);
-            let x = Tensor::cat(vec![inp, cond_t.clone()], 1);
-            self.dit.forward(self.cfg, x, mask.clone(), tt, text.clone(), Some(pad.clone()), v, Some(30.0)).0
+            let x = Tensor::cat(vec![inp.clone(), cond_t.clone()], 1);
+            let out = self.dit.forward(self.cfg, x, mask.clone(), tt.clone(), text.clone(), Some(pad.clone()), v, Some(30.0)).0;
+            match self.prediction {
+                super::config::Prediction::Velocity => out,
+                // The velocity whose x0 = (1 − t)·x − t·v is the prediction: v = (x_t − x̂0)/t.
+                super::config::Prediction::X0 => (inp - out) / tt.reshape([v, 1, t, 1, 1]),
+            }
         });
         self.codec.decode(out.narrow(2, n_prev, lf)).narrow(2, 0, chunk)
     }
