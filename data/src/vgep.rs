@@ -26,8 +26,21 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
 
-/// `Gripper2EEFCvt`: the tool point 0.23 m along the flange z axis.
+/// `Gripper2EEFCvt`: the tool point 0.23 m along the flange z axis (the AgiBot gripper of the
+/// released data).
 pub const TOOL_OFFSET: f64 = 0.23;
+
+/// The tool point along the flange z axis of an episode's robot, where the trajectory map draws
+/// its marker: our synthetic G1's fingertip point for episodes written by `infer synth` (their
+/// complete ground truth `truth_dir` holds our `robot.urdf`), the AgiBot gripper's 0.23 m
+/// otherwise. Deviation: the release hard-codes 0.23 m, which puts the marker 8.7 cm beyond the
+/// synthetic fingers.
+pub fn tool_offset(truth_dir: Option<&Path>) -> f64 {
+    match truth_dir {
+        Some(d) if d.join("done").exists() && d.join("robot.urdf").exists() => crate::robot::g1::TCP_OFFSET,
+        _ => TOOL_OFFSET,
+    }
+}
 /// `EEF2CamLeft/Right`: the flange frame turned by ∓30° about z ("Link7 → hand").
 pub const FLANGE_YAW: f64 = 0.5236;
 /// Condition channels: trajectory 3, rays 6, depth 3, Canny 3.
@@ -65,6 +78,8 @@ pub struct Episode {
     pub ee: Vec<[Pose; 2]>,
     /// `state/effector/position`, 0 open … 120 closed.
     pub gripper: Vec<[f64; 2]>,
+    /// The tool point along the flange z axis (m), see `tool_offset`.
+    pub tool_offset: f64,
     rgb: Rgb,
     depth: Depth,
 }
@@ -189,12 +204,13 @@ impl Episode {
         let (mut ee, mut gripper) = (ee, gripper);
         ee.truncate(n);
         gripper.truncate(n);
-        Ok(Episode { name: format!("{task}/{episode}"), n, intrinsics: ep.intrinsics, c2w, ee, gripper, rgb, depth })
+        let tool_offset = tool_offset(Some(&root.join("ground_truth").join(task).join(episode)));
+        Ok(Episode { name: format!("{task}/{episode}"), n, intrinsics: ep.intrinsics, c2w, ee, gripper, tool_offset, rgb, depth })
     }
 
     /// An episode held in memory (an edited demo): `frames` may hold only the first frame(s).
     #[allow(clippy::too_many_arguments)]
-    pub fn from_memory(name: &str, intrinsics: [Intrinsics; 3], c2w: Vec<[Pose; 3]>, ee: Vec<[Pose; 2]>, gripper: Vec<[f64; 2]>, frames: Vec<[RgbFrame; 3]>, depth: Vec<[Vec<f32>; 3]>, canny: Vec<[Vec<u8>; 3]>, (w, h): (usize, usize)) -> Result<Episode> {
+    pub fn from_memory(name: &str, intrinsics: [Intrinsics; 3], c2w: Vec<[Pose; 3]>, (ee, tool_offset): (Vec<[Pose; 2]>, f64), gripper: Vec<[f64; 2]>, frames: Vec<[RgbFrame; 3]>, depth: Vec<[Vec<f32>; 3]>, canny: Vec<[Vec<u8>; 3]>, (w, h): (usize, usize)) -> Result<Episode> {
         let n = depth.len();
         let p = PathBuf::from(name);
         if c2w.len() != n || ee.len() != n || gripper.len() != n || canny.len() != n {
@@ -203,7 +219,7 @@ impl Episode {
         if depth.iter().flatten().any(|d| d.len() != w * h) || canny.iter().flatten().any(|d| d.len() != w * h) {
             return Err(DataError::invalid(&p, format!("depth/Canny frames are not {w}×{h}")));
         }
-        Ok(Episode { name: name.into(), n, intrinsics, c2w, ee, gripper, rgb: Rgb::Memory(frames), depth: Depth::Memory { depth, canny, w, h } })
+        Ok(Episode { name: name.into(), n, intrinsics, c2w, ee, gripper, tool_offset, rgb: Rgb::Memory(frames), depth: Depth::Memory { depth, canny, w, h } })
     }
 
     /// Colour frames `idx` of the three views.
@@ -262,13 +278,13 @@ impl Episode {
         }
     }
 
-    /// Tool poses (flange turned by ∓30°, then 0.23 m along z) of frame `i` [left, right].
+    /// Tool poses (flange turned by ∓30°, then `tool_offset` along z) of frame `i` [left, right].
     pub fn tools(&self, i: usize) -> [Pose; 2] {
         [0, 1].map(|a| {
             let e = self.ee[i][a];
             let yaw = if a == 0 { -FLANGE_YAW } else { FLANGE_YAW };
             let turned = Pose::from_parts(e.translation, e.rotation * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw));
-            turned * Pose::translation(0.0, 0.0, TOOL_OFFSET)
+            turned * Pose::translation(0.0, 0.0, self.tool_offset)
         })
     }
 }

@@ -62,9 +62,12 @@ pub fn open_demo(dir: &Path) -> Result<Episode> {
     let jp = dir.join("aligned_joints.h5");
     let prop = ProprioStats::read(&jp)?;
     let (ee, gripper) = arms(&jp, &prop, n)?;
+    // The source robot's tool point, as `infer edit` recorded it (the authors' demos: 0.23 m).
+    let meta: Option<serde_json::Value> = data::atomic::read_json(&dir.join("meta_info.json")).ok();
+    let tool = meta.as_ref().and_then(|m| m["tool_offset_m"].as_f64()).unwrap_or(data::vgep::TOOL_OFFSET);
     let name = dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "demo".into());
     let first: [RgbFrame; 3] = first.try_into().map_err(|_| EditError::Failed("three views".into()))?;
-    Ok(Episode::from_memory(&name, ks.try_into().map_err(|_| EditError::Failed("three views".into()))?, c2w, ee, gripper, vec![first], depth, canny, (w, h))?)
+    Ok(Episode::from_memory(&name, ks.try_into().map_err(|_| EditError::Failed("three views".into()))?, c2w, (ee, tool), gripper, vec![first], depth, canny, (w, h))?)
 }
 
 /// PSNR / SSIM of generated frames 1 … N − 1 against the episode's true frames (full frame at

@@ -161,9 +161,20 @@ pub fn joint_values(arms: &[f64], head: [f64; 2], waist: [f64; 2], gripper: [f64
     q
 }
 
-/// Finger opening (m) for a gripper state 0 (open) … 120 (closed).
+/// Share of `FINGER_OPEN` the fingers travel over the state range 0 … 120: our gripper closes
+/// to 0.6 × its opening, so holding a synthetic mug reads as the release's grippers
+/// do when they hold an object (75–120 for the synthetic mugs' 3.5–4.5 cm radii; 0 ≈ open …
+/// ~120 ≈ closed).
+pub const FINGER_STROKE: f64 = 0.4;
+
+/// Finger opening (m) for a gripper state 0 (open) … 120 (closed, the release's units).
 pub fn finger_opening(gripper_state: f64) -> f64 {
-    FINGER_OPEN * (1.0 - (gripper_state / 120.0).clamp(0.0, 1.0))
+    FINGER_OPEN * (1.0 - FINGER_STROKE * (gripper_state / 120.0).clamp(0.0, 1.0))
+}
+
+/// The gripper state (0 … 120) at which the fingers are `opening` (m) apart from the centre.
+pub fn gripper_state(opening: f64) -> f64 {
+    (120.0 * (1.0 - opening / FINGER_OPEN) / FINGER_STROKE).clamp(0.0, 120.0)
 }
 
 #[cfg(test)]
@@ -171,6 +182,17 @@ mod tests {
     use super::*;
 
     /// Flange positions from the spec (GE-Sim-V2 demo frame 0, FK of the OpenDriveLab URDF).
+    #[test]
+    fn gripper_states_use_the_release_range() {
+        for s in [0.0, 30.0, 75.0, 120.0] {
+            assert!((gripper_state(finger_opening(s)) - s).abs() < 1e-9);
+        }
+        assert_eq!(finger_opening(0.0), FINGER_OPEN);
+        // Holding the synthetic mugs (radius 3.5–4.5 cm) reads like the release's held objects.
+        let (wide, narrow) = (gripper_state(0.045), gripper_state(0.035));
+        assert!((74.0..80.0).contains(&wide) && narrow == 120.0, "{wide} {narrow}");
+    }
+
     #[test]
     fn fk_matches_reference_flange_positions() {
         let l = [-1.0610, 0.6017, 0.2783, -1.2697, 0.7225, 1.4796, -0.1850];

@@ -125,7 +125,7 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         let last = *bounds.last().expect("non-empty");
         bounds.push((last + (f * n as f64).round() as usize).min(n - 1));
     }
-    let grasp_state = 120.0 * (1.0 - (r / g1::FINGER_OPEN).min(1.0));
+    let grasp_state = g1::gripper_state(r);
     let opt = IkOptions::default();
     let mut joints = Vec::with_capacity(n);
     let mut gripper = Vec::with_capacity(n);
