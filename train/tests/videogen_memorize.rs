@@ -34,11 +34,7 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let clip = train::videogen::data::sample(ep, &idx, &cfg, false, &mut rng).unwrap();
 
-    let dev = Default::default();
-    let m = train::videogen::trainer::model_config(&cfg, 3).unwrap();
-    let mut dit = m.init::<A>(&dev);
-    let (ps, pv) = train::videogen::trainer::prompt(&cfg, m.block.text_dim).unwrap();
-    let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &dev).reshape([ps[0], ps[1], ps[2]]);
+    let (m, mut dit, prompt) = common::tiny_dit(&cfg);
     let codec = train::videogen::codec::Codec::<Flex>::Pixel;
     let lr = 3e-3;
     let mut opt = AdamW::<A>::new(AdamWConfig { betas: [0.9, 0.95], eps: 1e-8, weight_decay: 0.0, clip_grad_norm: 1.0, groups: vec![Group { prefix: String::new(), lr, frozen: false }] });

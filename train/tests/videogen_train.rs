@@ -79,11 +79,7 @@ fn the_objective_overfits_one_clip() {
     let (tr, _) = train::videogen::data::episodes(&cfg).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let batch = train::videogen::data::train_batch(&tr, &cfg, &mut rng).unwrap();
-    let dev = Default::default();
-    let m = train::videogen::trainer::model_config(&cfg, 3).unwrap();
-    let mut dit = m.init::<A>(&dev);
-    let (ps, pv) = train::videogen::trainer::prompt(&cfg, m.block.text_dim).unwrap();
-    let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &dev).reshape([ps[0], ps[1], ps[2]]);
+    let (m, mut dit, prompt) = common::tiny_dit(&cfg);
     let codec = train::videogen::codec::Codec::<Flex>::Pixel;
     let mut opt = AdamW::<A>::new(AdamWConfig { betas: [0.9, 0.95], eps: 1e-8, weight_decay: 5e-5, clip_grad_norm: 1.0, groups: vec![Group { prefix: String::new(), lr: 3e-3, frozen: false }] });
     let sched = Schedule { total: 1000, warmup: 10, min_lr: 3e-3 };

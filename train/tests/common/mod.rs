@@ -1,5 +1,8 @@
 //! What the video-model tests share: a small synthetic world and the tiny CPU config over it.
 
+use burn::backend::{Autodiff, Flex};
+use burn::prelude::*;
+use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
 use std::path::{Path, PathBuf};
 use train::videogen::config::VideogenConfig;
 
@@ -18,4 +21,15 @@ pub fn config(root: &Path, extra: &[&str]) -> (VideogenConfig, String) {
     sets.extend(extra.iter().map(|s| s.to_string()));
     let l = train::config::load(&base, &sets).expect("config");
     (l.parse().expect("schema"), l.resolved())
+}
+
+/// A freshly initialised DiT of `cfg` (pixel codec: 3 latent channels) on `Autodiff<Flex>`, its
+/// configuration and the constant prompt.
+pub fn tiny_dit(cfg: &VideogenConfig) -> (CosmosMvConfig, CosmosMvDit<Autodiff<Flex>>, Tensor<Flex, 3>) {
+    let dev = Default::default();
+    let m = train::videogen::trainer::model_config(cfg, 3).expect("model config");
+    let dit = m.init::<Autodiff<Flex>>(&dev);
+    let (ps, pv) = train::videogen::trainer::prompt(cfg, m.block.text_dim).expect("prompt");
+    let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &dev).reshape([ps[0], ps[1], ps[2]]);
+    (m, dit, prompt)
 }
