@@ -3,7 +3,7 @@
 //! the objective's noise levels, timesteps, output parameterisation and memory-frame handling
 //! match the sampler's, which a falling loss alone does not show.
 //!
-//! With the x0 head (`model.prediction = "x0"`) 300 steps reach ~31 dB. The released velocity
+//! With the x0 head (`model.prediction = "x0"`) 400 steps reach 36.6 dB (300: ~31 dB). The released velocity
 //! head at the same size and budget reaches ~21 dB: its loss at σ < 1/8 stays at 0.56 (it must
 //! carry the input's noise through a 64-wide network to its output), against 0.004 for x0.
 
@@ -38,7 +38,7 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
     let codec = train::videogen::codec::Codec::<Flex>::Pixel;
     let lr = 3e-3;
     let mut opt = AdamW::<A>::new(AdamWConfig { betas: [0.9, 0.95], eps: 1e-8, weight_decay: 0.0, clip_grad_norm: 1.0, groups: vec![Group { prefix: String::new(), lr, frozen: false }] });
-    let steps = 300u64;
+    let steps = 400u64;
     let sched = Schedule { total: steps, warmup: 20, min_lr: lr * 0.05 };
     let mut losses = vec![];
     let mut buckets = train::videogen::objective::SigmaBuckets::default();

@@ -23,10 +23,12 @@ pub fn config(root: &Path, extra: &[&str]) -> (VideogenConfig, String) {
     (l.parse().expect("schema"), l.resolved())
 }
 
-/// A freshly initialised DiT of `cfg` (pixel codec: 3 latent channels) on `Autodiff<Flex>`, its
+/// A freshly initialised (seeded by `run.seed`) DiT of `cfg` (pixel codec: 3 latent channels) on `Autodiff<Flex>`, its
 /// configuration and the constant prompt.
 pub fn tiny_dit(cfg: &VideogenConfig) -> (CosmosMvConfig, CosmosMvDit<Autodiff<Flex>>, Tensor<Flex, 3>) {
     let dev = Default::default();
+    // Seeded as `train videogen` seeds it: the initial weights decide how far a short run gets.
+    <Autodiff<Flex> as Backend>::seed(&dev, cfg.run.seed);
     let m = train::videogen::trainer::model_config(cfg, 3).expect("model config");
     let dit = m.init::<Autodiff<Flex>>(&dev);
     let (ps, pv) = train::videogen::trainer::prompt(cfg, m.block.text_dim).expect("prompt");
