@@ -43,6 +43,7 @@ pub struct NpzWriter {
     worker: Option<std::thread::JoinHandle<Result<()>>>,
     remaining: usize,
     elem: usize,
+    finished: bool,
 }
 
 impl NpzWriter {
@@ -72,7 +73,7 @@ impl NpzWriter {
             .name("npz-writer".into())
             .spawn(move || write_all(zip, rx, &p))
             .map_err(|e| data::error::DataError::io(path, e))?;
-        Ok(NpzWriter { path: path.into(), tmp, tx: Some(tx), worker: Some(worker), remaining: n, elem })
+        Ok(NpzWriter { path: path.into(), tmp, tx: Some(tx), worker: Some(worker), remaining: n, elem, finished: false })
     }
     pub fn write_u16(&mut self, v: &[u16]) -> Result<()> {
         let b: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -104,14 +105,15 @@ impl NpzWriter {
         }
         self.join()?;
         std::fs::rename(&self.tmp, &self.path).map_err(|e| data::error::DataError::io(&self.path, e))?;
+        self.finished = true;
         Ok(())
     }
 }
 
 impl Drop for NpzWriter {
-    /// An unfinished writer leaves no temporary file behind.
+    /// An unfinished (or failed) writer leaves no temporary file behind.
     fn drop(&mut self) {
-        if self.worker.is_some() {
+        if !self.finished {
             let _ = self.join();
             let _ = std::fs::remove_file(&self.tmp);
         }
