@@ -80,7 +80,6 @@ pub fn build_dir(dir: &Path, f: impl FnOnce(&Path) -> Result<()>) -> Result<()> 
 pub struct Staged {
     out: PathBuf,
     path: PathBuf,
-    done: bool,
 }
 
 impl Staged {
@@ -91,7 +90,7 @@ impl Staged {
             std::fs::remove_dir_all(&path).map_err(|e| DataError::io(&path, e))?;
         }
         std::fs::create_dir_all(&path).map_err(|e| DataError::io(&path, e))?;
-        Ok(Staged { out: out.into(), path, done: false })
+        Ok(Staged { out: out.into(), path })
     }
 
     pub fn path(&self) -> &Path {
@@ -99,22 +98,20 @@ impl Staged {
     }
 
     /// Move the folder to `dest`; an existing `dest` is an error unless `replace`.
-    pub fn commit(mut self, dest: &Path, replace: bool) -> Result<PathBuf> {
+    pub fn commit(self, dest: &Path, replace: bool) -> Result<PathBuf> {
         self.move_tree(Path::new(""), dest, replace)?;
-        self.done = true;
         Ok(dest.into())
     }
 
     /// Move each sub-tree `<stage>/<rel>` to `<root>/<rel>` (replacing a stale one).
-    pub fn commit_trees(mut self, root: &Path, rels: &[PathBuf]) -> Result<()> {
+    pub fn commit_trees(self, root: &Path, rels: &[PathBuf]) -> Result<()> {
         for r in rels {
             self.move_tree(r, &root.join(r), true)?;
         }
-        self.done = true;
         Ok(())
     }
 
-    fn move_tree(&mut self, rel: &Path, dest: &Path, replace: bool) -> Result<()> {
+    fn move_tree(&self, rel: &Path, dest: &Path, replace: bool) -> Result<()> {
         if dest.exists() {
             if !replace {
                 return Err(DataError::invalid(dest, "already exists"));
@@ -127,15 +124,11 @@ impl Staged {
 }
 
 impl Drop for Staged {
+    /// After a commit only empty leftovers remain; uncommitted, the half result goes too.
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.path);
         let _ = std::fs::remove_dir(self.out.join(".staging"));
     }
-}
-
-/// Removes `<out>/.staging` when it is empty (what a killed run may have left).
-pub fn remove_empty_staging(out: &Path) {
-    let _ = std::fs::remove_dir(out.join(".staging"));
 }
 
 /// Bytes of every file under `dir` (0 for a missing folder).
