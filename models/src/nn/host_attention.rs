@@ -21,7 +21,10 @@ pub fn eligible<B: Backend>(q: &Tensor<B, 4>) -> bool {
 }
 
 pub(crate) struct SendPtr(pub(crate) *mut f32);
+// SAFETY: the kernels share one output buffer between scoped worker threads, each writing a
+// disjoint region; the buffer outlives the scope.
 unsafe impl Send for SendPtr {}
+// SAFETY: as above (shared by reference between the scoped workers).
 unsafe impl Sync for SendPtr {}
 
 /// Sizes of one attention call: batch, heads, query and key lengths, head widths.
@@ -65,8 +68,11 @@ pub(crate) fn threads_for(jobs: usize) -> usize {
 /// Forward on host buffers (`q` `[B,H,N,D]`, `k` `[B,H,M,D]`, `v` `[B,H,M,Dv]`, contiguous);
 /// returns the output in token layout `[B, N, H·Dv]`, and fills `lse` `[B·H·N]` with each
 /// row's log-sum-exp of the scaled scores when given (the backward's softmax statistics).
-pub fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Option<&mut [f32]>) -> Vec<f32> {
+pub(crate) fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Option<&mut [f32]>) -> Vec<f32> {
     let Dims { b, h, n, m, d, dv } = z;
+    // The raw-pointer loops below rely on these lengths.
+    assert!(q.len() == b * h * n * d && k.len() == b * h * m * d && v.len() == b * h * m * dv, "attention buffers do not match {z:?}");
+    assert!(lse.as_ref().is_none_or(|l| l.len() == b * h * n), "lse buffer does not match {z:?}");
     let mut out = vec![0f32; b * n * h * dv];
     let scale = z.scale();
     let jobs: Vec<(usize, usize)> = (0..b * h).flat_map(|bh| (0..n).step_by(ROWS).map(move |r| (bh, r))).collect();
@@ -101,10 +107,15 @@ pub fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Option<&mut
                         let (mx, s) = softmax_unnormalised(row);
                         *sum = s;
                         if let Some(l) = lse {
+                            // SAFETY: bh·n + r0 + i < b·h·n = lse.len() (asserted); only this
+                            // job writes row r0 + i of head bh.
                             unsafe { *l.0.add(bh * n + r0 + i) = mx + s.ln() };
                         }
                     }
+                    // SAFETY: the offset is row r0 of head hh of batch bb inside `out` (b·n·h·dv).
                     let o = unsafe { dst.0.add(((bb * n + r0) * h + hh) * dv) };
+                    // SAFETY: `rows` rows of dv values at stride h·dv from `o` stay inside `out`
+                    // and belong to this job's (batch, head, row block) only.
                     unsafe {
                         // out[rows, dv] = p[rows, m] · v[m, dv], rows strided by H·Dv
                         gemm::gemm(rows, dv, m, o, 1, (h * dv) as isize, false, scores.as_ptr(), 1, m as isize, vp.as_ptr(), 1, dv as isize, 0.0, 1.0, false, false, false, gemm::Parallelism::None);
@@ -131,6 +142,7 @@ fn softmax_unnormalised(row: &mut [f32]) -> (f32, f32) {
             return unsafe { softmax_avx512(row) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the features were detected at run time.
             return unsafe { softmax_avx2(row) };
         }
     }

@@ -102,8 +102,11 @@ fn sdpa_autodiff(q: Tensor<AD, 4>, k: Tensor<AD, 4>, v: Tensor<AD, 4>) -> Tensor
 }
 
 /// Gradients w.r.t. q `[B,H,N,D]`, k `[B,H,M,D]`, v `[B,H,M,Dv]` from `d_o` in token layout.
-pub fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &[f32], lse: &[f32], z: Dims) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+pub(crate) fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &[f32], lse: &[f32], z: Dims) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let Dims { b, h, n, m, d, dv } = z;
+    // The raw-pointer loops below rely on these lengths.
+    assert!(q.len() == b * h * n * d && k.len() == b * h * m * d && v.len() == b * h * m * dv, "attention buffers do not match {z:?}");
+    assert!(o.len() == b * n * h * dv && d_o.len() == o.len() && lse.len() == b * h * n, "attention output/statistics do not match {z:?}");
     let scale = z.scale();
     let (mut dq, mut dk, mut dvv) = (vec![0f32; b * h * n * d], vec![0f32; b * h * m * d], vec![0f32; b * h * m * dv]);
     let heads = b * h;
@@ -132,12 +135,16 @@ pub fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &[f32], 
                         let (dop, op) = (d_o[tok..].as_ptr(), &o[tok..]);
                         let rs_tok = (h * dv) as isize;
                         let acc = r0 > 0;
+                        // SAFETY: q/k rows of this head and the rows×m scratch `p` (lengths
+                        // asserted on entry).
                         unsafe {
                             gemm::gemm(rows, m, d, p.as_mut_ptr(), 1, m as isize, false, qp, 1, d as isize, kp, d as isize, 1, 0.0, scale, false, false, false, gemm::Parallelism::None);
                         }
                         for (i, row) in p.chunks_mut(m).take(rows).enumerate() {
                             exp_shifted(row, lse[bh * n + r0 + i]);
                         }
+                        // SAFETY: dV of this head (m·dv from dvh), dO rows of this block at stride
+                        // h·dv inside `d_o`, the scratch `dp`; no other job touches dvh.
                         unsafe {
                             // dV[m, dv] (+)= Pᵀ · dO
                             gemm::gemm(m, dv, rows, dvh, 1, dv as isize, acc, p.as_ptr(), m as isize, 1, dop, 1, rs_tok, 1.0, 1.0, false, false, false, gemm::Parallelism::None);
@@ -152,6 +159,7 @@ pub fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &[f32], 
                                 *g = pp * (*g - di);
                             }
                         }
+                        // SAFETY: rows r0… of this head's dQ and all of its dK (this job's only).
                         unsafe {
                             // dQ[rows, d] = s · dS · K
                             gemm::gemm(rows, d, m, dqh.add(r0 * d), 1, d as isize, false, dp.as_ptr(), 1, m as isize, kp, 1, d as isize, 0.0, scale, false, false, false, gemm::Parallelism::None);
@@ -185,9 +193,11 @@ fn exp_shifted(row: &mut [f32], shift: f32) {
             go(row, shift)
         }
         if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the feature was detected at run time.
             return unsafe { avx512(row, shift) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the features were detected at run time.
             return unsafe { avx2(row, shift) };
         }
     }

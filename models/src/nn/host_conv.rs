@@ -45,7 +45,11 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
 
 /// The host forward on buffers: `xs` `[N, Cin, H, W]`, `wt` per tap `[k·k][Cout][Cin]`,
 /// `bias` `[Cout]`; returns `[N, Cout, H, W]` (k = 3 with padding 1, or k = 1).
-pub fn conv_kernel(xs: &[f32], wt: &[f32], bias: Option<&[f32]>, [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
+pub(crate) fn conv_kernel(xs: &[f32], wt: &[f32], bias: Option<&[f32]>, [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
+    // The raw-pointer loops below rely on these lengths.
+    assert!(kk == 1 || kk == 3, "kernel size {kk} (1 or 3)");
+    assert!(xs.len() == n * cin * h * w && wt.len() == kk * kk * cout * cin, "conv buffers do not match [{n}, {cin}, {cout}, {h}, {w}] k {kk}");
+    assert!(bias.is_none_or(|b| b.len() == cout), "conv bias does not match {cout} outputs");
     let p = kk / 2;
     let wp = w + 2 * p;
     let mut out = vec![0f32; n * cout * h * w];

@@ -139,6 +139,14 @@ pub fn save_burnpack<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &M, p
     }
 }
 
+/// Load burnpack bytes compiled into the binary (`include_bytes!`); `label` names them in errors.
+pub fn load_burnpack_static<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, data: &'static [u8], label: &Path) -> Result<(), ImportError> {
+    // Copying (not zero-copy): bytes compiled in carry no alignment guarantee.
+    let mut store = BurnpackStore::from_static(data).zero_copy(false).allow_partial(true);
+    let r = module.load_from(&mut store).map_err(|e| ImportError::Store { path: label.into(), msg: e.to_string() })?;
+    check_result(label, r, &[])
+}
+
 /// Load a `.bpk` written by `save_burnpack`; every parameter must be present and used.
 pub fn load_burnpack<B: Backend, M: Module<B> + ModuleSnapshot<B>>(module: &mut M, path: &Path) -> Result<(), ImportError> {
     let mut store = BurnpackStore::from_file(path).allow_partial(true).auto_extension(false);

@@ -108,13 +108,21 @@ fn rotate_half<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
 /// softmax(q·kᵀ/√d)·v on `[B, H, L, d]`.
 /// Without autodiff the backend's fused attention runs (flex: a KV-tiled CPU kernel that never
 /// holds the score matrix — the 25 344-token cross-view blocks of the 2B model would need
-/// 16·25 344² scores); with autodiff (whose `attention` backward is the decomposed form anyway)
-/// the written-out form below.
+/// 16·25 344² scores); on `Autodiff<Flex>` our host kernel with its own block-wise backward
+/// (`nn::host_attention_grad`, nothing N×M kept); with other autodiff backends (whose
+/// `attention` backward is the decomposed form anyway) the written-out form below.
 fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
-    let d = q.dims()[3] as f64;
+    let [b, h, l, d] = q.dims();
+    let dv = v.dims()[3];
     if !B::ad_enabled(&q.device()) {
-        return burn::tensor::module::attention(q, k, v, None, None, burn::tensor::ops::AttentionModuleOptions { scale: Some(1.0 / d.sqrt()), softcap: None, is_causal: false });
+        return burn::tensor::module::attention(q, k, v, None, None, burn::tensor::ops::AttentionModuleOptions { scale: Some(1.0 / (d as f64).sqrt()), softcap: None, is_causal: false });
     }
+    let (q, k, v) = match crate::nn::host_attention_grad::try_sdpa(q, k, v) {
+        // `[B, L, H·dv]` token layout back to heads.
+        Ok(o) => return o.reshape([b, l, h, dv]).swap_dims(1, 2),
+        Err(t) => t,
+    };
+    let d = d as f64;
     let s = q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt());
     // The product form pays off where broadcasts are slow (flex); libtorch and the GPU backends
     // broadcast natively and run their own softmax faster.

@@ -74,6 +74,16 @@ impl CosmosMvConfig {
         c.out_channels = 3;
         c
     }
+    /// The shipped CPU video model (`configs/videogen/synth_64.toml`): pixel "latents" in 8×8
+    /// patches (48 tokens per 48×64 frame), 128 wide (4 heads of 32), 4 blocks. Its head is
+    /// meant for `model.prediction = "residual"`, which makes most of a patch's 192 output
+    /// values zero (the static scene) and leaves the width to what moves.
+    pub fn small_pixel(views: usize) -> Self {
+        let mut c = Self::sized(19, 128, 4, 4, 64, 16, Some(views));
+        c.embed.patch = [1, 8, 8];
+        c.out_channels = 3;
+        c
+    }
     /// From a diffusers `config.json` of the transformer (the checkpoint's own, or a fixture's);
     /// `views` when the file does not say (`_call.n_view`).
     pub fn from_diffusers_json(path: &std::path::Path, views: usize) -> Result<Self, String> {
@@ -103,9 +113,10 @@ impl CosmosMvConfig {
             "ge_sim_2b" => Ok(Self::ge_sim_2b(views)),
             "tiny" => Ok(Self::tiny(views)),
             "tiny_pixel" => Ok(Self::tiny_pixel(views)),
+            "small_pixel" => Ok(Self::small_pixel(views)),
             o => match o.strip_prefix("json:") {
                 Some(p) => Self::from_diffusers_json(std::path::Path::new(p), views),
-                None => Err(format!("preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, tiny_pixel, json:<config.json>)")),
+                None => Err(format!("preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, tiny_pixel, small_pixel, json:<config.json>)")),
             },
         }
     }

@@ -48,10 +48,13 @@ mod tests {
     #[test]
     fn split_and_ntk_bases_of_the_2b_head() {
         assert_eq!(split(128), (44, 42, 42));
-        // θ_h = 10000·3^(42/40) ≈ 31 700: the second frequency is θ^(−2/42).
+        // θ_h = 10000·3^(42/40) = 31 694.02: the frequencies are θ^(−2k/42), values computed
+        // independently (Python, float64): k = 1 → 0.6104748077716035, k = 20 → θ^(−40/42).
         let f = freqs(42, 3.0);
-        assert!((f[1] - (10000.0 * 3f64.powf(42.0 / 40.0)).powf(-2.0 / 42.0)).abs() < 1e-15);
-        assert!(((10000.0 * 3f64.powf(42.0 / 40.0)) - 31_700.0).abs() < 100.0);
+        assert_eq!(f.len(), 21);
+        assert_eq!(f[0], 1.0);
+        assert!((f[1] - 0.610_474_807_771_603_5).abs() < 1e-14, "{}", f[1]);
+        assert!((f[20] - 31_694.019_256_486_14f64.powf(-40.0 / 42.0)).abs() < 1e-16);
         let (c, s) = tables(16, 2, 1, 1, Some(30.0), [1.0, 3.0, 3.0]);
         assert_eq!(c.len(), 2 * 16);
         assert_eq!((c[0], s[0]), (1.0, 0.0));
