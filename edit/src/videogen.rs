@@ -70,6 +70,16 @@ pub fn open_demo(dir: &Path) -> Result<Episode> {
     Ok(Episode::from_memory(&name, ks.try_into().map_err(|_| EditError::Failed("three views".into()))?, c2w, (ee, tool), gripper, vec![first], depth, canny, (w, h))?)
 }
 
+/// The first frame of each view repeated over the whole episode (`[N][3 views]`, planar
+/// [−1, 1] at `(h, w)`): the copy-the-memory baseline of `infer videogen --baseline first-frame`.
+pub fn first_frame_repeated(ep: &Episode, (h, w): (usize, usize)) -> Result<Vec<[Vec<f32>; 3]>> {
+    let crops: [Crop; 3] = std::array::from_fn(|v| Crop::full(&ep.intrinsics[v]));
+    let off = Enabled { traj: false, rays: false, depth: false, canny: false };
+    let win = window(ep, &[0], &crops, (h, w), off, &[0], None)?;
+    let first: [Vec<f32>; 3] = std::array::from_fn(|v| view_frame(&win.video, 1, h * w, v, 0));
+    Ok(vec![first; ep.n])
+}
+
 /// PSNR / SSIM of generated frames 1 … N − 1 against the episode's true frames (full frame at
 /// the working size): (mean PSNR, mean SSIM, per-view PSNR).
 pub fn measure(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize)) -> Result<(f64, f64, [f64; 3])> {

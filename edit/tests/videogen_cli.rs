@@ -81,6 +81,22 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
     }
     assert!((5..10).any(|k| jpg(&fixed.join(format!("camera/{k}/head_color.jpg"))) != jpg(&released.join(format!("camera/{k}/head_color.jpg")))));
 
+    // The copy baseline: every frame is the first one, measured like a model's output and
+    // worse than a perfect copy of the truth (the episode moves).
+    let base = tmp.path().join("ep_copy");
+    let o = run(&["videogen", "--baseline", "first-frame", "--size", "24", "32", "--root", root.to_str().unwrap(), "--task", "9001", "--episode", ep, "--out", base.to_str().unwrap(), "--max-frames", "10"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = base.join(format!("9001_{ep}"));
+    let bm: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(b.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!((bm["frames"].as_u64(), bm["baseline"].as_str()), (Some(10), Some("FirstFrame")));
+    let p = bm["psnr"].as_f64().unwrap();
+    assert!(p.is_finite() && p > 5.0 && p < 60.0, "{p}");
+    for k in 1..10 {
+        assert_eq!(jpg(&b.join(format!("camera/{k}/hand_right_color.jpg"))), jpg(&b.join("camera/0/hand_right_color.jpg")), "frame {k}");
+    }
+    let o = run(&["videogen", "--root", root.to_str().unwrap(), "--task", "9001", "--episode", ep, "--out", base.to_str().unwrap()]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--run"), "no model and no baseline is refused");
+
     // A demo without its depth is refused, naming the file; nothing is left behind.
     let broken = tmp.path().join("broken");
     std::fs::create_dir_all(&broken).unwrap();
@@ -94,7 +110,7 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
     assert!(!o.status.success() && err.contains("depthmap.npz"), "{err}");
     assert!(!tmp.path().join("gen2/broken").exists());
     let gen2 = tmp.path().join("gen2");
-    for (d, numbered) in [(root.as_path(), false), (edits.as_path(), true), (out.as_path(), true), (fixed.parent().unwrap(), false), (gen2.as_path(), false)] {
+    for (d, numbered) in [(root.as_path(), false), (edits.as_path(), true), (out.as_path(), true), (fixed.parent().unwrap(), false), (gen2.as_path(), false), (base.as_path(), false)] {
         if d.exists() {
             common::assert_clean_output(d, numbered);
         }

@@ -1,5 +1,5 @@
 //! `train videogen`: the loop of `train::videogen::trainer` with a progress bar; the trained
-//! DiT is written as `model.bpk` (with `prompt.safetensors` beside it, read by `infer videogen`).
+//! DiT (its EMA when kept) is written as `model.bpk` (with `prompt.safetensors` beside it, read by `infer videogen`).
 
 use anyhow::Result;
 use std::path::Path;
@@ -11,9 +11,6 @@ pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: b
     use train::backend::{NAME, Train, device};
     use train::videogen::trainer::{Event, train};
     let resolved = loaded.resolved();
-    if resume {
-        crate::check_resume(dir, &resolved)?;
-    }
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
     let bar = ProgressBar::new(cfg.run.steps as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
@@ -30,9 +27,10 @@ pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: b
         Event::Eval { step, psnr, ssim, video } => bar.println(format!("step {step} held-out first chunk: PSNR {psnr:.2} dB  SSIM {ssim:.4}  ({})", video.display())),
         Event::Checkpoint { dir, .. } => bar.println(format!("checkpoint {}", dir.display())),
     };
-    let model = train::<Train>(cfg, &resolved, dir, resume, None, &device::<Train>(), &mut on)?;
+    let out = train::<Train>(cfg, &resolved, dir, resume, None, &device::<Train>(), &mut on)?;
     bar.finish();
-    models::vggt::import::save_burnpack(&model, &dir.join("model.bpk"))?;
+    // The weights generation uses (the EMA when `optim.ema_decay` keeps one).
+    models::vggt::import::save_burnpack(&out.sampling(), &dir.join("model.bpk"))?;
     let png = dir.join("metrics.png");
     train::plot::plot_videogen_metrics(&dir.join("metrics.jsonl"), &png)?;
     tracing::info!("wrote {} and {}", dir.join("model.bpk").display(), png.display());

@@ -82,6 +82,19 @@ fn load_file(path: &Path, stack: &mut Vec<PathBuf>) -> Result<Loaded, ConfigErro
     Ok(out)
 }
 
+/// A resolved config from its text (no `extends`; `path` names it in errors): a run folder's
+/// `config.resolved.toml`, or one compiled into a binary.
+pub fn load_str(text: &str, path: &Path) -> Result<Loaded, ConfigError> {
+    let t: Table = toml::from_str(text).map_err(|e| ConfigError::Parse { path: path.into(), msg: e.to_string() })?;
+    if t.contains_key("extends") {
+        return Err(ConfigError::Parse { path: path.into(), msg: "a resolved config has no `extends`".into() });
+    }
+    let mut keys = vec![];
+    leaves("", &t, &mut keys);
+    let origins = keys.into_iter().map(|k| (k, path.display().to_string())).collect();
+    Ok(Loaded { value: t, origins, files: vec![path.into()] })
+}
+
 /// Parse `--set` values: TOML literals (`1e-4`, `true`, `[1, 2]`, `"x"`), else a bare string.
 fn parse_value(s: &str) -> Value {
     toml::from_str::<Table>(&format!("v = {s}")).ok().and_then(|mut t| t.remove("v")).unwrap_or_else(|| Value::String(s.to_string()))

@@ -4,6 +4,7 @@
 pub mod backend;
 pub mod bench;
 pub mod config;
+pub mod ema;
 pub mod optim;
 pub mod plot;
 pub mod recon;

@@ -102,6 +102,10 @@ fn prepare_run<T: serde::de::DeserializeOwned>(a: &RunArgs, name_of: impl Fn(&T)
     let cfg: T = loaded.parse()?;
     let (out_dir, name) = name_of(&cfg);
     let dir = a.resume.clone().unwrap_or_else(|| Path::new(&out_dir).join(&name));
+    // A resume with another config is refused before anything in the run folder changes.
+    if a.resume.is_some() {
+        check_resume(&dir, &loaded.resolved())?;
+    }
     std::fs::create_dir_all(&dir).with_context(|| format!("creating run folder {}", dir.display()))?;
     let p = loaded.write_resolved(&dir)?;
     tracing::info!("resolved config written to {}", p.display());
@@ -161,9 +165,6 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
     use train::backend::{NAME, Train};
     use train::recon::trainer::{Event, train};
     let resolved = loaded.resolved();
-    if resume {
-        check_resume(dir, &resolved)?;
-    }
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
     let bar = ProgressBar::new(cfg.run.steps as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));

@@ -28,15 +28,18 @@ pub fn prefetch<T: Send + 'static>(workers: usize, first: u64, end: u64, make: i
 }
 
 /// `<run>/metrics.jsonl`, one JSON event per line, appended (a resumed run continues the file).
-pub struct MetricsLog(std::fs::File);
+pub struct MetricsLog(std::fs::File, std::path::PathBuf);
 
 impl MetricsLog {
     pub fn open(run_dir: &Path) -> data::Result<MetricsLog> {
         let p = run_dir.join("metrics.jsonl");
-        Ok(MetricsLog(std::fs::OpenOptions::new().create(true).append(true).open(&p).map_err(|e| data::DataError::io(&p, e))?))
+        Ok(MetricsLog(std::fs::OpenOptions::new().create(true).append(true).open(&p).map_err(|e| data::DataError::io(&p, e))?, p))
     }
-    pub fn write(&mut self, e: &impl serde::Serialize) {
+    /// Append one event and flush it; a failed write (a full disk) stops the run with the file
+    /// named instead of losing metrics silently.
+    pub fn write(&mut self, e: &impl serde::Serialize) -> data::Result<()> {
         use std::io::Write;
-        let _ = writeln!(self.0, "{}", serde_json::to_string(e).unwrap_or_default());
+        let line = serde_json::to_string(e).map_err(|err| data::DataError::invalid(&self.1, err.to_string()))?;
+        writeln!(self.0, "{line}").and_then(|_| self.0.flush()).map_err(|err| data::DataError::io(&self.1, err))
     }
 }

@@ -57,9 +57,9 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
     eprintln!("loss by σ bucket over the second half: {:?}", buckets.take());
 
     let inner = dit.valid();
-    let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt, prediction: cfg.model.prediction };
+    let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt, model: &cfg.model };
     let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
-    let o = GenOptions { size: (h, w), chunk, n_prev: np, steps: 6, on: Enabled::ALL, off_by_four: false, max_frames: Some(chunk + 1), seed: 1 };
+    let o = GenOptions { size: (h, w), chunk, n_prev: np, steps: 6, on: Enabled::ALL, off_by_four: false, max_frames: Some(chunk + 1), window_depth_range: false, seed: 1 };
     let made = g.episode(ep, &o, &mut |_, _| {}).unwrap();
     assert_eq!(made.len(), chunk + 1);
     let t = idx.len();
@@ -73,4 +73,32 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
     let mean = psnr.iter().sum::<f64>() / psnr.len() as f64;
     eprintln!("memorised clip: loss {:.4} → {tail:.4}; regenerated PSNR {mean:.2} dB (min {:.2})", losses[0], psnr.iter().cloned().fold(f64::INFINITY, f64::min));
     assert!(mean >= 30.0, "the sampler does not regenerate the memorised clip: {mean:.2} dB (loss {tail:.4}); per frame/view {psnr:?}");
+}
+
+/// A residual head starts as an exact copy: its zero output projection (set by `build`) gives
+/// x̂0 = the first memory frame, so the real sampler returns the first frame for every future
+/// frame, up to the σ_min share of the start noise.
+#[test]
+fn a_fresh_residual_head_copies_its_memory_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = common::world(tmp.path(), 1);
+    let (cfg, _) = common::config(&root, &["model.prediction=\"residual\"", "data.val_episodes=0"]);
+    let (tr, _) = train::videogen::data::episodes(&cfg).unwrap();
+    let codec = train::videogen::codec::Codec::<Flex>::Pixel;
+    let m = train::videogen::trainer::model_config(&cfg, 3).unwrap();
+    assert_eq!(m.embed.in_channels, 19 + 3, "the reference frame's channels are input");
+    let dit = train::videogen::trainer::build::<Flex>(&cfg, &m, &Default::default(), &mut |_| {}).unwrap();
+    let (ps, pv) = train::videogen::trainer::prompt(&cfg, m.block.text_dim).unwrap();
+    let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &Default::default()).reshape([ps[0], ps[1], ps[2]]);
+    let g = Generator { cfg: &m, dit: &dit, codec: &codec, prompt, model: &cfg.model };
+    let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
+    let o = GenOptions { size: (h, w), chunk: cfg.data.chunk, n_prev: cfg.data.n_previous, steps: 6, on: Enabled::ALL, off_by_four: false, max_frames: Some(2 * cfg.data.chunk + 1), window_depth_range: false, seed: 1 };
+    let made = g.episode(&tr[0], &o, &mut |_, _| {}).unwrap();
+    assert_eq!(made.len(), 2 * cfg.data.chunk + 1);
+    for (f, views) in made.iter().enumerate().skip(1) {
+        for v in 0..3 {
+            let p = data::vgep::psnr(&views[v], &made[0][v]);
+            assert!(p > 45.0, "frame {f} view {v}: {p:.1} dB from the first frame");
+        }
+    }
 }

@@ -122,18 +122,26 @@ fn training_logs_validates_resumes_exactly_and_loads_back() {
 
     // Resume (with two accumulated micro-batches per step): 3 steps, stop, resume to 6 == 6
     // straight.
-    let (cfg, res) = config(&root, &["run.steps=6", "run.eval_every=0", "run.checkpoint_every=3", "run.accum_steps=2"]);
+    // The EMA of the weights (kept in the checkpoints) resumes exactly too; the cosine LR
+    // schedule depends on the step only.
+    let (cfg, res) = config(&root, &["run.steps=6", "run.eval_every=0", "run.checkpoint_every=3", "run.accum_steps=2", "optim.ema_decay=0.9", "optim.min_lr=1e-4"]);
     let straight = train::<A>(&cfg, &res, &tmp.path().join("a"), false, None, &dev, &mut |_| {}).unwrap();
     train::<A>(&cfg, &res, &tmp.path().join("b"), false, Some(3), &dev, &mut |_| {}).unwrap();
+    assert!(tmp.path().join("b/checkpoints/step_0000003/ema.bpk").is_file());
     let resumed = train::<A>(&cfg, &res, &tmp.path().join("b"), true, None, &dev, &mut |_| {}).unwrap();
-    let (pa, pb) = (params(&straight.valid()), params(&resumed.valid()));
+    let (pa, pb) = (params(&straight.dit.valid()), params(&resumed.dit.valid()));
     assert_eq!(pa.len(), pb.len());
     let diff = pa.iter().zip(&pb).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert_eq!(diff, 0.0, "resumed run differs by {diff}");
+    let (ea, eb) = (params(straight.ema.as_ref().unwrap()), params(resumed.ema.as_ref().unwrap()));
+    assert_eq!(ea, eb, "the resumed EMA differs");
+    assert_ne!(ea, pa, "the EMA is not the last iterate");
+    assert_eq!(params(&resumed.sampling()), eb, "generation uses the EMA");
 
-    // The run folder loads back (config, prompt, latest checkpoint) with the same weights.
+    // The run folder loads back (config, prompt, latest checkpoint) with the weights generation
+    // uses (the checkpoint's EMA).
     std::fs::write(tmp.path().join("b/config.resolved.toml"), &res).unwrap();
     let t = load_run::<Flex>(&tmp.path().join("b"), &dev).unwrap();
-    assert_eq!(params(&t.dit), pb);
+    assert_eq!(params(&t.dit), eb);
     assert_eq!(t.prompt.dims(), [1, 8, 64]);
 }

@@ -96,9 +96,16 @@ fn load_moments<B: Backend>(path: &Path, device: &B::Device) -> Result<(u64, std
 /// Write the checkpoint of `step` atomically (any network: Metric-VGGT, the video DiT); returns
 /// its folder.
 pub fn save<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(run: &Path, model: &M, opt: &AdamW<B>, state: &RunState) -> Result<PathBuf, CheckpointError> {
+    save_with(run, model, opt, state, |_| Ok(()))
+}
+
+/// [`save`] with more files written by `extra` into the folder before it is complete (e.g. the
+/// EMA weights).
+pub fn save_with<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(run: &Path, model: &M, opt: &AdamW<B>, state: &RunState, extra: impl FnOnce(&Path) -> Result<(), CheckpointError>) -> Result<PathBuf, CheckpointError> {
     let dir = step_dir(run, state.step);
     data::atomic::build_dir(&dir, |tmp| {
         let io = |e: CheckpointError| data::error::DataError::Invalid { path: tmp.into(), msg: e.to_string() };
+        extra(tmp).map_err(io)?;
         models::vggt::import::save_burnpack(model, &tmp.join("model.bpk")).map_err(|e| io(e.into()))?;
         save_moments(&opt.state, opt.step, &tmp.join("optim.safetensors")).map_err(io)?;
         data::atomic::write_json(&tmp.join("state.json"), state)

@@ -221,7 +221,7 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
         let rate = (accum as usize * cfg.data.samples_per_batch) as f64 / t0.elapsed().as_secs_f64();
         let ev = Event::Step { step, lr_heads: sched.lr(cfg.optim.lr_heads, step - 1), lr_backbone: sched.lr(cfg.optim.lr_backbone, step - 1), grad_norm: norm, samples_per_s: rate, terms: sums };
         if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
-            log.write(&ev);
+            log.write(&ev)?;
         }
         on(&ev);
         let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
@@ -229,7 +229,7 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
             for (set, srcs) in [("real", &eval_real), ("sim", &eval_sim)] {
                 if let Some(metrics) = eval_set(&model, srcs, cfg, device)? {
                     let ev = Event::Eval { step, set: set.into(), metrics };
-                    log.write(&ev);
+                    log.write(&ev)?;
                     on(&ev);
                 }
             }

@@ -16,7 +16,7 @@ pub struct VideogenConfig {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VideoModel {
-    /// `r2e2r_2b`, `ge_sim_2b`, `tiny`, `tiny_pixel` or `json:<config.json>`.
+    /// `r2e2r_2b`, `ge_sim_2b`, `tiny`, `tiny_pixel`, `small_pixel` or `json:<config.json>`.
     pub preset: String,
     /// Initial DiT weights (`.safetensors` with upstream names, or `.bpk`); "" = random init.
     pub init: String,
@@ -35,10 +35,32 @@ pub struct VideoModel {
     pub prompt: String,
     #[serde(default = "eight")]
     pub prompt_tokens: usize,
-    /// What the network's output means: `velocity` (released: ε − x0) or `x0` (the clean
-    /// latents; the loss stays the velocity MSE, with v̂ = (x_t − x̂0)/max(t, 0.05)).
+    /// What the network's output means: `velocity` (released: ε − x0), `x0` (the clean latents;
+    /// the loss is the x0 MSE) or `residual` (x0 − the first memory frame, which is also input).
     #[serde(default)]
     pub prediction: Prediction,
+    /// The `residual` head's reference frame: `first` (the first memory frame) or `last` (the
+    /// memory frame right before the future).
+    #[serde(default)]
+    pub reference: Reference,
+    /// Training-only degradation of the `residual` reference: a per-(row, channel) gain and
+    /// offset U(−a, a) and, for half of the rows, a 3×3 box blur, so the model learns to correct
+    /// a generated (blurred, colour-shifted) reference instead of copying its errors (0 = off).
+    #[serde(default)]
+    pub reference_jitter: f64,
+}
+
+/// Which memory frame a `residual` head adds its output to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reference {
+    /// In long generation always the episode's first generated frame: no compounding, but far
+    /// from late chunks (moving wrist cameras see another scene by then).
+    #[default]
+    First,
+    /// The frame right before the chunk: close to it in every view; with `reference_jitter` the
+    /// model learns to correct what earlier chunks got wrong.
+    Last,
 }
 
 /// The network's output parameterisation.
@@ -53,11 +75,19 @@ pub enum Prediction {
     /// (48 values per 4×4 RGB patch against 64 channels) cannot do; an x0 head need not
     /// (Li & He 2025, "Back to Basics: Let Denoising Generative Models Denoise").
     X0,
+    /// x0 as the first memory frame plus the network's output, with that frame's latents also
+    /// concatenated to every frame's input channels (as Stable Video Diffusion concatenates its
+    /// conditioning frame). Deviation for small models: copying the static scene is then free
+    /// and the network learns only what moved (a 64-wide model trained for minutes otherwise
+    /// never learns to copy the memory frame through attention: wrong colours everywhere).
+    Residual,
 }
 
 impl Prediction {
-    /// The smallest t the velocity of an x0 prediction divides by in the loss.
-    pub const T_MIN: f64 = 0.05;
+    /// Extra input channels per latent channel: the reference frame of `Residual`.
+    pub fn reference_channels(self, latent: usize) -> usize {
+        if self == Prediction::Residual { latent } else { 0 }
+    }
 }
 
 fn wan() -> String {
@@ -143,4 +173,11 @@ pub struct VideoOptim {
     pub warmup_steps: usize,
     pub clip_grad_norm: f64,
     pub bf16: bool,
+    /// Cosine decay after the warm-up down to this LR at `run.steps`; absent = constant (released).
+    #[serde(default)]
+    pub min_lr: Option<f64>,
+    /// Decay of the exponential moving average of the weights that validation, `model.bpk` and
+    /// generation use (0 = off, released). The decay ramps as min(decay, (1 + t)/(10 + t)).
+    #[serde(default)]
+    pub ema_decay: f64,
 }

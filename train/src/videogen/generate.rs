@@ -12,6 +12,7 @@
 //! - memory frames are encoded one by one (clean), N Euler steps (6), no guidance.
 
 use super::codec::Codec;
+use super::config::Prediction;
 use burn::prelude::*;
 use data::conditions::resize_conditions;
 use data::vgep::{COND_CHANNELS, Crop, Enabled, Episode, depth_range, views_frame, window};
@@ -30,6 +31,9 @@ pub struct GenOptions {
     pub off_by_four: bool,
     /// Stop after this many frames (first frame included).
     pub max_frames: Option<usize>,
+    /// Normalise depth over each chunk's own frames (memory + future, all views), as training
+    /// normalises over each sample's, instead of over the whole episode (released inference).
+    pub window_depth_range: bool,
     pub seed: u64,
 }
 
@@ -40,7 +44,8 @@ pub struct Generator<'a, B: Backend> {
     pub codec: &'a Codec<B>,
     /// `[1, L, text_dim]`.
     pub prompt: Tensor<B, 3>,
-    pub prediction: super::config::Prediction,
+    /// The run's model section (output head, the `residual` head's reference frame).
+    pub model: &'a super::config::VideoModel,
 }
 
 /// Memory positions among `g` generated frames: ⌊linspace(0, g − 1, n)⌋.
@@ -67,6 +72,10 @@ impl<B: Backend> Generator<'_, B> {
         let (lh, lw) = (h / f, w / f);
         let lf = self.codec.latent_frames(chunk);
         let mem_lat = self.codec.encode(mem, n_prev, false);
+        let reference = super::trainer::reference_frame(&mem_lat, self.model, n_prev).map(|r| {
+            let [_, c, _, h, w] = r.dims();
+            r.expand([v, c, n_prev + self.codec.latent_frames(chunk), h, w])
+        });
         let c = self.codec.channels();
         let t = n_prev + lf;
         let cl = latent_conditions(cond, v, (n_prev + chunk, h, w), n_prev, lf, (lh, lw));
@@ -82,12 +91,14 @@ impl<B: Backend> Generator<'_, B> {
         let out = sampler::sample(&fm, steps, eps, &mem_lat, |inp, tt| {
             let tv: Vec<f32> = (0..v).flat_map(|_| tt.iter().map(|x| *x as f32)).collect();
             let tt = Tensor::<B, 1>::from_floats(tv.as_slice(), &dev).reshape([v, t]);
-            let x = Tensor::cat(vec![inp.clone(), cond_t.clone()], 1);
+            let x = Tensor::cat([vec![inp.clone(), cond_t.clone()], reference.iter().cloned().collect()].concat(), 1);
             let out = self.dit.forward(self.cfg, x, mask.clone(), tt.clone(), text.clone(), Some(pad.clone()), v, Some(30.0)).0;
-            match self.prediction {
-                super::config::Prediction::Velocity => out,
-                // The velocity whose x0 = (1 − t)·x − t·v is the prediction: v = (x_t − x̂0)/t.
-                super::config::Prediction::X0 => (inp - out) / tt.reshape([v, 1, t, 1, 1]),
+            // The velocity whose x0 = (1 − t)·x − t·v is the prediction: v = (x_t − x̂0)/t.
+            let tt = || tt.clone().reshape([v, 1, t, 1, 1]);
+            match (self.model.prediction, &reference) {
+                (Prediction::Velocity, _) => out,
+                (Prediction::Residual, Some(r)) => (inp - out - r.clone()) / tt(),
+                _ => (inp - out) / tt(),
             }
         });
         self.codec.decode(out.narrow(2, n_prev, lf)).narrow(2, 0, chunk)
@@ -101,7 +112,7 @@ impl<B: Backend> Generator<'_, B> {
         let np = o.n_prev;
         let timeline: Vec<usize> = std::iter::repeat_n(0, np - 1).chain(0..n).collect();
         let crops: [Crop; 3] = std::array::from_fn(|v| Crop::full(&ep.intrinsics[v]));
-        let range = if o.on.depth { Some(depth_range(ep, &(0..n).collect::<Vec<_>>())?) } else { None };
+        let range = if o.on.depth && !o.window_depth_range { Some(depth_range(ep, &(0..n).collect::<Vec<_>>())?) } else { None };
         let dev = self.prompt.device();
         let first = window(ep, &[0], &crops, (h, w), Enabled { traj: false, rays: false, depth: false, canny: false }, &[0], None)?;
         let plane = h * w;

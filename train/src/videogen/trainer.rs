@@ -13,7 +13,7 @@
 //! warm-up is `lr·(t+1)/warmup` (torch's `constant_with_warmup` starts from 0 at step 0).
 
 use super::codec::Codec;
-use super::config::{Prediction, VideogenConfig};
+use super::config::{Prediction, Reference, VideogenConfig};
 use super::data::{Batch, episodes, sample, train_batch};
 use super::dropout::{DropoutRates, Kept, apply, draw_batch};
 use super::generate::{GenOptions, Generator, latent_conditions};
@@ -50,10 +50,19 @@ pub enum Event {
 /// The DiT configuration of `cfg`, checked against the codec's latent channels.
 pub fn model_config(cfg: &VideogenConfig, latent_channels: usize) -> Result<CosmosMvConfig, TrainError> {
     let m = CosmosMvConfig::preset(&cfg.model.preset, cfg.model.views).map_err(TrainError::Config)?;
-    let want = latent_channels + COND_CHANNELS + 1;
+    let mut m = m;
+    let extra = cfg.model.prediction.reference_channels(latent_channels);
+    if extra > 0 {
+        if cfg.data.n_previous == 0 {
+            return Err(TrainError::Config("model.prediction = \"residual\" needs data.n_previous ≥ 1 (its reference is a memory frame)".into()));
+        }
+        // The reference frame's channels are ours (no released checkpoint has them).
+        m.embed.in_channels += extra;
+    }
+    let want = latent_channels + COND_CHANNELS + 1 + extra;
     if m.embed.in_channels != want || m.out_channels != latent_channels {
         return Err(TrainError::Config(format!(
-            "model.preset `{}` takes {} input / {} output channels; codec `{}` needs {want} (latent {latent_channels} + 15 conditions + mask) / {latent_channels}",
+            "model.preset `{}` takes {} input / {} output channels; codec `{}` needs {want} (latent {latent_channels} + 15 conditions + mask + {extra} reference) / {latent_channels}",
             cfg.model.preset, m.embed.in_channels, m.out_channels, cfg.model.codec
         )));
     }
@@ -89,9 +98,14 @@ pub fn prompt(cfg: &VideogenConfig, text_dim: usize) -> Result<(Vec<usize>, Vec<
 
 /// Read a prompt file (safetensors, f32 tensor `prompt` of shape `[1, L, text_dim]`).
 pub fn read_prompt(path: &Path, text_dim: usize) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
-    let bad = |m: String| TrainError::Data(data::DataError::invalid(path, m));
     let bytes = std::fs::read(path).map_err(|e| data::DataError::io(path, e))?;
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    parse_prompt(&bytes, path, text_dim)
+}
+
+/// [`read_prompt`] on the file's bytes (`path` names them in errors).
+pub fn parse_prompt(bytes: &[u8], path: &Path, text_dim: usize) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
+    let bad = |m: String| TrainError::Data(data::DataError::invalid(path, m));
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| bad(e.to_string()))?;
     let t = st.tensor("prompt").map_err(|e| bad(format!("tensor `prompt`: {e}")))?;
     let shape = t.shape().to_vec();
     if t.dtype() != safetensors::Dtype::F32 || shape.len() != 3 || shape[0] != 1 || shape[2] != text_dim {
@@ -149,6 +163,10 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     let noise: Vec<f32> = (0..rows * c * t * lh * lw).map(|_| rand_distr::StandardNormal.sample(rng)).collect();
     let noise = Tensor::<B::InnerBackend, 1>::from_floats(noise.as_slice(), &dev).reshape([rows, c, t, lh, lw]);
     let x0 = lat.clone();
+    let reference = reference_frame(&lat, &cfg.model, np).map(|r| {
+        let r = if cfg.model.reference_jitter > 0.0 { degrade_reference(r, cfg.model.reference_jitter, rng) } else { r };
+        r.expand([rows, c, t, lh, lw])
+    });
     let (noisy, target) = noisy_and_target(lat, noise, &sigma, v, &ratios);
     let mask_f: Vec<f32> = (0..t).map(|k| if k < np { 1.0 } else { 0.0 }).collect();
     let mask = Tensor::<B::InnerBackend, 1>::from_floats(mask_f.as_slice(), &dev).reshape([1, 1, t, 1, 1]).expand([rows, 1, t, lh, lw]);
@@ -158,17 +176,43 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     let tt = Tensor::<B::InnerBackend, 1>::from_floats(tv.as_slice(), &dev).reshape([rows, t]);
     let text = prompt.clone().expand([b.samples, prompt.dims()[1], prompt.dims()[2]]);
     let pad = Tensor::<B::InnerBackend, 4>::zeros([1, 1, lh, lw], &dev);
-    let x = Tensor::<B, 5>::from_inner(Tensor::cat(vec![noisy, cond], 1));
+    let x = Tensor::<B, 5>::from_inner(Tensor::cat([vec![noisy, cond], reference.iter().cloned().collect()].concat(), 1));
     let (pred, _) = dit.forward(m, x, Tensor::from_inner(mask), Tensor::from_inner(tt), Tensor::from_inner(text), Some(Tensor::from_inner(pad)), v, Some(30.0));
     // x0 prediction: the loss is the x0 MSE (uniform over σ).
-    let target = match cfg.model.prediction {
-        Prediction::Velocity => target,
-        Prediction::X0 => x0,
+    let target = match (cfg.model.prediction, reference) {
+        (Prediction::Velocity, _) => target,
+        (Prediction::Residual, Some(r)) => x0 - r,
+        _ => x0,
     };
     let per_row = masked_mse_rows(pred, Tensor::from_inner(target), &mask_f);
     let rows_v: Vec<f32> = per_row.clone().inner().into_data().convert::<f32>().into_vec().expect("f32 losses");
     let by_sigma = (0..b.samples).map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64)).collect();
     BatchLoss { loss: per_row.mean(), by_sigma }
+}
+
+/// The reference of a `residual` head `[BV, C, 1, h, w]` (None for the other heads): the first
+/// or the last of the `n_prev` memory frames of `lat` (`model.reference`). With the first, copy
+/// errors cannot compound in long generation (it is always the episode's first generated frame);
+/// with the last (the frame before the chunk), `reference_jitter` teaches the model to correct
+/// them. The first of the two tried without jitter: colours drifted darker over 30 chunks.
+pub fn reference_frame<B: Backend>(lat: &Tensor<B, 5>, m: &super::config::VideoModel, n_prev: usize) -> Option<Tensor<B, 5>> {
+    (m.prediction == Prediction::Residual).then(|| lat.clone().narrow(2, if m.reference == Reference::Last { n_prev - 1 } else { 0 }, 1))
+}
+
+/// The training degradation of a reference `[R, C, 1, h, w]`: gain and offset U(−a, a) per
+/// (row, channel), a 3×3 box blur (edges averaged over the pixels inside) for half of the rows.
+pub fn degrade_reference<B: Backend>(r: Tensor<B, 5>, a: f64, rng: &mut impl Rng) -> Tensor<B, 5> {
+    let [rows, c, _, h, w] = r.dims();
+    let dev = r.device();
+    let u = |rng: &mut dyn rand::RngCore, n: usize| -> Vec<f32> { (0..n).map(|_| rng.gen_range(-a..a) as f32).collect() };
+    let gain = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
+    let offset = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
+    let blur: Vec<f32> = (0..rows).map(|_| if rng.gen_bool(0.5) { 1.0 } else { 0.0 }).collect();
+    let blur = Tensor::<B, 1>::from_floats(blur.as_slice(), &dev).reshape([rows, 1, 1, 1]);
+    let x = r.reshape([rows, c, h, w]);
+    let soft = burn::tensor::module::avg_pool2d(x.clone(), [3, 3], [1, 1], [1, 1], false, false);
+    let x = soft * blur.clone() + x * (blur.neg() + 1.0);
+    (x * (gain + 1.0) + offset).reshape([rows, c, 1, h, w])
 }
 
 /// Frames as RGB images with the three views side by side (and the truth above, when given).
@@ -198,7 +242,7 @@ pub fn side_by_side(frames: &[[Vec<f32>; 3]], truth: Option<&[[Vec<f32>; 3]]>, (
 pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &VideogenConfig, video: &Path) -> Result<(f64, f64), TrainError> {
     let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
     let c = &cfg.conditions;
-    let o = GenOptions { size: (h, w), chunk: cfg.data.chunk, n_prev: cfg.data.n_previous, steps: cfg.conditions.sample_steps, on: Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny }, off_by_four: false, max_frames: Some(cfg.data.chunk + 1), seed: cfg.run.seed };
+    let o = GenOptions { size: (h, w), chunk: cfg.data.chunk, n_prev: cfg.data.n_previous, steps: cfg.conditions.sample_steps, on: Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny }, off_by_four: false, max_frames: Some(cfg.data.chunk + 1), window_depth_range: false, seed: cfg.run.seed };
     let (mut p, mut s, mut k) = (0.0, 0.0, 0usize);
     for (e, ep) in val.iter().enumerate() {
         let made = g.episode(ep, &o, &mut |_, _| {})?;
@@ -226,6 +270,13 @@ pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &Vi
 pub fn build<B: Backend>(cfg: &VideogenConfig, m: &CosmosMvConfig, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<CosmosMvDit<B>, TrainError> {
     B::seed(device, cfg.run.seed);
     let mut dit = m.init::<B>(device);
+    if cfg.model.prediction == Prediction::Residual && cfg.model.init.is_empty() {
+        // Zero output projection (DiT's adaLN-Zero practice): a residual head starts as an exact
+        // copy of the memory frame instead of copy + random noise.
+        let w = dit.proj_out.weight.val();
+        dit.proj_out.weight = burn::module::Param::from_tensor(w.zeros_like());
+        dit.proj_out.bias = dit.proj_out.bias.take().map(|b| burn::module::Param::from_tensor(b.val().zeros_like()));
+    }
     if !cfg.model.init.is_empty() {
         let p = Path::new(&cfg.model.init);
         if p.extension().is_some_and(|e| e == "bpk") {
@@ -240,8 +291,24 @@ pub fn build<B: Backend>(cfg: &VideogenConfig, m: &CosmosMvConfig, device: &B::D
     Ok(dit)
 }
 
+/// The trained DiT and, with `optim.ema_decay > 0`, the moving average of its weights.
+pub struct TrainOutput<B: AutodiffBackend> {
+    pub dit: CosmosMvDit<B>,
+    pub ema: Option<CosmosMvDit<B::InnerBackend>>,
+}
+
+impl<B: AutodiffBackend> TrainOutput<B> {
+    /// The weights generation uses: the EMA when kept, else the last iterate.
+    pub fn sampling(&self) -> CosmosMvDit<B::InnerBackend> {
+        self.ema.clone().unwrap_or_else(|| self.dit.valid())
+    }
+}
+
+/// The EMA weights of a checkpoint folder (`ema.bpk`).
+pub const EMA_FILE: &str = "ema.bpk";
+
 /// Run (or resume) training into `run_dir`; `stop_after` ends early after that many steps.
-pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<CosmosMvDit<B>, TrainError> {
+pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<TrainOutput<B>, TrainError> {
     std::fs::create_dir_all(run_dir.join("samples")).map_err(|e| data::DataError::io(run_dir, e))?;
     let (tr, val) = episodes(cfg)?;
     if tr.is_empty() {
@@ -260,15 +327,25 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
     let o = &cfg.optim;
     let mut opt = AdamW::<B>::new(AdamWConfig { betas: o.betas, eps: o.eps, weight_decay: o.weight_decay, clip_grad_norm: o.clip_grad_norm, groups: vec![Group { prefix: String::new(), lr: o.lr, frozen: false }] });
     let mut step = 0u64;
+    let mut ema = (o.ema_decay > 0.0).then(|| dit.valid());
     if resume && let Some(dir) = checkpoint::latest(run_dir) {
         step = checkpoint::load(&dir, &mut dit, &mut opt, device)?.step;
+        if let Some(e) = ema.as_mut() {
+            let p = dir.join(EMA_FILE);
+            *e = dit.valid();
+            if p.is_file() {
+                models::vggt::import::load_burnpack(e, &p)?;
+            } else {
+                on(&Event::Log { msg: format!("{}: no EMA weights in this checkpoint; the average restarts from its weights", dir.display()) });
+            }
+        }
     }
     if o.bf16 {
         on(&Event::Log { msg: "optim.bf16: burn has no autocast; this run computes in f32 (see README, videogen)".into() });
     }
     let total = cfg.run.steps as u64;
-    // Constant after the warm-up: a cosine from lr to min_lr = lr.
-    let sched = Schedule { total, warmup: o.warmup_steps as u64, min_lr: o.lr };
+    // After the warm-up: a cosine from lr to optim.min_lr, constant (released) without one.
+    let sched = Schedule { total, warmup: o.warmup_steps as u64, min_lr: o.min_lr.unwrap_or(o.lr) };
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     on(&Event::Start { first_step: step, steps: total, train_episodes: tr.len(), val_episodes: val.len(), parameters: dit.num_params() });
     let accum = cfg.run.accum_steps.max(1) as u64;
@@ -304,30 +381,36 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         let grads = acc.grads();
         let (d, norm) = opt.step(&sched, dit, grads);
         dit = d;
+        if let Some(e) = ema.take() {
+            ema = Some(crate::ema::update(e, &dit.valid(), crate::ema::decay_at(o.ema_decay, step)));
+        }
         step += 1;
         let logged = step % cfg.run.log_every.max(1) as u64 == 0 || step == end;
         let loss_by_sigma = if logged { buckets.take() } else { vec![] };
         let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: samples as f64 / t0.elapsed().as_secs_f64(), loss_by_sigma };
         if logged {
-            log.write(&ev);
+            log.write(&ev)?;
         }
         on(&ev);
         let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
         if every(cfg.run.eval_every) && !val.is_empty() {
-            let inner = dit.valid();
-            let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone(), prediction: cfg.model.prediction };
+            let inner = ema.clone().unwrap_or_else(|| dit.valid());
+            let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone(), model: &cfg.model };
             let video = run_dir.join("samples").join(format!("step_{step:07}.mp4"));
             let (psnr, ssim) = validate(&g, &val, cfg, &video)?;
             let ev = Event::Eval { step, psnr, ssim, video };
-            log.write(&ev);
+            log.write(&ev)?;
             on(&ev);
         }
         if every(cfg.run.checkpoint_every) || step == end {
-            let dir = checkpoint::save(run_dir, &dit, &opt, &state(step))?;
+            let dir = checkpoint::save_with(run_dir, &dit, &opt, &state(step), |tmp| match &ema {
+                Some(e) => Ok(models::vggt::import::save_burnpack(e, &tmp.join(EMA_FILE))?),
+                None => Ok(()),
+            })?;
             on(&Event::Checkpoint { step, dir });
         }
     }
-    Ok(dit)
+    Ok(TrainOutput { dit, ema })
 }
 
 /// A trained run loaded for generation: its config, the DiT, the codec and the prompt.
@@ -342,21 +425,38 @@ pub struct Trained<B: Backend> {
 /// Load a `train videogen` run folder (`config.resolved.toml`, `prompt.safetensors`, and
 /// `model.bpk` or its latest checkpoint), or a checkpoint folder inside one.
 pub fn load_run<B: Backend>(run: &Path, device: &B::Device) -> Result<Trained<B>, TrainError> {
+    // A checkpoint's EMA weights are what its run samples from.
+    let of_checkpoint = |ck: &Path| if ck.join(EMA_FILE).is_file() { ck.join(EMA_FILE) } else { ck.join("model.bpk") };
     let (root, weights) = if run.join("state.json").is_file() {
-        (run.parent().and_then(|p| p.parent()).map(Path::to_path_buf).unwrap_or_default(), run.join("model.bpk"))
+        (run.parent().and_then(|p| p.parent()).map(Path::to_path_buf).unwrap_or_default(), of_checkpoint(run))
     } else if run.join("model.bpk").is_file() {
         (run.to_path_buf(), run.join("model.bpk"))
     } else {
         let ck = checkpoint::latest(run).ok_or_else(|| TrainError::Config(format!("{}: no model.bpk and no complete checkpoint (is this a `train videogen` run folder?)", run.display())))?;
-        (run.to_path_buf(), ck.join("model.bpk"))
+        (run.to_path_buf(), of_checkpoint(&ck))
     };
     let cfg_path = root.join("config.resolved.toml");
-    let cfg: VideogenConfig = crate::config::load(&cfg_path, &[]).and_then(|l| l.parse()).map_err(|e| TrainError::Config(format!("{}: {e}", cfg_path.display())))?;
+    let text = std::fs::read_to_string(&cfg_path).map_err(|e| data::DataError::io(&cfg_path, e))?;
+    let pp = root.join("prompt.safetensors");
+    let prompt = std::fs::read(&pp).map_err(|e| data::DataError::io(&pp, e))?;
+    load_parts(RunParts { config: (&text, &cfg_path), prompt: (&prompt, &pp) }, device, |dit| Ok(models::vggt::import::load_burnpack(dit, &weights)?))
+}
+
+/// A run's config and prompt, each with the path that names it in errors.
+pub struct RunParts<'a> {
+    pub config: (&'a str, &'a Path),
+    pub prompt: (&'a [u8], &'a Path),
+}
+
+/// A run from its parts; `weights` loads the DiT (from a file, or bytes in the binary).
+pub fn load_parts<B: Backend>(p: RunParts<'_>, device: &B::Device, weights: impl FnOnce(&mut CosmosMvDit<B>) -> Result<(), TrainError>) -> Result<Trained<B>, TrainError> {
+    let (text, cfg_path) = p.config;
+    let cfg: VideogenConfig = crate::config::load_str(text, cfg_path).and_then(|l| l.parse()).map_err(|e| TrainError::Config(format!("{}: {e}", cfg_path.display())))?;
     let codec = codec::<B>(&cfg, device)?;
     let model = model_config(&cfg, codec.channels())?;
     let mut dit = model.init::<B>(device);
-    models::vggt::import::load_burnpack(&mut dit, &weights)?;
-    let (ps, pv) = read_prompt(&root.join("prompt.safetensors"), model.block.text_dim)?;
+    weights(&mut dit)?;
+    let (ps, pv) = parse_prompt(p.prompt.0, p.prompt.1, model.block.text_dim)?;
     let prompt = Tensor::<B, 1>::from_floats(pv.as_slice(), device).reshape([ps[0], ps[1], ps[2]]);
     Ok(Trained { cfg, model, dit, codec, prompt })
 }

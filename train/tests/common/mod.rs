@@ -1,4 +1,6 @@
 //! What the video-model tests share: a small synthetic world and the tiny CPU config over it.
+// Each test file uses a different subset.
+#![allow(dead_code)]
 
 use burn::backend::{Autodiff, Flex};
 use burn::prelude::*;
