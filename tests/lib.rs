@@ -11,6 +11,22 @@ pub fn fixtures_dir() -> PathBuf {
     p
 }
 
+/// The key-list specs (`vggt-1b-keys.txt`, `videogen-dit-keys.txt`): `R2E_SPECS`, default
+/// `../shared/specs` (never read through the fixture root).
+pub fn specs_dir() -> PathBuf {
+    let p = std::env::var_os("R2E_SPECS").map(PathBuf::from).unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/specs"));
+    assert!(p.is_dir(), "specs folder {} not found (set R2E_SPECS)", p.display());
+    p
+}
+
+/// The `vggt_*` fixtures that carry `loss.safetensors` (forward-only ones do not); none is an
+/// error, not a skip.
+pub fn loss_fixture_dirs() -> Vec<PathBuf> {
+    let v: Vec<PathBuf> = fixture_dirs("vggt_").into_iter().filter(|d| d.join("loss.safetensors").is_file()).collect();
+    assert!(!v.is_empty(), "no vggt_* fixture under {} has loss.safetensors", fixtures_dir().display());
+    v
+}
+
 /// A small synthetic config for tests: 60 frames at 128×96.
 pub fn small(flavor: Flavor, seed: u64) -> SynthConfig {
     SynthConfig { flavor, episodes: 1, frames: 60, seed, width: 128, height: 96, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta }
@@ -55,8 +71,11 @@ pub fn read_tensor(path: &Path, name: &str) -> (Vec<usize>, Vec<f32>) {
     (t.shape().to_vec(), t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
 }
 
-/// max |got − want| / max |want|, with shapes checked.
+/// max |got − want| / max |want|; each value list must fill its shape, and the shapes agree.
 pub fn rel_max_err(stage: &str, got_shape: &[usize], got: &[f32], want_shape: &[usize], want: &[f32]) -> f64 {
+    // The values must fill their shapes: a too-short output cannot pass by zipping short.
+    assert_eq!(got.len(), got_shape.iter().product::<usize>(), "{stage}: {} computed values for shape {got_shape:?}", got.len());
+    assert_eq!(want.len(), want_shape.iter().product::<usize>(), "{stage}: {} expected values for shape {want_shape:?}", want.len());
     assert_eq!(got_shape, want_shape, "{stage}: shape");
     let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
     got.iter().zip(want).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - *b as f64).abs())) / scale

@@ -7,7 +7,7 @@
 
 use burn::backend::{Autodiff, Flex};
 use burn::prelude::*;
-use r2e2r_tests::{fixture_dirs, read_bool, read_f64_scalar, read_tensor, rel_max_err};
+use r2e2r_tests::{read_bool, read_f64_scalar, read_tensor, rel_max_err};
 use std::path::Path;
 use train::recon::gt::Batch;
 use train::recon::loss::camera::{CameraConfig, upstream_camera};
@@ -84,7 +84,7 @@ fn config(kind: LossKind, cam: f64, scale: bool) -> LossConfig {
 
 #[test]
 fn ground_truth_normalisation_and_pose_encoding_match_every_fixture() {
-    for dir in fixture_dirs("vggt_") {
+    for dir in r2e2r_tests::loss_fixture_dirs() {
         let f = dir.join("loss.safetensors");
         for (mode, scale) in [("gt_metric", false), ("gt_upstream", true)] {
             let mut b = raw_batch(&f);
@@ -104,7 +104,7 @@ fn ground_truth_normalisation_and_pose_encoding_match_every_fixture() {
 #[test]
 fn every_loss_term_and_objective_matches_every_fixture() {
     let dev = Default::default();
-    for dir in fixture_dirs("vggt_") {
+    for dir in r2e2r_tests::loss_fixture_dirs() {
         let f = dir.join("loss.safetensors");
         let p = preds(&f);
         for (mode, scale) in [("metric", false), ("upstream", true)] {

@@ -18,6 +18,18 @@ fn config(dir: &std::path::Path) -> AggregatorConfig {
     full_config(dir).aggregator
 }
 
+/// The fixture's input images as `[B, S, 3, H, W]`: upstream writes `[S, 3, H, W]` (one scene)
+/// or batched `[B, S, 3, H, W]`.
+fn images(dir: &std::path::Path, dev: &burn::tensor::Device<Flex>) -> Tensor<Flex, 5> {
+    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
+    let b5: [usize; 5] = match shape.len() {
+        4 => [1, shape[0], shape[1], shape[2], shape[3]],
+        5 => [shape[0], shape[1], shape[2], shape[3], shape[4]],
+        n => panic!("{}: `images` has rank {n} (want [S,3,H,W] or [B,S,3,H,W])", dir.display()),
+    };
+    Tensor::<Flex, 1>::from_floats(img.as_slice(), dev).reshape(b5)
+}
+
 fn check<const D: usize>(stage: &str, got: Tensor<Flex, D>, file: &std::path::Path, name: &str) {
     let (ws, wv) = read_tensor(file, name);
     let gs = got.dims().to_vec();
@@ -34,8 +46,7 @@ fn aggregator_matches_every_vggt_fixture() {
         let dev = Default::default();
         let mut agg = cfg.init::<Flex>(&dev);
         load_safetensors(&mut agg, &dir.join("weights.safetensors"), "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).expect("fixture weights load");
-        let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-        let images = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
+        let images = images(&dir, &dev);
         let out = agg.forward(images);
         let o = dir.join("outputs.safetensors");
         check("dino_x_prenorm", out.dino.x_prenorm, &o, "dino_x_prenorm");
@@ -50,31 +61,31 @@ fn aggregator_matches_every_vggt_fixture() {
 
 #[test]
 fn batches_are_independent_and_wrong_checkpoints_are_refused() {
-    let dir = &fixture_dirs("vggt_")[0];
-    let cfg = config(dir);
-    let dev = Default::default();
-    let mut agg = cfg.init::<Flex>(&dev);
-    let w = dir.join("weights.safetensors");
-    load_safetensors(&mut agg, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).unwrap();
-    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-    let one = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
-    let other = one.clone().flip([1]);
-    let both = Tensor::cat(vec![one.clone(), other.clone()], 0);
-    let a = agg.forward(one).tokens.pop().unwrap();
-    let b = agg.forward(other).tokens.pop().unwrap();
-    let ab = agg.forward(both).tokens.pop().unwrap();
-    let d0: f32 = (ab.clone().narrow(0, 0, 1) - a).abs().max().into_scalar();
-    let d1: f32 = (ab.narrow(0, 1, 1) - b).abs().max().into_scalar();
-    assert!(d0 < 1e-5 && d1 < 1e-5, "batch rows must not mix: {d0} {d1}");
+    for dir in &fixture_dirs("vggt_") {
+        let cfg = config(dir);
+        let dev = Default::default();
+        let mut agg = cfg.init::<Flex>(&dev);
+        let w = dir.join("weights.safetensors");
+        load_safetensors(&mut agg, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).unwrap();
+        let one = images(&dir, &dev);
+        let other = one.clone().flip([1]);
+        let both = Tensor::cat(vec![one.clone(), other.clone()], 0);
+        let a = agg.forward(one).tokens.pop().unwrap();
+        let b = agg.forward(other).tokens.pop().unwrap();
+        let ab = agg.forward(both).tokens.pop().unwrap();
+        let d0: f32 = (ab.clone().narrow(0, 0, 1) - a).abs().max().into_scalar();
+        let d1: f32 = (ab.narrow(0, 1, 1) - b).abs().max().into_scalar();
+        assert!(d0 < 1e-5 && d1 < 1e-5, "batch rows must not mix: {d0} {d1}");
 
-    // A deeper model than the file: the missing parameters are listed.
-    let mut deeper = AggregatorConfig { depth: cfg.depth + 1, ..config(dir) }.init::<Flex>(&dev);
-    let e = load_safetensors(&mut deeper, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head."]).unwrap_err().to_string();
-    assert!(e.contains("weights.safetensors") && e.contains(&format!("frame_blocks.{}", cfg.depth)), "{e}");
-    // Keys outside the allow-list are unused: an error naming them.
-    let mut agg2 = cfg.init::<Flex>(&dev);
-    let e = load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
-    assert!(e.contains("depth_head."), "{e}");
+        // A deeper model than the file: the missing parameters are listed.
+        let mut deeper = AggregatorConfig { depth: cfg.depth + 1, ..config(dir) }.init::<Flex>(&dev);
+        let e = load_safetensors(&mut deeper, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head."]).unwrap_err().to_string();
+        assert!(e.contains("weights.safetensors") && e.contains(&format!("frame_blocks.{}", cfg.depth)), "{e}");
+        // Keys outside the allow-list are unused: an error naming them.
+        let mut agg2 = cfg.init::<Flex>(&dev);
+        let e = load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
+        assert!(e.contains("depth_head."), "{e}");
+    }
 }
 
 #[test]
@@ -113,14 +124,14 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
                 Tensor::<Flex, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]])
             })
             .collect();
-        let (is, _) = read_tensor(&dir.join("inputs.safetensors"), "images");
+        let is = images(&dir, &dev).dims();
         for (key, out, conf) in [("depth_head", "depth", "depth_conf"), ("point_head", "world_points", "world_points_conf")] {
             let hc: DptHeadConfig = if key == "depth_head" { full.depth_head.clone() } else { full.point_head.clone() }.unwrap_or_else(|| panic!("config.json: {key}"));
             let mut head = hc.init::<Flex>(&dev);
             let others: Vec<String> = ["aggregator.", "camera_head.", "depth_head.", "point_head.", "track_head."].iter().filter(|p| !p.starts_with(key)).map(|s| s.to_string()).collect();
             let others: Vec<&str> = others.iter().map(String::as_str).collect();
             load_safetensors(&mut head, &dir.join("weights.safetensors"), &format!("{key}."), &others).unwrap_or_else(|e| panic!("{key}: {e}"));
-            let (pred, c) = head.forward(&tokens, is[2], is[3], cfg.patch_start_idx());
+            let (pred, c) = head.forward(&tokens, is[3], is[4], cfg.patch_start_idx());
             check(out, pred, &o, out);
             check(conf, c, &o, conf);
         }
@@ -153,8 +164,7 @@ fn whole_model_matches_every_vggt_fixture_through_one_import() {
         let cfg: VggtConfig = full_config(&dir);
         let mut m = cfg.init::<Flex>(&dev);
         m.load_safetensors(&dir.join("weights.safetensors")).expect("whole checkpoint loads");
-        let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-        let out = m.forward(Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]));
+        let out = m.forward(images(&dir, &dev));
         let o = dir.join("outputs.safetensors");
         check("pose_enc", out.pose_enc_list.last().unwrap().clone(), &o, "pose_enc");
         check("depth", out.depth.unwrap(), &o, "depth");
@@ -168,120 +178,128 @@ fn whole_model_matches_every_vggt_fixture_through_one_import() {
 fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
     use models::vggt::VggtConfig;
     use models::vggt::import::export_safetensors;
-    let dir = &fixture_dirs("vggt_")[0];
-    let dev = Default::default();
-    let cfg: VggtConfig = full_config(dir);
-    let mut m = cfg.init::<Flex>(&dev);
-    m.load_safetensors(&dir.join("weights.safetensors")).unwrap();
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("exported.safetensors");
-    export_safetensors(&m, &out).unwrap();
-    // Same key set and shapes as the upstream file.
-    let names = |p: &std::path::Path| -> std::collections::BTreeMap<String, Vec<usize>> {
-        let b = std::fs::read(p).unwrap();
-        let st = safetensors::SafeTensors::deserialize(&b).unwrap();
-        st.tensors().into_iter().map(|(k, v)| (k, v.shape().to_vec())).collect()
-    };
-    assert_eq!(names(&out), names(&dir.join("weights.safetensors")));
-    let (ws, wv) = read_tensor(&dir.join("weights.safetensors"), "camera_head.pose_branch.fc1.weight");
-    let (es, ev) = read_tensor(&out, "camera_head.pose_branch.fc1.weight");
-    assert_eq!((ws, &wv), (es, &ev), "Linear weights are written back [out, in]");
-    let mut back = cfg.init::<Flex>(&dev);
-    back.load_safetensors(&out).unwrap();
-    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-    let x = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
-    let d: f32 = (m.forward(x.clone()).depth.unwrap() - back.forward(x).depth.unwrap()).abs().max().into_scalar();
-    assert_eq!(d, 0.0);
+    for dir in &fixture_dirs("vggt_") {
+        let dev = Default::default();
+        let cfg: VggtConfig = full_config(dir);
+        let mut m = cfg.init::<Flex>(&dev);
+        m.load_safetensors(&dir.join("weights.safetensors")).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("exported.safetensors");
+        export_safetensors(&m, &out).unwrap();
+        // Same key set and shapes as the upstream file.
+        let names = |p: &std::path::Path| -> std::collections::BTreeMap<String, Vec<usize>> {
+            let b = std::fs::read(p).unwrap();
+            let st = safetensors::SafeTensors::deserialize(&b).unwrap();
+            st.tensors().into_iter().map(|(k, v)| (k, v.shape().to_vec())).collect()
+        };
+        assert_eq!(names(&out), names(&dir.join("weights.safetensors")));
+        let (ws, wv) = read_tensor(&dir.join("weights.safetensors"), "camera_head.pose_branch.fc1.weight");
+        let (es, ev) = read_tensor(&out, "camera_head.pose_branch.fc1.weight");
+        assert_eq!((ws, &wv), (es, &ev), "Linear weights are written back [out, in]");
+        let mut back = cfg.init::<Flex>(&dev);
+        back.load_safetensors(&out).unwrap();
+        let x = images(&dir, &dev);
+        let d: f32 = (m.forward(x.clone()).depth.unwrap() - back.forward(x).depth.unwrap()).abs().max().into_scalar();
+        assert_eq!(d, 0.0);
+    }
 }
 
 #[test]
 fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
     use data::torch_pt::{PtTensor, write_state_dict};
     use models::vggt::VggtConfig;
-    let dir = &fixture_dirs("vggt_")[0];
-    let dev = Default::default();
-    let cfg: VggtConfig = full_config(dir);
-    // The fixture's tensors re-saved as torch pickles: `model.pt` layout and the authors'
-    // `{"model_state_dict": …}` layout.
-    let bytes = std::fs::read(dir.join("weights.safetensors")).unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let mut entries: Vec<(String, PtTensor)> = st
-        .tensors()
-        .into_iter()
-        .map(|(k, v)| (k, PtTensor { shape: v.shape().to_vec(), data: v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect() }))
-        .collect();
-    entries.sort_by(|a, b| a.0.cmp(&b.0));
-    let tmp = tempfile::tempdir().unwrap();
-    let plain = tmp.path().join("model.pt");
-    let wrapped = tmp.path().join("metric_vggt_cotrain.pth");
-    write_state_dict(&plain, &entries, None).unwrap();
-    write_state_dict(&wrapped, &entries, Some("model_state_dict")).unwrap();
-    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-    let x = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
-    let o = dir.join("outputs.safetensors");
-    for p in [&plain, &wrapped] {
-        let mut m = cfg.init::<Flex>(&dev);
-        m.load_checkpoint(p).unwrap_or_else(|e| panic!("{e}"));
-        check("depth via .pt", m.forward(x.clone()).depth.unwrap(), &o, "depth");
+    for dir in &fixture_dirs("vggt_") {
+        let dev = Default::default();
+        let cfg: VggtConfig = full_config(dir);
+        // The fixture's tensors re-saved as torch pickles: `model.pt` layout and the authors'
+        // `{"model_state_dict": …}` layout.
+        let bytes = std::fs::read(dir.join("weights.safetensors")).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut entries: Vec<(String, PtTensor)> = st
+            .tensors()
+            .into_iter()
+            .map(|(k, v)| (k, PtTensor { shape: v.shape().to_vec(), data: v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect() }))
+            .collect();
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
+        let tmp = tempfile::tempdir().unwrap();
+        let plain = tmp.path().join("model.pt");
+        let wrapped = tmp.path().join("metric_vggt_cotrain.pth");
+        write_state_dict(&plain, &entries, None).unwrap();
+        write_state_dict(&wrapped, &entries, Some("model_state_dict")).unwrap();
+        let x = images(&dir, &dev);
+        let o = dir.join("outputs.safetensors");
+        for p in [&plain, &wrapped] {
+            let mut m = cfg.init::<Flex>(&dev);
+            m.load_checkpoint(p).unwrap_or_else(|e| panic!("{e}"));
+            check("depth via .pt", m.forward(x.clone()).depth.unwrap(), &o, "depth");
+        }
+        // A checkpoint missing a tensor names it.
+        entries.retain(|(k, _)| k != "depth_head.norm.weight");
+        write_state_dict(&plain, &entries, None).unwrap();
+        let e = cfg.init::<Flex>(&dev).load_checkpoint(&plain).unwrap_err().to_string();
+        assert!(e.contains("model.pt") && e.contains("depth_head.norm"), "{e}");
     }
-    // A checkpoint missing a tensor names it.
-    entries.retain(|(k, _)| k != "depth_head.norm.weight");
-    write_state_dict(&plain, &entries, None).unwrap();
-    let e = cfg.init::<Flex>(&dev).load_checkpoint(&plain).unwrap_err().to_string();
-    assert!(e.contains("model.pt") && e.contains("depth_head.norm"), "{e}");
 }
 
 #[test]
 fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
     use models::vggt::VggtConfig;
     use models::vggt::import::save_burnpack;
-    let dir = &fixture_dirs("vggt_")[0];
-    assert_eq!(full_config(dir), VggtConfig::tiny(), "VggtConfig::tiny() is the vggt_A size (every module)");
-    let dev = Default::default();
-    let mut m = VggtConfig::tiny().init::<Flex>(&dev);
-    m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
-    let tmp = tempfile::tempdir().unwrap();
-    let bpk = tmp.path().join("vggt_tiny.bpk");
-    save_burnpack(&m, &bpk).unwrap();
-    let mut back = VggtConfig::tiny().init::<Flex>(&dev);
-    back.load_checkpoint(&bpk).unwrap();
-    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-    let x = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
-    let a = m.forward(x.clone());
-    let b = back.forward(x);
-    let d: f32 = (a.world_points.unwrap() - b.world_points.unwrap()).abs().max().into_scalar();
-    assert_eq!(d, 0.0);
-    // A .bpk of another size is refused with the missing keys named.
-    let mut other = VggtConfig { aggregator: models::vggt::AggregatorConfig { depth: 3, ..VggtConfig::tiny().aggregator }, ..VggtConfig::tiny() }.init::<Flex>(&dev);
-    let e = other.load_checkpoint(&bpk).unwrap_err().to_string();
-    assert!(e.contains("vggt_tiny.bpk") && e.contains("frame_blocks.2"), "{e}");
+    for dir in &fixture_dirs("vggt_") {
+        let cfg = full_config(dir);
+        if dir.file_name().is_some_and(|n| n == "vggt_A") {
+            assert_eq!(cfg, VggtConfig::tiny(), "VggtConfig::tiny() is the vggt_A size (every module)");
+        }
+        let dev = Default::default();
+        let mut m = cfg.init::<Flex>(&dev);
+        m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let bpk = tmp.path().join("vggt_tiny.bpk");
+        save_burnpack(&m, &bpk).unwrap();
+        let mut back = cfg.init::<Flex>(&dev);
+        back.load_checkpoint(&bpk).unwrap();
+        let x = images(&dir, &dev);
+        let a = m.forward(x.clone());
+        let b = back.forward(x);
+        let d: f32 = (a.world_points.unwrap() - b.world_points.unwrap()).abs().max().into_scalar();
+        assert_eq!(d, 0.0);
+        // A .bpk of another size is refused with the missing keys named.
+        let depth = cfg.aggregator.depth;
+        let mut other = VggtConfig { aggregator: models::vggt::AggregatorConfig { depth: depth + 1, ..cfg.aggregator.clone() }, ..cfg.clone() }.init::<Flex>(&dev);
+        let e = other.load_checkpoint(&bpk).unwrap_err().to_string();
+        assert!(e.contains("vggt_tiny.bpk") && e.contains(&format!("frame_blocks.{depth}")), "{e}");
+    }
 }
 
 #[test]
 fn whole_model_handles_batches_and_non_square_inputs() {
     use models::vggt::VggtConfig;
-    let dir = &fixture_dirs("vggt_")[0];
-    let dev = Default::default();
-    let mut m = VggtConfig::tiny().init::<Flex>(&dev);
-    m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
-    let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
-    let one = Tensor::<Flex, 1>::from_floats(img.as_slice(), &dev).reshape([1, shape[0], shape[1], shape[2], shape[3]]);
-    let a = m.forward(one.clone());
-    let b = m.forward(Tensor::cat(vec![one.clone(), one.clone().flip([1])], 0));
-    let d: f32 = (b.depth.clone().unwrap().narrow(0, 0, 1) - a.depth.unwrap()).abs().max().into_scalar();
-    assert!(d < 1e-5, "batch row 0 equals the single run: {d}");
-    let p: f32 = (b.pose_enc_list.last().unwrap().clone().narrow(0, 0, 1) - a.pose_enc_list.last().unwrap().clone()).abs().max().into_scalar();
-    assert!(p < 1e-5, "{p}");
-    // 56×42 (4×3 patches: the position embedding is resized) and 70×56 (5×4).
-    for (h, w) in [(42usize, 56usize), (70, 56)] {
-        let x = one.clone().narrow(3, 0, h.min(56)).narrow(4, 0, w);
-        let x = if h > 56 { Tensor::cat(vec![x.clone(), x.narrow(3, 0, h - 56)], 3) } else { x };
-        let o = m.forward(x);
-        let depth = o.depth.unwrap();
-        assert_eq!(depth.dims(), [1, 3, h, w, 1]);
-        assert_eq!(o.world_points.unwrap().dims(), [1, 3, h, w, 3]);
-        let finite: bool = depth.is_finite().all().into_scalar();
-        assert!(finite, "{h}x{w}");
-        assert_eq!(o.aggregated.tokens[0].dims()[2], 3 + (h / 14) * (w / 14));
+    for dir in &fixture_dirs("vggt_") {
+        let dev = Default::default();
+        let cfg: VggtConfig = full_config(dir);
+        let mut m = cfg.init::<Flex>(&dev);
+        m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
+        let one = images(&dir, &dev);
+        let a = m.forward(one.clone());
+        let b = m.forward(Tensor::cat(vec![one.clone(), one.clone().flip([1])], 0));
+        let d: f32 = (b.depth.clone().unwrap().narrow(0, 0, 1) - a.depth.unwrap()).abs().max().into_scalar();
+        assert!(d < 1e-5, "batch row 0 equals the single run: {d}");
+        let p: f32 = (b.pose_enc_list.last().unwrap().clone().narrow(0, 0, 1) - a.pose_enc_list.last().unwrap().clone()).abs().max().into_scalar();
+        assert!(p < 1e-5, "{p}");
+        // One patch row fewer and one more than the fixture (the position embedding is resized).
+        let [_, s, _, h0, w0] = one.dims();
+        let p = cfg.aggregator.dino.patch_size;
+        let one = one.narrow(0, 0, 1);
+        for (h, w) in [(h0 - p, w0), (h0 + p, w0)] {
+            let x = one.clone().narrow(3, 0, h.min(h0)).narrow(4, 0, w);
+            let x = if h > h0 { Tensor::cat(vec![x.clone(), x.narrow(3, 0, h - h0)], 3) } else { x };
+            let o = m.forward(x);
+            let depth = o.depth.unwrap();
+            assert_eq!(depth.dims(), [1, s, h, w, 1]);
+            assert_eq!(o.world_points.unwrap().dims(), [1, s, h, w, 3]);
+            let finite: bool = depth.is_finite().all().into_scalar();
+            assert!(finite, "{h}x{w}");
+            assert_eq!(o.aggregated.tokens[0].dims()[2], cfg.aggregator.patch_start_idx() + (h / p) * (w / p));
+        }
     }
 }

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 
 #[test]
 fn vggt_1b_preset_matches_the_upstream_key_list() {
-    let spec = r2e2r_tests::fixtures_dir().join("../specs/vggt-1b-keys.txt");
+    let spec = r2e2r_tests::specs_dir().join("vggt-1b-keys.txt");
     let text = std::fs::read_to_string(&spec).unwrap_or_else(|e| panic!("{}: {e}", spec.display()));
     let mut want = BTreeMap::new();
     for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {

@@ -52,7 +52,11 @@ fn vae_dit_and_sampler_generate_a_chunk() {
     let (mem, z, video) = run(1.0, 0.0);
     assert_eq!(z.dims(), [3, 16, 3, 8, 8]);
     assert_eq!(video.dims(), [3, 3, 9, 64, 64], "1 + 4·(3 − 1) frames at 8× the latent size");
-    assert!(z.clone().is_nan().any().into_scalar() == false && video.clone().abs().max().into_scalar() <= 1.0);
+    assert!(!z.clone().is_nan().any().into_scalar());
+    // The decoder is causal: the first decoded frame is the memory latent's own decode.
+    let alone = vae.decode(mem.clone());
+    let d0 = (video.clone().narrow(2, 0, 1) - alone).abs().max().into_scalar();
+    assert!(d0 < 1e-4, "first frame differs from the memory latent's decode by {d0}");
     assert_eq!((z.clone().narrow(2, 0, 1) - mem).abs().max().into_scalar(), 0.0, "the memory latent is kept");
     // Other conditions change the generated future frames.
     let (_, z2, _) = run(1.0, 0.5);

@@ -9,7 +9,7 @@ use models::vggt::keys::upstream_param_shapes;
 use std::collections::BTreeMap;
 
 fn spec() -> BTreeMap<String, Vec<usize>> {
-    let p = r2e2r_tests::fixtures_dir().join("../specs/videogen-dit-keys.txt");
+    let p = r2e2r_tests::specs_dir().join("videogen-dit-keys.txt");
     let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     let mut block0 = vec![];
     let mut out = BTreeMap::new();
