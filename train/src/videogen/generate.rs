@@ -72,7 +72,7 @@ impl<B: Backend> Generator<'_, B> {
         let (lh, lw) = (h / f, w / f);
         let lf = self.codec.latent_frames(chunk);
         let mem_lat = self.codec.encode(mem, n_prev, false);
-        let reference = super::trainer::reference_frame(&mem_lat, self.model, n_prev).map(|r| {
+        let reference = super::objective::reference_frame(&mem_lat, self.model, n_prev).map(|r| {
             let [_, c, _, h, w] = r.dims();
             r.expand([v, c, n_prev + self.codec.latent_frames(chunk), h, w])
         });

@@ -6,5 +6,6 @@ pub mod config;
 pub mod data;
 pub mod dropout;
 pub mod generate;
+pub mod load;
 pub mod objective;
 pub mod trainer;

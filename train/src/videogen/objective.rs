@@ -7,6 +7,7 @@
 //! - loss: mean over (C, T, H, W) of (F − target)²·(1 − cond_mask), then over `B·V` — as
 //!   released the mean divides by all frames, memory ones included (scale T_future/T).
 
+use super::config::{Prediction, Reference, VideoModel};
 use burn::prelude::*;
 use rand::Rng;
 
@@ -81,6 +82,31 @@ impl SigmaBuckets {
         *self = Self::default();
         out
     }
+}
+
+/// The reference of a `residual` head `[BV, C, 1, h, w]` (None for the other heads): the first
+/// or the last of the `n_prev` memory frames of `lat` (`model.reference`). With the first, copy
+/// errors cannot compound in long generation (it is always the episode's first generated frame);
+/// with the last (the frame before the chunk), `reference_jitter` teaches the model to correct
+/// them. The first of the two tried without jitter: colours drifted darker over 30 chunks.
+pub fn reference_frame<B: Backend>(lat: &Tensor<B, 5>, m: &VideoModel, n_prev: usize) -> Option<Tensor<B, 5>> {
+    (m.prediction == Prediction::Residual).then(|| lat.clone().narrow(2, if m.reference == Reference::Last { n_prev - 1 } else { 0 }, 1))
+}
+
+/// The training degradation of a reference `[R, C, 1, h, w]`: gain and offset U(−a, a) per
+/// (row, channel), a 3×3 box blur (edges averaged over the pixels inside) for half of the rows.
+pub fn degrade_reference<B: Backend>(r: Tensor<B, 5>, a: f64, rng: &mut impl Rng) -> Tensor<B, 5> {
+    let [rows, c, _, h, w] = r.dims();
+    let dev = r.device();
+    let u = |rng: &mut dyn rand::RngCore, n: usize| -> Vec<f32> { (0..n).map(|_| rng.gen_range(-a..a) as f32).collect() };
+    let gain = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
+    let offset = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
+    let blur: Vec<f32> = (0..rows).map(|_| if rng.gen_bool(0.5) { 1.0 } else { 0.0 }).collect();
+    let blur = Tensor::<B, 1>::from_floats(blur.as_slice(), &dev).reshape([rows, 1, 1, 1]);
+    let x = r.reshape([rows, c, h, w]);
+    let soft = burn::tensor::module::avg_pool2d(x.clone(), [3, 3], [1, 1], [1, 1], false, false);
+    let x = soft * blur.clone() + x * (blur.neg() + 1.0);
+    (x * (gain + 1.0) + offset).reshape([rows, c, 1, h, w])
 }
 
 #[cfg(test)]

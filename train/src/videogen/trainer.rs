@@ -13,11 +13,12 @@
 //! warm-up is `lr·(t+1)/warmup` (torch's `constant_with_warmup` starts from 0 at step 0).
 
 use super::codec::Codec;
-use super::config::{Prediction, Reference, VideogenConfig};
+use super::config::{Prediction, VideogenConfig};
 use super::data::{Batch, episodes, sample, train_batch};
 use super::dropout::{DropoutRates, Kept, apply, draw_batch};
 use super::generate::{GenOptions, Generator, latent_conditions};
-use super::objective::{SigmaBuckets, masked_mse_rows, memory_ratios, noisy_and_target};
+use super::objective::{SigmaBuckets, degrade_reference, masked_mse_rows, memory_ratios, noisy_and_target, reference_frame};
+pub use super::load::{RunParts, Trained, load_parts, load_run};
 use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
 use crate::recon::checkpoint::{self, RunState};
 use crate::recon::data::rng_for;
@@ -188,31 +189,6 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     let rows_v: Vec<f32> = per_row.clone().inner().into_data().convert::<f32>().into_vec().expect("f32 losses");
     let by_sigma = (0..b.samples).map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64)).collect();
     BatchLoss { loss: per_row.mean(), by_sigma }
-}
-
-/// The reference of a `residual` head `[BV, C, 1, h, w]` (None for the other heads): the first
-/// or the last of the `n_prev` memory frames of `lat` (`model.reference`). With the first, copy
-/// errors cannot compound in long generation (it is always the episode's first generated frame);
-/// with the last (the frame before the chunk), `reference_jitter` teaches the model to correct
-/// them. The first of the two tried without jitter: colours drifted darker over 30 chunks.
-pub fn reference_frame<B: Backend>(lat: &Tensor<B, 5>, m: &super::config::VideoModel, n_prev: usize) -> Option<Tensor<B, 5>> {
-    (m.prediction == Prediction::Residual).then(|| lat.clone().narrow(2, if m.reference == Reference::Last { n_prev - 1 } else { 0 }, 1))
-}
-
-/// The training degradation of a reference `[R, C, 1, h, w]`: gain and offset U(−a, a) per
-/// (row, channel), a 3×3 box blur (edges averaged over the pixels inside) for half of the rows.
-pub fn degrade_reference<B: Backend>(r: Tensor<B, 5>, a: f64, rng: &mut impl Rng) -> Tensor<B, 5> {
-    let [rows, c, _, h, w] = r.dims();
-    let dev = r.device();
-    let u = |rng: &mut dyn rand::RngCore, n: usize| -> Vec<f32> { (0..n).map(|_| rng.gen_range(-a..a) as f32).collect() };
-    let gain = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
-    let offset = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
-    let blur: Vec<f32> = (0..rows).map(|_| if rng.gen_bool(0.5) { 1.0 } else { 0.0 }).collect();
-    let blur = Tensor::<B, 1>::from_floats(blur.as_slice(), &dev).reshape([rows, 1, 1, 1]);
-    let x = r.reshape([rows, c, h, w]);
-    let soft = burn::tensor::module::avg_pool2d(x.clone(), [3, 3], [1, 1], [1, 1], false, false);
-    let x = soft * blur.clone() + x * (blur.neg() + 1.0);
-    (x * (gain + 1.0) + offset).reshape([rows, c, 1, h, w])
 }
 
 /// Frames as RGB images with the three views side by side (and the truth above, when given).
@@ -411,52 +387,4 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         }
     }
     Ok(TrainOutput { dit, ema })
-}
-
-/// A trained run loaded for generation: its config, the DiT, the codec and the prompt.
-pub struct Trained<B: Backend> {
-    pub cfg: VideogenConfig,
-    pub model: CosmosMvConfig,
-    pub dit: CosmosMvDit<B>,
-    pub codec: Codec<B>,
-    pub prompt: Tensor<B, 3>,
-}
-
-/// Load a `train videogen` run folder (`config.resolved.toml`, `prompt.safetensors`, and
-/// `model.bpk` or its latest checkpoint), or a checkpoint folder inside one.
-pub fn load_run<B: Backend>(run: &Path, device: &B::Device) -> Result<Trained<B>, TrainError> {
-    // A checkpoint's EMA weights are what its run samples from.
-    let of_checkpoint = |ck: &Path| if ck.join(EMA_FILE).is_file() { ck.join(EMA_FILE) } else { ck.join("model.bpk") };
-    let (root, weights) = if run.join("state.json").is_file() {
-        (run.parent().and_then(|p| p.parent()).map(Path::to_path_buf).unwrap_or_default(), of_checkpoint(run))
-    } else if run.join("model.bpk").is_file() {
-        (run.to_path_buf(), run.join("model.bpk"))
-    } else {
-        let ck = checkpoint::latest(run).ok_or_else(|| TrainError::Config(format!("{}: no model.bpk and no complete checkpoint (is this a `train videogen` run folder?)", run.display())))?;
-        (run.to_path_buf(), of_checkpoint(&ck))
-    };
-    let cfg_path = root.join("config.resolved.toml");
-    let text = std::fs::read_to_string(&cfg_path).map_err(|e| data::DataError::io(&cfg_path, e))?;
-    let pp = root.join("prompt.safetensors");
-    let prompt = std::fs::read(&pp).map_err(|e| data::DataError::io(&pp, e))?;
-    load_parts(RunParts { config: (&text, &cfg_path), prompt: (&prompt, &pp) }, device, |dit| Ok(models::vggt::import::load_burnpack(dit, &weights)?))
-}
-
-/// A run's config and prompt, each with the path that names it in errors.
-pub struct RunParts<'a> {
-    pub config: (&'a str, &'a Path),
-    pub prompt: (&'a [u8], &'a Path),
-}
-
-/// A run from its parts; `weights` loads the DiT (from a file, or bytes in the binary).
-pub fn load_parts<B: Backend>(p: RunParts<'_>, device: &B::Device, weights: impl FnOnce(&mut CosmosMvDit<B>) -> Result<(), TrainError>) -> Result<Trained<B>, TrainError> {
-    let (text, cfg_path) = p.config;
-    let cfg: VideogenConfig = crate::config::load_str(text, cfg_path).and_then(|l| l.parse()).map_err(|e| TrainError::Config(format!("{}: {e}", cfg_path.display())))?;
-    let codec = codec::<B>(&cfg, device)?;
-    let model = model_config(&cfg, codec.channels())?;
-    let mut dit = model.init::<B>(device);
-    weights(&mut dit)?;
-    let (ps, pv) = parse_prompt(p.prompt.0, p.prompt.1, model.block.text_dim)?;
-    let prompt = Tensor::<B, 1>::from_floats(pv.as_slice(), device).reshape([ps[0], ps[1], ps[2]]);
-    Ok(Trained { cfg, model, dit, codec, prompt })
 }
