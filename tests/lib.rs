@@ -3,18 +3,21 @@
 use data::synth::{Flavor, ParamLayout, SynthConfig};
 use std::path::{Path, PathBuf};
 
-/// The parity fixtures: `$R2E_FIXTURES`, default `../shared/fixtures` relative to the workspace.
+#[path = "support/fixtures.rs"]
+mod fixtures;
+
+/// The parity fixtures: `$R2E_FIXTURES`, default `../shared/fixtures` beside the workspace.
 /// A missing folder is a test failure, never a skip.
 pub fn fixtures_dir() -> PathBuf {
-    let p = std::env::var_os("R2E_FIXTURES").map(PathBuf::from).unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"));
-    assert!(p.is_dir(), "fixture folder {} not found (set R2E_FIXTURES)", p.display());
-    p
+    fixtures::root()
 }
 
 /// The key-list specs (`vggt-1b-keys.txt`, `videogen-dit-keys.txt`): `R2E_SPECS`, default
 /// `../shared/specs` (never read through the fixture root).
 pub fn specs_dir() -> PathBuf {
-    let p = std::env::var_os("R2E_SPECS").map(PathBuf::from).unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/specs"));
+    let p = std::env::var_os("R2E_SPECS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/specs"));
     assert!(p.is_dir(), "specs folder {} not found (set R2E_SPECS)", p.display());
     p
 }
@@ -29,7 +32,17 @@ pub fn loss_fixture_dirs() -> Vec<PathBuf> {
 
 /// A small synthetic config for tests: 60 frames at 128×96.
 pub fn small(flavor: Flavor, seed: u64) -> SynthConfig {
-    SynthConfig { flavor, episodes: 1, frames: 60, seed, width: 128, height: 96, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta }
+    SynthConfig {
+        flavor,
+        episodes: 1,
+        frames: 60,
+        seed,
+        width: 128,
+        height: 96,
+        task_id: 9001,
+        with_cup: false,
+        param_layout: ParamLayout::Beta,
+    }
 }
 
 /// Generate `cfg` into a fresh temp dir.
@@ -56,7 +69,12 @@ pub fn copy_dir(src: &Path, dst: &Path) {
 /// Every fixture folder whose name starts with `prefix` (at least one, or the test fails).
 pub fn fixture_dirs(prefix: &str) -> Vec<PathBuf> {
     let root = fixtures_dir();
-    let mut v: Vec<PathBuf> = std::fs::read_dir(&root).expect("fixture root").filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().starts_with(prefix) && e.path().is_dir()).map(|e| e.path()).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&root)
+        .expect("fixture root")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(prefix) && e.path().is_dir())
+        .map(|e| e.path())
+        .collect();
     v.sort();
     assert!(!v.is_empty(), "no `{prefix}*` fixture under {}", root.display());
     v
@@ -74,8 +92,18 @@ pub fn read_tensor(path: &Path, name: &str) -> (Vec<usize>, Vec<f32>) {
 /// max |got − want| / max |want|; each value list must fill its shape, and the shapes agree.
 pub fn rel_max_err(stage: &str, got_shape: &[usize], got: &[f32], want_shape: &[usize], want: &[f32]) -> f64 {
     // The values must fill their shapes: a too-short output cannot pass by zipping short.
-    assert_eq!(got.len(), got_shape.iter().product::<usize>(), "{stage}: {} computed values for shape {got_shape:?}", got.len());
-    assert_eq!(want.len(), want_shape.iter().product::<usize>(), "{stage}: {} expected values for shape {want_shape:?}", want.len());
+    assert_eq!(
+        got.len(),
+        got_shape.iter().product::<usize>(),
+        "{stage}: {} computed values for shape {got_shape:?}",
+        got.len()
+    );
+    assert_eq!(
+        want.len(),
+        want_shape.iter().product::<usize>(),
+        "{stage}: {} expected values for shape {want_shape:?}",
+        want.len()
+    );
     assert_eq!(got_shape, want_shape, "{stage}: shape");
     let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
     got.iter().zip(want).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - *b as f64).abs())) / scale
@@ -95,7 +123,12 @@ pub fn read_f64_scalar(path: &Path, name: &str) -> f64 {
     let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let t = st.tensor(name).unwrap_or_else(|e| panic!("{}: tensor `{name}`: {e}", path.display()));
-    assert_eq!((t.dtype(), t.data().len()), (safetensors::Dtype::F64, 8), "{}: `{name}` is not an f64 scalar", path.display());
+    assert_eq!(
+        (t.dtype(), t.data().len()),
+        (safetensors::Dtype::F64, 8),
+        "{}: `{name}` is not an f64 scalar",
+        path.display()
+    );
     f64::from_le_bytes(t.data().try_into().expect("8 bytes"))
 }
 
@@ -111,7 +144,10 @@ pub fn python() -> String {
 /// Run a Python snippet; its stdout. A failure (no Python, a missing module, an exception)
 /// fails the test with Python's stderr.
 pub fn run_py(code: &str) -> String {
-    let out = std::process::Command::new(python()).arg("-c").arg(code).output().unwrap_or_else(|e| panic!("cannot run {} (set R2E_PYTHON to a Python with h5py and numpy): {e}", python()));
+    let out =
+        std::process::Command::new(python()).arg("-c").arg(code).output().unwrap_or_else(|e| {
+            panic!("cannot run {} (set R2E_PYTHON to a Python with h5py and numpy): {e}", python())
+        });
     assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).into_owned()
 }

@@ -32,7 +32,10 @@ impl EpisodePaths {
         } else if beta.is_dir() {
             beta
         } else {
-            return Err(DataError::invalid(root.join(format!("parameters/{task}/{ep}")), "no camera parameters (looked for camera/ and parameters/camera/)"));
+            return Err(DataError::invalid(
+                root.join(format!("parameters/{task}/{ep}")),
+                "no camera parameters (looked for camera/ and parameters/camera/)",
+            ));
         };
         let obs = root.join(format!("observations/{task}/{ep}"));
         Ok(EpisodePaths {
@@ -67,7 +70,13 @@ pub struct RawEpisode {
 }
 
 fn mismatch(path: &Path, field: &str, got: usize, n: usize) -> DataError {
-    DataError::LengthMismatch { path: path.into(), field: field.into(), got, reference: "proprio_stats.h5 state/joint/position".into(), expected: n }
+    DataError::LengthMismatch {
+        path: path.into(),
+        field: field.into(),
+        got,
+        reference: "proprio_stats.h5 state/joint/position".into(),
+        expected: n,
+    }
 }
 
 impl RawEpisode {
@@ -92,7 +101,11 @@ impl RawEpisode {
         let mut extr = Vec::new();
         let mut mounts = Vec::new();
         for (c, cam) in CAMERAS.iter().enumerate() {
-            intr.push(read_intrinsics(&paths.camera_dir.join(format!("{cam}_intrinsic_params.json")), video[c].width, video[c].height)?);
+            intr.push(read_intrinsics(
+                &paths.camera_dir.join(format!("{cam}_intrinsic_params.json")),
+                video[c].width,
+                video[c].height,
+            )?);
             let ap = paths.camera_dir.join(format!("{cam}_extrinsic_params_aligned.json"));
             let e = read_extrinsics_aligned(&ap)?;
             if e.len() != n {
@@ -113,7 +126,10 @@ impl RawEpisode {
                 return Err(mismatch(&paths.depth_dir, "head_depth_*.png files", count, n));
             }
             if let Some(i) = (0..n).find(|i| !paths.head_depth(*i).exists()) {
-                return Err(DataError::invalid(paths.head_depth(i), "missing depth frame (frames must be numbered 0..N-1)"));
+                return Err(DataError::invalid(
+                    paths.head_depth(i),
+                    "missing depth frame (frames must be numbered 0..N-1)",
+                ));
             }
         }
         let task = find_episode(&paths.task_info, ep)?;
@@ -136,7 +152,10 @@ impl RawEpisode {
     /// Decode colour frames `indices` of camera `cam` (0 head, 1 hand_left, 2 hand_right).
     pub fn frames(&self, cam: usize, indices: &[usize]) -> Result<Vec<RgbFrame>> {
         if let Some(&i) = indices.iter().find(|&&i| i >= self.n_frames) {
-            return Err(DataError::invalid(&self.paths.videos[cam], format!("frame {i} out of range 0..{}", self.n_frames)));
+            return Err(DataError::invalid(
+                &self.paths.videos[cam],
+                format!("frame {i} out of range 0..{}", self.n_frames),
+            ));
         }
         read_frames(&self.paths.videos[cam], indices)
     }

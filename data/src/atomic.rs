@@ -12,10 +12,10 @@ pub fn temp_path(path: &Path) -> PathBuf {
 
 /// Create the parent folder of `path`.
 pub fn ensure_parent(path: &Path) -> Result<()> {
-    if let Some(p) = path.parent() {
-        if !p.as_os_str().is_empty() {
-            std::fs::create_dir_all(p).map_err(|e| DataError::io(p, e))?;
-        }
+    if let Some(p) = path.parent()
+        && !p.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(p).map_err(|e| DataError::io(p, e))?;
     }
     Ok(())
 }

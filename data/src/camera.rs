@@ -32,7 +32,14 @@ pub fn read_intrinsics(path: &Path, width: u32, height: u32) -> Result<Intrinsic
         }
         Err(DataError::missing(path, format!("intrinsic.{}", names[0])))
     };
-    let out = Intrinsics { fx: get(&["fx"])?, fy: get(&["fy"])?, ppx: get(&["ppx", "cx"])?, ppy: get(&["ppy", "cy"])?, width, height };
+    let out = Intrinsics {
+        fx: get(&["fx"])?,
+        fy: get(&["fy"])?,
+        ppx: get(&["ppx", "cx"])?,
+        ppy: get(&["ppy", "cy"])?,
+        width,
+        height,
+    };
     crate::error::check_finite(path, "intrinsic", &[out.fx, out.fy, out.ppx, out.ppy])?;
     if out.fx <= 0.0 || out.fy <= 0.0 {
         return Err(DataError::invalid(path, "intrinsic fx/fy must be positive"));
@@ -51,9 +58,20 @@ fn extrinsic_value(p: &Pose) -> Value {
 
 fn parse_extrinsic(v: &Value, path: &Path, at: &str) -> Result<Pose> {
     let e = v.get("extrinsic").ok_or_else(|| DataError::missing(path, format!("{at}extrinsic")))?;
-    let r = e.get("rotation_matrix").ok_or_else(|| DataError::missing(path, format!("{at}extrinsic.rotation_matrix")))?;
-    let t = e.get("translation_vector").ok_or_else(|| DataError::missing(path, format!("{at}extrinsic.translation_vector")))?;
-    let bad = |f: &str| DataError::invalid(path, format!("`{at}extrinsic.{f}` must be numbers of shape {}", if f == "translation_vector" { "[3]" } else { "[3][3]" }));
+    let r =
+        e.get("rotation_matrix").ok_or_else(|| DataError::missing(path, format!("{at}extrinsic.rotation_matrix")))?;
+    let t = e
+        .get("translation_vector")
+        .ok_or_else(|| DataError::missing(path, format!("{at}extrinsic.translation_vector")))?;
+    let bad = |f: &str| {
+        DataError::invalid(
+            path,
+            format!(
+                "`{at}extrinsic.{f}` must be numbers of shape {}",
+                if f == "translation_vector" { "[3]" } else { "[3][3]" }
+            ),
+        )
+    };
     let rows = r.as_array().filter(|a| a.len() == 3).ok_or_else(|| bad("rotation_matrix"))?;
     let mut rm = [[0.0; 3]; 3];
     for (i, row) in rows.iter().enumerate() {
@@ -85,7 +103,8 @@ pub fn write_extrinsic(path: &Path, p: &Pose) -> Result<()> {
 /// Read a per-frame aligned extrinsics list (camera-to-base, one entry per frame).
 pub fn read_extrinsics_aligned(path: &Path) -> Result<Vec<Pose>> {
     let v: Value = read_json(path)?;
-    let list = v.as_array().ok_or_else(|| DataError::invalid(path, "expected a JSON list with one extrinsic per frame"))?;
+    let list =
+        v.as_array().ok_or_else(|| DataError::invalid(path, "expected a JSON list with one extrinsic per frame"))?;
     list.iter().enumerate().map(|(i, e)| parse_extrinsic(e, path, &format!("[{i}]."))).collect()
 }
 
@@ -107,7 +126,12 @@ mod tests {
         assert_eq!(read_intrinsics(&kp, 640, 480).unwrap(), k);
 
         let poses: Vec<Pose> = (0..4)
-            .map(|i| Pose::from_parts(Translation3::new(0.1 * i as f64, 0.2, 1.0), UnitQuaternion::from_euler_angles(0.1, 0.2 * i as f64, 0.3)))
+            .map(|i| {
+                Pose::from_parts(
+                    Translation3::new(0.1 * i as f64, 0.2, 1.0),
+                    UnitQuaternion::from_euler_angles(0.1, 0.2 * i as f64, 0.3),
+                )
+            })
             .collect();
         let ep = dir.path().join("head_extrinsic_params_aligned.json");
         write_extrinsics_aligned(&ep, &poses).unwrap();

@@ -44,7 +44,11 @@ pub fn gaussian5(img: &[u8], w: usize, h: usize) -> Vec<u8> {
         let row = &img[y * w..(y + 1) * w];
         for x in 0..w {
             tmp[y * w + x] = if x >= 2 && x + 2 < w {
-                g[0] * row[x - 2] as f32 + g[1] * row[x - 1] as f32 + g[2] * row[x] as f32 + g[3] * row[x + 1] as f32 + g[4] * row[x + 2] as f32
+                g[0] * row[x - 2] as f32
+                    + g[1] * row[x - 1] as f32
+                    + g[2] * row[x] as f32
+                    + g[3] * row[x + 1] as f32
+                    + g[4] * row[x + 2] as f32
             } else {
                 (0..5).map(|k| g[k] * row[reflect101(x as i64 + k as i64 - 2, w as i64)] as f32).sum()
             };
@@ -54,7 +58,11 @@ pub fn gaussian5(img: &[u8], w: usize, h: usize) -> Vec<u8> {
     for y in 0..h {
         let rows: [usize; 5] = std::array::from_fn(|k| reflect101(y as i64 + k as i64 - 2, h as i64) * w);
         for x in 0..w {
-            let v = g[0] * tmp[rows[0] + x] + g[1] * tmp[rows[1] + x] + g[2] * tmp[rows[2] + x] + g[3] * tmp[rows[3] + x] + g[4] * tmp[rows[4] + x];
+            let v = g[0] * tmp[rows[0] + x]
+                + g[1] * tmp[rows[1] + x]
+                + g[2] * tmp[rows[2] + x]
+                + g[3] * tmp[rows[3] + x]
+                + g[4] * tmp[rows[4] + x];
             out[y * w + x] = (v + 0.5).clamp(0.0, 255.0) as u8;
         }
     }
@@ -75,16 +83,30 @@ pub fn canny(img: &[u8], w: usize, h: usize, low: f32, high: f32) -> Vec<u8> {
                 // Interior: direct indexing (the clamped reads below are for the border).
                 let a = |j: usize| img[j] as i32;
                 let (u, d) = (i - w, i + w);
-                (a(u + 1) + 2 * a(i + 1) + a(d + 1) - a(u - 1) - 2 * a(i - 1) - a(d - 1), a(d - 1) + 2 * a(d) + a(d + 1) - a(u - 1) - 2 * a(u) - a(u + 1))
+                (
+                    a(u + 1) + 2 * a(i + 1) + a(d + 1) - a(u - 1) - 2 * a(i - 1) - a(d - 1),
+                    a(d - 1) + 2 * a(d) + a(d + 1) - a(u - 1) - 2 * a(u) - a(u + 1),
+                )
             } else {
-                (px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x - 1, y) - px(x - 1, y + 1), px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1) - px(x - 1, y - 1) - 2 * px(x, y - 1) - px(x + 1, y - 1))
+                (
+                    px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1)
+                        - px(x - 1, y - 1)
+                        - 2 * px(x - 1, y)
+                        - px(x - 1, y + 1),
+                    px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1)
+                        - px(x - 1, y - 1)
+                        - 2 * px(x, y - 1)
+                        - px(x + 1, y - 1),
+                )
             };
             dx[i] = gx;
             dy[i] = gy;
             mag[i] = gx.abs() + gy.abs();
         }
     }
-    let m = |x: i64, y: i64| if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 { 0 } else { mag[y as usize * w + x as usize] };
+    let m = |x: i64, y: i64| {
+        if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 { 0 } else { mag[y as usize * w + x as usize] }
+    };
     // 0 none, 1 weak, 2 strong.
     let mut state = vec![0u8; w * h];
     let tan22 = (22.5f64).to_radians().tan();
@@ -153,7 +175,8 @@ pub fn ray_map(k: &Intrinsics, c2w: &Pose) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
     let mut ds = Vec::with_capacity(w * h);
     for v in 0..h {
         for u in 0..w {
-            let d = (r * Vector3::new((u as f64 + 0.5 - k.ppx) / k.fx, (v as f64 + 0.5 - k.ppy) / k.fy, 1.0)).normalize();
+            let d =
+                (r * Vector3::new((u as f64 + 0.5 - k.ppx) / k.fx, (v as f64 + 0.5 - k.ppy) / k.fy, 1.0)).normalize();
             os.push([o.x as f32, o.y as f32, o.z as f32]);
             ds.push([d.x as f32, d.y as f32, d.z as f32]);
         }
@@ -209,7 +232,14 @@ pub fn resize_axis(data: &[f32], shape: &[usize], axis: usize, n_out: usize) -> 
 /// The authors' `resize_traj_and_ray` on `(B, C, V, T, H, W)`: the first `n_mem` frames are
 /// resized bilinearly to `h`×`w` one by one, the remaining frames trilinearly to `t_future`×`h`×`w`;
 /// the two are concatenated in time.
-pub fn resize_conditions(data: &[f32], shape: [usize; 6], n_mem: usize, t_future: usize, h: usize, w: usize) -> (Vec<f32>, [usize; 6]) {
+pub fn resize_conditions(
+    data: &[f32],
+    shape: [usize; 6],
+    n_mem: usize,
+    t_future: usize,
+    h: usize,
+    w: usize,
+) -> (Vec<f32>, [usize; 6]) {
     let [b, c, v, t, hi, wi] = shape;
     let outer = b * c * v;
     let frame = hi * wi;
@@ -243,7 +273,8 @@ pub fn colormap(left: bool, x: f64) -> [u8; 3] {
     })
 }
 
-const AXIS_COLOURS: [[[u8; 3]; 3]; 2] = [[[0, 0, 255], [255, 255, 0], [0, 255, 255]], [[255, 0, 255], [255, 0, 0], [0, 255, 0]]];
+const AXIS_COLOURS: [[[u8; 3]; 3]; 2] =
+    [[[0, 0, 255], [255, 255, 0], [0, 255, 255]], [[255, 0, 255], [255, 0, 0], [0, 255, 0]]];
 
 fn disc(img: &mut [u8], w: usize, h: usize, cx: f64, cy: f64, r: f64, col: [u8; 3]) {
     let (x0, x1) = ((cx - r).floor().max(0.0) as usize, ((cx + r).ceil() as i64).clamp(0, w as i64 - 1) as usize);
@@ -283,7 +314,15 @@ pub fn action_map(k: &Intrinsics, c2w: &Pose, ee: &[Pose; 2], tcp: &[[f64; 3]; 2
 
 /// `action_map` with another disc radius and line width (the released 50 / 8 px belong to
 /// 384×512 maps; smaller maps scale both with the width).
-pub fn action_map_sized(k: &Intrinsics, c2w: &Pose, ee: &[Pose; 2], tcp: &[[f64; 3]; 2], gripper: [f64; 2], radius: f64, width: f64) -> Vec<u8> {
+pub fn action_map_sized(
+    k: &Intrinsics,
+    c2w: &Pose,
+    ee: &[Pose; 2],
+    tcp: &[[f64; 3]; 2],
+    gripper: [f64; 2],
+    radius: f64,
+    width: f64,
+) -> Vec<u8> {
     let (w, h) = (k.width as usize, k.height as usize);
     let mut img = vec![50u8; w * h * 3];
     let w2c = c2w.inverse();

@@ -31,7 +31,14 @@ impl Crop {
 /// Bilinear crop-and-resize (half-pixel centres, no antialiasing) of a `c`-channel interleaved
 /// image `w`×`h`; the crop is given in a frame of `ref_w`×`ref_h` (the colour image) and scaled
 /// to this image's size. Returns planar `c × oh × ow`.
-pub fn crop_resize(img: &[f32], c: usize, (w, h): (usize, usize), crop: &Crop, (ref_w, ref_h): (u32, u32), (ow, oh): (usize, usize)) -> Vec<f32> {
+pub fn crop_resize(
+    img: &[f32],
+    c: usize,
+    (w, h): (usize, usize),
+    crop: &Crop,
+    (ref_w, ref_h): (u32, u32),
+    (ow, oh): (usize, usize),
+) -> Vec<f32> {
     let (sx, sy) = (w as f64 / ref_w as f64, h as f64 / ref_h as f64);
     let (x0, y0, cw, ch) = (crop.x0 as f64 * sx, crop.y0 as f64 * sy, crop.w as f64 * sx, crop.h as f64 * sy);
     let taps = |o: usize, n_out: usize, start: f64, len: f64, n_in: usize| {

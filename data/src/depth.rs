@@ -5,6 +5,7 @@
 
 use crate::error::{DataError, Result};
 use image::{ImageBuffer, Luma};
+use rand::Rng;
 use std::path::Path;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,7 +47,12 @@ pub fn read_depth_png(path: &Path, unit: DepthUnit) -> Result<DepthMap> {
     let img = image::open(path).map_err(|e| DataError::image(path, e))?;
     let img = match img {
         image::DynamicImage::ImageLuma16(b) => b,
-        other => return Err(DataError::image(path, format!("expected a 16-bit single-channel depth PNG, found {:?}", other.color()))),
+        other => {
+            return Err(DataError::image(
+                path,
+                format!("expected a 16-bit single-channel depth PNG, found {:?}", other.color()),
+            ));
+        }
     };
     let s = unit.counts_per_metre();
     let (w, h) = img.dimensions();
@@ -61,9 +67,26 @@ pub fn write_depth_png(path: &Path, d: &DepthMap, unit: DepthUnit) -> Result<()>
     }
     let s = unit.counts_per_metre();
     let raw: Vec<u16> = d.metres.iter().map(|&m| (m.max(0.0) * s).round().min(65535.0) as u16).collect();
-    let buf: ImageBuffer<Luma<u16>, Vec<u16>> =
-        ImageBuffer::from_raw(d.width, d.height, raw).ok_or_else(|| DataError::image(path, "depth buffer size does not match width×height"))?;
-    crate::atomic::write_with(path, |tmp| buf.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| DataError::image(path, e)))
+    let buf: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(d.width, d.height, raw)
+        .ok_or_else(|| DataError::image(path, "depth buffer size does not match width×height"))?;
+    crate::atomic::write_with(path, |tmp| {
+        buf.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| DataError::image(path, e))
+    })
+}
+
+/// Sensor-like corruption: σ = 2 mm + 0.5 % of depth, 2 % of pixels dropped.
+pub fn corrupt_depth(d: &mut [f32], rng: &mut impl Rng) {
+    let unit = rand_distr::Normal::new(0.0f32, 1.0).expect("N(0, 1) is a valid normal");
+    for z in d.iter_mut() {
+        if *z <= 0.0 {
+            continue;
+        }
+        if rng.gen_bool(0.02) {
+            *z = 0.0;
+        } else {
+            *z += (0.002 + 0.005 * *z) * rand_distr::Distribution::sample(&unit, rng);
+        }
+    }
 }
 
 #[cfg(test)]

@@ -47,7 +47,10 @@ fn pose_from_4x4(v: &Value, path: &Path, field: &str) -> Result<Pose> {
     }
     crate::error::check_finite(path, field, &m.concat())?;
     let r = Matrix3::new(m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]);
-    Ok(Pose::from_parts(Translation3::new(m[0][3], m[1][3], m[2][3]), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r))))
+    Ok(Pose::from_parts(
+        Translation3::new(m[0][3], m[1][3], m[2][3]),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+    ))
 }
 
 impl SimEpisode {
@@ -60,14 +63,23 @@ impl SimEpisode {
         let n = joints.rows();
         let joint_names = f.group_strings("state/joint", "name")?;
         if joint_names.len() != 34 {
-            return Err(DataError::invalid(&h5p, format!("state/joint@name has {} names, expected 34", joint_names.len())));
+            return Err(DataError::invalid(
+                &h5p,
+                format!("state/joint@name has {} names, expected 34", joint_names.len()),
+            ));
         }
         let rows = |name: &str, tail: &[usize]| -> Result<Array<f64>> {
             let mut want = vec![None];
             want.extend(tail.iter().map(|&t| Some(t)));
             let a = f.f64_shaped(name, &want)?;
             if a.rows() != n {
-                return Err(DataError::LengthMismatch { path: h5p.clone(), field: name.into(), got: a.rows(), reference: "state/joint/position".into(), expected: n });
+                return Err(DataError::LengthMismatch {
+                    path: h5p.clone(),
+                    field: name.into(),
+                    got: a.rows(),
+                    reference: "state/joint/position".into(),
+                    expected: n,
+                });
             }
             Ok(a)
         };
@@ -91,30 +103,68 @@ impl SimEpisode {
         for cam in CAMERAS {
             let c = params.get(cam).ok_or_else(|| DataError::missing(&pp, cam))?;
             let k = c.get("intrinsic").ok_or_else(|| DataError::missing(&pp, format!("{cam}.intrinsic")))?;
-            let num = |key: &str| k.get(key).and_then(Value::as_f64).ok_or_else(|| DataError::missing(&pp, format!("{cam}.intrinsic.{key}")));
-            intr.push(Intrinsics { fx: num("fx")?, fy: num("fy")?, ppx: num("ppx")?, ppy: num("ppy")?, width: num("width")? as u32, height: num("height")? as u32 });
+            let num = |key: &str| {
+                k.get(key)
+                    .and_then(Value::as_f64)
+                    .ok_or_else(|| DataError::missing(&pp, format!("{cam}.intrinsic.{key}")))
+            };
+            intr.push(Intrinsics {
+                fx: num("fx")?,
+                fy: num("fy")?,
+                ppx: num("ppx")?,
+                ppy: num("ppy")?,
+                width: num("width")? as u32,
+                height: num("height")? as u32,
+            });
             let e = c.get("extrinsic").ok_or_else(|| DataError::missing(&pp, format!("{cam}.extrinsic")))?;
             let field = format!("{cam}.extrinsic");
             // A single 4×4 or a per-frame list of 4×4s.
             let poses = match e.as_array().and_then(|a| a.first()).and_then(|r| r.as_array()).and_then(|r| r.first()) {
-                Some(Value::Array(_)) => e.as_array().expect("checked").iter().map(|m| pose_from_4x4(m, &pp, &field)).collect::<Result<Vec<_>>>()?,
+                Some(Value::Array(_)) => e
+                    .as_array()
+                    .expect("matched as an array just above")
+                    .iter()
+                    .map(|m| pose_from_4x4(m, &pp, &field))
+                    .collect::<Result<Vec<_>>>()?,
                 _ => vec![pose_from_4x4(e, &pp, &field)?],
             };
             if poses.len() != 1 && poses.len() != n {
-                return Err(DataError::LengthMismatch { path: pp.clone(), field, got: poses.len(), reference: "proprio_states.h5 state/joint/position".into(), expected: n });
+                return Err(DataError::LengthMismatch {
+                    path: pp.clone(),
+                    field,
+                    got: poses.len(),
+                    reference: "proprio_states.h5 state/joint/position".into(),
+                    expected: n,
+                });
             }
             extr.push(poses);
             let vp = obs_dir.join(format!("video/{cam}.mp4"));
             let info = probe(&vp)?;
             if info.frames != n {
-                return Err(DataError::LengthMismatch { path: vp, field: "video frames".into(), got: info.frames, reference: "proprio_states.h5 state/joint/position".into(), expected: n });
+                return Err(DataError::LengthMismatch {
+                    path: vp,
+                    field: "video frames".into(),
+                    got: info.frames,
+                    reference: "proprio_states.h5 state/joint/position".into(),
+                    expected: n,
+                });
             }
             video.push(info);
         }
         let depth_dir = obs_dir.join("depth");
-        let frames = std::fs::read_dir(&depth_dir).map_err(|e| DataError::io(&depth_dir, e))?.filter_map(|e| e.ok()).filter(|e| e.path().is_dir()).count();
+        let frames = std::fs::read_dir(&depth_dir)
+            .map_err(|e| DataError::io(&depth_dir, e))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().is_dir())
+            .count();
         if frames != n {
-            return Err(DataError::LengthMismatch { path: depth_dir, field: "depth frame folders".into(), got: frames, reference: "proprio_states.h5 state/joint/position".into(), expected: n });
+            return Err(DataError::LengthMismatch {
+                path: depth_dir,
+                field: "depth frame folders".into(),
+                got: frames,
+                reference: "proprio_states.h5 state/joint/position".into(),
+                expected: n,
+            });
         }
         let tp = meta_dir.join("task_info.json");
         let task: EpisodeTaskInfo = crate::atomic::read_json(&tp)?;

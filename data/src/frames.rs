@@ -56,7 +56,10 @@ fn image_name(variant: Variant, view: &str) -> String {
 fn flip_yz(p: &Pose) -> Pose {
     let m = p.to_homogeneous() * Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
     let r = Matrix3::from_fn(|i, j| m[(i, j)]);
-    Pose::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)))
+    Pose::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    )
 }
 
 pub fn frame_dir(root: &Path, task: &str, episode: &str, frame: usize) -> PathBuf {
@@ -65,34 +68,63 @@ pub fn frame_dir(root: &Path, task: &str, episode: &str, frame: usize) -> PathBu
 
 /// Write an episode: `frames[k] = (frame number, views)`; `poses[view][f]` are the c2w poses of
 /// every frame number f of the episode (so the per-frame lists can be indexed by frame number).
-pub fn write_episode(root: &Path, variant: Variant, task: &str, episode: &str, frames: &[(usize, Vec<FrameView>)], poses: &[(String, Vec<Pose>)]) -> Result<()> {
+pub fn write_episode(
+    root: &Path,
+    variant: Variant,
+    task: &str,
+    episode: &str,
+    frames: &[(usize, Vec<FrameView>)],
+    poses: &[(String, Vec<Pose>)],
+) -> Result<()> {
     let ep_dir = root.join(task).join(episode);
     crate::atomic::build_dir(&ep_dir, |tmp| {
         for (f, views) in frames {
             let dir = tmp.join(f.to_string());
             for v in views {
-                let img = image::RgbImage::from_raw(v.rgb.width, v.rgb.height, v.rgb.data.clone()).ok_or_else(|| DataError::image(&dir, "frame size"))?;
+                let img = image::RgbImage::from_raw(v.rgb.width, v.rgb.height, v.rgb.data.clone())
+                    .ok_or_else(|| DataError::image(&dir, "frame size"))?;
                 let ip = dir.join(image_name(variant, &v.view));
                 crate::atomic::ensure_parent(&ip)?;
                 let mut buf = std::io::Cursor::new(vec![]);
-                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, 95).encode_image(&img).map_err(|e| DataError::image(&ip, e))?;
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, 95)
+                    .encode_image(&img)
+                    .map_err(|e| DataError::image(&ip, e))?;
                 crate::atomic::write_bytes(&ip, buf.get_ref())?;
                 write_depth_png(&dir.join(format!("{}_depth.png", v.view)), &v.depth, depth_unit(variant, &v.view))?;
-                let list = &poses.iter().find(|(n, _)| *n == v.view).ok_or_else(|| DataError::invalid(&dir, format!("no poses for view {}", v.view)))?.1;
+                let list = &poses
+                    .iter()
+                    .find(|(n, _)| *n == v.view)
+                    .ok_or_else(|| DataError::invalid(&dir, format!("no poses for view {}", v.view)))?
+                    .1;
                 if list.len() <= *f {
-                    return Err(DataError::invalid(&dir, format!("view {}: {} poses but frame {f}", v.view, list.len())));
+                    return Err(DataError::invalid(
+                        &dir,
+                        format!("view {}: {} poses but frame {f}", v.view, list.len()),
+                    ));
                 }
                 match variant {
                     Variant::Real => {
-                        crate::camera::write_intrinsics(&dir.join(format!("{}_intrinsic.json", v.view)), &v.intrinsics)?;
+                        crate::camera::write_intrinsics(
+                            &dir.join(format!("{}_intrinsic.json", v.view)),
+                            &v.intrinsics,
+                        )?;
                         write_extrinsics_aligned(&dir.join(format!("{}_extrinsic.json", v.view)), list)?;
                     }
                     Variant::Sim => {
                         let k = v.intrinsics;
                         let kd = vec![k.fx, 0.0, k.ppx, 0.0, k.fy, k.height as f64 - k.ppy, 0.0, 0.0, 1.0];
-                        write_pt(&dir.join(format!("{}_intrinsic.pt", v.view)), &PtTensor { shape: vec![3, 3], data: kd })?;
-                        let data = list.iter().flat_map(|p| flip_yz(p).to_homogeneous().transpose().as_slice().to_vec()).collect();
-                        write_pt(&dir.join(format!("{}_extrinsic.pt", v.view)), &PtTensor { shape: vec![list.len(), 4, 4], data })?;
+                        write_pt(
+                            &dir.join(format!("{}_intrinsic.pt", v.view)),
+                            &PtTensor { shape: vec![3, 3], data: kd },
+                        )?;
+                        let data = list
+                            .iter()
+                            .flat_map(|p| flip_yz(p).to_homogeneous().transpose().as_slice().to_vec())
+                            .collect();
+                        write_pt(
+                            &dir.join(format!("{}_extrinsic.pt", v.view)),
+                            &PtTensor { shape: vec![list.len(), 4, 4], data },
+                        )?;
                     }
                 }
             }
@@ -102,7 +134,14 @@ pub fn write_episode(root: &Path, variant: Variant, task: &str, episode: &str, f
 }
 
 /// Read one sample's views.
-pub fn read_frame(root: &Path, variant: Variant, task: &str, episode: &str, frame: usize, views: &[&str]) -> Result<Vec<FrameView>> {
+pub fn read_frame(
+    root: &Path,
+    variant: Variant,
+    task: &str,
+    episode: &str,
+    frame: usize,
+    views: &[&str],
+) -> Result<Vec<FrameView>> {
     let dir = frame_dir(root, task, episode, frame);
     views
         .iter()
@@ -117,24 +156,50 @@ pub fn read_frame(root: &Path, variant: Variant, task: &str, episode: &str, fram
                     let k = crate::camera::read_intrinsics(&dir.join(format!("{view}_intrinsic.json")), w, h)?;
                     let ep = dir.join(format!("{view}_extrinsic.json"));
                     let list = read_extrinsics_aligned(&ep)?;
-                    let p = *list.get(frame).ok_or_else(|| DataError::LengthMismatch { path: ep.clone(), field: "extrinsic list".into(), got: list.len(), reference: format!("frame number {frame} + 1"), expected: frame + 1 })?;
+                    let p = *list.get(frame).ok_or_else(|| DataError::LengthMismatch {
+                        path: ep.clone(),
+                        field: "extrinsic list".into(),
+                        got: list.len(),
+                        reference: format!("frame number {frame} + 1"),
+                        expected: frame + 1,
+                    })?;
                     (k, p)
                 }
                 Variant::Sim => {
                     let kp = dir.join(format!("{view}_intrinsic.pt"));
                     let k = read_pt(&kp)?;
                     if k.shape != [3, 3] {
-                        return Err(DataError::Shape { path: kp, field: "K".into(), expected: "(3,3)".into(), got: k.shape });
+                        return Err(DataError::Shape {
+                            path: kp,
+                            field: "K".into(),
+                            expected: "(3,3)".into(),
+                            got: k.shape,
+                        });
                     }
-                    let intr = Intrinsics { fx: k.data[0], fy: k.data[4], ppx: k.data[2], ppy: h as f64 - k.data[5], width: w, height: h };
+                    let intr = Intrinsics {
+                        fx: k.data[0],
+                        fy: k.data[4],
+                        ppx: k.data[2],
+                        ppy: h as f64 - k.data[5],
+                        width: w,
+                        height: h,
+                    };
                     let ep = dir.join(format!("{view}_extrinsic.pt"));
                     let e = read_pt(&ep)?;
                     if e.shape.len() != 3 || e.shape[1..] != [4, 4] || e.shape[0] <= frame {
-                        return Err(DataError::Shape { path: ep, field: "extrinsics".into(), expected: format!("(F>{frame},4,4)"), got: e.shape });
+                        return Err(DataError::Shape {
+                            path: ep,
+                            field: "extrinsics".into(),
+                            expected: format!("(F>{frame},4,4)"),
+                            got: e.shape,
+                        });
                     }
                     let m = Matrix4::from_row_slice(&e.data[frame * 16..frame * 16 + 16]);
                     let r = Matrix3::from_fn(|i, j| m[(i, j)]);
-                    let isaac = Pose::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)));
+                    let isaac = Pose::from_parts(
+                        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+                        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+                    );
                     (intr, flip_yz(&isaac))
                 }
             };
@@ -147,7 +212,12 @@ pub fn read_frame(root: &Path, variant: Variant, task: &str, episode: &str, fram
 pub fn list_samples(root: &Path) -> Result<Vec<(String, String, usize)>> {
     let mut out = vec![];
     let dirs = |p: &Path| -> Result<Vec<(String, PathBuf)>> {
-        let mut v: Vec<(String, PathBuf)> = std::fs::read_dir(p).map_err(|e| DataError::io(p, e))?.filter_map(|e| e.ok()).filter(|e| e.path().is_dir() && !e.file_name().to_string_lossy().starts_with('.')).map(|e| (e.file_name().to_string_lossy().into_owned(), e.path())).collect();
+        let mut v: Vec<(String, PathBuf)> = std::fs::read_dir(p)
+            .map_err(|e| DataError::io(p, e))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().is_dir() && !e.file_name().to_string_lossy().starts_with('.'))
+            .map(|e| (e.file_name().to_string_lossy().into_owned(), e.path()))
+            .collect();
         v.sort();
         Ok(v)
     };
@@ -176,27 +246,64 @@ mod tests {
             *d = 0.3 + 0.001 * (i as f32);
         }
         depth.metres[5] = 0.0;
-        FrameView { view: name.into(), rgb, depth, intrinsics: Intrinsics { fx: 30.1, fy: 40.2, ppx: 19.7, ppy: 14.2, width: w, height: h }, c2w: Pose::identity() }
+        FrameView {
+            view: name.into(),
+            rgb,
+            depth,
+            intrinsics: Intrinsics { fx: 30.1, fy: 40.2, ppx: 19.7, ppy: 14.2, width: w, height: h },
+            c2w: Pose::identity(),
+        }
     }
 
     #[test]
     fn real_and_sim_variants_round_trip() {
         let d = tempfile::tempdir().unwrap();
-        let poses: Vec<Pose> = (0..8).map(|i| Pose::from_parts(Translation3::new(0.1 * i as f64, 0.0, 1.0), UnitQuaternion::from_euler_angles(0.1, 0.2 * i as f64, -0.3))).collect();
+        let poses: Vec<Pose> = (0..8)
+            .map(|i| {
+                Pose::from_parts(
+                    Translation3::new(0.1 * i as f64, 0.0, 1.0),
+                    UnitQuaternion::from_euler_angles(0.1, 0.2 * i as f64, -0.3),
+                )
+            })
+            .collect();
         for variant in [Variant::Real, Variant::Sim] {
             let names = ["head", "hand_left", "hand_right"];
-            let frames: Vec<(usize, Vec<FrameView>)> = [2usize, 7].iter().map(|&f| (f, names.iter().enumerate().map(|(k, n)| FrameView { c2w: poses[f], ..view(n, k as u32) }).collect())).collect();
+            let frames: Vec<(usize, Vec<FrameView>)> = [2usize, 7]
+                .iter()
+                .map(|&f| {
+                    (
+                        f,
+                        names
+                            .iter()
+                            .enumerate()
+                            .map(|(k, n)| FrameView { c2w: poses[f], ..view(n, k as u32) })
+                            .collect(),
+                    )
+                })
+                .collect();
             let all: Vec<(String, Vec<Pose>)> = names.iter().map(|n| (n.to_string(), poses.clone())).collect();
             let root = d.path().join(format!("{variant:?}"));
             write_episode(&root, variant, "task_1", "ep_9", &frames, &all).unwrap();
-            assert_eq!(list_samples(&root).unwrap(), vec![("task_1".into(), "ep_9".into(), 2), ("task_1".into(), "ep_9".into(), 7)]);
+            assert_eq!(
+                list_samples(&root).unwrap(),
+                vec![("task_1".into(), "ep_9".into(), 2), ("task_1".into(), "ep_9".into(), 7)]
+            );
             let back = read_frame(&root, variant, "task_1", "ep_9", 7, &names).unwrap();
             for (b, want) in back.iter().zip(&frames[1].1) {
                 assert!((b.c2w.to_homogeneous() - want.c2w.to_homogeneous()).norm() < 1e-5, "{variant:?} {}", b.view);
-                assert!((b.intrinsics.fx - want.intrinsics.fx).abs() < 1e-4 && (b.intrinsics.ppy - want.intrinsics.ppy).abs() < 1e-4);
+                assert!(
+                    (b.intrinsics.fx - want.intrinsics.fx).abs() < 1e-4
+                        && (b.intrinsics.ppy - want.intrinsics.ppy).abs() < 1e-4
+                );
                 let q = 0.5 / depth_unit(variant, &b.view).counts_per_metre() + 1e-6;
-                assert!(b.depth.metres.iter().zip(&want.depth.metres).all(|(x, y)| (x - y).abs() <= q), "{variant:?} {}", b.view);
-                let err: f64 = b.rgb.data.iter().zip(&want.rgb.data).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>() / b.rgb.data.len() as f64;
+                assert!(
+                    b.depth.metres.iter().zip(&want.depth.metres).all(|(x, y)| (x - y).abs() <= q),
+                    "{variant:?} {}",
+                    b.view
+                );
+                let err: f64 =
+                    b.rgb.data.iter().zip(&want.rgb.data).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>()
+                        / b.rgb.data.len() as f64;
                 assert!(err < 4.0, "jpeg error {err}");
             }
         }

@@ -131,7 +131,8 @@ mod tests {
 
     #[test]
     fn rt_round_trip() {
-        let p = Isometry3::from_parts(Translation3::new(0.1, 0.2, 0.3), UnitQuaternion::from_euler_angles(0.4, 0.5, 0.6));
+        let p =
+            Isometry3::from_parts(Translation3::new(0.1, 0.2, 0.3), UnitQuaternion::from_euler_angles(0.4, 0.5, 0.6));
         let (r, t) = pose_to_rt(&p);
         let back = pose_from_rt(r, t);
         assert!((back.to_homogeneous() - p.to_homogeneous()).norm() < 1e-12);

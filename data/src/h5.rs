@@ -158,7 +158,8 @@ impl H5File {
         if !path.exists() {
             return Err(DataError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file")));
         }
-        let file = hdf5_pure::File::open(path).map_err(|e| DataError::hdf5(path, "/", format!("cannot open (truncated or not HDF5?): {e}")))?;
+        let file = hdf5_pure::File::open(path)
+            .map_err(|e| DataError::hdf5(path, "/", format!("cannot open (truncated or not HDF5?): {e}")))?;
         Ok(H5File { path: path.to_path_buf(), file })
     }
 
@@ -179,24 +180,53 @@ impl H5File {
     /// Read any numeric dataset as f64 (the release stores f64; empty f32 (0,) arrays read as empty).
     pub fn f64(&self, name: &str) -> Result<Array<f64>> {
         let d = self.ds(name)?;
-        let shape: Vec<usize> = d.shape().map_err(|e| DataError::hdf5(&self.path, name, e))?.into_iter().map(|x| x as usize).collect();
+        let shape: Vec<usize> =
+            d.shape().map_err(|e| DataError::hdf5(&self.path, name, e))?.into_iter().map(|x| x as usize).collect();
         match d.dtype().map_err(|e| DataError::hdf5(&self.path, name, e))? {
-            DType::F32 | DType::F64 | DType::I8 | DType::I16 | DType::I32 | DType::I64 | DType::U8 | DType::U16 | DType::U32 | DType::U64 => {}
-            other => return Err(DataError::hdf5(&self.path, name, format!("expected a numeric dataset, found {other}"))),
+            DType::F32
+            | DType::F64
+            | DType::I8
+            | DType::I16
+            | DType::I32
+            | DType::I64
+            | DType::U8
+            | DType::U16
+            | DType::U32
+            | DType::U64 => {}
+            other => {
+                return Err(DataError::hdf5(&self.path, name, format!("expected a numeric dataset, found {other}")));
+            }
         }
-        let data = if shape.iter().product::<usize>() == 0 { vec![] } else { d.read_f64().map_err(|e| DataError::hdf5(&self.path, name, e))? };
+        let data = if shape.iter().product::<usize>() == 0 {
+            vec![]
+        } else {
+            d.read_f64().map_err(|e| DataError::hdf5(&self.path, name, e))?
+        };
         if data.len() != shape.iter().product::<usize>() {
-            return Err(DataError::hdf5(&self.path, name, format!("read {} values for shape {shape:?} (truncated file?)", data.len())));
+            return Err(DataError::hdf5(
+                &self.path,
+                name,
+                format!("read {} values for shape {shape:?} (truncated file?)", data.len()),
+            ));
         }
         Ok(Array { shape, data })
     }
 
     pub fn i64(&self, name: &str) -> Result<Array<i64>> {
         let d = self.ds(name)?;
-        let shape: Vec<usize> = d.shape().map_err(|e| DataError::hdf5(&self.path, name, e))?.into_iter().map(|x| x as usize).collect();
-        let data = if shape.iter().product::<usize>() == 0 { vec![] } else { d.read_i64().map_err(|e| DataError::hdf5(&self.path, name, e))? };
+        let shape: Vec<usize> =
+            d.shape().map_err(|e| DataError::hdf5(&self.path, name, e))?.into_iter().map(|x| x as usize).collect();
+        let data = if shape.iter().product::<usize>() == 0 {
+            vec![]
+        } else {
+            d.read_i64().map_err(|e| DataError::hdf5(&self.path, name, e))?
+        };
         if data.len() != shape.iter().product::<usize>() {
-            return Err(DataError::hdf5(&self.path, name, format!("read {} values for shape {shape:?} (truncated file?)", data.len())));
+            return Err(DataError::hdf5(
+                &self.path,
+                name,
+                format!("read {} values for shape {shape:?} (truncated file?)", data.len()),
+            ));
         }
         Ok(Array { shape, data })
     }
@@ -206,8 +236,15 @@ impl H5File {
         let g = self.file.group(group).map_err(|_| DataError::missing(&self.path, group))?;
         let attrs = g.attrs().map_err(|e| DataError::hdf5(&self.path, group, e))?;
         match attrs.get(attr) {
-            Some(AttrValue::AsciiStringArray(v)) | Some(AttrValue::StringArray(v)) | Some(AttrValue::VarLenStringArray(v)) | Some(AttrValue::VarLenAsciiStringArray(v)) => Ok(v.clone()),
-            Some(other) => Err(DataError::hdf5(&self.path, format!("{group}@{attr}"), format!("expected strings, found {other:?}"))),
+            Some(AttrValue::AsciiStringArray(v))
+            | Some(AttrValue::StringArray(v))
+            | Some(AttrValue::VarLenStringArray(v))
+            | Some(AttrValue::VarLenAsciiStringArray(v)) => Ok(v.clone()),
+            Some(other) => Err(DataError::hdf5(
+                &self.path,
+                format!("{group}@{attr}"),
+                format!("expected strings, found {other:?}"),
+            )),
             None => Err(DataError::missing(&self.path, format!("{group}@{attr}"))),
         }
     }
@@ -217,7 +254,10 @@ impl H5File {
         let a = self.f64(name)?;
         let ok = a.shape.len() == shape.len() && a.shape.iter().zip(shape).all(|(g, w)| w.is_none_or(|w| w == *g));
         if !ok {
-            let expected = format!("({})", shape.iter().map(|d| d.map_or("N".to_string(), |x| x.to_string())).collect::<Vec<_>>().join(","));
+            let expected = format!(
+                "({})",
+                shape.iter().map(|d| d.map_or("N".to_string(), |x| x.to_string())).collect::<Vec<_>>().join(",")
+            );
             return Err(DataError::Shape { path: self.path.clone(), field: name.into(), expected, got: a.shape });
         }
         crate::error::check_finite(&self.path, name, &a.data)?;

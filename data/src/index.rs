@@ -78,7 +78,16 @@ impl DatasetIndex {
                         segments: e.task.label_info.action_config.clone(),
                         error: None,
                     },
-                    Err(err) => IndexEntry { task_id: task.into(), episode_id: ep.into(), n_frames: 0, has_depth: false, effector_dim: 0, task_name: String::new(), segments: vec![], error: Some(err.to_string()) },
+                    Err(err) => IndexEntry {
+                        task_id: task.into(),
+                        episode_id: ep.into(),
+                        n_frames: 0,
+                        has_depth: false,
+                        effector_dim: 0,
+                        task_name: String::new(),
+                        segments: vec![],
+                        error: Some(err.to_string()),
+                    },
                 }
             })
             .collect();
@@ -89,12 +98,12 @@ impl DatasetIndex {
     /// read-only root simply is not cached).
     pub fn open(root: &Path, cache: Option<&Path>) -> Result<DatasetIndex> {
         let cache = cache.map(Path::to_path_buf).unwrap_or_else(|| Self::default_cache(root));
-        if cache.exists() {
-            if let Ok(idx) = crate::atomic::read_json::<DatasetIndex>(&cache) {
-                if idx.version == INDEX_VERSION && idx.fingerprint == fingerprint(root)? {
-                    return Ok(idx);
-                }
-            }
+        if cache.exists()
+            && let Ok(idx) = crate::atomic::read_json::<DatasetIndex>(&cache)
+            && idx.version == INDEX_VERSION
+            && idx.fingerprint == fingerprint(root)?
+        {
+            return Ok(idx);
         }
         let idx = Self::scan(root)?;
         if let Err(e) = crate::atomic::write_json(&cache, &idx) {

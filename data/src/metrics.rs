@@ -2,7 +2,8 @@
 
 /// PSNR (dB) of two images in [−1, 1] (peak-to-peak 2).
 pub fn psnr(a: &[f32], b: &[f32]) -> f64 {
-    let mse = a.iter().zip(b).map(|(x, y)| ((x.clamp(-1.0, 1.0) - y.clamp(-1.0, 1.0)) as f64).powi(2)).sum::<f64>() / a.len().max(1) as f64;
+    let mse = a.iter().zip(b).map(|(x, y)| ((x.clamp(-1.0, 1.0) - y.clamp(-1.0, 1.0)) as f64).powi(2)).sum::<f64>()
+        / a.len().max(1) as f64;
     10.0 * (4.0 / mse.max(1e-12)).log10()
 }
 
@@ -17,12 +18,15 @@ pub fn ssim(a: &[f32], b: &[f32], c: usize, h: usize, w: usize) -> f64 {
         let mut out = vec![0.0; h * w];
         for y in 0..h {
             for xx in 0..w {
-                tmp[y * w + xx] = (0..11).map(|k| g[k] * x[y * w + (xx as i64 + k as i64 - 5).clamp(0, w as i64 - 1) as usize]).sum();
+                tmp[y * w + xx] =
+                    (0..11).map(|k| g[k] * x[y * w + (xx as i64 + k as i64 - 5).clamp(0, w as i64 - 1) as usize]).sum();
             }
         }
         for y in 0..h {
             for xx in 0..w {
-                out[y * w + xx] = (0..11).map(|k| g[k] * tmp[(y as i64 + k as i64 - 5).clamp(0, h as i64 - 1) as usize * w + xx]).sum();
+                out[y * w + xx] = (0..11)
+                    .map(|k| g[k] * tmp[(y as i64 + k as i64 - 5).clamp(0, h as i64 - 1) as usize * w + xx])
+                    .sum();
             }
         }
         out
@@ -39,7 +43,8 @@ pub fn ssim(a: &[f32], b: &[f32], c: usize, h: usize, w: usize) -> f64 {
         let mut s = 0.0;
         for i in 0..h * w {
             let (vx, vy, cxy) = (sxx[i] - mx[i] * mx[i], syy[i] - my[i] * my[i], sxy[i] - mx[i] * my[i]);
-            s += ((2.0 * mx[i] * my[i] + c1) * (2.0 * cxy + c2)) / ((mx[i] * mx[i] + my[i] * my[i] + c1) * (vx + vy + c2));
+            s += ((2.0 * mx[i] * my[i] + c1) * (2.0 * cxy + c2))
+                / ((mx[i] * mx[i] + my[i] * my[i] + c1) * (vx + vy + c2));
         }
         total += s / (h * w) as f64;
     }

@@ -49,10 +49,24 @@ pub struct ProprioStats {
 
 /// Datasets the release keeps as empty float32 `(0,)` arrays.
 const EMPTY: &[&str] = &[
-    "state/joint/effort", "state/joint/velocity", "state/effector/force", "state/end/angular", "state/end/velocity",
-    "state/end/wrench", "state/head/effort", "state/head/velocity", "state/waist/effort", "state/waist/velocity",
-    "state/robot/orientation_drift", "state/robot/position_drift", "action/joint/effort", "action/joint/velocity",
-    "action/effector/force", "action/robot/angular", "action/robot/orientation", "action/robot/position",
+    "state/joint/effort",
+    "state/joint/velocity",
+    "state/effector/force",
+    "state/end/angular",
+    "state/end/velocity",
+    "state/end/wrench",
+    "state/head/effort",
+    "state/head/velocity",
+    "state/waist/effort",
+    "state/waist/velocity",
+    "state/robot/orientation_drift",
+    "state/robot/position_drift",
+    "action/joint/effort",
+    "action/joint/velocity",
+    "action/effector/force",
+    "action/robot/angular",
+    "action/robot/orientation",
+    "action/robot/position",
 ];
 
 fn arr(a: &Array<f64>) -> H5Value {
@@ -120,20 +134,37 @@ impl ProprioStats {
             let mut want: Vec<Option<usize>> = vec![Some(n)];
             want.extend(tail.iter().map(|&x| Some(x)));
             let a = f.f64_shaped(name, &want).map_err(|e| match e {
-                DataError::Shape { got, .. } if got.len() == want.len() && got[1..] == *tail => DataError::LengthMismatch {
-                    path: path.into(), field: name.into(), got: got[0], reference: "state/joint/position".into(), expected: n,
-                },
+                DataError::Shape { got, .. } if got.len() == want.len() && got[1..] == *tail => {
+                    DataError::LengthMismatch {
+                        path: path.into(),
+                        field: name.into(),
+                        got: got[0],
+                        reference: "state/joint/position".into(),
+                        expected: n,
+                    }
+                }
                 e => e,
             })?;
             Ok(a)
         };
         let ts = f.i64("timestamp")?;
         if ts.data.len() != n {
-            return Err(DataError::LengthMismatch { path: path.into(), field: "timestamp".into(), got: ts.data.len(), reference: "state/joint/position".into(), expected: n });
+            return Err(DataError::LengthMismatch {
+                path: path.into(),
+                field: "timestamp".into(),
+                got: ts.data.len(),
+                reference: "state/joint/position".into(),
+                expected: n,
+            });
         }
         let eff_w = f.shape("state/effector/position")?.get(1).copied().unwrap_or(2);
         if eff_w != 2 && eff_w != 12 {
-            return Err(DataError::Shape { path: path.into(), field: "state/effector/position".into(), expected: "(N,2) gripper or (N,12) dexterous hand".into(), got: f.shape("state/effector/position")? });
+            return Err(DataError::Shape {
+                path: path.into(),
+                field: "state/effector/position".into(),
+                expected: "(N,2) gripper or (N,12) dexterous hand".into(),
+                got: f.shape("state/effector/position")?,
+            });
         }
         let stream = |name: &str, tail: &[usize], index_name: &str| -> Result<ActionStream> {
             let values = f.f64(name)?;
@@ -141,11 +172,22 @@ impl ProprioStats {
             if !values.is_empty() {
                 let ok_tail = values.shape[1..] == *tail;
                 if !ok_tail {
-                    return Err(DataError::Shape { path: path.into(), field: name.into(), expected: format!("(N,{})", tail.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")), got: values.shape });
+                    return Err(DataError::Shape {
+                        path: path.into(),
+                        field: name.into(),
+                        expected: format!("(N,{})", tail.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")),
+                        got: values.shape,
+                    });
                 }
                 crate::error::check_finite(path, name, &values.data)?;
                 if values.rows() > n {
-                    return Err(DataError::LengthMismatch { path: path.into(), field: name.into(), got: values.rows(), reference: "state/joint/position".into(), expected: n });
+                    return Err(DataError::LengthMismatch {
+                        path: path.into(),
+                        field: name.into(),
+                        got: values.rows(),
+                        reference: "state/joint/position".into(),
+                        expected: n,
+                    });
                 }
             }
             Ok(ActionStream { values, index })
@@ -176,7 +218,16 @@ impl ProprioStats {
     /// they are; M < N rows listed by `index` are scattered onto a copy of `state` (zeros where
     /// there is no state counterpart); an empty stream becomes `state` (or zeros).
     /// `fallback_index` is used when the stream's own index is empty (`action/end/index`).
-    pub fn resolve(&self, path: &Path, field: &str, s: &Array<f64>, index: &[i64], fallback_index: &[i64], state: Option<&Array<f64>>, width: usize) -> Result<Array<f64>> {
+    pub fn resolve(
+        &self,
+        path: &Path,
+        field: &str,
+        s: &Array<f64>,
+        index: &[i64],
+        fallback_index: &[i64],
+        state: Option<&Array<f64>>,
+        width: usize,
+    ) -> Result<Array<f64>> {
         let n = self.len();
         let base = match state {
             Some(st) if !st.is_empty() => st.clone(),
@@ -190,7 +241,13 @@ impl ProprioStats {
         }
         let index = if index.len() == s.rows() { index } else { fallback_index };
         if index.len() != s.rows() {
-            return Err(DataError::LengthMismatch { path: path.into(), field: field.into(), got: s.rows(), reference: format!("{field} index"), expected: index.len() });
+            return Err(DataError::LengthMismatch {
+                path: path.into(),
+                field: field.into(),
+                got: s.rows(),
+                reference: format!("{field} index"),
+                expected: index.len(),
+            });
         }
         let mut out = base;
         let w = out.row_len();
@@ -205,18 +262,42 @@ impl ProprioStats {
 
     /// Joint command resolved to (N,14).
     pub fn action_joint_full(&self, path: &Path) -> Result<Array<f64>> {
-        self.resolve(path, "action/joint/position", &self.action_joint.values, &self.action_joint.index, &[], Some(&self.joint_position), 14)
+        self.resolve(
+            path,
+            "action/joint/position",
+            &self.action_joint.values,
+            &self.action_joint.index,
+            &[],
+            Some(&self.joint_position),
+            14,
+        )
     }
     /// End-effector command positions resolved to (N,2,3) (falls back on `action/joint/index`).
     pub fn action_end_position_full(&self, path: &Path) -> Result<Array<f64>> {
-        let mut a = self.resolve(path, "action/end/position", &self.action_end_position.values, &self.action_end_position.index, &self.action_joint.index, Some(&self.end_position), 6)?;
+        let mut a = self.resolve(
+            path,
+            "action/end/position",
+            &self.action_end_position.values,
+            &self.action_end_position.index,
+            &self.action_joint.index,
+            Some(&self.end_position),
+            6,
+        )?;
         a.shape = vec![self.len(), 2, 3];
         Ok(a)
     }
     /// Gripper command resolved to (N,2), 0 open … 1 closed.
     pub fn action_effector_full(&self, path: &Path) -> Result<Array<f64>> {
         let w = self.effector_position.row_len();
-        self.resolve(path, "action/effector/position", &self.action_effector.values, &self.action_effector.index, &[], None, w)
+        self.resolve(
+            path,
+            "action/effector/position",
+            &self.action_effector.values,
+            &self.action_effector.index,
+            &[],
+            None,
+            w,
+        )
     }
 }
 
@@ -273,7 +354,10 @@ mod tests {
         let p = dir.path().join("proprio_stats.h5");
         let mut s = tiny(6);
         // Joint commands only at frames 1 and 4.
-        s.action_joint = ActionStream { values: Array::new(vec![2, 14], (0..28).map(|i| 100.0 + i as f64).collect()), index: vec![1, 4] };
+        s.action_joint = ActionStream {
+            values: Array::new(vec![2, 14], (0..28).map(|i| 100.0 + i as f64).collect()),
+            index: vec![1, 4],
+        };
         // End commands at the same frames, with an empty action/end/index.
         s.action_end_position = ActionStream { values: Array::new(vec![2, 2, 3], vec![9.0; 12]), index: vec![] };
         s.write(&p).unwrap();
@@ -297,7 +381,10 @@ mod tests {
         s.joint_position.data[17] = f64::NAN;
         s.write(&p).unwrap();
         let e = ProprioStats::read(&p).unwrap_err().to_string();
-        assert!(e.contains("proprio_stats.h5") && e.contains("state/joint/position") && e.contains("non-finite"), "{e}");
+        assert!(
+            e.contains("proprio_stats.h5") && e.contains("state/joint/position") && e.contains("non-finite"),
+            "{e}"
+        );
 
         let mut s = tiny(5);
         s.head_position = Array::new(vec![4, 2], vec![0.0; 8]);
@@ -309,6 +396,9 @@ mod tests {
         s.action_joint = ActionStream { values: Array::new(vec![6, 14], vec![0.0; 84]), index: vec![] };
         s.write(&p).unwrap();
         let e = ProprioStats::read(&p).unwrap_err().to_string();
-        assert!(e.contains("action/joint/position") && e.contains('6'), "an action longer than the state is corrupt: {e}");
+        assert!(
+            e.contains("action/joint/position") && e.contains('6'),
+            "an action longer than the state is corrupt: {e}"
+        );
     }
 }

@@ -53,7 +53,10 @@ impl EpisodeTaskInfo {
             if s.start_frame >= s.end_frame || s.end_frame > n_frames || s.start_frame < prev {
                 return Err(DataError::invalid(
                     path,
-                    format!("label_info.action_config[{k}] = [{}, {}) is not an ordered segment inside the episode's {n_frames} frames", s.start_frame, s.end_frame),
+                    format!(
+                        "label_info.action_config[{k}] = [{}, {}) is not an ordered segment inside the episode's {n_frames} frames",
+                        s.start_frame, s.end_frame
+                    ),
                 ));
             }
             prev = s.end_frame;
@@ -91,10 +94,27 @@ mod tests {
     fn task_file_round_trip_and_segment_validation() {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("task_327.json");
-        let seg = |a, b, s: &str| ActionSegment { start_frame: a, end_frame: b, action_text: format!("{s} it."), skill: s.into() };
+        let seg = |a, b, s: &str| ActionSegment {
+            start_frame: a,
+            end_frame: b,
+            action_text: format!("{s} it."),
+            skill: s.into(),
+        };
         let eps = vec![
-            EpisodeTaskInfo { episode_id: serde_json::json!(648533), task_name: "Pickup items".into(), init_scene_text: "A shelf.".into(), label_info: LabelInfo { action_config: vec![seg(8, 218, "Pick"), seg(218, 436, "Place")] }, task_id: None },
-            EpisodeTaskInfo { episode_id: serde_json::json!(648534), task_name: "Pickup items".into(), init_scene_text: String::new(), label_info: LabelInfo::default(), task_id: None },
+            EpisodeTaskInfo {
+                episode_id: serde_json::json!(648533),
+                task_name: "Pickup items".into(),
+                init_scene_text: "A shelf.".into(),
+                label_info: LabelInfo { action_config: vec![seg(8, 218, "Pick"), seg(218, 436, "Place")] },
+                task_id: None,
+            },
+            EpisodeTaskInfo {
+                episode_id: serde_json::json!(648534),
+                task_name: "Pickup items".into(),
+                init_scene_text: String::new(),
+                label_info: LabelInfo::default(),
+                task_id: None,
+            },
         ];
         write_task_file(&p, &eps).unwrap();
         assert_eq!(read_task_file(&p).unwrap(), eps);

@@ -58,7 +58,10 @@ fn tensor_ops(p: &mut Vec<u8>, t: &PtTensor, key: &str) {
 
 fn check(path: &Path, name: &str, t: &PtTensor) -> Result<()> {
     if t.shape.iter().product::<usize>() != t.data.len() {
-        return Err(DataError::invalid(path, format!("tensor `{name}`: shape {:?} does not match {} values", t.shape, t.data.len())));
+        return Err(DataError::invalid(
+            path,
+            format!("tensor `{name}`: shape {:?} does not match {} values", t.shape, t.data.len()),
+        ));
     }
     crate::error::check_finite(path, name, &t.data)
 }
@@ -158,35 +161,115 @@ fn run_pickle(b: &[u8], path: &Path) -> Result<P> {
         let op = *b.get(i).ok_or_else(|| bad("no STOP"))?;
         i += 1;
         match op {
-            0x80 => { take(&mut i, 1)?; }
-            0x95 => { take(&mut i, 8)?; }
-            b'c' => { let m = line(&mut i)?; let n = line(&mut i)?; st.push(P::Global(format!("{m}.{n}"))); }
-            0x93 => { let n = st.pop(); let m = st.pop(); match (m, n) { (Some(P::Str(m)), Some(P::Str(n))) => st.push(P::Global(format!("{m}.{n}"))), _ => return Err(bad("STACK_GLOBAL")) } }
+            0x80 => {
+                take(&mut i, 1)?;
+            }
+            0x95 => {
+                take(&mut i, 8)?;
+            }
+            b'c' => {
+                let m = line(&mut i)?;
+                let n = line(&mut i)?;
+                st.push(P::Global(format!("{m}.{n}")));
+            }
+            0x93 => {
+                let n = st.pop();
+                let m = st.pop();
+                match (m, n) {
+                    (Some(P::Str(m)), Some(P::Str(n))) => st.push(P::Global(format!("{m}.{n}"))),
+                    _ => return Err(bad("STACK_GLOBAL")),
+                }
+            }
             b'(' => st.push(P::Mark),
-            b't' => { let items = pop_mark(&mut st)?; st.push(P::Tuple(items)); }
+            b't' => {
+                let items = pop_mark(&mut st)?;
+                st.push(P::Tuple(items));
+            }
             b')' => st.push(P::Tuple(vec![])),
-            0x85 | 0x86 | 0x87 => { let k = (op - 0x84) as usize; if st.len() < k { return Err(bad("TUPLEn")) } let items = st.split_off(st.len() - k); st.push(P::Tuple(items)); }
-            b'X' => { let n = u32::from_le_bytes(take(&mut i, 4)?.try_into().expect("4 bytes")) as usize; st.push(P::Str(String::from_utf8_lossy(take(&mut i, n)?).into_owned())); }
-            0x8c => { let n = take(&mut i, 1)?[0] as usize; st.push(P::Str(String::from_utf8_lossy(take(&mut i, n)?).into_owned())); }
-            b'K' => { let v = take(&mut i, 1)?[0]; st.push(P::Int(v as i64)); }
-            b'M' => { let v = u16::from_le_bytes(take(&mut i, 2)?.try_into().expect("2 bytes")); st.push(P::Int(v as i64)); }
-            b'J' => { let v = i32::from_le_bytes(take(&mut i, 4)?.try_into().expect("4 bytes")); st.push(P::Int(v as i64)); }
-            0x8a => { let n = take(&mut i, 1)?[0] as usize; let s = take(&mut i, n)?; let mut v: i64 = 0; for (k, byte) in s.iter().enumerate().take(8) { v |= (*byte as i64) << (8 * k); } st.push(P::Int(v)); }
-            b'G' => { let v = f64::from_be_bytes(take(&mut i, 8)?.try_into().expect("8 bytes")); st.push(P::Float(v)); }
+            0x85..=0x87 => {
+                let k = (op - 0x84) as usize;
+                if st.len() < k {
+                    return Err(bad("TUPLEn"));
+                }
+                let items = st.split_off(st.len() - k);
+                st.push(P::Tuple(items));
+            }
+            b'X' => {
+                let n = u32::from_le_bytes(take(&mut i, 4)?.try_into().expect("take returned 4 bytes")) as usize;
+                st.push(P::Str(String::from_utf8_lossy(take(&mut i, n)?).into_owned()));
+            }
+            0x8c => {
+                let n = take(&mut i, 1)?[0] as usize;
+                st.push(P::Str(String::from_utf8_lossy(take(&mut i, n)?).into_owned()));
+            }
+            b'K' => {
+                let v = take(&mut i, 1)?[0];
+                st.push(P::Int(v as i64));
+            }
+            b'M' => {
+                let v = u16::from_le_bytes(take(&mut i, 2)?.try_into().expect("take returned 2 bytes"));
+                st.push(P::Int(v as i64));
+            }
+            b'J' => {
+                let v = i32::from_le_bytes(take(&mut i, 4)?.try_into().expect("take returned 4 bytes"));
+                st.push(P::Int(v as i64));
+            }
+            0x8a => {
+                let n = take(&mut i, 1)?[0] as usize;
+                let s = take(&mut i, n)?;
+                let mut v: i64 = 0;
+                for (k, byte) in s.iter().enumerate().take(8) {
+                    v |= (*byte as i64) << (8 * k);
+                }
+                st.push(P::Int(v));
+            }
+            b'G' => {
+                let v = f64::from_be_bytes(take(&mut i, 8)?.try_into().expect("take returned 8 bytes"));
+                st.push(P::Float(v));
+            }
             0x88 => st.push(P::Bool(true)),
             0x89 => st.push(P::Bool(false)),
             b'N' => st.push(P::None),
             b'}' => st.push(P::Dict),
-            b'u' => { pop_mark(&mut st)?; }
-            b's' => { st.pop(); st.pop(); }
-            b'b' => { st.pop(); }
-            b'q' => { let k = take(&mut i, 1)?[0] as u32; memo.insert(k, st.last().cloned().ok_or_else(|| bad("BINPUT"))?); }
-            b'r' => { let k = u32::from_le_bytes(take(&mut i, 4)?.try_into().expect("4 bytes")); memo.insert(k, st.last().cloned().ok_or_else(|| bad("LONG_BINPUT"))?); }
-            0x94 => { let k = memo.len() as u32; memo.insert(k, st.last().cloned().ok_or_else(|| bad("MEMOIZE"))?); }
-            b'h' => { let k = take(&mut i, 1)?[0] as u32; st.push(memo.get(&k).cloned().ok_or_else(|| bad("BINGET"))?); }
-            b'j' => { let k = u32::from_le_bytes(take(&mut i, 4)?.try_into().expect("4 bytes")); st.push(memo.get(&k).cloned().ok_or_else(|| bad("LONG_BINGET"))?); }
-            b'Q' => { let p = st.pop().ok_or_else(|| bad("BINPERSID"))?; st.push(P::PersId(Box::new(p))); }
-            b'R' => { let args = st.pop().ok_or_else(|| bad("REDUCE"))?; let f = st.pop().ok_or_else(|| bad("REDUCE"))?; st.push(P::Reduce(Box::new(f), Box::new(args))); }
+            b'u' => {
+                pop_mark(&mut st)?;
+            }
+            b's' => {
+                st.pop();
+                st.pop();
+            }
+            b'b' => {
+                st.pop();
+            }
+            b'q' => {
+                let k = take(&mut i, 1)?[0] as u32;
+                memo.insert(k, st.last().cloned().ok_or_else(|| bad("BINPUT"))?);
+            }
+            b'r' => {
+                let k = u32::from_le_bytes(take(&mut i, 4)?.try_into().expect("take returned 4 bytes"));
+                memo.insert(k, st.last().cloned().ok_or_else(|| bad("LONG_BINPUT"))?);
+            }
+            0x94 => {
+                let k = memo.len() as u32;
+                memo.insert(k, st.last().cloned().ok_or_else(|| bad("MEMOIZE"))?);
+            }
+            b'h' => {
+                let k = take(&mut i, 1)?[0] as u32;
+                st.push(memo.get(&k).cloned().ok_or_else(|| bad("BINGET"))?);
+            }
+            b'j' => {
+                let k = u32::from_le_bytes(take(&mut i, 4)?.try_into().expect("take returned 4 bytes"));
+                st.push(memo.get(&k).cloned().ok_or_else(|| bad("LONG_BINGET"))?);
+            }
+            b'Q' => {
+                let p = st.pop().ok_or_else(|| bad("BINPERSID"))?;
+                st.push(P::PersId(Box::new(p)));
+            }
+            b'R' => {
+                let args = st.pop().ok_or_else(|| bad("REDUCE"))?;
+                let f = st.pop().ok_or_else(|| bad("REDUCE"))?;
+                st.push(P::Reduce(Box::new(f), Box::new(args)));
+            }
             b'.' => return st.pop().ok_or_else(|| bad("empty stack at STOP")),
             o => return Err(bad(&format!("opcode 0x{o:02x}"))),
         }
@@ -198,26 +281,39 @@ pub fn read_pt(path: &Path) -> Result<PtTensor> {
     let f = std::fs::File::open(path).map_err(|e| DataError::io(path, e))?;
     let mut z = zip::ZipArchive::new(f).map_err(|e| DataError::invalid(path, format!("not a torch zip file: {e}")))?;
     let names: Vec<String> = z.file_names().map(String::from).collect();
-    let pkl = names.iter().find(|n| n.ends_with("/data.pkl")).cloned().ok_or_else(|| DataError::missing(path, "data.pkl"))?;
+    let pkl =
+        names.iter().find(|n| n.ends_with("/data.pkl")).cloned().ok_or_else(|| DataError::missing(path, "data.pkl"))?;
     let prefix = pkl.trim_end_matches("data.pkl").to_string();
     let mut pb = vec![];
-    z.by_name(&pkl).map_err(|e| DataError::invalid(path, e.to_string()))?.read_to_end(&mut pb).map_err(|e| DataError::io(path, e))?;
+    z.by_name(&pkl)
+        .map_err(|e| DataError::invalid(path, e.to_string()))?
+        .read_to_end(&mut pb)
+        .map_err(|e| DataError::io(path, e))?;
     let bad = |m: &str| DataError::invalid(path, format!("data.pkl does not hold a single tensor: {m}"));
     let P::Reduce(f, args) = run_pickle(&pb, path)? else { return Err(bad("top object is not a rebuild call")) };
     if *f != P::Global("torch._utils._rebuild_tensor_v2".into()) {
         return Err(bad("not _rebuild_tensor_v2"));
     }
     let P::Tuple(a) = *args else { return Err(bad("arguments")) };
-    let (Some(P::PersId(pid)), Some(P::Int(offset)), Some(P::Tuple(shape)), Some(P::Tuple(stride))) = (a.first(), a.get(1), a.get(2), a.get(3)) else { return Err(bad("arguments")) };
+    let (Some(P::PersId(pid)), Some(P::Int(offset)), Some(P::Tuple(shape)), Some(P::Tuple(stride))) =
+        (a.first(), a.get(1), a.get(2), a.get(3))
+    else {
+        return Err(bad("arguments"));
+    };
     let P::Tuple(pid) = &**pid else { return Err(bad("storage id")) };
     let (Some(P::Global(kind)), Some(P::Str(key))) = (pid.get(1), pid.get(2)) else { return Err(bad("storage id")) };
-    let ints = |v: &[P]| -> Result<Vec<usize>> { v.iter().map(|p| if let P::Int(x) = p { Ok(*x as usize) } else { Err(bad("shape")) }).collect() };
+    let ints = |v: &[P]| -> Result<Vec<usize>> {
+        v.iter().map(|p| if let P::Int(x) = p { Ok(*x as usize) } else { Err(bad("shape")) }).collect()
+    };
     let (shape, stride) = (ints(shape)?, ints(stride)?);
     let mut raw = vec![];
-    z.by_name(&format!("{prefix}data/{key}")).map_err(|_| DataError::missing(path, format!("{prefix}data/{key}")))?.read_to_end(&mut raw).map_err(|e| DataError::io(path, e))?;
+    z.by_name(&format!("{prefix}data/{key}"))
+        .map_err(|_| DataError::missing(path, format!("{prefix}data/{key}")))?
+        .read_to_end(&mut raw)
+        .map_err(|e| DataError::io(path, e))?;
     let (width, read): (usize, fn(&[u8]) -> f64) = match kind.as_str() {
-        "torch.FloatStorage" => (4, |c| f32::from_le_bytes(c.try_into().expect("4 bytes")) as f64),
-        "torch.DoubleStorage" => (8, |c| f64::from_le_bytes(c.try_into().expect("8 bytes"))),
+        "torch.FloatStorage" => (4, |c| f32::from_le_bytes(c.try_into().expect("take returned 4 bytes")) as f64),
+        "torch.DoubleStorage" => (8, |c| f64::from_le_bytes(c.try_into().expect("take returned 8 bytes"))),
         o => return Err(bad(&format!("storage {o} (float32/float64 only)"))),
     };
     let storage: Vec<f64> = raw.chunks_exact(width).map(read).collect();

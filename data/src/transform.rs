@@ -56,7 +56,11 @@ pub fn resize_depth_nearest(d: &DepthMap, w: u32, h: u32) -> DepthMap {
 
 impl View {
     pub fn resized(&self, w: u32, h: u32) -> View {
-        View { rgb: resize_rgb(&self.rgb, w, h), depth: self.depth.as_ref().map(|d| resize_depth_nearest(d, w, h)), intrinsics: self.intrinsics.resized(w, h) }
+        View {
+            rgb: resize_rgb(&self.rgb, w, h),
+            depth: self.depth.as_ref().map(|d| resize_depth_nearest(d, w, h)),
+            intrinsics: self.intrinsics.resized(w, h),
+        }
     }
     /// Crop the window at (x0, y0) of size w×h (must lie inside the image).
     pub fn cropped(&self, x0: u32, y0: u32, w: u32, h: u32) -> View {
@@ -64,7 +68,8 @@ impl View {
         let mut rgb = RgbFrame::new(w, h);
         for y in 0..h {
             let s = (((y0 + y) * self.rgb.width + x0) * 3) as usize;
-            rgb.data[(y * w * 3) as usize..((y + 1) * w * 3) as usize].copy_from_slice(&self.rgb.data[s..s + (w * 3) as usize]);
+            rgb.data[(y * w * 3) as usize..((y + 1) * w * 3) as usize]
+                .copy_from_slice(&self.rgb.data[s..s + (w * 3) as usize]);
         }
         let depth = self.depth.as_ref().map(|d| {
             let mut o = DepthMap::new(w, h);
@@ -110,6 +115,9 @@ mod tests {
         let c = r.cropped(10, 49, 498, 294);
         assert_eq!((c.rgb.width, c.rgb.height, c.intrinsics.width, c.intrinsics.height), (498, 294, 498, 294));
         let (u3, w3) = c.intrinsics.project(&p).unwrap();
-        assert_eq!(c.rgb.pixel(u3.round() as u32, w3.round() as u32), r.rgb.pixel(u2.round() as u32, w2.round() as u32));
+        assert_eq!(
+            c.rgb.pixel(u3.round() as u32, w3.round() as u32),
+            r.rgb.pixel(u2.round() as u32, w2.round() as u32)
+        );
     }
 }

@@ -95,7 +95,12 @@ pub fn check_codecs(decode_av1: bool, encode: &[VideoCodec]) -> Result<()> {
     codec_report(decode_av1, encode, &has_dec, &has_enc)
 }
 
-fn codec_report(decode_av1: bool, encode: &[VideoCodec], has_dec: &dyn Fn(&str) -> bool, has_enc: &dyn Fn(&str) -> bool) -> Result<()> {
+fn codec_report(
+    decode_av1: bool,
+    encode: &[VideoCodec],
+    has_dec: &dyn Fn(&str) -> bool,
+    has_enc: &dyn Fn(&str) -> bool,
+) -> Result<()> {
     let mut missing = vec![];
     if decode_av1 && !has_dec("libdav1d") {
         missing.push("the libdav1d AV1 decoder (Debian: libdav1d6)");
@@ -112,7 +117,10 @@ fn codec_report(decode_av1: bool, encode: &[VideoCodec], has_dec: &dyn Fn(&str) 
     if missing.is_empty() {
         return Ok(());
     }
-    let msg = format!("this FFmpeg lacks {}: install an FFmpeg built with it (Debian/Ubuntu: `bash scripts/deps.sh` installs libavcodec-dev, whose libavcodec links all four)", missing.join(", "));
+    let msg = format!(
+        "this FFmpeg lacks {}: install an FFmpeg built with it (Debian/Ubuntu: `bash scripts/deps.sh` installs libavcodec-dev, whose libavcodec links all four)",
+        missing.join(", ")
+    );
     Err(DataError::video(Path::new("libavcodec"), msg))
 }
 
@@ -141,7 +149,9 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
     let mut ictx = open_input(path)?;
     let (index, width, height, codec) = {
         let s = ictx.streams().best(ff::media::Type::Video).ok_or_else(|| DataError::video(path, "no video stream"))?;
-        let dec = ff::codec::context::Context::from_parameters(s.parameters()).and_then(|c| c.decoder().video()).map_err(|e| DataError::video(path, e))?;
+        let dec = ff::codec::context::Context::from_parameters(s.parameters())
+            .and_then(|c| c.decoder().video())
+            .map_err(|e| DataError::video(path, e))?;
         let codec = dec.codec().map(|c| c.name().to_string()).unwrap_or_else(|| format!("{:?}", s.parameters().id()));
         (s.index(), dec.width(), dec.height(), codec)
     };
@@ -155,9 +165,19 @@ pub fn decode_each(path: &Path, mut f: impl FnMut(usize, RgbFrame) -> bool) -> R
     let mut ictx = open_input(path)?;
     let s = ictx.streams().best(ff::media::Type::Video).ok_or_else(|| DataError::video(path, "no video stream"))?;
     let index = s.index();
-    let mut dec = ff::codec::context::Context::from_parameters(s.parameters()).and_then(|c| c.decoder().video()).map_err(|e| DataError::video(path, e))?;
-    let mut scaler = ff::software::scaling::Context::get(dec.format(), dec.width(), dec.height(), ff::format::Pixel::RGB24, dec.width(), dec.height(), ff::software::scaling::Flags::BILINEAR)
+    let mut dec = ff::codec::context::Context::from_parameters(s.parameters())
+        .and_then(|c| c.decoder().video())
         .map_err(|e| DataError::video(path, e))?;
+    let mut scaler = ff::software::scaling::Context::get(
+        dec.format(),
+        dec.width(),
+        dec.height(),
+        ff::format::Pixel::RGB24,
+        dec.width(),
+        dec.height(),
+        ff::software::scaling::Flags::BILINEAR,
+    )
+    .map_err(|e| DataError::video(path, e))?;
     let mut n = 0usize;
     let mut stop = false;
     let mut drain = |dec: &mut ff::decoder::Video, n: &mut usize, stop: &mut bool| -> Result<()> {
@@ -169,7 +189,8 @@ pub fn decode_each(path: &Path, mut f: impl FnMut(usize, RgbFrame) -> bool) -> R
             let stride = rgb.stride(0);
             let mut out = RgbFrame::new(w, h);
             for y in 0..h as usize {
-                out.data[y * w as usize * 3..(y + 1) * w as usize * 3].copy_from_slice(&rgb.data(0)[y * stride..y * stride + w as usize * 3]);
+                out.data[y * w as usize * 3..(y + 1) * w as usize * 3]
+                    .copy_from_slice(&rgb.data(0)[y * stride..y * stride + w as usize * 3]);
             }
             if !f(*n, out) {
                 *stop = true;
@@ -208,7 +229,11 @@ pub fn read_frames(path: &Path, indices: &[usize]) -> Result<Vec<RgbFrame>> {
     })?;
     indices
         .iter()
-        .map(|i| got.get(i).cloned().ok_or_else(|| DataError::video(path, format!("frame {i} requested but the stream has {n} frames"))))
+        .map(|i| {
+            got.get(i)
+                .cloned()
+                .ok_or_else(|| DataError::video(path, format!("frame {i} requested but the stream has {n} frames")))
+        })
         .collect()
 }
 
@@ -233,7 +258,8 @@ impl VideoWriter {
         let err = |e: ff::Error| DataError::video(path, e);
         let mut octx = ff::format::output_as(&tmp, "mp4").map_err(err)?;
         let name = codec.encoder_name();
-        let c = ff::encoder::find_by_name(name).ok_or_else(|| DataError::video(path, format!("FFmpeg has no {name} encoder")))?;
+        let c = ff::encoder::find_by_name(name)
+            .ok_or_else(|| DataError::video(path, format!("FFmpeg has no {name} encoder")))?;
         let global = octx.format().flags().contains(ff::format::Flags::GLOBAL_HEADER);
         let mut ost = octx.add_stream(c).map_err(err)?;
         let mut enc = ff::codec::context::Context::new_with_codec(c).encoder().video().map_err(err)?;
@@ -267,7 +293,16 @@ impl VideoWriter {
         let enc = enc.open_as_with(c, opts).map_err(err)?;
         ost.set_parameters(&enc);
         octx.write_header().map_err(err)?;
-        let scaler = ff::software::scaling::Context::get(ff::format::Pixel::RGB24, width, height, ff::format::Pixel::YUV420P, width, height, ff::software::scaling::Flags::BILINEAR).map_err(err)?;
+        let scaler = ff::software::scaling::Context::get(
+            ff::format::Pixel::RGB24,
+            width,
+            height,
+            ff::format::Pixel::YUV420P,
+            width,
+            height,
+            ff::software::scaling::Flags::BILINEAR,
+        )
+        .map_err(err)?;
         Ok(VideoWriter { path: path.into(), tmp, octx, enc, scaler, width, height, next_pts: 0, time_base })
     }
 
@@ -284,7 +319,10 @@ impl VideoWriter {
 
     pub fn push(&mut self, f: &RgbFrame) -> Result<()> {
         if f.width != self.width || f.height != self.height {
-            return Err(DataError::video(&self.path, format!("frame is {}x{}, stream is {}x{}", f.width, f.height, self.width, self.height)));
+            return Err(DataError::video(
+                &self.path,
+                format!("frame is {}x{}, stream is {}x{}", f.width, f.height, self.width, self.height),
+            ));
         }
         let mut rgb = ff::frame::Video::new(ff::format::Pixel::RGB24, self.width, self.height);
         let stride = rgb.stride(0);
@@ -354,7 +392,9 @@ mod tests {
             assert_eq!((info.width, info.height, info.frames), (64, 64, 6), "{codec:?}");
             let got = read_frames(&p, &[4, 1]).unwrap();
             for (g, want) in got.iter().zip([&frames[4], &frames[1]]) {
-                let mean_err: f64 = g.data.iter().zip(&want.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / g.data.len() as f64;
+                let mean_err: f64 =
+                    g.data.iter().zip(&want.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+                        / g.data.len() as f64;
                 assert!(mean_err < 6.0, "{codec:?} mean abs error {mean_err}");
             }
         }
@@ -371,7 +411,8 @@ mod tests {
 
     #[test]
     fn missing_codecs_are_named_with_their_package_at_start() {
-        check_codecs(true, &[VideoCodec::Av1, VideoCodec::H264, VideoCodec::Hevc]).expect("this machine's FFmpeg has every codec the project uses");
+        check_codecs(true, &[VideoCodec::Av1, VideoCodec::H264, VideoCodec::Hevc])
+            .expect("this machine's FFmpeg has every codec the project uses");
         let no_svt = |n: &str| n != "libsvtav1";
         let yes = |_: &str| true;
         let e = codec_report(true, &[VideoCodec::H264, VideoCodec::Av1], &yes, &no_svt).unwrap_err().to_string();

@@ -64,7 +64,12 @@ pub fn build(src: &SourceDemo, robot: &RobotModel, seg: &SceneSeg, planner: &Pla
         .map(|&s| {
             let q = robot.values(&src.joints[s], src.head, src.waist, src.gripper[s]);
             std::array::from_fn(|c| {
-                let rob = dilate(&mask_of(&render_robot(robot, &parts, &q, &src.intrinsics[c], &src.c2w[s][c]), |_| true), w, h, 4);
+                let rob = dilate(
+                    &mask_of(&render_robot(robot, &parts, &q, &src.intrinsics[c], &src.c2w[s][c]), |_| true),
+                    w,
+                    h,
+                    4,
+                );
                 let un = Unprojector::new(&src.intrinsics[c], &src.c2w[s][c]);
                 let mut out = vec![];
                 for (i, &z) in src.depth[s][c].iter().enumerate() {
@@ -116,7 +121,10 @@ impl Background {
         let mut by_cell: HashMap<[i32; 3], Vec<[f32; 3]>> = HashMap::new();
         for (s, n) in vox.into_values() {
             let p = [s[0] / n as f32, s[1] / n as f32, s[2] / n as f32];
-            by_cell.entry([(p[0] / CELL).floor() as i32, (p[1] / CELL).floor() as i32, (p[2] / CELL).floor() as i32]).or_default().push(p);
+            by_cell
+                .entry([(p[0] / CELL).floor() as i32, (p[1] / CELL).floor() as i32, (p[2] / CELL).floor() as i32])
+                .or_default()
+                .push(p);
         }
         let mut cloud = vec![];
         let mut cells = vec![];
@@ -144,11 +152,19 @@ pub fn external(src: &SourceDemo, seg: &SceneSeg, dir: &std::path::Path) -> crat
         let p = dir.join(format!("{cam}.png"));
         let d = data::depth::read_depth_png(&p, data::depth::DepthUnit::Millimetre)?;
         if d.width as usize != src.width || d.height as usize != src.height {
-            return Err(crate::EditError::Input(p, format!("background depth is {}×{}, the source {}×{}", d.width, d.height, src.width, src.height)));
+            return Err(crate::EditError::Input(
+                p,
+                format!("background depth is {}×{}, the source {}×{}", d.width, d.height, src.width, src.height),
+            ));
         }
         let un = Unprojector::new(&src.intrinsics[c], &src.c2w[0][c]);
-        let desk: Vec<bool> = src.depth[0][c].iter().enumerate().map(|(i, &z)| z > 0.0 && seg.plane.signed_distance(&un.at(i, z)).abs() < 0.005).collect();
-        let s = plane_scale(&src.depth[0][c], &d.metres, &desk, &src.intrinsics[c]).ok_or_else(|| crate::EditError::Input(p.clone(), "no table plane in the background depth".into()))?;
+        let desk: Vec<bool> = src.depth[0][c]
+            .iter()
+            .enumerate()
+            .map(|(i, &z)| z > 0.0 && seg.plane.signed_distance(&un.at(i, z)).abs() < 0.005)
+            .collect();
+        let s = plane_scale(&src.depth[0][c], &d.metres, &desk, &src.intrinsics[c])
+            .ok_or_else(|| crate::EditError::Input(p.clone(), "no table plane in the background depth".into()))?;
         scales[c] = s;
         let scaled: Vec<f32> = d.metres.iter().map(|&z| if z > 0.0 { z * s as f32 } else { f32::INFINITY }).collect();
         for (i, &z) in scaled.iter().enumerate() {
@@ -165,7 +181,13 @@ pub fn external(src: &SourceDemo, seg: &SceneSeg, dir: &std::path::Path) -> crat
 
 /// Fill holes (+inf) of a depth image with the ray–plane depth where the ray meets the table
 /// inside its extent. Returns the number of pixels set.
-pub fn plane_complete(d: &mut [f32], k: &data::geom::Intrinsics, c2w: &data::geom::Pose, plane: &Plane, table_xy: [f64; 4]) -> usize {
+pub fn plane_complete(
+    d: &mut [f32],
+    k: &data::geom::Intrinsics,
+    c2w: &data::geom::Pose,
+    plane: &Plane,
+    table_xy: [f64; 4],
+) -> usize {
     let w = k.width as usize;
     let o = c2w.translation.vector;
     let r = c2w.rotation.to_rotation_matrix();
@@ -192,7 +214,11 @@ pub fn plane_complete(d: &mut [f32], k: &data::geom::Intrinsics, c2w: &data::geo
 pub fn plane_scale(frame0: &[f32], background: &[f32], desk: &[bool], k: &data::geom::Intrinsics) -> Option<f64> {
     let pts = |d: &[f32]| -> Vec<[f32; 3]> {
         let un = Unprojector::new(k, &data::geom::Pose::identity());
-        d.iter().enumerate().filter(|(i, z)| desk[*i] && **z > 0.0 && z.is_finite()).map(|(i, &z)| un.at(i, z)).collect()
+        d.iter()
+            .enumerate()
+            .filter(|(i, z)| desk[*i] && **z > 0.0 && z.is_finite())
+            .map(|(i, &z)| un.at(i, z))
+            .collect()
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let opt = RansacOptions { threshold: 0.001 * 5.0, iterations: 1000 };
@@ -210,7 +236,10 @@ mod tests {
     fn plane_completion_and_scale_recover_a_table() {
         let k = Intrinsics { fx: 200.0, fy: 200.0, ppx: 80.0, ppy: 60.0, width: 160, height: 120 };
         // Camera 1 m above a table at z = 0.7, looking straight down (OpenCV: z forward = −world z).
-        let c2w = Pose::from_parts(nalgebra::Translation3::new(0.5, 0.0, 1.7), nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0));
+        let c2w = Pose::from_parts(
+            nalgebra::Translation3::new(0.5, 0.0, 1.7),
+            nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
         let plane = Plane { n: [0.0, 0.0, 1.0], d: -0.7 };
         let mut d = vec![f32::INFINITY; 160 * 120];
         let n = plane_complete(&mut d, &k, &c2w, &plane, [0.0, 1.0, -0.1, 1.0]);

@@ -50,13 +50,18 @@ pub struct EditArgs {
 
 fn first_episode(root: &Path, task: &str) -> Result<String> {
     let dir = root.join("observations").join(task);
-    let mut eps: Vec<String> = std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))?.filter_map(|e| e.ok()).filter(|e| e.path().is_dir()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let mut eps: Vec<String> = std::fs::read_dir(&dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
     eps.sort();
     eps.into_iter().next().with_context(|| format!("no episode in {}", dir.display()))
 }
 
 pub fn run(a: EditArgs) -> Result<()> {
-    let loaded = train::config::load(&a.config, &a.sets)?;
+    let loaded = data::config::load(&a.config, &a.sets)?;
     let cfg: EditConfig = loaded.parse()?;
     cfg.validate().map_err(|e| anyhow::anyhow!("{}: {e}", a.config.display()))?;
     let episode = match &a.episode {
@@ -65,23 +70,38 @@ pub fn run(a: EditArgs) -> Result<()> {
     };
     let t0 = std::time::Instant::now();
     let src = if a.depth == "recon" {
-        use train::backend::{Inner, device};
+        use models::backend::{Inner, device};
         let weights = a.weights.as_ref().context("--depth recon needs --weights")?;
-        let vcfg = models::vggt::VggtConfig::preset(&a.preset).with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{}`", a.preset))?;
+        let vcfg = models::vggt::VggtConfig::preset(&a.preset)
+            .with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{}`", a.preset))?;
         let dev = device::<Inner>();
         let mut model = vcfg.init::<Inner>(&dev);
         model.load_checkpoint(weights).with_context(|| format!("loading {}", weights.display()))?;
         let bar = ProgressBar::new(0);
-        bar.set_style(ProgressStyle::with_template("{spinner} recon [{bar:30}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("template").progress_chars("=> "));
-        let s = SourceDemo::reconstruct(&a.root, &a.task, &episode, &model, &dev, cfg.confidence_thres, a.max_frames, &|d, n| {
-            bar.set_length(n as u64);
-            bar.set_position(d as u64);
-        });
+        bar.set_style(
+            ProgressStyle::with_template("{spinner} recon [{bar:30}] {pos}/{len} frames ({per_sec}, eta {eta})")
+                .expect("the progress template is valid")
+                .progress_chars("=> "),
+        );
+        let s = SourceDemo::reconstruct(
+            &a.root,
+            &a.task,
+            &episode,
+            &model,
+            &dev,
+            cfg.confidence_thres,
+            a.max_frames,
+            &|d, n| {
+                bar.set_length(n as u64);
+                bar.set_position(d as u64);
+            },
+        );
         bar.finish_and_clear();
         s.with_context(|| format!("reconstructing source episode {}/{episode}", a.task))?
     } else {
         let depth: DepthSource = a.depth.parse().map_err(|e: String| anyhow::anyhow!(e))?;
-        SourceDemo::open(&a.root, &a.task, &episode, &depth, a.max_frames).with_context(|| format!("loading source episode {}/{episode}", a.task))?
+        SourceDemo::open(&a.root, &a.task, &episode, &depth, a.max_frames)
+            .with_context(|| format!("loading source episode {}/{episode}", a.task))?
     };
     let load_s = t0.elapsed().as_secs_f64();
     tracing::info!("source {}: {} frames, 3 × {}×{}, loaded in {load_s:.1} s", src.name, src.n, src.width, src.height);
@@ -93,15 +113,27 @@ pub fn run(a: EditArgs) -> Result<()> {
     if prev.exists() {
         let old = std::fs::read_to_string(&prev).with_context(|| format!("reading {}", prev.display()))?;
         let body = |s: &str| s.lines().filter(|l| !l.starts_with('#')).collect::<Vec<_>>().join("\n");
-        anyhow::ensure!(body(&old) == body(&loaded.resolved()), "{} was written with another config; use another --out or the same config to resume", prev.display());
+        anyhow::ensure!(
+            body(&old) == body(&loaded.resolved()),
+            "{} was written with another config; use another --out or the same config to resume",
+            prev.display()
+        );
     }
     loaded.write_resolved(&a.out)?;
     let n_demos = a.demos.unwrap_or(cfg.generation.n_gen_per_source);
     let multi = MultiProgress::new();
     let demos = multi.add(ProgressBar::new(n_demos as u64));
-    demos.set_style(ProgressStyle::with_template("{spinner} edit  [{bar:30}] {pos}/{len} demos {msg}").expect("template").progress_chars("=> "));
+    demos.set_style(
+        ProgressStyle::with_template("{spinner} edit  [{bar:30}] {pos}/{len} demos {msg}")
+            .expect("the progress template is valid")
+            .progress_chars("=> "),
+    );
     let frames = multi.add(ProgressBar::new(0));
-    frames.set_style(ProgressStyle::with_template("      frames [{bar:30}] {pos}/{len} ({per_sec}, eta {eta})").expect("template").progress_chars("=> "));
+    frames.set_style(
+        ProgressStyle::with_template("      frames [{bar:30}] {pos}/{len} ({per_sec}, eta {eta})")
+            .expect("the progress template is valid")
+            .progress_chars("=> "),
+    );
     let done = Mutex::new(0usize);
     let on = |e: Event| match e {
         Event::Stage(s) => demos.set_message(s.to_string()),
@@ -113,7 +145,7 @@ pub fn run(a: EditArgs) -> Result<()> {
         }
         Event::Frames { done: d, .. } => {
             frames.set_position(d as u64);
-            *done.lock().expect("lock") += 0;
+            *done.lock().expect("no worker panicked holding the lock") += 0;
         }
     };
     let t1 = std::time::Instant::now();
@@ -130,25 +162,57 @@ fn report(s: &Summary, load_s: f64, secs: f64, out: &Path) -> Result<()> {
     let new: Vec<_> = s.demos.iter().filter(|d| !d.resumed).collect();
     let frames: usize = new.iter().map(|d| d.frames).sum();
     let r = &s.rejections;
-    println!("demos: {} ({} new, {} kept from an earlier run) in {}", s.demos.len(), new.len(), s.demos.len() - new.len(), out.display());
-    println!("candidates checked {}: rejected {} out of IK reach, {} overlapping, {} wrong side; {} plans failed", r.checked, r.ik, r.overlap, r.order, s.failed_plans.len());
+    println!(
+        "demos: {} ({} new, {} kept from an earlier run) in {}",
+        s.demos.len(),
+        new.len(),
+        s.demos.len() - new.len(),
+        out.display()
+    );
+    println!(
+        "candidates checked {}: rejected {} out of IK reach, {} overlapping, {} wrong side; {} plans failed",
+        r.checked,
+        r.ik,
+        r.overlap,
+        r.order,
+        s.failed_plans.len()
+    );
     for f in s.failed_plans.iter().take(5) {
         println!("  {f}");
     }
     let t = &s.timings;
     println!("\n| stage | seconds | share |\n|---|---|---|");
     let total = load_s + secs;
-    for (n, v) in [("load source", load_s), ("segment", t.segment_s), ("background", t.background_s), ("sample layouts", t.sample_s), ("plan", t.plan_s), ("compose frames", t.compose_s), ("canny", t.canny_s), ("write", t.write_s), ("ground-truth scoring", t.eval_s)] {
+    for (n, v) in [
+        ("load source", load_s),
+        ("segment", t.segment_s),
+        ("background", t.background_s),
+        ("sample layouts", t.sample_s),
+        ("plan", t.plan_s),
+        ("compose frames", t.compose_s),
+        ("canny", t.canny_s),
+        ("write", t.write_s),
+        ("ground-truth scoring", t.eval_s),
+    ] {
         println!("| {n} | {v:.2} | {:.0} % |", 100.0 * v / total);
     }
     println!("| total | {total:.2} | |");
     if frames > 0 {
-        println!("\n{frames} output frames × 3 views: {:.1} frames/s end to end, {:.1} frames/s for compose + canny + write", frames as f64 / secs, frames as f64 / (t.compose_s + t.canny_s + t.write_s));
+        println!(
+            "\n{frames} output frames × 3 views: {:.1} frames/s end to end, {:.1} frames/s for compose + canny + write",
+            frames as f64 / secs,
+            frames as f64 / (t.compose_s + t.canny_s + t.write_s)
+        );
     }
     if let Some(d) = new.first() {
         let mb = |p: &Path| data::atomic::tree_bytes(p) as f64 / 1e6;
         let file = |f: &str| std::fs::metadata(d.path.join(f)).map(|m| m.len() as f64 / 1e6).unwrap_or(0.0);
-        println!("size per demo: {:.1} MB (depthmap.npz {:.1} MB, depthmap_canny.npz {:.1} MB)", mb(&d.path), file("depthmap.npz"), file("depthmap_canny.npz"));
+        println!(
+            "size per demo: {:.1} MB (depthmap.npz {:.1} MB, depthmap_canny.npz {:.1} MB)",
+            mb(&d.path),
+            file("depthmap.npz"),
+            file("depthmap_canny.npz")
+        );
     }
     for d in &s.demos {
         if let Some(e) = &d.eval {

@@ -2,12 +2,12 @@
 //! against their true frames), chunk by chunk with progress bars.
 
 use anyhow::{Context, Result};
-use burn::backend::Flex;
 use data::vgep::Enabled;
 use edit::videogen::{contact_sheet, measure, open_demo, write_generated};
 use indicatif::{ProgressBar, ProgressStyle};
+use models::backend::{Inner, device};
+use models::videogen::generate::{GenOptions, Generator};
 use std::path::PathBuf;
-use train::videogen::generate::{GenOptions, Generator};
 
 #[derive(clap::Args)]
 pub struct VideogenArgs {
@@ -77,31 +77,60 @@ pub fn run(a: VideogenArgs) -> Result<()> {
     if let Some(b) = a.baseline {
         return baseline(&a, b);
     }
-    let dev = Default::default();
+    let dev = device::<Inner>();
     let run = a.run.as_ref().context("--run (a `train videogen` run folder) is required")?;
-    let t = train::videogen::trainer::load_run::<Flex>(run, &dev).with_context(|| format!("loading the video model from {}", run.display()))?;
-    let c = &t.cfg.conditions;
-    let on = Enabled { traj: c.traj && !a.no_action, rays: c.rays && !a.no_raymap, depth: c.depth && !a.no_depth, canny: c.canny && !a.no_canny };
-    let size = (t.cfg.data.sample_size[0], t.cfg.data.sample_size[1]);
-    let o = GenOptions { size, chunk: t.cfg.data.chunk, n_prev: t.cfg.data.n_previous, steps: a.steps, on, off_by_four: a.off_by_four, max_frames: a.max_frames, window_depth_range: a.depth_range == DepthRange::Window, seed: a.seed };
-    let g = Generator { cfg: &t.model, dit: &t.dit, codec: &t.codec, prompt: t.prompt.clone(), model: &t.cfg.model };
+    let t = models::videogen::load::load_run::<Inner>(run, &dev)
+        .with_context(|| format!("loading the video model from {}", run.display()))?;
+    let c = &t.spec.conditions;
+    let on = Enabled {
+        traj: c.traj && !a.no_action,
+        rays: c.rays && !a.no_raymap,
+        depth: c.depth && !a.no_depth,
+        canny: c.canny && !a.no_canny,
+    };
+    let size = (t.spec.data.sample_size[0], t.spec.data.sample_size[1]);
+    let o = GenOptions {
+        size,
+        chunk: t.spec.data.chunk,
+        n_prev: t.spec.data.n_previous,
+        steps: a.steps,
+        on,
+        off_by_four: a.off_by_four,
+        max_frames: a.max_frames,
+        window_depth_range: a.depth_range == DepthRange::Window,
+        seed: a.seed,
+    };
+    let g = Generator { cfg: &t.model, dit: &t.dit, codec: &t.codec, prompt: t.prompt.clone(), model: &t.spec.model };
     let t0 = std::time::Instant::now();
     let mut made = 0usize;
-    generate_all(&a, size, &mut |ep, name| {
-        let bar = ProgressBar::new(0);
-        bar.set_style(ProgressStyle::with_template("{prefix} {bar:30} {pos}/{len} chunks [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
-        bar.set_prefix(name.to_string());
-        let frames = g.episode(ep, &o, &mut |k, n| {
-            bar.set_length(n as u64);
-            bar.set_position(k as u64);
-        })?;
-        bar.finish_and_clear();
-        made += frames.len().saturating_sub(1);
-        Ok(frames)
-    }, on)?;
+    generate_all(
+        &a,
+        size,
+        &mut |ep, name| {
+            let bar = ProgressBar::new(0);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix} {bar:30} {pos}/{len} chunks [{elapsed_precise} < {eta_precise}]",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            bar.set_prefix(name.to_string());
+            let frames = g.episode(ep, &o, &mut |k, n| {
+                bar.set_length(n as u64);
+                bar.set_position(k as u64);
+            })?;
+            bar.finish_and_clear();
+            made += frames.len().saturating_sub(1);
+            Ok(frames)
+        },
+        on,
+    )?;
     let secs = t0.elapsed().as_secs_f64();
     if made > 0 {
-        tracing::info!("generated {made} frames per view in {secs:.1} s ({:.2} frames/s, 3 views each, measuring and writing included)", made as f64 / secs);
+        tracing::info!(
+            "generated {made} frames per view in {secs:.1} s ({:.2} frames/s, 3 views each, measuring and writing included)",
+            made as f64 / secs
+        );
     }
     Ok(())
 }
@@ -120,13 +149,17 @@ type Make<'a> = dyn FnMut(&data::vgep::Episode, &str) -> Result<Vec<[Vec<f32>; 3
 fn generate_all(a: &VideogenArgs, size: (usize, usize), make: &mut Make<'_>, on: Enabled) -> Result<()> {
     let mut jobs: Vec<(String, data::vgep::Episode, bool)> = vec![];
     for d in &a.demo {
-        jobs.push((d.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), open_demo(d).with_context(|| format!("reading demo {}", d.display()))?, false));
+        jobs.push((
+            d.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            open_demo(d).with_context(|| format!("reading demo {}", d.display()))?,
+            false,
+        ));
     }
     if let Some(root) = &a.root {
         let task = a.task.as_deref().unwrap_or_default();
         anyhow::ensure!(!a.episode.is_empty(), "--root needs --episode");
         for e in &a.episode {
-            let kind = train::videogen::data::depth_kind(&a.depth, a.seed);
+            let kind = data::vgep::DepthKind::parse(&a.depth, a.seed);
             jobs.push((format!("{task}_{e}"), data::vgep::Episode::open(root, task, e, &kind, false)?, true));
         }
     }
@@ -144,7 +177,13 @@ fn generate_all(a: &VideogenArgs, size: (usize, usize), make: &mut Make<'_>, on:
         }
         let metrics = if *truth {
             let (p, s, pv) = measure(ep, &frames, size)?;
-            tracing::info!("{name}: {} frames, PSNR {p:.2} dB (head {:.2}, left {:.2}, right {:.2}), SSIM {s:.4}", frames.len(), pv[0], pv[1], pv[2]);
+            tracing::info!(
+                "{name}: {} frames, PSNR {p:.2} dB (head {:.2}, left {:.2}, right {:.2}), SSIM {s:.4}",
+                frames.len(),
+                pv[0],
+                pv[1],
+                pv[2]
+            );
             let m = serde_json::json!({ "frames": frames.len(), "psnr": p, "ssim": s, "psnr_per_view": pv, "depth": a.depth, "steps": a.steps, "seed": a.seed, "off_by_four": a.off_by_four, "depth_range": format!("{:?}", a.depth_range).to_lowercase(), "baseline": a.baseline.map(|b| format!("{b:?}")), "conditions": { "depth": on.depth, "canny": on.canny, "traj": on.traj, "rays": on.rays } });
             summary.push(m.clone());
             Some((m, contact_sheet(ep, &frames, size, 10)?))

@@ -18,11 +18,10 @@ pub fn unproject(k: &Intrinsics, c2w: &Pose, width: usize, i: usize, z: f32) -> 
     [p.x as f32, p.y as f32, p.z as f32]
 }
 
-/// A fast unprojector (f32 rows of c2w and the inverse intrinsics).
+/// A fast unprojector (the c2w transform in f32 and the inverse intrinsics).
 #[derive(Clone, Copy)]
 pub struct Unprojector {
-    r: [[f32; 3]; 3],
-    t: [f32; 3],
+    c2w: Affine32,
     ifx: f32,
     ify: f32,
     cx: f32,
@@ -32,11 +31,8 @@ pub struct Unprojector {
 
 impl Unprojector {
     pub fn new(k: &Intrinsics, c2w: &Pose) -> Self {
-        let m = c2w.rotation.to_rotation_matrix().into_inner();
-        let t = c2w.translation.vector;
         Unprojector {
-            r: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32)),
-            t: [t.x as f32, t.y as f32, t.z as f32],
+            c2w: Affine32::new(c2w),
             ifx: 1.0 / k.fx as f32,
             ify: 1.0 / k.fy as f32,
             cx: k.ppx as f32,
@@ -48,8 +44,7 @@ impl Unprojector {
     pub fn at(&self, i: usize, z: f32) -> [f32; 3] {
         let x = ((i % self.width) as f32 - self.cx) * z * self.ifx;
         let y = ((i / self.width) as f32 - self.cy) * z * self.ify;
-        let r = &self.r;
-        [r[0][0] * x + r[0][1] * y + r[0][2] * z + self.t[0], r[1][0] * x + r[1][1] * y + r[1][2] * z + self.t[1], r[2][0] * x + r[2][1] * y + r[2][2] * z + self.t[2]]
+        self.c2w.apply(&[x, y, z])
     }
 }
 
@@ -64,12 +59,19 @@ impl Affine32 {
     pub fn new(p: &Pose) -> Self {
         let m = p.rotation.to_rotation_matrix().into_inner();
         let t = p.translation.vector;
-        Affine32 { r: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32)), t: [t.x as f32, t.y as f32, t.z as f32] }
+        Affine32 {
+            r: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32)),
+            t: [t.x as f32, t.y as f32, t.z as f32],
+        }
     }
     #[inline]
     pub fn apply(&self, p: &[f32; 3]) -> [f32; 3] {
         let r = &self.r;
-        [r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.t[0], r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.t[1], r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.t[2]]
+        [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.t[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.t[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.t[2],
+        ]
     }
 }
 
@@ -89,14 +91,24 @@ impl PosedBox {
         let mut wmin = [f32::INFINITY; 3];
         let mut wmax = [f32::NEG_INFINITY; 3];
         for i in 0..8 {
-            let c = nalgebra::Point3::new([min[0], max[0]][i & 1], [min[1], max[1]][(i >> 1) & 1], [min[2], max[2]][(i >> 2) & 1]);
+            let c = nalgebra::Point3::new(
+                [min[0], max[0]][i & 1],
+                [min[1], max[1]][(i >> 1) & 1],
+                [min[2], max[2]][(i >> 2) & 1],
+            );
             let p = world_from_local * c;
             for k in 0..3 {
                 wmin[k] = wmin[k].min(p[k] as f32);
                 wmax[k] = wmax[k].max(p[k] as f32);
             }
         }
-        PosedBox { to_local: Affine32::new(&world_from_local.inverse()), min: min.map(|v| v as f32), max: max.map(|v| v as f32), wmin, wmax }
+        PosedBox {
+            to_local: Affine32::new(&world_from_local.inverse()),
+            min: min.map(|v| v as f32),
+            max: max.map(|v| v as f32),
+            wmin,
+            wmax,
+        }
     }
     #[inline]
     pub fn contains(&self, p: &[f32; 3]) -> bool {
@@ -225,7 +237,8 @@ pub fn mask_of(r: &DepthId, keep: impl Fn(u16) -> bool) -> Vec<bool> {
 /// than `min_points` points are dropped. Returns components as lists of point indices, largest
 /// first.
 pub fn voxel_components(points: &[[f32; 3]], voxel: f32, min_points: usize) -> Vec<Vec<usize>> {
-    let key = |p: &[f32; 3]| [(p[0] / voxel).floor() as i32, (p[1] / voxel).floor() as i32, (p[2] / voxel).floor() as i32];
+    let key =
+        |p: &[f32; 3]| [(p[0] / voxel).floor() as i32, (p[1] / voxel).floor() as i32, (p[2] / voxel).floor() as i32];
     let mut cells: HashMap<[i32; 3], Vec<usize>> = HashMap::new();
     for (i, p) in points.iter().enumerate() {
         cells.entry(key(p)).or_default().push(i);
@@ -287,7 +300,10 @@ mod tests {
     #[test]
     fn unprojectors_agree_and_dilation_and_components_work() {
         let k = Intrinsics { fx: 300.0, fy: 280.0, ppx: 160.0, ppy: 120.0, width: 320, height: 240 };
-        let c2w = Pose::from_parts(nalgebra::Translation3::new(0.1, -0.2, 1.0), nalgebra::UnitQuaternion::from_euler_angles(0.3, -0.2, 1.0));
+        let c2w = Pose::from_parts(
+            nalgebra::Translation3::new(0.1, -0.2, 1.0),
+            nalgebra::UnitQuaternion::from_euler_angles(0.3, -0.2, 1.0),
+        );
         let fast = Unprojector::new(&k, &c2w);
         for i in [0, 1234, 320 * 240 - 1] {
             let (a, b) = (unproject(&k, &c2w, 320, i, 1.7), fast.at(i, 1.7));

@@ -52,7 +52,14 @@ pub struct Composed {
 }
 
 impl<'a> Composer<'a> {
-    pub fn new(src: &'a SourceDemo, robot: &'a RobotModel, seg: &'a SceneSeg, planner: &'a Planner<'a>, bg: Option<&'a Background>, cfg: &'a EditConfig) -> Self {
+    pub fn new(
+        src: &'a SourceDemo,
+        robot: &'a RobotModel,
+        seg: &'a SceneSeg,
+        planner: &'a Planner<'a>,
+        bg: Option<&'a Background>,
+        cfg: &'a EditConfig,
+    ) -> Self {
         let q0 = robot.values(&src.joints[0], src.head, src.waist, [0.0; 2]);
         let fk = robot.robot.fk(&q0);
         let grip_box = std::array::from_fn(|a| {
@@ -74,7 +81,13 @@ impl<'a> Composer<'a> {
             let r = cfg.relax_thresholds.ee;
             (std::array::from_fn(|k| mn[k] - r[k]), std::array::from_fn(|k| mx[k] + r[k]))
         });
-        let arm_links = robot.arms.iter().flat_map(|a| a.arm_links.iter().chain(a.gripper_links.iter().filter(|_| cfg.options.render_gripper)).cloned()).collect();
+        let arm_links = robot
+            .arms
+            .iter()
+            .flat_map(|a| {
+                a.arm_links.iter().chain(a.gripper_links.iter().filter(|_| cfg.options.render_gripper)).cloned()
+            })
+            .collect();
         Composer { src, robot, seg, planner, bg, cfg, parts: RobotParts::new(robot), grip_box, arm_links }
     }
 
@@ -90,8 +103,16 @@ impl<'a> Composer<'a> {
         let s = f.src;
         let opts = &cfg.options;
         let q_src = self.robot.values(&src.joints[s], src.head, src.waist, src.gripper[s]);
-        let grip_boxes: [PosedBox; 2] = std::array::from_fn(|a| PosedBox::new(&self.planner.source_ee(s, a), self.grip_box[a].0, self.grip_box[a].1));
-        let obj_boxes: Vec<PosedBox> = self.seg.objects.iter().enumerate().map(|(i, b)| PosedBox::new(&self.planner.object_source_motion(i, s), b.min, b.max)).collect();
+        let grip_boxes: [PosedBox; 2] = std::array::from_fn(|a| {
+            PosedBox::new(&self.planner.source_ee(s, a), self.grip_box[a].0, self.grip_box[a].1)
+        });
+        let obj_boxes: Vec<PosedBox> = self
+            .seg
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(i, b)| PosedBox::new(&self.planner.object_source_motion(i, s), b.min, b.max))
+            .collect();
         let obj_t: Vec<Affine32> = f.object_t.iter().map(Affine32::new).collect();
         let arm_t: [Affine32; 2] = f.arm_t.map(|t| Affine32::new(&t));
         let mut stat: [Vec<[f32; 3]>; 3] = Default::default();
@@ -102,9 +123,16 @@ impl<'a> Composer<'a> {
             let rob = render_robot(self.robot, &self.parts, &q_src, &src.intrinsics[c], &src.c2w[s][c]);
             let render_grip = opts.render_gripper && opts.pose_correction;
             // Surfaces removed (re-rendered later) and gripper surfaces whose points move.
-            let removed = min_filter(&part_depth(&rob, |i| self.parts.is_arm(i) || (render_grip && self.parts.is_gripper(i).is_some())), w, h, 2);
+            let removed = min_filter(
+                &part_depth(&rob, |i| self.parts.is_arm(i) || (render_grip && self.parts.is_gripper(i).is_some())),
+                w,
+                h,
+                2,
+            );
             // Gripper surfaces whose points move (only when the gripper is not re-rendered).
-            let grip_d: Option<[Vec<f32>; 2]> = (!render_grip).then(|| std::array::from_fn(|a| min_filter(&part_depth(&rob, |i| self.parts.is_gripper(i) == Some(a)), w, h, 2)));
+            let grip_d: Option<[Vec<f32>; 2]> = (!render_grip).then(|| {
+                std::array::from_fn(|a| min_filter(&part_depth(&rob, |i| self.parts.is_gripper(i) == Some(a)), w, h, 2))
+            });
             let mut d = src.depth[s][c].clone();
             if opts.depth_filter {
                 drop_flying(&mut d, w, h, 0.03);

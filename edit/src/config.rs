@@ -332,7 +332,11 @@ impl EditConfig {
     /// Object names in order (object, target, support).
     pub fn object_names(&self) -> Vec<String> {
         let m = &self.mask_names;
-        [Some(m.object.clone()), m.target.clone(), m.support_object.clone()].into_iter().flatten().take(self.task_n_object).collect()
+        [Some(m.object.clone()), m.target.clone(), m.support_object.clone()]
+            .into_iter()
+            .flatten()
+            .take(self.task_n_object)
+            .collect()
     }
     /// The arms that move.
     pub fn moving_arms(&self) -> Vec<usize> {

@@ -3,16 +3,16 @@
 //! foreground, and the flying-pixel filter applied to source depth before unprojection.
 //! Depth buffers are row-major metres with `+inf` for "no sample".
 
+use crate::cloud::Affine32;
 use data::geom::{Intrinsics, Pose};
 
 /// The released last-resort depth for pixels nothing covers (m).
 pub const FAR_DEFAULT: f32 = 3.0;
 
-/// A camera as f32 rows for fast projection: w2c rotation/translation and intrinsics.
+/// A camera for fast projection: the w2c transform in f32 and the intrinsics.
 #[derive(Clone, Copy, Debug)]
 pub struct Projector {
-    r: [[f32; 3]; 3],
-    t: [f32; 3],
+    w2c: Affine32,
     fx: f32,
     fy: f32,
     cx: f32,
@@ -23,12 +23,8 @@ pub struct Projector {
 
 impl Projector {
     pub fn new(k: &Intrinsics, c2w: &Pose) -> Self {
-        let w2c = c2w.inverse();
-        let m = w2c.rotation.to_rotation_matrix().into_inner();
-        let t = w2c.translation.vector;
         Projector {
-            r: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32)),
-            t: [t.x as f32, t.y as f32, t.z as f32],
+            w2c: Affine32::new(&c2w.inverse()),
             fx: k.fx as f32,
             fy: k.fy as f32,
             cx: k.ppx as f32,
@@ -40,29 +36,28 @@ impl Projector {
     /// Whether a world sphere may be seen (conservative test against the four side planes and
     /// the image plane's back).
     pub fn sphere_visible(&self, c: &[f32; 3], r: f32) -> bool {
-        let rr = &self.r;
-        let x = rr[0][0] * c[0] + rr[0][1] * c[1] + rr[0][2] * c[2] + self.t[0];
-        let y = rr[1][0] * c[0] + rr[1][1] * c[1] + rr[1][2] * c[2] + self.t[1];
-        let z = rr[2][0] * c[0] + rr[2][1] * c[1] + rr[2][2] * c[2] + self.t[2];
+        let [x, y, z] = self.w2c.apply(c);
         if z < -r {
             return false;
         }
         let (wf, hf) = (self.width as f32, self.height as f32);
         // Inside ⇔ n·p ≥ 0 for the planes u ≥ −0.5, u < W − 0.5, v ≥ −0.5, v < H − 0.5.
-        let planes = [(self.fx, 0.0, self.cx + 0.5), (-self.fx, 0.0, wf - 0.5 - self.cx), (0.0, self.fy, self.cy + 0.5), (0.0, -self.fy, hf - 0.5 - self.cy)];
+        let planes = [
+            (self.fx, 0.0, self.cx + 0.5),
+            (-self.fx, 0.0, wf - 0.5 - self.cx),
+            (0.0, self.fy, self.cy + 0.5),
+            (0.0, -self.fy, hf - 0.5 - self.cy),
+        ];
         planes.iter().all(|(a, b, cz)| (a * x + b * y + cz * z) / (a * a + b * b + cz * cz).sqrt() >= -r)
     }
 
     /// Pixel index and z of a world point (rounded to the nearest pixel, as released).
     #[inline]
     pub fn project(&self, p: &[f32; 3]) -> Option<(usize, f32)> {
-        let r = &self.r;
-        let z = r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.t[2];
+        let [x, y, z] = self.w2c.apply(p);
         if z <= 1e-6 {
             return None;
         }
-        let x = r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.t[0];
-        let y = r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.t[1];
         let iz = 1.0 / z;
         // Round half away from zero (torch.round differs only at exact .5) via floor(x + 0.5),
         // which for the non-negative coordinates kept is a truncating cast.
@@ -78,10 +73,10 @@ impl Projector {
 /// Per-pixel minimum z of the points (the released `scatter_min` splat).
 pub fn splat(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]]) {
     for p in points {
-        if let Some((i, z)) = cam.project(p) {
-            if z < buf[i] {
-                buf[i] = z;
-            }
+        if let Some((i, z)) = cam.project(p)
+            && z < buf[i]
+        {
+            buf[i] = z;
         }
     }
 }
@@ -201,7 +196,11 @@ pub fn repair_see_through(fg: &mut [f32], bg: &[f32], w: usize, h: usize, passes
             }
             // ≥ 5 of 8 neighbours need at least one of the 4 direct ones.
             let (x, y) = (i % w, i / w);
-            if !((x > 0 && src[i - 1].is_finite()) || (x + 1 < w && src[i + 1].is_finite()) || (y > 0 && src[i - w].is_finite()) || (y + 1 < h && src[i + w].is_finite())) {
+            if !((x > 0 && src[i - 1].is_finite())
+                || (x + 1 < w && src[i + 1].is_finite())
+                || (y > 0 && src[i - w].is_finite())
+                || (y + 1 < h && src[i + w].is_finite()))
+            {
                 continue;
             }
             vals.clear();

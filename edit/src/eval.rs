@@ -94,18 +94,27 @@ pub struct Truth {
 
 fn read_poses(path: &Path, name: &str) -> Result<Vec<Pose>> {
     let v: serde_json::Value = data::atomic::read_json(path)?;
-    let list = v[name]["world_from_object"].as_array().ok_or_else(|| EditError::Input(path.into(), format!("missing `{name}.world_from_object`")))?;
+    let list = v[name]["world_from_object"]
+        .as_array()
+        .ok_or_else(|| EditError::Input(path.into(), format!("missing `{name}.world_from_object`")))?;
     list.iter()
         .map(|m| {
-            let r: Vec<Vec<f64>> = serde_json::from_value(m.clone()).map_err(|e| EditError::Input(path.into(), e.to_string()))?;
-            Ok(data::geom::pose_from_rt([[r[0][0], r[0][1], r[0][2]], [r[1][0], r[1][1], r[1][2]], [r[2][0], r[2][1], r[2][2]]], [r[0][3], r[1][3], r[2][3]]))
+            let r: Vec<Vec<f64>> =
+                serde_json::from_value(m.clone()).map_err(|e| EditError::Input(path.into(), e.to_string()))?;
+            Ok(data::geom::pose_from_rt(
+                [[r[0][0], r[0][1], r[0][2]], [r[1][0], r[1][1], r[1][2]], [r[2][0], r[2][1], r[2][2]]],
+                [r[0][3], r[1][3], r[2][3]],
+            ))
         })
         .collect()
 }
 
 impl Truth {
     pub fn load(src: &SourceDemo, robot: &RobotModel) -> Result<Truth> {
-        let dir = src.truth_dir.as_ref().ok_or_else(|| EditError::Config("evaluation needs a synthetic episode with ground_truth/".into()))?;
+        let dir = src
+            .truth_dir
+            .as_ref()
+            .ok_or_else(|| EditError::Config("evaluation needs a synthetic episode with ground_truth/".into()))?;
         let scene: Scene = data::atomic::read_json(&dir.join("scene.json"))?;
         let urdf = data::robot::urdf::read_urdf(&dir.join("robot.urdf"))?;
         let mut object_poses = vec![];
@@ -113,8 +122,15 @@ impl Truth {
             object_poses.push(read_poses(&dir.join("objects.json"), &o.name)?);
         }
         let object_ids = scene.objects.iter().map(|o| o.instance).collect();
-        let names: HashSet<&String> = robot.arms.iter().flat_map(|a| a.arm_links.iter().chain(a.gripper_links.iter())).collect();
-        let robot_ids = urdf.links.iter().enumerate().filter(|(_, l)| names.contains(&l.name)).map(|(k, _)| ID_ROBOT_BASE + k as u16).collect();
+        let names: HashSet<&String> =
+            robot.arms.iter().flat_map(|a| a.arm_links.iter().chain(a.gripper_links.iter())).collect();
+        let robot_ids = urdf
+            .links
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| names.contains(&l.name))
+            .map(|(k, _)| ID_ROBOT_BASE + k as u16)
+            .collect();
         Ok(Truth { renderer: StateRenderer::new(urdf, scene, src.intrinsics), object_poses, object_ids, robot_ids })
     }
 
@@ -125,7 +141,14 @@ impl Truth {
 
     /// Score one output frame. `object_map[i]` is the scene index of edit object i. Also returns
     /// the true depth of the three views.
-    pub fn score(&self, src: &SourceDemo, robot: &RobotModel, f: &OutFrame, out: &Composed, object_map: &[usize]) -> (Report, [Vec<f32>; 3]) {
+    pub fn score(
+        &self,
+        src: &SourceDemo,
+        robot: &RobotModel,
+        f: &OutFrame,
+        out: &Composed,
+        object_map: &[usize],
+    ) -> (Report, [Vec<f32>; 3]) {
         let s = f.src;
         let mut edited: Vec<Pose> = self.object_poses.iter().map(|p| p[s]).collect();
         for (i, &k) in object_map.iter().enumerate() {
@@ -176,7 +199,11 @@ pub fn preview(path: &Path, rows: &[(usize, [Vec<f32>; 3], [Vec<f32>; 3])], w: u
                 for x in 0..tw {
                     let i = (2 * y) * w + 2 * x;
                     let (p, g) = (pred[c][i], gt[c][i]);
-                    let tiles = [cm((p - 0.2) / 1.6), if g > 0.0 { cm((g - 0.2) / 1.6) } else { [0, 0, 0] }, if g > 0.0 { cm((p - g).abs() / 0.05) } else { [0, 0, 0] }];
+                    let tiles = [
+                        cm((p - 0.2) / 1.6),
+                        if g > 0.0 { cm((g - 0.2) / 1.6) } else { [0, 0, 0] },
+                        if g > 0.0 { cm((p - g).abs() / 0.05) } else { [0, 0, 0] },
+                    ];
                     for (k, col) in tiles.iter().enumerate() {
                         img.put_pixel(((3 * c + k) * tw + x) as u32, (r * th + y) as u32, image::Rgb(*col));
                     }
@@ -184,6 +211,8 @@ pub fn preview(path: &Path, rows: &[(usize, [Vec<f32>; 3], [Vec<f32>; 3])], w: u
             }
         }
     }
-    data::atomic::write_with(path, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::image(path, e)))?;
+    data::atomic::write_with(path, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::image(path, e))
+    })?;
     Ok(())
 }

@@ -71,10 +71,14 @@ pub fn candidates(cfg: &EditConfig, n_objects: usize, rng: &mut impl Rng) -> Vec
                     let mut yaw = vec![];
                     for i in 0..n_objects {
                         let [lo, hi] = g.trans_range.of(i);
-                        trans.push(std::array::from_fn(|k| if hi[k] > lo[k] { rng.gen_range(lo[k]..hi[k]) } else { lo[k] }));
+                        trans.push(std::array::from_fn(|k| {
+                            if hi[k] > lo[k] { rng.gen_range(lo[k]..hi[k]) } else { lo[k] }
+                        }));
                         let [a, b] = g.rot_range.of(i);
                         yaw.push(match g.yaw {
-                            YawDist::Normal if b > a => Normal::new(0.5 * (a + b), (b - a) / 6.0).expect("σ > 0").sample(rng),
+                            YawDist::Normal if b > a => {
+                                Normal::new(0.5 * (a + b), (b - a) / 6.0).expect("σ > 0").sample(rng)
+                            }
                             YawDist::Uniform if b > a => rng.gen_range(a..b),
                             _ => a,
                         });
@@ -84,7 +88,13 @@ pub fn candidates(cfg: &EditConfig, n_objects: usize, rng: &mut impl Rng) -> Vec
                 .collect()
         }
         Mode::Grid => {
-            let axis = |lo: f64, hi: f64, n: usize| -> Vec<f64> { if n <= 1 { vec![0.5 * (lo + hi)] } else { (0..n).map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64).collect() } };
+            let axis = |lo: f64, hi: f64, n: usize| -> Vec<f64> {
+                if n <= 1 {
+                    vec![0.5 * (lo + hi)]
+                } else {
+                    (0..n).map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64).collect()
+                }
+            };
             let grid = |i: usize, n: usize| -> Vec<([f64; 3], f64)> {
                 let [lo, hi] = g.trans_range.of(i);
                 let [a, b] = g.rot_range.of(i);
@@ -96,10 +106,19 @@ pub fn candidates(cfg: &EditConfig, n_objects: usize, rng: &mut impl Rng) -> Vec
                 }
                 v
             };
-            let mut out: Vec<Layout> = grid(0, g.n_grid_obj).into_iter().map(|(t, y)| Layout { trans: vec![t], yaw_deg: vec![y] }).collect();
+            let mut out: Vec<Layout> =
+                grid(0, g.n_grid_obj).into_iter().map(|(t, y)| Layout { trans: vec![t], yaw_deg: vec![y] }).collect();
             for i in 1..n_objects {
                 let gi = grid(i, g.n_grid_targ);
-                out = out.into_iter().flat_map(|l| gi.iter().map(move |(t, y)| Layout { trans: [l.trans.clone(), vec![*t]].concat(), yaw_deg: [l.yaw_deg.clone(), vec![*y]].concat() })).collect();
+                out = out
+                    .into_iter()
+                    .flat_map(|l| {
+                        gi.iter().map(move |(t, y)| Layout {
+                            trans: [l.trans.clone(), vec![*t]].concat(),
+                            yaw_deg: [l.yaw_deg.clone(), vec![*y]].concat(),
+                        })
+                    })
+                    .collect();
             }
             out.shuffle(rng);
             out
@@ -109,7 +128,8 @@ pub fn candidates(cfg: &EditConfig, n_objects: usize, rng: &mut impl Rng) -> Vec
 
 /// The geometric checks (overlap, left/right order); `None` if the layout passes.
 pub fn geometric_reject(cfg: &EditConfig, seg: &SceneSeg, l: &Layout) -> Option<&'static str> {
-    let boxes: Vec<([f64; 3], [f64; 3])> = seg.objects.iter().enumerate().map(|(i, b)| moved_aabb(b, &l.trans[i], l.yaw_deg[i])).collect();
+    let boxes: Vec<([f64; 3], [f64; 3])> =
+        seg.objects.iter().enumerate().map(|(i, b)| moved_aabb(b, &l.trans[i], l.yaw_deg[i])).collect();
     for i in 0..boxes.len() {
         for j in i + 1..boxes.len() {
             let (a, b) = (&boxes[i], &boxes[j]);
@@ -132,7 +152,13 @@ pub fn geometric_reject(cfg: &EditConfig, seg: &SceneSeg, l: &Layout) -> Option<
 }
 
 /// Check candidates until `want` survive; `reachable(layout)` is the IK test.
-pub fn select(cfg: &EditConfig, seg: &SceneSeg, cands: Vec<Layout>, want: usize, reachable: &(dyn Fn(&Layout) -> bool + Sync)) -> (Vec<(usize, Layout)>, Rejections) {
+pub fn select(
+    cfg: &EditConfig,
+    seg: &SceneSeg,
+    cands: Vec<Layout>,
+    want: usize,
+    reachable: &(dyn Fn(&Layout) -> bool + Sync),
+) -> (Vec<(usize, Layout)>, Rejections) {
     let mut rej = Rejections::default();
     let mut out = vec![];
     for (k, l) in cands.into_iter().enumerate() {
@@ -155,7 +181,12 @@ mod tests {
     use super::*;
 
     fn bx(name: &str, c: [f64; 2]) -> ObjectBox {
-        ObjectBox { name: name.into(), min: [c[0] - 0.05, c[1] - 0.05, 0.7], max: [c[0] + 0.05, c[1] + 0.05, 0.8], points: 100 }
+        ObjectBox {
+            name: name.into(),
+            min: [c[0] - 0.05, c[1] - 0.05, 0.7],
+            max: [c[0] + 0.05, c[1] + 0.05, 0.8],
+            points: 100,
+        }
     }
 
     #[test]
@@ -183,7 +214,12 @@ mod tests {
         // rot_range.object = [−45, 15]: μ = −15, σ = 10.
         assert!((mean + 15.0).abs() < 1.5 && (sd - 10.0).abs() < 1.0, "{mean} {sd}");
         assert!(c.iter().all(|l| l.trans[0][0].abs() <= 0.2 && l.trans[1][1].abs() <= 0.2));
-        let seg = SceneSeg { plane: crate::plane::Plane { n: [0.0, 0.0, 1.0], d: -0.7 }, table_xy: [0.3, 1.2, -0.7, 0.7], objects: vec![bx("mug", [0.6, -0.2]), bx("basket", [0.6, 0.1])], skill_object: vec![] };
+        let seg = SceneSeg {
+            plane: crate::plane::Plane { n: [0.0, 0.0, 1.0], d: -0.7 },
+            table_xy: [0.3, 1.2, -0.7, 0.7],
+            objects: vec![bx("mug", [0.6, -0.2]), bx("basket", [0.6, 0.1])],
+            skill_object: vec![],
+        };
         let still = Layout { trans: vec![[0.0; 3]; 2], yaw_deg: vec![0.0; 2] };
         assert_eq!(geometric_reject(&cfg, &seg, &still), None);
         let onto = Layout { trans: vec![[0.0, 0.3, 0.0], [0.0; 3]], yaw_deg: vec![0.0; 2] };

@@ -1,6 +1,9 @@
-//! `infer`: the data-generation binary: `infer synth` (the synthetic tabletop world), `infer recon`
-//! (Metric-VGGT reconstruction), `infer frames` (export to Metric-VGGT frame folders) and `infer edit`
-//! (depth-reliable spatial editing).
+//! `infer`: the data-generation binary: `infer synth` (the synthetic tabletop world), `infer
+//! frames` (export to Metric-VGGT frame folders), `infer recon` (Metric-VGGT reconstruction),
+//! `infer annotate` (depth and Canny annotation of AgiBot-World episodes), `infer edit`
+//! (depth-reliable spatial editing) and `infer videogen` (video generation with a trained
+//! model). The backend is the one this package's feature picks (`models::backend`); no
+//! training code is linked.
 
 mod cli_edit;
 mod cli_videogen;
@@ -13,7 +16,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "infer", about = "r2e2r data generation: synthetic episodes, reconstruction, editing, video generation")]
+#[command(
+    name = "infer",
+    about = "r2e2r data generation: synthetic episodes, reconstruction, editing, video generation"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -141,7 +147,10 @@ impl Cmd {
 fn main() -> Result<()> {
     // SAFETY: first statement of main, before any thread is started.
     unsafe { data::video::quiet_encoder_logs() };
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
     let cmd = Cli::parse().cmd;
     let (decode_av1, encode) = cmd.codecs();
     data::video::check_codecs(decode_av1, &encode)?;
@@ -153,41 +162,80 @@ fn main() -> Result<()> {
                 o => anyhow::bail!("--param-layout must be alpha or beta, not `{o}`"),
             };
             anyhow::ensure!(frames >= 60, "--frames must be at least 60 (the scripted demo needs its phases)");
-            anyhow::ensure!(width >= 64 && height >= 64 && width % 2 == 0 && height % 2 == 0, "--width/--height must be even and at least 64 (AV1 encoder limits)");
+            anyhow::ensure!(
+                width >= 64 && height >= 64 && width % 2 == 0 && height % 2 == 0,
+                "--width/--height must be even and at least 64 (AV1 encoder limits)"
+            );
             let cfg = SynthConfig { flavor, episodes, frames, seed, width, height, task_id, with_cup, param_layout };
             let bar = ProgressBar::new((episodes * frames) as u64);
-            bar.set_style(ProgressStyle::with_template("{spinner} synth [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("valid template").progress_chars("=> "));
+            bar.set_style(
+                ProgressStyle::with_template("{spinner} synth [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            );
             let t0 = std::time::Instant::now();
-            let ids = data::synth::generate(&out, &cfg, &|d, _| bar.set_position(d as u64)).with_context(|| format!("writing synthetic episodes into {}", out.display()))?;
+            let ids = data::synth::generate(&out, &cfg, &|d, _| bar.set_position(d as u64))
+                .with_context(|| format!("writing synthetic episodes into {}", out.display()))?;
             bar.finish_and_clear();
             let secs = t0.elapsed().as_secs_f64();
-            tracing::info!("wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s, 3 views each): {}", ids.len(), flavor, out.display(), secs, (episodes * frames) as f64 / secs, ids.join(", "));
+            tracing::info!(
+                "wrote {} {:?} episode(s) to {} in {:.1} s ({:.1} frames/s, 3 views each): {}",
+                ids.len(),
+                flavor,
+                out.display(),
+                secs,
+                (episodes * frames) as f64 / secs,
+                ids.join(", ")
+            );
         }
         Cmd::Recon { weights, preset, images, episode, frames, out, conf_percentile, known_intrinsics, bf16 } => {
-            run_recon(&weights, &preset, &images, episode.as_deref(), &frames, &out, conf_percentile, known_intrinsics, bf16)?;
+            run_recon(
+                &weights,
+                &preset,
+                &images,
+                episode.as_deref(),
+                &frames,
+                &out,
+                conf_percentile,
+                known_intrinsics,
+                bf16,
+            )?;
         }
         Cmd::Frames { from, flavor, out, every, truth } => {
-            let n = data::synth::export::export_frames_with(&from, flavor, &out, every, truth).with_context(|| format!("exporting {} into frame folders", from.display()))?;
+            let n = data::synth::export::export_frames_with(&from, flavor, &out, every, truth)
+                .with_context(|| format!("exporting {} into frame folders", from.display()))?;
             tracing::info!("wrote {n} frame-folder samples to {}", out.display());
         }
         Cmd::Edit(a) => cli_edit::run(a)?,
         Cmd::Videogen(a) => cli_videogen::run(a)?,
         Cmd::Annotate { weights, preset, root, task, episodes, out, max_frames } => {
-            use train::backend::{Inner, device};
-            let cfg = models::vggt::VggtConfig::preset(&preset).with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{preset}`"))?;
+            use models::backend::{Inner, device};
+            let cfg = models::vggt::VggtConfig::preset(&preset)
+                .with_context(|| format!("--preset must be vggt_1b, mid or tiny, not `{preset}`"))?;
             let dev = device::<Inner>();
             let mut model = cfg.init::<Inner>(&dev);
             model.load_checkpoint(&weights).with_context(|| format!("loading {}", weights.display()))?;
             let eps = if episodes.is_empty() {
                 let dir = root.join("observations").join(&task);
-                let mut v: Vec<String> = std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))?.filter_map(|e| e.ok()).filter(|e| e.path().is_dir()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+                let mut v: Vec<String> = std::fs::read_dir(&dir)
+                    .with_context(|| format!("listing {}", dir.display()))?
+                    .filter_map(|e| e.ok())
+                    .filter(|e| e.path().is_dir())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect();
                 v.sort();
                 v
             } else {
                 episodes
             };
             let bar = ProgressBar::new(0);
-            bar.set_style(ProgressStyle::with_template("{spinner} annotate {msg} [{bar:30}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("valid template").progress_chars("=> "));
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} annotate {msg} [{bar:30}] {pos}/{len} frames ({per_sec}, eta {eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
             for ep in &eps {
                 bar.set_message(ep.clone());
                 let d = edit::annotate::annotate(&root, &task, ep, &model, &dev, &out, max_frames, &|k, n| {
@@ -203,16 +251,29 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episode: Option<&std::path::Path>, frames: &[usize], out: &std::path::Path, conf_percentile: f64, known: bool, bf16: bool) -> Result<()> {
+fn run_recon(
+    weights: &std::path::Path,
+    preset: &str,
+    images: &[PathBuf],
+    episode: Option<&std::path::Path>,
+    frames: &[usize],
+    out: &std::path::Path,
+    conf_percentile: f64,
+    known: bool,
+    bf16: bool,
+) -> Result<()> {
+    use models::backend::{Inner, device};
     use models::vggt::VggtConfig;
-    use train::backend::{Inner, device};
-    let Some(cfg) = VggtConfig::preset(preset) else { anyhow::bail!("--preset must be vggt_1b, mid or tiny, not `{preset}`") };
+    let Some(cfg) = VggtConfig::preset(preset) else {
+        anyhow::bail!("--preset must be vggt_1b, mid or tiny, not `{preset}`")
+    };
     let dev = device::<Inner>();
     if bf16 {
         // Must precede every tensor on the device: all tensors created from here on are bf16.
         burn::tensor::set_default_dtypes::<Inner>(&dev, burn::tensor::FloatDType::BF16, burn::tensor::IntDType::I32)
-            .map_err(|e| anyhow::anyhow!("--bf16: backend `{}` cannot default to bf16: {e:?}", train::backend::NAME))?;
+            .map_err(|e| {
+                anyhow::anyhow!("--bf16: backend `{}` cannot default to bf16: {e:?}", models::backend::NAME)
+            })?;
     }
     let mut model = cfg.init::<Inner>(&dev);
     model.load_checkpoint(weights).with_context(|| format!("loading {}", weights.display()))?;
@@ -222,15 +283,26 @@ fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episod
     }
     let opt = edit::recon::ReconOptions { conf_percentile };
     // Scenes: (output folder name, images, view names, known intrinsics).
-    let mut scenes: Vec<(String, Vec<data::video::RgbFrame>, Vec<String>, Option<Vec<data::geom::Intrinsics>>)> = vec![];
+    let mut scenes: Vec<(String, Vec<data::video::RgbFrame>, Vec<String>, Option<Vec<data::geom::Intrinsics>>)> =
+        vec![];
     if let Some(ep_dir) = episode {
         let comps: Vec<String> = ep_dir.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
-        anyhow::ensure!(comps.len() >= 3 && comps[comps.len() - 3] == "observations", "--episode must be <root>/observations/<task>/<episode>, got {}", ep_dir.display());
+        anyhow::ensure!(
+            comps.len() >= 3 && comps[comps.len() - 3] == "observations",
+            "--episode must be <root>/observations/<task>/<episode>, got {}",
+            ep_dir.display()
+        );
         let root: PathBuf = ep_dir.ancestors().nth(3).map(PathBuf::from).unwrap_or_default();
         let ep = data::agibot::RawEpisode::open(&root, &comps[comps.len() - 2], &comps[comps.len() - 1])?;
-        let views: Vec<Vec<data::video::RgbFrame>> = (0..3).map(|c| ep.frames(c, frames)).collect::<data::Result<_>>()?;
+        let views: Vec<Vec<data::video::RgbFrame>> =
+            (0..3).map(|c| ep.frames(c, frames)).collect::<data::Result<_>>()?;
         for (k, f) in frames.iter().enumerate() {
-            scenes.push((format!("{f:06}"), (0..3).map(|c| views[c][k].clone()).collect(), data::camera::CAMERAS.iter().map(|s| s.to_string()).collect(), known.then(|| ep.intrinsics.to_vec())));
+            scenes.push((
+                format!("{f:06}"),
+                (0..3).map(|c| views[c][k].clone()).collect(),
+                data::camera::CAMERAS.iter().map(|s| s.to_string()).collect(),
+                known.then(|| ep.intrinsics.to_vec()),
+            ));
         }
     } else {
         anyhow::ensure!(!images.is_empty(), "give --images A B C or --episode DIR --frames LIST");
@@ -240,11 +312,18 @@ fn run_recon(weights: &std::path::Path, preset: &str, images: &[PathBuf], episod
             let im = image::open(p).with_context(|| format!("reading {}", p.display()))?.to_rgb8();
             imgs.push(data::video::RgbFrame { width: im.width(), height: im.height(), data: im.into_raw() });
         }
-        let names = images.iter().map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+        let names = images
+            .iter()
+            .map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default())
+            .collect();
         scenes.push(("scene".into(), imgs, names, None));
     }
     let bar = ProgressBar::new(scenes.len() as u64);
-    bar.set_style(ProgressStyle::with_template("{spinner} recon [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})").expect("valid template").progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} recon [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
     for (name, imgs, views, k) in &scenes {
         let r = edit::recon::reconstruct(&model, imgs, k.as_deref(), &dev);
         let n = edit::recon::write_recon(&out.join(name), &r, views, &opt)?;

@@ -6,19 +6,7 @@ use crate::{EditError, Result};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
-/// The `.npy` header of a C-order array (64-byte aligned, version 1.0).
-pub fn header(descr: &str, shape: &[usize]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
-    let mut dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    let total = 10 + dict.len() + 1;
-    dict.push_str(&" ".repeat((64 - total % 64) % 64));
-    dict.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
-    out.extend_from_slice(dict.as_bytes());
-    out
-}
+pub use data::npy::header;
 
 /// How the `.npy` inside the zip is stored.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize)]
@@ -73,7 +61,15 @@ impl NpzWriter {
             .name("npz-writer".into())
             .spawn(move || write_all(zip, rx, &p))
             .map_err(|e| data::error::DataError::io(path, e))?;
-        Ok(NpzWriter { path: path.into(), tmp, tx: Some(tx), worker: Some(worker), remaining: n, elem, finished: false })
+        Ok(NpzWriter {
+            path: path.into(),
+            tmp,
+            tx: Some(tx),
+            worker: Some(worker),
+            remaining: n,
+            elem,
+            finished: false,
+        })
     }
     pub fn write_u16(&mut self, v: &[u16]) -> Result<()> {
         let b: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -88,7 +84,14 @@ impl NpzWriter {
         }
         self.remaining -= n;
         let sent = self.tx.as_ref().map(|tx| tx.send(b).is_ok()).unwrap_or(false);
-        if sent { Ok(()) } else { Err(self.join().err().unwrap_or_else(|| EditError::Failed(format!("{}: writer stopped", self.path.display())))) }
+        if sent {
+            Ok(())
+        } else {
+            Err(self
+                .join()
+                .err()
+                .unwrap_or_else(|| EditError::Failed(format!("{}: writer stopped", self.path.display()))))
+        }
     }
     /// Closes the stream and waits for the writer thread; its error, if any.
     fn join(&mut self) -> Result<()> {
@@ -138,15 +141,8 @@ pub fn read(path: &Path) -> Result<(String, Vec<usize>, Vec<u8>)> {
     let mut e = z.by_name("arr_0.npy").map_err(|e| bad(format!("no arr_0.npy: {e}")))?;
     let mut buf = vec![];
     e.read_to_end(&mut buf).map_err(|e| data::error::DataError::io(path, e))?;
-    if buf.len() < 10 || &buf[..6] != b"\x93NUMPY" {
-        return Err(bad("arr_0.npy: not an npy file".into()));
-    }
-    let hl = u16::from_le_bytes([buf[8], buf[9]]) as usize;
-    let head = std::str::from_utf8(&buf[10..10 + hl]).map_err(|_| bad("npy header".into()))?;
-    let descr = head.split("'descr': '").nth(1).and_then(|s| s.split('\'').next()).ok_or_else(|| bad("npy descr".into()))?.to_string();
-    let shape_s = head.split("'shape': (").nth(1).and_then(|s| s.split(')').next()).ok_or_else(|| bad("npy shape".into()))?;
-    let shape: Vec<usize> = shape_s.split(',').map(str::trim).filter(|s| !s.is_empty()).map(|s| s.parse().map_err(|_| bad(format!("npy shape `{shape_s}`")))).collect::<Result<_>>()?;
-    Ok((descr, shape, buf[10 + hl..].to_vec()))
+    let a = data::npy::decode(&buf, &path.join("arr_0.npy"))?;
+    Ok((a.descr, a.shape, a.data))
 }
 
 #[cfg(test)]

@@ -64,7 +64,13 @@ fn half_sheet(views: &[Vec<[u8; 3]>; 3], w: usize, h: usize) -> RgbFrame {
 }
 
 impl DemoWriter {
-    pub fn create(out: &Path, name: &str, n: usize, (w, h): (usize, usize), opt: &crate::config::Options) -> Result<DemoWriter> {
+    pub fn create(
+        out: &Path,
+        name: &str,
+        n: usize,
+        (w, h): (usize, usize),
+        opt: &crate::config::Options,
+    ) -> Result<DemoWriter> {
         let staged = data::atomic::Staged::new(out, name)?;
         let stage = staged.path();
         let depth = NpzWriter::create(&stage.join("depthmap.npz"), "<u2", &[n, 3, h, w], opt.npz)?;
@@ -79,7 +85,18 @@ impl DemoWriter {
         } else {
             None
         };
-        Ok(DemoWriter { name: name.into(), staged, dest: out.join(name), depth, canny, videos, w, h, pushed: 0, c2w: vec![] })
+        Ok(DemoWriter {
+            name: name.into(),
+            staged,
+            dest: out.join(name),
+            depth,
+            canny,
+            videos,
+            w,
+            h,
+            pushed: 0,
+            c2w: vec![],
+        })
     }
 
     /// The staging folder (files written there move with the demo).
@@ -91,7 +108,10 @@ impl DemoWriter {
     pub fn push(&mut self, f: &Composed, canny: &[Vec<u8>; 3]) -> Result<()> {
         for c in 0..3 {
             if let Some(i) = f.depth[c].iter().position(|v| !v.is_finite()) {
-                return Err(EditError::Failed(format!("{}: frame {} view {} has non-finite depth at pixel {i}", self.name, self.pushed, CAMERAS[c])));
+                return Err(EditError::Failed(format!(
+                    "{}: frame {} view {} has non-finite depth at pixel {i}",
+                    self.name, self.pushed, CAMERAS[c]
+                )));
             }
             let mm: Vec<u16> = f.depth[c].iter().map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
             self.depth.write_u16(&mm)?;
@@ -100,7 +120,9 @@ impl DemoWriter {
             self.canny.write_u8(c)?;
         }
         if let Some(v) = &mut self.videos {
-            let dv: [Vec<[u8; 3]>; 3] = std::array::from_fn(|c| f.depth[c].iter().map(|&z| data::synth::preview::colormap((z - 0.2) / 1.6)).collect());
+            let dv: [Vec<[u8; 3]>; 3] = std::array::from_fn(|c| {
+                f.depth[c].iter().map(|&z| data::synth::preview::colormap((z - 0.2) / 1.6)).collect()
+            });
             let cv: [Vec<[u8; 3]>; 3] = std::array::from_fn(|c| canny[c].iter().map(|&e| [e; 3]).collect());
             v[0].push(&half_sheet(&dv, self.w, self.h))?;
             v[1].push(&half_sheet(&cv, self.w, self.h))?;
@@ -111,11 +133,24 @@ impl DemoWriter {
     }
 
     /// Write everything else and move the demo into place.
-    pub fn finish(self, src: &SourceDemo, robot: &RobotModel, plan: &Plan, meta: serde_json::Value, first: Option<&Composed>, first_rgb: &[RgbFrame; 3]) -> Result<PathBuf> {
+    pub fn finish(
+        self,
+        src: &SourceDemo,
+        robot: &RobotModel,
+        plan: &Plan,
+        meta: serde_json::Value,
+        first: Option<&Composed>,
+        first_rgb: &[RgbFrame; 3],
+    ) -> Result<PathBuf> {
         let st = self.staged.path().to_path_buf();
         let st = &st;
         if self.pushed != plan.frames.len() {
-            return Err(EditError::Failed(format!("{}: {} frames written, plan has {}", self.name, self.pushed, plan.frames.len())));
+            return Err(EditError::Failed(format!(
+                "{}: {} frames written, plan has {}",
+                self.name,
+                self.pushed,
+                plan.frames.len()
+            )));
         }
         self.depth.finish()?;
         self.canny.finish()?;
@@ -125,13 +160,17 @@ impl DemoWriter {
         }
         for (c, cam) in CAMERAS.iter().enumerate() {
             let p = st.join(format!("{cam}_frame.png"));
-            let img = image::RgbImage::from_raw(first_rgb[c].width, first_rgb[c].height, first_rgb[c].data.clone()).ok_or_else(|| EditError::Failed("frame size".into()))?;
+            let img = image::RgbImage::from_raw(first_rgb[c].width, first_rgb[c].height, first_rgb[c].data.clone())
+                .ok_or_else(|| EditError::Failed("frame size".into()))?;
             img.save(&p).map_err(|e| data::error::DataError::image(&p, e))?;
             write_intrinsics(&st.join(format!("{cam}_intrinsic_params.json")), &src.intrinsics[c])?;
         }
         write_extrinsics_aligned(&st.join("head_extrinsic_params_aligned.json"), &[self.c2w[0][0]])?;
         for (c, cam) in [(1, "hand_left"), (2, "hand_right")] {
-            write_extrinsics_aligned(&st.join(format!("{cam}_extrinsic_params_aligned.json")), &self.c2w.iter().map(|p| p[c]).collect::<Vec<_>>())?;
+            write_extrinsics_aligned(
+                &st.join(format!("{cam}_extrinsic_params_aligned.json")),
+                &self.c2w.iter().map(|p| p[c]).collect::<Vec<_>>(),
+            )?;
         }
         joints_h5(&st.join("aligned_joints.h5"), src, robot, plan)?;
         data::atomic::write_json(&st.join("meta_info.json"), &meta)?;
@@ -188,15 +227,27 @@ fn joints_h5(path: &Path, src: &SourceDemo, robot: &RobotModel, plan: &Plan) -> 
         robot_orientation: rows(4, &|_| vec![0.0; 4]),
         action_joint: full(rows(14, &|k| jp[14 * next(k)..14 * next(k) + 14].to_vec())),
         action_effector: full(Array::new(vec![n, 2], cmd.clone())),
-        action_end_position: full(Array::new(vec![n, 2, 3], (0..n).flat_map(|k| ep[6 * next(k)..6 * next(k) + 6].to_vec()).collect())),
-        action_end_orientation: Array::new(vec![n, 2, 4], (0..n).flat_map(|k| eo[8 * next(k)..8 * next(k) + 8].to_vec()).collect()),
+        action_end_position: full(Array::new(
+            vec![n, 2, 3],
+            (0..n).flat_map(|k| ep[6 * next(k)..6 * next(k) + 6].to_vec()).collect(),
+        )),
+        action_end_orientation: Array::new(
+            vec![n, 2, 4],
+            (0..n).flat_map(|k| eo[8 * next(k)..8 * next(k) + 8].to_vec()).collect(),
+        ),
         action_head: full(rows(2, &|_| src.head.to_vec())),
         action_waist: full(rows(2, &|_| src.waist.to_vec())),
         action_robot_velocity: full(rows(2, &|_| vec![0.0; 2])),
     };
     let mut t = p.to_tree();
-    t.insert("action/left_effector/position", H5Value::F64(Array::new(vec![n], cmd.iter().step_by(2).copied().collect())));
-    t.insert("action/right_effector/position", H5Value::F64(Array::new(vec![n], cmd.iter().skip(1).step_by(2).copied().collect())));
+    t.insert(
+        "action/left_effector/position",
+        H5Value::F64(Array::new(vec![n], cmd.iter().step_by(2).copied().collect())),
+    );
+    t.insert(
+        "action/right_effector/position",
+        H5Value::F64(Array::new(vec![n], cmd.iter().skip(1).step_by(2).copied().collect())),
+    );
     data::atomic::write_with(path, |tmp| t.write(tmp))?;
     Ok(())
 }

@@ -88,7 +88,9 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     let moving = cfg.moving_arms();
     let parsed = match &cfg.parsing_frames {
         Some(f) => segments::parse_manual(f, &moving, src.n)?,
-        None if cfg.options.parsing == crate::config::Parsing::TaskInfo => segments::parse_task_info(&src.task_segments, &src.gripper, &moving, 30, cfg.options.auto_pre)?,
+        None if cfg.options.parsing == crate::config::Parsing::TaskInfo => {
+            segments::parse_task_info(&src.task_segments, &src.gripper, &moving, 30, cfg.options.auto_pre)?
+        }
         None => segments::parse_auto(&src.gripper, &moving, 30, cfg.options.auto_pre, cfg.options.auto_post)?,
     };
     let seg = segment::segment(src, robot, cfg, &parsed)?;
@@ -99,7 +101,9 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     let bg: Option<Background> = match cfg.options.background {
         BgMode::Complete => Some(background::build(src, robot, &seg, &planner, cfg.options.background_stride)),
         BgMode::External => {
-            let dir = cfg.options.background_dir.as_ref().ok_or_else(|| EditError::Config("options.background = \"external\" needs options.background_dir".into()))?;
+            let dir = cfg.options.background_dir.as_ref().ok_or_else(|| {
+                EditError::Config("options.background = \"external\" needs options.background_dir".into())
+            })?;
             let (b, scales) = background::external(src, &seg, dir)?;
             tracing::info!("external background {} aligned to frame 0 by plane scales {scales:.4?}", dir.display());
             Some(b)
@@ -109,7 +113,14 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     tm.background_s = secs(t);
     let truth = if job.eval_every > 0 { Some(Truth::load(src, robot)?) } else { None };
     let object_map: Vec<usize> = match &truth {
-        Some(t) => seg.objects.iter().map(|o| t.object_index(&o.name).ok_or_else(|| EditError::Config(format!("the synthetic scene has no object `{}`", o.name)))).collect::<Result<_>>()?,
+        Some(t) => seg
+            .objects
+            .iter()
+            .map(|o| {
+                t.object_index(&o.name)
+                    .ok_or_else(|| EditError::Config(format!("the synthetic scene has no object `{}`", o.name)))
+            })
+            .collect::<Result<_>>()?,
         None => vec![],
     };
     let composer = Composer::new(src, robot, &seg, &planner, bg.as_ref(), cfg);
@@ -138,14 +149,28 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
             let meta: serde_json::Value = data::atomic::read_json(&dest.join("meta_info.json"))?;
             match meta["candidate"].as_u64() {
                 Some(c) if c == k as u64 => {
-                    demos.push(DemoSummary { name, path: dest, frames: meta["n_frames"].as_u64().unwrap_or(0) as usize, resumed: true, eval: meta.get("eval").cloned(), report: None, step_jump: None });
+                    demos.push(DemoSummary {
+                        name,
+                        path: dest,
+                        frames: meta["n_frames"].as_u64().unwrap_or(0) as usize,
+                        resumed: true,
+                        eval: meta.get("eval").cloned(),
+                        report: None,
+                        step_jump: None,
+                    });
                     continue;
                 }
                 // Candidates before the kept one were rejected by the earlier (identical) run.
                 Some(c) if c > k as u64 => continue,
                 _ => {}
             }
-            return Err(EditError::Input(dest, format!("holds candidate {} of another run, this run's demo {idx} is candidate {k} (config or source changed?); remove it or use another --out", meta["candidate"])));
+            return Err(EditError::Input(
+                dest,
+                format!(
+                    "holds candidate {} of another run, this run's demo {idx} is candidate {k} (config or source changed?); remove it or use another --out",
+                    meta["candidate"]
+                ),
+            ));
         }
         let t = Instant::now();
         rej.checked += 1;
@@ -177,17 +202,51 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
         };
         tm.plan_s += secs(t);
         on(Event::Demo { index: idx, total: job.n_demos, frames: plan.frames.len() });
-        let d = write_demo(job, &composer, &plan, &l, k, &name, &seg, truth.as_ref(), &object_map, &first_rgb, &mut tm, on)?;
+        let d = write_demo(
+            job,
+            &composer,
+            &plan,
+            &l,
+            k,
+            &name,
+            &seg,
+            truth.as_ref(),
+            &object_map,
+            &first_rgb,
+            &mut tm,
+            on,
+        )?;
         demos.push(d);
     }
     if demos.len() < job.n_demos {
-        tracing::warn!("{} of {} demos: candidates exhausted ({} checked, {} out of IK reach, {} overlapping, {} in the wrong order, {} plans failed)", demos.len(), job.n_demos, rej.checked, rej.ik, rej.overlap, rej.order, failed.len());
+        tracing::warn!(
+            "{} of {} demos: candidates exhausted ({} checked, {} out of IK reach, {} overlapping, {} in the wrong order, {} plans failed)",
+            demos.len(),
+            job.n_demos,
+            rej.checked,
+            rej.ik,
+            rej.overlap,
+            rej.order,
+            failed.len()
+        );
     }
     Ok(Summary { demos, rejections: rej, failed_plans: failed, timings: tm, parsed, segmentation: seg })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize, name: &str, seg: &SceneSeg, truth: Option<&Truth>, object_map: &[usize], first_rgb: &[data::video::RgbFrame; 3], tm: &mut Timings, on: &(dyn Fn(Event) + Sync)) -> Result<DemoSummary> {
+fn write_demo(
+    job: &Job,
+    composer: &Composer,
+    plan: &Plan,
+    l: &Layout,
+    k: usize,
+    name: &str,
+    seg: &SceneSeg,
+    truth: Option<&Truth>,
+    object_map: &[usize],
+    first_rgb: &[data::video::RgbFrame; 3],
+    tm: &mut Timings,
+    on: &(dyn Fn(Event) + Sync),
+) -> Result<DemoSummary> {
     let (cfg, src) = (job.cfg, job.src);
     let (w, h) = (src.width, src.height);
     let n = plan.frames.len();
@@ -209,11 +268,14 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
                 let c = composer.frame(&plan.frames[i]);
                 let tc = t0.elapsed().as_secs_f64();
                 let t1 = Instant::now();
-                let e: [Vec<u8>; 3] = std::array::from_fn(|v| depth_canny_edit(&c.depth[v], w, h, cfg.generation.canny_thres2 as f32));
+                let e: [Vec<u8>; 3] =
+                    std::array::from_fn(|v| depth_canny_edit(&c.depth[v], w, h, cfg.generation.canny_thres2 as f32));
                 let te = t1.elapsed().as_secs_f64();
                 let t2 = Instant::now();
                 let r = match truth {
-                    Some(tr) if job.eval_every > 0 && i % job.eval_every == 0 => Some(tr.score(src, job.robot, &plan.frames[i], &c, object_map)),
+                    Some(tr) if job.eval_every > 0 && i % job.eval_every == 0 => {
+                        Some(tr.score(src, job.robot, &plan.frames[i], &c, object_map))
+                    }
                     _ => None,
                 };
                 (c, e, [tc, te, t2.elapsed().as_secs_f64()], r)
@@ -225,7 +287,9 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
     let mut pending: Option<(usize, Vec<Done>)> = None;
     let mut next = 0;
     loop {
-        let write = |pending: Option<(usize, Vec<Done>)>, writer: &mut DemoWriter| -> Result<(Option<(usize, Vec<Done>)>, f64)> {
+        let write = |pending: Option<(usize, Vec<Done>)>,
+                     writer: &mut DemoWriter|
+         -> Result<(Option<(usize, Vec<Done>)>, f64)> {
             let t = Instant::now();
             if let Some((_, out)) = &pending {
                 for (c, e, _, _) in out {
@@ -256,7 +320,13 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
                     let m = p.iter().zip(&c.depth[0]).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / p.len() as f64;
                     max_step = max_step.max(m);
                 } else {
-                    first_jump = src.depth[0][0].iter().zip(&c.depth[0]).filter(|(a, _)| **a > 0.0).map(|(a, b)| (a - b).abs() as f64).sum::<f64>() / (w * h) as f64;
+                    first_jump = src.depth[0][0]
+                        .iter()
+                        .zip(&c.depth[0])
+                        .filter(|(a, _)| **a > 0.0)
+                        .map(|(a, b)| (a - b).abs() as f64)
+                        .sum::<f64>()
+                        / (w * h) as f64;
                 }
                 prev_head = Some(c.depth[0].clone());
                 if c0 + i == 0 {
@@ -296,5 +366,13 @@ fn write_demo(job: &Job, composer: &Composer, plan: &Plan, l: &Layout, k: usize,
     let t = Instant::now();
     let path = writer.finish(src, job.robot, plan, meta, first.as_ref(), first_rgb)?;
     tm.write_s += secs(t);
-    Ok(DemoSummary { name: name.into(), path, frames: n, resumed: false, eval, report, step_jump: Some([first_jump, max_step]) })
+    Ok(DemoSummary {
+        name: name.into(),
+        path,
+        frames: n,
+        resumed: false,
+        eval,
+        report,
+        step_jump: Some([first_jump, max_step]),
+    })
 }

@@ -9,6 +9,7 @@
 //! Deviation: cuRobo's MotionGen (GPU, no obstacles in the released setup) is replaced by IK +
 //! joint interpolation with honest collision checks; a failed plan fails the candidate.
 
+use crate::collision::{Capsule, capsule_of, seg_dist};
 use crate::config::EditConfig;
 use crate::layout::Layout;
 use crate::robot::RobotModel;
@@ -20,7 +21,6 @@ use data::robot::ik::{IkOptions, solve};
 use nalgebra::Point3;
 use rand::SeedableRng;
 use serde::Serialize;
-use crate::collision::{Capsule, capsule_of, seg_dist};
 
 #[derive(Clone, Debug)]
 pub struct OutFrame {
@@ -90,15 +90,28 @@ pub struct Planner<'a> {
 }
 
 impl<'a> Planner<'a> {
-    pub fn new(robot: &'a RobotModel, src: &'a SourceDemo, seg: &'a SceneSeg, parsed: &'a Parsed, cfg: &'a EditConfig) -> Self {
+    pub fn new(
+        robot: &'a RobotModel,
+        src: &'a SourceDemo,
+        seg: &'a SceneSeg,
+        parsed: &'a Parsed,
+        cfg: &'a EditConfig,
+    ) -> Self {
         let capsules = std::array::from_fn(|a| {
             let arm = &robot.arms[a];
-            arm.arm_links.iter().map(|l| (l, false)).chain(arm.gripper_links.iter().map(|l| (l, true))).filter_map(|(l, g)| robot.link_tris.get(l).and_then(|t| capsule_of(t)).map(|c| (l.clone(), c, g))).collect()
+            arm.arm_links
+                .iter()
+                .map(|l| (l, false))
+                .chain(arm.gripper_links.iter().map(|l| (l, true)))
+                .filter_map(|(l, g)| robot.link_tris.get(l).and_then(|t| capsule_of(t)).map(|c| (l.clone(), c, g)))
+                .collect()
         });
-        let src_ee = (0..src.n).map(|t| {
-            let q = robot.values(&src.joints[t], src.head, src.waist, src.gripper[t]);
-            [robot.ee_pose(&q, 0), robot.ee_pose(&q, 1)]
-        }).collect();
+        let src_ee = (0..src.n)
+            .map(|t| {
+                let q = robot.values(&src.joints[t], src.head, src.waist, src.gripper[t]);
+                [robot.ee_pose(&q, 0), robot.ee_pose(&q, 1)]
+            })
+            .collect();
         Planner { robot, src, seg, parsed, cfg, carry: carries(src, parsed, seg), capsules, src_ee }
     }
 
@@ -111,10 +124,27 @@ impl<'a> Planner<'a> {
     }
 
     /// IK for arm `a` to `target` (world), seeded from `joints`; None when it misses by > 5 mm / 3°.
-    pub fn ik(&self, joints: &[f64; 14], t: usize, a: usize, target: &Pose, restarts: usize, rng: &mut rand_chacha::ChaCha8Rng) -> Option<[f64; 14]> {
+    pub fn ik(
+        &self,
+        joints: &[f64; 14],
+        t: usize,
+        a: usize,
+        target: &Pose,
+        restarts: usize,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Option<[f64; 14]> {
         let names: Vec<&str> = self.robot.arms[a].joints.iter().map(|s| s.as_str()).collect();
         let opt = IkOptions { restarts, max_iters: 100, ..IkOptions::default() };
-        let sol = solve(&self.robot.robot, &names, &self.robot.arms[a].ee_link, &Pose::identity(), target, &self.values(joints, t), &opt, rng);
+        let sol = solve(
+            &self.robot.robot,
+            &names,
+            &self.robot.arms[a].ee_link,
+            &Pose::identity(),
+            target,
+            &self.values(joints, t),
+            &opt,
+            rng,
+        );
         if sol.pos_err > 5e-3 || sol.rot_err > 3f64.to_radians() {
             return None;
         }
@@ -130,7 +160,10 @@ impl<'a> Planner<'a> {
         let pl = &self.seg.plane;
         let txy = self.seg.table_xy;
         let world: [Vec<(String, Point3<f64>, Point3<f64>, f64, bool)>; 2] = std::array::from_fn(|a| {
-            self.capsules[a].iter().filter_map(|(l, c, g)| fk.get(l).map(|p| (l.clone(), p * c.a, p * c.b, c.r, *g))).collect()
+            self.capsules[a]
+                .iter()
+                .filter_map(|(l, c, g)| fk.get(l).map(|p| (l.clone(), p * c.a, p * c.b, c.r, *g)))
+                .collect()
         });
         let mut out = vec![];
         for caps in &world {
@@ -183,14 +216,29 @@ impl<'a> Planner<'a> {
         }
         for j in 0..prepare {
             let f = j as f64 / prepare as f64;
-            frames.push(OutFrame { src: 0, stage: "prepare".into(), joints: src.joints[0], arm_t: [id; 2], object_t: (0..boxes.len()).map(|i| layout.transform(boxes, i, f)).collect(), ee_target: [None; 2] });
+            frames.push(OutFrame {
+                src: 0,
+                stage: "prepare".into(),
+                joints: src.joints[0],
+                arm_t: [id; 2],
+                object_t: (0..boxes.len()).map(|i| layout.transform(boxes, i, f)).collect(),
+                ee_target: [None; 2],
+            });
         }
         let mut cur = src.joints[0];
         let mut engaged: [Option<Pose>; 2] = [None; 2];
         let first = self.parsed.segments.first().map_or(src.n, |s| s.start);
-        let emit = |frames: &mut Vec<OutFrame>, s: usize, stage: &str, joints: [f64; 14], targets: [Option<Pose>; 2]| {
-            frames.push(OutFrame { src: s, stage: stage.into(), joints, arm_t: [id; 2], object_t: vec![], ee_target: targets });
-        };
+        let emit =
+            |frames: &mut Vec<OutFrame>, s: usize, stage: &str, joints: [f64; 14], targets: [Option<Pose>; 2]| {
+                frames.push(OutFrame {
+                    src: s,
+                    stage: stage.into(),
+                    joints,
+                    arm_t: [id; 2],
+                    object_t: vec![],
+                    ee_target: targets,
+                });
+            };
         if first > 0 {
             stage_starts.push(("copy".into(), frames.len()));
         }
@@ -203,19 +251,25 @@ impl<'a> Planner<'a> {
             let a = sg.arm;
             let b = 1 - a;
             // The other arm: follows its object rigidly once engaged, else replays the source.
-            let follow = |j: &mut [f64; 14], s: usize, rng: &mut rand_chacha::ChaCha8Rng| -> Result<Option<Pose>, String> {
-                match engaged[b] {
-                    Some(g) => {
-                        let target = g * self.src_ee[s][b];
-                        *j = self.ik(j, s, b, &target, 2, rng).ok_or_else(|| format!("IK failed for the {} arm following its object at source frame {s}", ["left", "right"][b]))?;
-                        Ok(Some(target))
+            let follow =
+                |j: &mut [f64; 14], s: usize, rng: &mut rand_chacha::ChaCha8Rng| -> Result<Option<Pose>, String> {
+                    match engaged[b] {
+                        Some(g) => {
+                            let target = g * self.src_ee[s][b];
+                            *j = self.ik(j, s, b, &target, 2, rng).ok_or_else(|| {
+                                format!(
+                                    "IK failed for the {} arm following its object at source frame {s}",
+                                    ["left", "right"][b]
+                                )
+                            })?;
+                            Ok(Some(target))
+                        }
+                        None => {
+                            j[7 * b..7 * b + 7].copy_from_slice(&src.joints[s][7 * b..7 * b + 7]);
+                            Ok(None)
+                        }
                     }
-                    None => {
-                        j[7 * b..7 * b + 7].copy_from_slice(&src.joints[s][7 * b..7 * b + 7]);
-                        Ok(None)
-                    }
-                }
-            };
+                };
             match sg.kind {
                 Kind::Copy => {
                     for s in sg.start..sg.end {
@@ -225,37 +279,53 @@ impl<'a> Planner<'a> {
                 }
                 Kind::Motion => {
                     // Goal: the pose before the next skill of this arm, moved with that skill's object.
-                    let next = self.parsed.segments[k + 1..].iter().position(|s| s.arm == a && s.kind == Kind::Skill).map(|p| k + 1 + p);
+                    let next = self.parsed.segments[k + 1..]
+                        .iter()
+                        .position(|s| s.arm == a && s.kind == Kind::Skill)
+                        .map(|p| k + 1 + p);
                     let g = next.and_then(|n| self.seg.skill_object[n]).map_or(id, |i| full[i]);
                     let goal = g * self.src_ee[sg.end - 1][a];
                     // Seeded by the source's joints at the goal frame, so the edited motion stays on
                     // the source's IK branch (a different branch swings the arm and its camera).
                     let mut seed = cur;
                     seed[7 * a..7 * a + 7].copy_from_slice(&src.joints[sg.end - 1][7 * a..7 * a + 7]);
-                    let q_goal = self.ik(&seed, sg.end - 1, a, &goal, 8, &mut rng).ok_or_else(|| format!("IK failed for the goal of {}", sg.name))?;
+                    let q_goal = self
+                        .ik(&seed, sg.end - 1, a, &goal, 8, &mut rng)
+                        .ok_or_else(|| format!("IK failed for the goal of {}", sg.name))?;
                     let n_src = sg.end - sg.start;
                     let p_cur = self.robot.ee_pose(&self.values(&cur, sg.start), a).translation.vector;
-                    let d_src = (self.src_ee[sg.end - 1][a].translation.vector - self.src_ee[sg.start][a].translation.vector).norm();
-                    let n_new = if self.cfg.generation.adjust_speed && d_src > 1e-3 { ((goal.translation.vector - p_cur).norm() * n_src as f64 / d_src) as usize } else { n_src };
+                    let d_src = (self.src_ee[sg.end - 1][a].translation.vector
+                        - self.src_ee[sg.start][a].translation.vector)
+                        .norm();
+                    let n_new = if self.cfg.generation.adjust_speed && d_src > 1e-3 {
+                        ((goal.translation.vector - p_cur).norm() * n_src as f64 / d_src) as usize
+                    } else {
+                        n_src
+                    };
                     let n_new = n_new.max(1);
                     let path = |from: &[f64; 14], to: &[f64; 14], n: usize| -> Vec<[f64; 14]> {
-                        (0..n).map(|i| {
-                            let s = min_jerk((i + 1) as f64 / n as f64);
-                            let mut j = *from;
-                            for c in 7 * a..7 * a + 7 {
-                                j[c] = from[c] + (to[c] - from[c]) * s;
-                            }
-                            j
-                        }).collect()
+                        (0..n)
+                            .map(|i| {
+                                let s = min_jerk((i + 1) as f64 / n as f64);
+                                let mut j = *from;
+                                for c in 7 * a..7 * a + 7 {
+                                    j[c] = from[c] + (to[c] - from[c]) * s;
+                                }
+                                j
+                            })
+                            .collect()
                     };
-                    let src_at = |i: usize| if n_new == 1 { sg.end - 1 } else { sg.start + i * (n_src - 1) / (n_new - 1) };
+                    let src_at =
+                        |i: usize| if n_new == 1 { sg.end - 1 } else { sg.start + i * (n_src - 1) / (n_new - 1) };
                     let check = |p: &[[f64; 14]]| p.iter().enumerate().find_map(|(i, j)| self.collides(j, src_at(i)));
                     let mut joints = path(&cur, &q_goal, n_new);
                     if let Some(why) = check(&joints) {
                         // One via-point 10 cm above the straight end-effector path's midpoint.
                         let mid_pose = self.robot.ee_pose(&self.values(&joints[n_new / 2], src_at(n_new / 2)), a);
                         let via_target = Pose::translation(0.0, 0.0, 0.10) * mid_pose;
-                        let q_via = self.ik(&joints[n_new / 2], src_at(n_new / 2), a, &via_target, 4, &mut rng).ok_or_else(|| format!("{}: {why}, and the via-point is out of reach", sg.name))?;
+                        let q_via = self
+                            .ik(&joints[n_new / 2], src_at(n_new / 2), a, &via_target, 4, &mut rng)
+                            .ok_or_else(|| format!("{}: {why}, and the via-point is out of reach", sg.name))?;
                         let h = (n_new / 2).max(1);
                         joints = path(&cur, &q_via, h);
                         let last = *joints.last().expect("h ≥ 1");
@@ -283,7 +353,9 @@ impl<'a> Planner<'a> {
                     let g = self.seg.skill_object[k].map_or(id, |i| full[i]);
                     for s in sg.start..sg.end {
                         let target = g * self.src_ee[s][a];
-                        let mut j = self.ik(&cur, s, a, &target, 2, &mut rng).ok_or_else(|| format!("IK failed in {} at source frame {s}", sg.name))?;
+                        let mut j = self
+                            .ik(&cur, s, a, &target, 2, &mut rng)
+                            .ok_or_else(|| format!("IK failed in {} at source frame {s}", sg.name))?;
                         let tb = follow(&mut j, s, &mut rng)?;
                         let mut t = [None; 2];
                         t[a] = Some(target);
@@ -303,7 +375,10 @@ impl<'a> Planner<'a> {
             f.arm_t = std::array::from_fn(|a| ee[a] * self.src_ee[f.src][a].inverse());
             for (a, t) in f.ee_target.iter().enumerate() {
                 if let Some(t) = t {
-                    errs.push(((ee[a].translation.vector - t.translation.vector).norm() * 1e3, (ee[a].rotation.inverse() * t.rotation).angle().to_degrees()));
+                    errs.push((
+                        (ee[a].translation.vector - t.translation.vector).norm() * 1e3,
+                        (ee[a].rotation.inverse() * t.rotation).angle().to_degrees(),
+                    ));
                 }
             }
             if f.stage == "prepare" {

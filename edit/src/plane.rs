@@ -47,7 +47,9 @@ fn refit(points: &[[f32; 3]], idx: &[usize]) -> Option<Plane> {
     if idx.len() < 3 {
         return None;
     }
-    let c = idx.iter().fold(Vector3::zeros(), |a, &i| a + Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64)) / idx.len() as f64;
+    let c = idx.iter().fold(Vector3::zeros(), |a, &i| {
+        a + Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64)
+    }) / idx.len() as f64;
     let mut m = Matrix3::zeros();
     for &i in idx {
         let p = Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64) - c;
@@ -61,7 +63,12 @@ fn refit(points: &[[f32; 3]], idx: &[usize]) -> Option<Plane> {
 
 /// Fit the dominant plane of `points`; returns it and its inlier indices. `None` with fewer than
 /// 3 points or no consensus.
-pub fn ransac(points: &[[f32; 3]], opt: &RansacOptions, up: Vector3<f64>, rng: &mut impl Rng) -> Option<(Plane, Vec<usize>)> {
+pub fn ransac(
+    points: &[[f32; 3]],
+    opt: &RansacOptions,
+    up: Vector3<f64>,
+    rng: &mut impl Rng,
+) -> Option<(Plane, Vec<usize>)> {
     if points.len() < 3 {
         return None;
     }
@@ -71,7 +78,8 @@ pub fn ransac(points: &[[f32; 3]], opt: &RansacOptions, up: Vector3<f64>, rng: &
     let sample: Vec<usize> = (0..points.len()).step_by(step).collect();
     let mut best: Option<(usize, Plane)> = None;
     for _ in 0..opt.iterations {
-        let (a, b, c) = (rng.gen_range(0..points.len()), rng.gen_range(0..points.len()), rng.gen_range(0..points.len()));
+        let (a, b, c) =
+            (rng.gen_range(0..points.len()), rng.gen_range(0..points.len()), rng.gen_range(0..points.len()));
         let n = (v(b) - v(a)).cross(&(v(c) - v(a)));
         if n.norm() < 1e-9 {
             continue;
@@ -84,12 +92,14 @@ pub fn ransac(points: &[[f32; 3]], opt: &RansacOptions, up: Vector3<f64>, rng: &
         }
     }
     let (_, pl) = best?;
-    let inliers: Vec<usize> = (0..points.len()).filter(|&i| pl.signed_distance(&points[i]).abs() < opt.threshold).collect();
+    let inliers: Vec<usize> =
+        (0..points.len()).filter(|&i| pl.signed_distance(&points[i]).abs() < opt.threshold).collect();
     let mut fit = refit(points, &inliers)?;
     if fit.normal().dot(&up) < 0.0 {
         fit = Plane { n: [-fit.n[0], -fit.n[1], -fit.n[2]], d: -fit.d };
     }
-    let inliers: Vec<usize> = (0..points.len()).filter(|&i| fit.signed_distance(&points[i]).abs() < opt.threshold).collect();
+    let inliers: Vec<usize> =
+        (0..points.len()).filter(|&i| fit.signed_distance(&points[i]).abs() < opt.threshold).collect();
     Some((fit, inliers))
 }
 

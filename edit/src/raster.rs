@@ -5,6 +5,7 @@
 
 use crate::robot::Tri;
 use data::geom::{Intrinsics, Pose};
+use data::synth::raster::{ScreenTri, project_tri};
 
 /// The near plane (shared with the synthetic world's renderer, whose clipping this uses).
 pub const NEAR: f64 = data::synth::raster::NEAR;
@@ -38,18 +39,9 @@ pub fn rasterise(buf: &mut DepthId, tris: &[(Tri, u16)], k: &Intrinsics, c2w: &P
             continue;
         }
         for ct in &data::synth::raster::clip_near(cam) {
-            let s: [(f64, f64); 3] = ct.map(|p| (k.fx * p.x / p.z + k.ppx, k.fy * p.y / p.z + k.ppy));
-            let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[1].1 - s[0].1) * (s[2].0 - s[0].0);
-            if area.abs() < 1e-12 {
+            let Some(ScreenTri { s, area, x: (minx, maxx), y: (miny, maxy) }) = project_tri(ct, k, (w, h)) else {
                 continue;
-            }
-            let minx = s.iter().map(|p| p.0).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
-            let maxx = s.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max).floor().min(w as f64 - 1.0) as i64;
-            let miny = s.iter().map(|p| p.1).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
-            let maxy = s.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max).floor().min(h as f64 - 1.0) as i64;
-            if minx > maxx || miny > maxy {
-                continue;
-            }
+            };
             let iz = ct.map(|p| 1.0 / p.z);
             let inv_area = 1.0 / area;
             for y in miny..=maxy {
@@ -99,8 +91,19 @@ mod tests {
         assert!(!r.covered(0));
         // Same pixels and depths as the synthetic world's full renderer.
         let mut mt = vec![];
-        data::synth::mesh::place(&mut mt, &sphere(0.1, 24), &Pose::identity(), data::synth::mesh::Material::plain([0.5; 3]), 7);
-        let light = data::synth::raster::Light { dir: nalgebra::Vector3::new(0.0, 0.0, 1.0), intensity: 1.0, ambient: 0.0, sky: [0.0; 3] };
+        data::synth::mesh::place(
+            &mut mt,
+            &sphere(0.1, 24),
+            &Pose::identity(),
+            data::synth::mesh::Material::plain([0.5; 3]),
+            7,
+        );
+        let light = data::synth::raster::Light {
+            dir: nalgebra::Vector3::new(0.0, 0.0, 1.0),
+            intensity: 1.0,
+            ambient: 0.0,
+            sky: [0.0; 3],
+        };
         let full = data::synth::raster::render(&mt, &k, &c2w, &light);
         let mut diff = 0usize;
         for i in 0..320 * 240 {

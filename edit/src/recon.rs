@@ -65,7 +65,8 @@ pub fn preprocess(frames: &[RgbFrame]) -> Vec<(RgbFrame, usize, usize, usize)> {
                 }
             }
             let full: Vec<u8> = v.iter().map(|p| p.round().clamp(0.0, 255.0) as u8).collect();
-            let (crop_y, out_h) = if new_h > TARGET_WIDTH { ((new_h - TARGET_WIDTH) / 2, TARGET_WIDTH) } else { (0, new_h) };
+            let (crop_y, out_h) =
+                if new_h > TARGET_WIDTH { ((new_h - TARGET_WIDTH) / 2, TARGET_WIDTH) } else { (0, new_h) };
             let data = full[crop_y * TARGET_WIDTH * 3..(crop_y + out_h) * TARGET_WIDTH * 3].to_vec();
             (RgbFrame { width: TARGET_WIDTH as u32, height: out_h as u32, data }, new_h, crop_y, out_h)
         })
@@ -73,14 +74,32 @@ pub fn preprocess(frames: &[RgbFrame]) -> Vec<(RgbFrame, usize, usize, usize)> {
 }
 
 fn pose_from_3x4(m: &[f32]) -> Pose {
-    let r = Matrix3::new(m[0] as f64, m[1] as f64, m[2] as f64, m[4] as f64, m[5] as f64, m[6] as f64, m[8] as f64, m[9] as f64, m[10] as f64);
-    Pose::from_parts(Translation3::new(m[3] as f64, m[7] as f64, m[11] as f64), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)))
+    let r = Matrix3::new(
+        m[0] as f64,
+        m[1] as f64,
+        m[2] as f64,
+        m[4] as f64,
+        m[5] as f64,
+        m[6] as f64,
+        m[8] as f64,
+        m[9] as f64,
+        m[10] as f64,
+    );
+    Pose::from_parts(
+        Translation3::new(m[3] as f64, m[7] as f64, m[11] as f64),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+    )
 }
 
 /// Reconstruct one scene (all images seen together). `known`: the images' own intrinsics at
 /// their original size, used instead of the predicted ones for unprojection, as the authors do
 /// with AgiBot's calibrated cameras.
-pub fn reconstruct<B: Backend>(model: &Vggt<B>, frames: &[RgbFrame], known: Option<&[Intrinsics]>, device: &B::Device) -> Recon {
+pub fn reconstruct<B: Backend>(
+    model: &Vggt<B>,
+    frames: &[RgbFrame],
+    known: Option<&[Intrinsics]>,
+    device: &B::Device,
+) -> Recon {
     let pre = preprocess(frames);
     let (h, w) = (pre[0].0.height as usize, pre[0].0.width as usize);
     let s = pre.len();
@@ -122,31 +141,28 @@ pub fn reconstruct<B: Backend>(model: &Vggt<B>, frames: &[RgbFrame], known: Opti
     let n = h * w;
     Recon {
         images: pre.into_iter().map(|p| p.0).collect(),
-        depth: (0..s).map(|i| DepthMap { width: w as u32, height: h as u32, metres: dv[i * n..(i + 1) * n].to_vec() }).collect(),
+        depth: (0..s)
+            .map(|i| DepthMap { width: w as u32, height: h as u32, metres: dv[i * n..(i + 1) * n].to_vec() })
+            .collect(),
         conf: (0..s).map(|i| cv[i * n..(i + 1) * n].to_vec()).collect(),
         w2c: (0..s).map(|i| pose_from_3x4(&ev[i * 12..(i + 1) * 12])).collect(),
-        intrinsics: (0..s).map(|i| {
-            let k = &iv[i * 9..(i + 1) * 9];
-            Intrinsics { fx: k[0] as f64, fy: k[4] as f64, ppx: k[2] as f64, ppy: k[5] as f64, width: w as u32, height: h as u32 }
-        }).collect(),
-        points: (0..s).map(|i| pv[i * n * 3..(i + 1) * n * 3].chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()).collect(),
+        intrinsics: (0..s)
+            .map(|i| {
+                let k = &iv[i * 9..(i + 1) * 9];
+                Intrinsics {
+                    fx: k[0] as f64,
+                    fy: k[4] as f64,
+                    ppx: k[2] as f64,
+                    ppy: k[5] as f64,
+                    width: w as u32,
+                    height: h as u32,
+                }
+            })
+            .collect(),
+        points: (0..s)
+            .map(|i| pv[i * n * 3..(i + 1) * n * 3].chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
+            .collect(),
     }
-}
-
-/// A float32 `.npy` (NumPy format 1.0).
-pub fn write_npy(path: &Path, shape: &[usize], data: &[f32]) -> data::Result<()> {
-    let dims = shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ");
-    let dims = if shape.len() == 1 { format!("{dims},") } else { dims };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({dims}), }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut b = b"\x93NUMPY\x01\x00".to_vec();
-    b.extend((header.len() as u16).to_le_bytes());
-    b.extend(header.as_bytes());
-    b.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    data::atomic::write_bytes(path, &b)
 }
 
 /// Value at percentile `p` (0–100) of `v`.
@@ -166,16 +182,30 @@ pub fn write_recon(dir: &Path, r: &Recon, names: &[String], opt: &ReconOptions) 
     for (i, name) in names.iter().enumerate() {
         let d = &r.depth[i];
         write_depth_png(&dir.join(format!("depth/{name}.png")), d, DepthUnit::Millimetre)?;
-        write_npy(&dir.join(format!("depth/{name}.npy")), &[d.height as usize, d.width as usize], &d.metres)?;
-        write_npy(&dir.join(format!("conf/{name}.npy")), &[d.height as usize, d.width as usize], &r.conf[i])?;
-        let img = image::RgbImage::from_raw(r.images[i].width, r.images[i].height, r.images[i].data.clone()).expect("frame size");
+        data::npy::write_f32(
+            &dir.join(format!("depth/{name}.npy")),
+            &[d.height as usize, d.width as usize],
+            &d.metres,
+        )?;
+        data::npy::write_f32(
+            &dir.join(format!("conf/{name}.npy")),
+            &[d.height as usize, d.width as usize],
+            &r.conf[i],
+        )?;
+        let img = image::RgbImage::from_raw(r.images[i].width, r.images[i].height, r.images[i].data.clone())
+            .expect("frame size");
         let ip = dir.join(format!("images/{name}.png"));
-        data::atomic::write_with(&ip, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::DataError::image(&ip, e)))?;
+        data::atomic::write_with(&ip, |tmp| {
+            img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::DataError::image(&ip, e))
+        })?;
         let m = |p: &Pose| -> Vec<Vec<f64>> {
             let h = p.to_homogeneous();
             (0..4).map(|a| (0..4).map(|b| h[(a, b)]).collect()).collect()
         };
-        cams.insert(name.clone(), serde_json::json!({"w2c": m(&r.w2c[i]), "c2w": m(&r.w2c[i].inverse()), "intrinsics": r.intrinsics[i]}));
+        cams.insert(
+            name.clone(),
+            serde_json::json!({"w2c": m(&r.w2c[i]), "c2w": m(&r.w2c[i].inverse()), "intrinsics": r.intrinsics[i]}),
+        );
         let th = percentile(&r.conf[i], opt.conf_percentile);
         for (k, p) in r.points[i].iter().enumerate() {
             if r.conf[i][k] >= th && d.metres[k] > 0.0 && p.iter().all(|c| c.is_finite()) {
@@ -184,7 +214,10 @@ pub fn write_recon(dir: &Path, r: &Recon, names: &[String], opt: &ReconOptions) 
             }
         }
     }
-    cams.insert("world_frame".into(), serde_json::json!("camera of the first image (OpenCV: x right, y down, z forward), metres"));
+    cams.insert(
+        "world_frame".into(),
+        serde_json::json!("camera of the first image (OpenCV: x right, y down, z forward), metres"),
+    );
     data::atomic::write_json(&dir.join("cameras.json"), &cams)?;
     let mut ply = format!("ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n", ply_pts.len()).into_bytes();
     for (p, c) in &ply_pts {

@@ -79,7 +79,12 @@ impl RobotModel {
                 (data::robot::urdf::read_urdf(&p)?, p.parent().map(Path::to_path_buf))
             }
             None if cfg.preset == "g1" => (g1::robot(), None),
-            None => return Err(EditError::Config(format!("robot.preset = \"{}\" needs robot.urdf (only the G1 is built in)", cfg.preset))),
+            None => {
+                return Err(EditError::Config(format!(
+                    "robot.preset = \"{}\" needs robot.urdf (only the G1 is built in)",
+                    cfg.preset
+                )));
+            }
         };
         Self::from_robot(robot, &cfg.preset, urdf_dir.as_deref())
     }
@@ -91,12 +96,19 @@ impl RobotModel {
                     joints: joints.iter().map(|s| s.to_string()).collect(),
                     ee_link: ee.into(),
                     arm_links: names(&format!("arm_{side}_link"), 1..=7, ""),
-                    gripper_links: vec![format!("hand_{side}_base_link"), format!("{side}_finger_a_link"), format!("{side}_finger_b_link")],
+                    gripper_links: vec![
+                        format!("hand_{side}_base_link"),
+                        format!("{side}_finger_a_link"),
+                        format!("{side}_finger_b_link"),
+                    ],
                     finger_joints: fingers.iter().map(|s| s.to_string()).collect(),
                     tcp: [0.0, 0.0, g1::TCP_OFFSET],
                 };
                 (
-                    [arm("left", g1::LEFT_JOINTS, g1::LEFT_FLANGE, g1::LEFT_FINGERS), arm("right", g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, g1::RIGHT_FINGERS)],
+                    [
+                        arm("left", g1::LEFT_JOINTS, g1::LEFT_FLANGE, g1::LEFT_FINGERS),
+                        arm("right", g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, g1::RIGHT_FINGERS),
+                    ],
                     [g1::HEAD_YAW.to_string(), g1::HEAD_PITCH.to_string()],
                     [g1::WAIST_PITCH.to_string(), g1::WAIST_LIFT.to_string()],
                 )
@@ -106,10 +118,22 @@ impl RobotModel {
                     joints: names("Joint", 1..=7, &format!("_{s}")),
                     ee_link: format!("{side}_base_link"),
                     arm_links: names("Link", 1..=7, &format!("_{s}")),
-                    gripper_links: ["Left_00_Link", "Left_01_Link", "Left_2_Link", "Left_Pad_Link", "Left_Support_Link", "Right_00_Link", "Right_01_Link", "Right_2_Link", "Right_Pad_Link", "Right_Support_Link", "base_link"]
-                        .iter()
-                        .map(|l| format!("{hand}_{l}"))
-                        .collect(),
+                    gripper_links: [
+                        "Left_00_Link",
+                        "Left_01_Link",
+                        "Left_2_Link",
+                        "Left_Pad_Link",
+                        "Left_Support_Link",
+                        "Right_00_Link",
+                        "Right_01_Link",
+                        "Right_2_Link",
+                        "Right_Pad_Link",
+                        "Right_Support_Link",
+                        "base_link",
+                    ]
+                    .iter()
+                    .map(|l| format!("{hand}_{l}"))
+                    .collect(),
                     finger_joints: vec![],
                     // The authors' `Gripper2EEFCvt`: the tip 0.23 m along the gripper base's z.
                     tcp: [0.0, 0.0, 0.23],
@@ -125,11 +149,17 @@ impl RobotModel {
         for arm in &arms {
             for j in &arm.joints {
                 if robot.joint(j).is_none() {
-                    return Err(EditError::Config(format!("robot `{}` has no joint `{j}` (preset {preset})", robot.name)));
+                    return Err(EditError::Config(format!(
+                        "robot `{}` has no joint `{j}` (preset {preset})",
+                        robot.name
+                    )));
                 }
             }
             if robot.link_pose(&JointValues::new(), &arm.ee_link).is_none() {
-                return Err(EditError::Config(format!("robot `{}` has no link `{}` reachable from the root (preset {preset})", robot.name, arm.ee_link)));
+                return Err(EditError::Config(format!(
+                    "robot `{}` has no link `{}` reachable from the root (preset {preset})",
+                    robot.name, arm.ee_link
+                )));
             }
         }
         let link_tris = link_triangles(&robot, urdf_dir)?;
@@ -186,22 +216,27 @@ pub fn link_triangles(robot: &Robot, urdf_dir: Option<&Path>) -> Result<HashMap<
     for link in &robot.links {
         let mut tris = vec![];
         for v in &link.visuals {
-        let local: Vec<Tri> = match &v.geometry {
-            Geometry::Box { size } => data::synth::mesh::cuboid(*size),
-            Geometry::Cylinder { radius, length } => data::synth::mesh::cylinder(*radius, *length, 16, (true, true)),
-            Geometry::Sphere { radius } => data::synth::mesh::sphere(*radius, 8),
-            Geometry::Mesh { filename, scale } => {
-            let path = resolve_mesh(filename, urdf_dir);
-            if !cache.contains_key(&path) {
-                cache.insert(path.clone(), load_mesh(&path)?);
-            }
-            cache[&path].iter().map(|t| t.map(|p| Point3::new(p.x * scale[0], p.y * scale[1], p.z * scale[2]))).collect()
-            }
-        };
-        let o = v.origin();
-        tris.extend(local.into_iter().map(|t| t.map(|p| o * p)));
+            let local: Vec<Tri> = match &v.geometry {
+                Geometry::Box { size } => data::synth::mesh::cuboid(*size),
+                Geometry::Cylinder { radius, length } => {
+                    data::synth::mesh::cylinder(*radius, *length, 16, (true, true))
+                }
+                Geometry::Sphere { radius } => data::synth::mesh::sphere(*radius, 8),
+                Geometry::Mesh { filename, scale } => {
+                    let path = resolve_mesh(filename, urdf_dir);
+                    if !cache.contains_key(&path) {
+                        cache.insert(path.clone(), load_mesh(&path)?);
+                    }
+                    cache[&path]
+                        .iter()
+                        .map(|t| t.map(|p| Point3::new(p.x * scale[0], p.y * scale[1], p.z * scale[2])))
+                        .collect()
+                }
+            };
+            let o = v.origin();
+            tris.extend(local.into_iter().map(|t| t.map(|p| o * p)));
         }
-    link_tris.insert(link.name.clone(), tris);
+        link_tris.insert(link.name.clone(), tris);
     }
     Ok(link_tris)
 }
@@ -230,14 +265,22 @@ fn resolve_mesh(filename: &str, urdf_dir: Option<&Path>) -> PathBuf {
 
 /// Triangles of a mesh file (STL, OBJ, DAE), in the file's units.
 pub fn load_mesh(path: &Path) -> Result<Vec<Tri>, EditError> {
-    let scene = mesh_loader::Loader::default().merge_meshes(true).load(path).map_err(|e| EditError::Mesh(path.into(), e.to_string()))?;
+    let scene = mesh_loader::Loader::default()
+        .merge_meshes(true)
+        .load(path)
+        .map_err(|e| EditError::Mesh(path.into(), e.to_string()))?;
     let mut out = vec![];
     for m in &scene.meshes {
         for f in &m.faces {
             let v = |i: u32| m.vertices.get(i as usize).map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
             match (v(f[0]), v(f[1]), v(f[2])) {
                 (Some(a), Some(b), Some(c)) => out.push([a, b, c]),
-                _ => return Err(EditError::Mesh(path.into(), format!("face {f:?} indexes past {} vertices", m.vertices.len()))),
+                _ => {
+                    return Err(EditError::Mesh(
+                        path.into(),
+                        format!("face {f:?} indexes past {} vertices", m.vertices.len()),
+                    ));
+                }
             }
         }
     }
@@ -258,12 +301,20 @@ mod tests {
         for side in ["left", "right"] {
             let s = &side[..1];
             for k in (1..=7).rev() {
-                xml = xml.replace(&format!("idx{:02}_{side}_arm_joint{k}", if side == "left" { 4 + k } else { 11 + k }), &format!("Joint{k}_{s}"));
+                xml = xml.replace(
+                    &format!("idx{:02}_{side}_arm_joint{k}", if side == "left" { 4 + k } else { 11 + k }),
+                    &format!("Joint{k}_{s}"),
+                );
                 xml = xml.replace(&format!("arm_{side}_link{k}\""), &format!("Link{k}_{s}\""));
             }
             xml = xml.replace(&format!("hand_{side}_base_link"), &format!("{side}_base_link"));
         }
-        for (a, b) in [(g1::HEAD_YAW, "joint_head_yaw"), (g1::HEAD_PITCH, "joint_head_pitch"), (g1::WAIST_PITCH, "joint_body_pitch"), (g1::WAIST_LIFT, "joint_lift_body")] {
+        for (a, b) in [
+            (g1::HEAD_YAW, "joint_head_yaw"),
+            (g1::HEAD_PITCH, "joint_head_pitch"),
+            (g1::WAIST_PITCH, "joint_body_pitch"),
+            (g1::WAIST_LIFT, "joint_lift_body"),
+        ] {
             xml = xml.replace(a, b);
         }
         let a2d_robot = data::robot::urdf::parse_urdf(&xml, Path::new("a2d.urdf")).unwrap();
@@ -272,7 +323,8 @@ mod tests {
         a2d.arms[1].ee_link = "Link7_r".into();
         let g = RobotModel::from_robot(g1::robot(), "g1", None).unwrap();
         let arms: [f64; 14] = std::array::from_fn(|k| 0.1 * k as f64 - 0.6);
-        let (qa, qg) = (a2d.values(&arms, [0.0, 0.4], [0.5, 0.27], [0.0; 2]), g.values(&arms, [0.0, 0.4], [0.5, 0.27], [0.0; 2]));
+        let (qa, qg) =
+            (a2d.values(&arms, [0.0, 0.4], [0.5, 0.27], [0.0; 2]), g.values(&arms, [0.0, 0.4], [0.5, 0.27], [0.0; 2]));
         for a in 0..2 {
             let d = (a2d.ee_pose(&qa, a).to_homogeneous() - g.ee_pose(&qg, a).to_homogeneous()).norm();
             assert!(d < 1e-12, "arm {a}: {d}");

@@ -31,14 +31,24 @@ pub struct ObjectBox {
 
 impl ObjectBox {
     pub fn centre(&self) -> Vector3<f64> {
-        Vector3::new(0.5 * (self.min[0] + self.max[0]), 0.5 * (self.min[1] + self.max[1]), 0.5 * (self.min[2] + self.max[2]))
+        Vector3::new(
+            0.5 * (self.min[0] + self.max[0]),
+            0.5 * (self.min[1] + self.max[1]),
+            0.5 * (self.min[2] + self.max[2]),
+        )
     }
     #[inline]
     pub fn contains(&self, p: &Point3<f64>) -> bool {
         (0..3).all(|k| p[k] > self.min[k] && p[k] < self.max[k])
     }
     pub fn corners(&self) -> [Vector3<f64>; 8] {
-        std::array::from_fn(|i| Vector3::new([self.min[0], self.max[0]][i & 1], [self.min[1], self.max[1]][(i >> 1) & 1], [self.min[2], self.max[2]][(i >> 2) & 1]))
+        std::array::from_fn(|i| {
+            Vector3::new(
+                [self.min[0], self.max[0]][i & 1],
+                [self.min[1], self.max[1]][(i >> 1) & 1],
+                [self.min[2], self.max[2]][(i >> 2) & 1],
+            )
+        })
     }
 }
 
@@ -110,17 +120,30 @@ fn split_touching(pts: &[[f32; 3]], rivals: &[usize], seeds: &[Vector3<f64>], o:
                 done.push(r);
             }
         }
-        let taken: Vec<(usize, nalgebra::Vector2<f64>)> = (0..sub.len()).filter_map(|k| owner[k].map(|r| (r, centroid(&sub[k])))).collect();
+        let taken: Vec<(usize, nalgebra::Vector2<f64>)> =
+            (0..sub.len()).filter_map(|k| owner[k].map(|r| (r, centroid(&sub[k])))).collect();
         let mut out = vec![];
         for (k, c) in sub.iter().enumerate() {
-            let r = owner[k].unwrap_or_else(|| taken.iter().min_by(|a, b| (a.1 - centroid(c)).norm().total_cmp(&(b.1 - centroid(c)).norm())).map(|t| t.0).expect("taken parts"));
+            let r = owner[k].unwrap_or_else(|| {
+                taken
+                    .iter()
+                    .min_by(|a, b| (a.1 - centroid(c)).norm().total_cmp(&(b.1 - centroid(c)).norm()))
+                    .map(|t| t.0)
+                    .expect("taken parts")
+            });
             if r == o {
                 out.extend(c.iter().map(|&i| pts[i]));
             }
         }
         return out;
     }
-    pts.iter().filter(|p| rivals.iter().min_by(|&&a, &&b| (xy(p) - seeds[a].xy()).norm().total_cmp(&(xy(p) - seeds[b].xy()).norm())) == Some(&o)).copied().collect()
+    pts.iter()
+        .filter(|p| {
+            rivals.iter().min_by(|&&a, &&b| (xy(p) - seeds[a].xy()).norm().total_cmp(&(xy(p) - seeds[b].xy()).norm()))
+                == Some(&o)
+        })
+        .copied()
+        .collect()
 }
 
 /// Segment the first frame.
@@ -131,7 +154,8 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
     let mut pts: Vec<[f32; 3]> = vec![];
     let mut pix: Vec<(usize, usize)> = vec![];
     for c in 0..3 {
-        let rob = dilate(&mask_of(&render_robot(robot, &parts, &q0, &src.intrinsics[c], &src.c2w[0][c]), |_| true), w, h, 3);
+        let rob =
+            dilate(&mask_of(&render_robot(robot, &parts, &q0, &src.intrinsics[c], &src.c2w[0][c]), |_| true), w, h, 3);
         let un = Unprojector::new(&src.intrinsics[c], &src.c2w[0][c]);
         for (i, &z) in src.depth[0][c].iter().enumerate() {
             if z > 0.0 && !rob[i] {
@@ -144,9 +168,13 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
     let opt = RansacOptions { threshold: 0.005, iterations: 1000 };
     // Only points whose height is plausible for a table top take part (robot base frame, z up).
     let band: Vec<[f32; 3]> = pts.iter().filter(|p| p[2] > 0.3 && p[2] < 1.5).copied().collect();
-    let (plane, inl) = ransac(&band, &opt, Vector3::z(), &mut rng).ok_or_else(|| EditError::Failed("no table plane found in frame 0".into()))?;
+    let (plane, inl) = ransac(&band, &opt, Vector3::z(), &mut rng)
+        .ok_or_else(|| EditError::Failed("no table plane found in frame 0".into()))?;
     if plane.normal().z < 30f64.to_radians().cos() {
-        return Err(EditError::Failed(format!("the dominant plane of frame 0 is tilted {:.0}° from up; not a table", plane.normal().z.acos().to_degrees())));
+        return Err(EditError::Failed(format!(
+            "the dominant plane of frame 0 is tilted {:.0}° from up; not a table",
+            plane.normal().z.acos().to_degrees()
+        )));
     }
     let xs: Vec<[f32; 3]> = inl.iter().map(|&i| band[i]).collect();
     let (tmn, tmx) = percentile_box(&xs, 0.005, 0.995);
@@ -158,18 +186,37 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
             for (o, name) in names.iter().enumerate() {
                 for (c, cam) in CAMERAS.iter().enumerate() {
                     let mask = if cfg.options.segmenter == Segmenter::Truth {
-                        let t = src.truth_dir.as_ref().ok_or_else(|| EditError::Config("options.segmenter = \"truth\" needs a synthetic episode with ground_truth/".into()))?;
+                        let t = src.truth_dir.as_ref().ok_or_else(|| {
+                            EditError::Config(
+                                "options.segmenter = \"truth\" needs a synthetic episode with ground_truth/".into(),
+                            )
+                        })?;
                         let ids: serde_json::Value = data::atomic::read_json(&t.join("instances.json"))?;
-                        let id = ids.as_object().and_then(|m| m.iter().find(|(_, v)| v.as_str() == Some(name)).map(|(k, _)| k.clone()));
-                        let id: u16 = id.and_then(|k| k.parse().ok()).ok_or_else(|| EditError::Input(t.join("instances.json"), format!("no instance named `{name}` (mask_names)")))?;
-                        let (_, _, inst) = data::synth::truth::read_instance_png(&t.join(format!("instance/{cam}/000000.png")))?;
+                        let id = ids
+                            .as_object()
+                            .and_then(|m| m.iter().find(|(_, v)| v.as_str() == Some(name)).map(|(k, _)| k.clone()));
+                        let id: u16 = id.and_then(|k| k.parse().ok()).ok_or_else(|| {
+                            EditError::Input(
+                                t.join("instances.json"),
+                                format!("no instance named `{name}` (mask_names)"),
+                            )
+                        })?;
+                        let (_, _, inst) =
+                            data::synth::truth::read_instance_png(&t.join(format!("instance/{cam}/000000.png")))?;
                         inst.into_iter().map(|v| v == id).collect::<Vec<bool>>()
                     } else {
-                        let d = cfg.options.mask_dir.as_ref().ok_or_else(|| EditError::Config("options.segmenter = \"files\" needs options.mask_dir".into()))?;
+                        let d = cfg.options.mask_dir.as_ref().ok_or_else(|| {
+                            EditError::Config("options.segmenter = \"files\" needs options.mask_dir".into())
+                        })?;
                         let p = ["png", "jpg"].iter().map(|e| d.join(format!("{cam}_{name}.{e}"))).find(|p| p.exists());
                         match p {
                             Some(p) => read_mask(&p, w, h)?,
-                            None if c == 0 => return Err(EditError::Input(d.join(format!("{cam}_{name}.png")), "mask of the head view missing".into())),
+                            None if c == 0 => {
+                                return Err(EditError::Input(
+                                    d.join(format!("{cam}_{name}.png")),
+                                    "mask of the head view missing".into(),
+                                ));
+                            }
                             None => continue,
                         }
                     };
@@ -189,7 +236,14 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
         Segmenter::Auto => {
             let above: Vec<[f32; 3]> = pts
                 .iter()
-                .filter(|p| plane.signed_distance(p) > cfg.desktop_z_thres && (p[0] as f64) > table_xy[0] && (p[0] as f64) < table_xy[1] && (p[1] as f64) > table_xy[2] && (p[1] as f64) < table_xy[3] && plane.signed_distance(p) < 0.5)
+                .filter(|p| {
+                    plane.signed_distance(p) > cfg.desktop_z_thres
+                        && (p[0] as f64) > table_xy[0]
+                        && (p[0] as f64) < table_xy[1]
+                        && (p[1] as f64) > table_xy[2]
+                        && (p[1] as f64) < table_xy[3]
+                        && plane.signed_distance(p) < 0.5
+                })
                 .copied()
                 .collect();
             let comps = voxel_components(&above, 0.01, 50);
@@ -203,15 +257,29 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
                 }
             }
             if seeds.len() < names.len() || comps.is_empty() {
-                return Err(EditError::Failed(format!("automatic segmentation: {} skill positions and {} clusters above the table for {} objects; give masks (options.segmenter = \"files\")", seeds.len(), comps.len(), names.len())));
+                return Err(EditError::Failed(format!(
+                    "automatic segmentation: {} skill positions and {} clusters above the table for {} objects; give masks (options.segmenter = \"files\")",
+                    seeds.len(),
+                    comps.len(),
+                    names.len()
+                )));
             }
             let xy = |p: &[f32; 3]| nalgebra::Vector2::new(p[0] as f64, p[1] as f64);
             // Each seed takes the cluster with the point nearest to it; seeds that take the same
             // cluster (objects touching) split it by nearest seed.
-            let pick: Vec<usize> = seeds.iter().map(|q| (0..comps.len()).min_by(|&a, &b| {
-                let d = |c: usize| comps[c].iter().map(|&i| (xy(&above[i]) - q.xy()).norm()).fold(f64::INFINITY, f64::min);
-                d(a).total_cmp(&d(b))
-            }).expect("clusters")).collect();
+            let pick: Vec<usize> = seeds
+                .iter()
+                .map(|q| {
+                    (0..comps.len())
+                        .min_by(|&a, &b| {
+                            let d = |c: usize| {
+                                comps[c].iter().map(|&i| (xy(&above[i]) - q.xy()).norm()).fold(f64::INFINITY, f64::min)
+                            };
+                            d(a).total_cmp(&d(b))
+                        })
+                        .expect("at least one cluster (checked above)")
+                })
+                .collect();
             for (o, &c) in pick.iter().enumerate() {
                 let rivals: Vec<usize> = (0..seeds.len()).filter(|&k| pick[k] == c).collect();
                 let pts: Vec<[f32; 3]> = comps[c].iter().map(|&i| above[i]).collect();
@@ -241,7 +309,11 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
         .map(|s| {
             (s.kind == Kind::Skill).then(|| {
                 let p = tcp(robot, src, s.start.saturating_sub(1), s.arm);
-                (0..objects.len()).min_by(|&a, &b| (objects[a].centre() - p).xy().norm().total_cmp(&(objects[b].centre() - p).xy().norm())).expect("objects")
+                (0..objects.len())
+                    .min_by(|&a, &b| {
+                        (objects[a].centre() - p).xy().norm().total_cmp(&(objects[b].centre() - p).xy().norm())
+                    })
+                    .expect("a segmentation has at least one object")
             })
         })
         .collect();

@@ -49,7 +49,8 @@ pub fn parse_manual(frames: &BTreeMap<String, usize>, moving: &[usize], n: usize
     let prepare = frames.get("prepare").copied().unwrap_or(30);
     let end = frames.get("end").copied().ok_or_else(|| bad("missing `end`".into()))?;
     let end = (end + 1).min(n);
-    let mut keys: Vec<(usize, &String)> = frames.iter().filter(|(k, _)| *k != "prepare" && *k != "end").map(|(k, v)| (*v, k)).collect();
+    let mut keys: Vec<(usize, &String)> =
+        frames.iter().filter(|(k, _)| *k != "prepare" && *k != "end").map(|(k, v)| (*v, k)).collect();
     keys.sort();
     if keys.is_empty() {
         return Err(bad("no segments".into()));
@@ -78,12 +79,17 @@ pub fn parse_manual(frames: &BTreeMap<String, usize>, moving: &[usize], n: usize
         } else if rest == "copy" {
             Kind::Copy
         } else {
-            return Err(bad(format!("unknown key `{key}` (prepare, motion-k, skill-k, left-/right- prefixes, -dual, copy, end)")));
+            return Err(bad(format!(
+                "unknown key `{key}` (prepare, motion-k, skill-k, left-/right- prefixes, -dual, copy, end)"
+            )));
         };
         let arm = match arm {
             Some(a) => a,
             None if moving.len() == 1 => moving[0],
-            None => out.last().map(|s| s.arm).ok_or_else(|| bad(format!("`{key}` has no arm prefix in a dual-arm task and no segment before it")))?,
+            None => out
+                .last()
+                .map(|s| s.arm)
+                .ok_or_else(|| bad(format!("`{key}` has no arm prefix in a dual-arm task and no segment before it")))?,
         };
         if !moving.contains(&arm) && kind != Kind::Copy {
             return Err(bad(format!("`{key}` moves the {} arm, which is in fixed_arms", ["left", "right"][arm])));
@@ -133,17 +139,20 @@ pub fn parse_auto(gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: u
         }
     }
     if marks.iter().all(|m| m.2 != Kind::Skill) {
-        return Err(EditError::Failed("automatic parsing: no gripper closes or opens in the source; give parsing_frames".into()));
+        return Err(EditError::Failed(
+            "automatic parsing: no gripper closes or opens in the source; give parsing_frames".into(),
+        ));
     }
     marks.sort_by_key(|m| (m.0, m.1));
     marks.dedup_by_key(|m| m.0);
     // After an arm's last release its skill runs to the end (moving rigidly with what it placed),
     // as in the released configs, instead of a motion back to the source's pose.
     for &a in moving {
-        if let Some(last) = marks.iter().rposition(|m| m.1 == a) {
-            if marks[last].2 == Kind::Motion && marks[..last].iter().any(|m| m.1 == a && m.2 == Kind::Skill) {
-                marks.remove(last);
-            }
+        if let Some(last) = marks.iter().rposition(|m| m.1 == a)
+            && marks[last].2 == Kind::Motion
+            && marks[..last].iter().any(|m| m.1 == a && m.2 == Kind::Skill)
+        {
+            marks.remove(last);
         }
     }
     let mut segments = vec![];
@@ -153,7 +162,8 @@ pub fn parse_auto(gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: u
         let c = count.entry((a, k)).or_insert(0);
         *c += 1;
         let kind = if k == Kind::Motion { "motion" } else { "skill" };
-        let name = if moving.len() == 1 { format!("{kind}-{c}") } else { format!("{}-{kind}-{c}", ["left", "right"][a]) };
+        let name =
+            if moving.len() == 1 { format!("{kind}-{c}") } else { format!("{}-{kind}-{c}", ["left", "right"][a]) };
         segments.push(Segment { name, arm: a, kind: k, start: s, end: e });
     }
     Ok(Parsed { prepare, segments })
@@ -162,12 +172,19 @@ pub fn parse_auto(gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: u
 /// Parsing from AgiBot `task_info` action segments: within each action segment of a moving
 /// arm, the motion runs until `pre` frames before the gripper's close/open inside it and the
 /// skill from there to the segment's end (an action segment without a gripper event is a skill).
-pub fn parse_task_info(actions: &[data::task_info::ActionSegment], gripper: &[[f64; 2]], moving: &[usize], prepare: usize, pre: usize) -> Result<Parsed> {
+pub fn parse_task_info(
+    actions: &[data::task_info::ActionSegment],
+    gripper: &[[f64; 2]],
+    moving: &[usize],
+    prepare: usize,
+    pre: usize,
+) -> Result<Parsed> {
     let n = gripper.len();
     if actions.is_empty() {
         return Err(EditError::Failed("task_info has no action segments; give parsing_frames".into()));
     }
-    let events: Vec<(usize, usize)> = moving.iter().flat_map(|&a| gripper_events(gripper, a).into_iter().map(move |(t, _)| (t, a))).collect();
+    let events: Vec<(usize, usize)> =
+        moving.iter().flat_map(|&a| gripper_events(gripper, a).into_iter().map(move |(t, _)| (t, a))).collect();
     let mut segments = vec![];
     let mut count = [[0usize; 2]; 2];
     for act in actions {
@@ -184,7 +201,13 @@ pub fn parse_task_info(actions: &[data::task_info::ActionSegment], gripper: &[[f
         let split = ev.map_or(s, |(t, _)| t.saturating_sub(pre).max(s));
         if split > s {
             count[arm][0] += 1;
-            segments.push(Segment { name: name(Kind::Motion, count[arm][0]), arm, kind: Kind::Motion, start: s, end: split });
+            segments.push(Segment {
+                name: name(Kind::Motion, count[arm][0]),
+                arm,
+                kind: Kind::Motion,
+                start: s,
+                end: split,
+            });
         }
         count[arm][1] += 1;
         segments.push(Segment { name: name(Kind::Skill, count[arm][1]), arm, kind: Kind::Skill, start: split, end: e });
@@ -216,20 +239,45 @@ mod tests {
 
     #[test]
     fn released_mug_to_basket_parsing() {
-        let f = frames(&[("prepare", 30), ("motion-1", 0), ("skill-1", 90), ("motion-2", 240), ("skill-2", 270), ("end", 480)]);
+        let f = frames(&[
+            ("prepare", 30),
+            ("motion-1", 0),
+            ("skill-1", 90),
+            ("motion-2", 240),
+            ("skill-2", 270),
+            ("end", 480),
+        ]);
         let p = parse_manual(&f, &[1], 481).unwrap();
         assert_eq!(p.prepare, 30);
         let s: Vec<(usize, Kind, usize, usize)> = p.segments.iter().map(|s| (s.arm, s.kind, s.start, s.end)).collect();
-        assert_eq!(s, vec![(1, Kind::Motion, 0, 90), (1, Kind::Skill, 90, 240), (1, Kind::Motion, 240, 270), (1, Kind::Skill, 270, 481)]);
+        assert_eq!(
+            s,
+            vec![
+                (1, Kind::Motion, 0, 90),
+                (1, Kind::Skill, 90, 240),
+                (1, Kind::Motion, 240, 270),
+                (1, Kind::Skill, 270, 481)
+            ]
+        );
         // Dual-arm keys and the unprefixed one after them (scan_barcode).
-        let f = frames(&[("prepare", 30), ("left-motion-1", 20), ("left-skill-1", 70), ("right-motion-1", 310), ("skill-2", 600), ("end", 709)]);
+        let f = frames(&[
+            ("prepare", 30),
+            ("left-motion-1", 20),
+            ("left-skill-1", 70),
+            ("right-motion-1", 310),
+            ("skill-2", 600),
+            ("end", 709),
+        ]);
         let p = parse_manual(&f, &[0, 1], 710).unwrap();
         assert_eq!(p.segments.last().unwrap().arm, 1);
         assert_eq!(p.segments[0].arm, 0);
         // Errors name the key.
         let e = parse_manual(&frames(&[("motion-1", 0), ("grasp", 5), ("end", 9)]), &[1], 10).unwrap_err().to_string();
         assert!(e.contains("grasp"), "{e}");
-        let e = parse_manual(&frames(&[("motion-1", 0), ("right-skill-1", 5), ("end", 9)]), &[0], 10).map(|_| ()).unwrap_err().to_string();
+        let e = parse_manual(&frames(&[("motion-1", 0), ("right-skill-1", 5), ("end", 9)]), &[0], 10)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("fixed_arms") && e.contains("right-skill-1"), "{e}");
     }
 
@@ -242,15 +290,26 @@ mod tests {
         assert_eq!(gripper_events(&g, 1), vec![(80, true), (150, false)]);
         let p = parse_auto(&g, &[1], 30, 20, 10).unwrap();
         let s: Vec<(Kind, usize, usize)> = p.segments.iter().map(|s| (s.kind, s.start, s.end)).collect();
-        assert_eq!(s, vec![(Kind::Motion, 0, 60), (Kind::Skill, 60, 90), (Kind::Motion, 90, 130), (Kind::Skill, 130, 200)]);
-        assert!(parse_auto(&vec![[0.0; 2]; 10], &[1], 30, 5, 5).is_err());
+        assert_eq!(
+            s,
+            vec![(Kind::Motion, 0, 60), (Kind::Skill, 60, 90), (Kind::Motion, 90, 130), (Kind::Skill, 130, 200)]
+        );
+        assert!(parse_auto(&[[0.0; 2]; 10], &[1], 30, 5, 5).is_err());
         // Both arms allowed to move, only the right one acts: the left gets no segments.
         let both = parse_auto(&g, &[0, 1], 30, 20, 10).unwrap();
         assert!(both.segments.iter().all(|s| s.arm == 1) && both.segments[0].name == "right-motion-1");
         // From task_info: Pick [0, 120), Place [120, 200).
-        let seg = |a, b, s: &str| data::task_info::ActionSegment { start_frame: a, end_frame: b, action_text: String::new(), skill: s.into() };
+        let seg = |a, b, s: &str| data::task_info::ActionSegment {
+            start_frame: a,
+            end_frame: b,
+            action_text: String::new(),
+            skill: s.into(),
+        };
         let p = parse_task_info(&[seg(0, 120, "Pick"), seg(120, 200, "Place")], &g, &[1], 30, 20).unwrap();
         let s: Vec<(Kind, usize, usize)> = p.segments.iter().map(|s| (s.kind, s.start, s.end)).collect();
-        assert_eq!(s, vec![(Kind::Motion, 0, 60), (Kind::Skill, 60, 120), (Kind::Motion, 120, 130), (Kind::Skill, 130, 200)]);
+        assert_eq!(
+            s,
+            vec![(Kind::Motion, 0, 60), (Kind::Skill, 60, 120), (Kind::Motion, 120, 130), (Kind::Skill, 130, 200)]
+        );
     }
 }

@@ -84,15 +84,23 @@ fn read_c2w(path: &Path, cam: &str, n: usize) -> Result<Vec<Pose>> {
     let v: serde_json::Value = data::atomic::read_json(path)?;
     let list = v[cam]["c2w"].as_array().ok_or_else(|| EditError::Input(path.into(), format!("missing `{cam}.c2w`")))?;
     if list.len() < n {
-        return Err(EditError::Input(path.into(), format!("`{cam}.c2w` has {} entries, the episode {n} frames", list.len())));
+        return Err(EditError::Input(
+            path.into(),
+            format!("`{cam}.c2w` has {} entries, the episode {n} frames", list.len()),
+        ));
     }
     list.iter()
         .take(n)
         .enumerate()
         .map(|(i, m)| {
             let r: Option<Vec<Vec<f64>>> = serde_json::from_value(m.clone()).ok();
-            let r = r.filter(|r| r.len() == 4 && r.iter().all(|row| row.len() == 4)).ok_or_else(|| EditError::Input(path.into(), format!("`{cam}.c2w[{i}]` is not a 4×4 matrix")))?;
-            Ok(data::geom::pose_from_rt([[r[0][0], r[0][1], r[0][2]], [r[1][0], r[1][1], r[1][2]], [r[2][0], r[2][1], r[2][2]]], [r[0][3], r[1][3], r[2][3]]))
+            let r = r
+                .filter(|r| r.len() == 4 && r.iter().all(|row| row.len() == 4))
+                .ok_or_else(|| EditError::Input(path.into(), format!("`{cam}.c2w[{i}]` is not a 4×4 matrix")))?;
+            Ok(data::geom::pose_from_rt(
+                [[r[0][0], r[0][1], r[0][2]], [r[1][0], r[1][1], r[1][2]], [r[2][0], r[2][1], r[2][2]]],
+                [r[0][3], r[1][3], r[2][3]],
+            ))
         })
         .collect()
 }
@@ -100,7 +108,13 @@ fn read_c2w(path: &Path, cam: &str, n: usize) -> Result<Vec<Pose>> {
 impl SourceDemo {
     /// Open episode `episode` of task `task` under an AgiBot-World `root`, with depth from `src`.
     /// `max_frames` truncates long episodes (for quick runs).
-    pub fn open(root: &Path, task: &str, episode: &str, src: &DepthSource, max_frames: Option<usize>) -> Result<SourceDemo> {
+    pub fn open(
+        root: &Path,
+        task: &str,
+        episode: &str,
+        src: &DepthSource,
+        max_frames: Option<usize>,
+    ) -> Result<SourceDemo> {
         let ep = RawEpisode::open(root, task, episode)?;
         let n = max_frames.map_or(ep.n_frames, |m| m.min(ep.n_frames));
         let truth_dir = root.join("ground_truth").join(task).join(episode);
@@ -122,10 +136,10 @@ impl SourceDemo {
                 for cam in CAMERAS {
                     let p = depth_path(i, cam);
                     let d = read_depth_png(&p, unit)?;
-                    if let Some(first) = out.first() {
-                        if first.len() != d.metres.len() {
-                            return Err(EditError::Input(p, "depth size differs from the head view's".into()));
-                        }
+                    if let Some(first) = out.first()
+                        && first.len() != d.metres.len()
+                    {
+                        return Err(EditError::Input(p, "depth size differs from the head view's".into()));
                     }
                     out.push(d.metres);
                 }
@@ -137,21 +151,25 @@ impl SourceDemo {
         let mut depth = depth;
         if let DepthSource::Noisy { seed } = src {
             depth.par_iter_mut().enumerate().for_each(|(i, views)| {
-                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
+                let mut rng =
+                    rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
                 for v in views.iter_mut() {
-                    data::vgep::corrupt_depth(v, &mut rng);
+                    data::depth::corrupt_depth(v, &mut rng);
                 }
             });
         }
         let intrinsics = ep.intrinsics.map(|k| k.resized(width as u32, height as u32));
         let c2w: Vec<[Pose; 3]> = match (src, &truth_dir) {
             (DepthSource::Truth | DepthSource::Noisy { .. }, Some(t)) => {
-                let cams: Vec<Vec<Pose>> = CAMERAS.iter().map(|c| read_c2w(&t.join("cameras.json"), c, n)).collect::<Result<_>>()?;
+                let cams: Vec<Vec<Pose>> =
+                    CAMERAS.iter().map(|c| read_c2w(&t.join("cameras.json"), c, n)).collect::<Result<_>>()?;
                 (0..n).map(|i| [cams[0][i], cams[1][i], cams[2][i]]).collect()
             }
             _ => (0..n).map(|i| [ep.extrinsics[0][i], ep.extrinsics[1][i], ep.extrinsics[2][i]]).collect(),
         };
-        let first_rgb: Vec<RgbFrame> = (0..3).map(|c| ep.frames(c, &[0]).map(|mut f| nearest_resize(&f.remove(0), width, height))).collect::<std::result::Result<_, _>>()?;
+        let first_rgb: Vec<RgbFrame> = (0..3)
+            .map(|c| ep.frames(c, &[0]).map(|mut f| nearest_resize(&f.remove(0), width, height)))
+            .collect::<std::result::Result<_, _>>()?;
         let first_rgb: [RgbFrame; 3] = first_rgb.try_into().map_err(|_| EditError::Failed("three views".into()))?;
         Self::assemble(&ep, n, width, height, intrinsics, c2w, depth, first_rgb, truth_dir)
     }
@@ -160,7 +178,16 @@ impl SourceDemo {
     /// depth below the `conf_percentile`-th confidence percentile of its view (or ≤ 0.1) is
     /// dropped, as released; VGGT's world (the head camera of each call) is lifted to the robot
     /// world with the head's aligned extrinsics of that frame.
-    pub fn reconstruct<B: burn::prelude::Backend>(root: &Path, task: &str, episode: &str, model: &models::vggt::Vggt<B>, device: &B::Device, conf_percentile: f64, max_frames: Option<usize>, progress: &dyn Fn(usize, usize)) -> Result<SourceDemo> {
+    pub fn reconstruct<B: burn::prelude::Backend>(
+        root: &Path,
+        task: &str,
+        episode: &str,
+        model: &models::vggt::Vggt<B>,
+        device: &B::Device,
+        conf_percentile: f64,
+        max_frames: Option<usize>,
+        progress: &dyn Fn(usize, usize),
+    ) -> Result<SourceDemo> {
         let ep = RawEpisode::open(root, task, episode)?;
         let n = max_frames.map_or(ep.n_frames, |m| m.min(ep.n_frames));
         let (mut depth, mut c2w) = (vec![], vec![]);
@@ -168,7 +195,8 @@ impl SourceDemo {
         const BATCH: usize = 16;
         for f0 in (0..n).step_by(BATCH) {
             let idx: Vec<usize> = (f0..(f0 + BATCH).min(n)).collect();
-            let views: Vec<Vec<RgbFrame>> = (0..3).map(|c| ep.frames(c, &idx)).collect::<std::result::Result<_, _>>()?;
+            let views: Vec<Vec<RgbFrame>> =
+                (0..3).map(|c| ep.frames(c, &idx)).collect::<std::result::Result<_, _>>()?;
             for (k, &i) in idx.iter().enumerate() {
                 let imgs: Vec<RgbFrame> = (0..3).map(|c| views[c][k].clone()).collect();
                 let r = crate::recon::reconstruct(model, &imgs, Some(&ep.intrinsics), device);
@@ -192,7 +220,12 @@ impl SourceDemo {
                 c2w.push(std::array::from_fn(|c| head * r.w2c[0] * r.w2c[c].inverse()));
                 if geometry.is_none() {
                     let (w, h) = (r.depth[0].width as usize, r.depth[0].height as usize);
-                    geometry = Some((w, h, [r.intrinsics[0], r.intrinsics[1], r.intrinsics[2]], [r.images[0].clone(), r.images[1].clone(), r.images[2].clone()]));
+                    geometry = Some((
+                        w,
+                        h,
+                        [r.intrinsics[0], r.intrinsics[1], r.intrinsics[2]],
+                        [r.images[0].clone(), r.images[1].clone(), r.images[2].clone()],
+                    ));
                 }
                 depth.push(d3.try_into().expect("three views"));
                 progress(i + 1, n);
@@ -202,20 +235,36 @@ impl SourceDemo {
         Self::assemble(&ep, n, width, height, intrinsics, c2w, depth, first_rgb, None)
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn assemble(ep: &RawEpisode, n: usize, width: usize, height: usize, intrinsics: [Intrinsics; 3], c2w: Vec<[Pose; 3]>, depth: Vec<[Vec<f32>; 3]>, first_rgb: [RgbFrame; 3], truth_dir: Option<PathBuf>) -> Result<SourceDemo> {
+    fn assemble(
+        ep: &RawEpisode,
+        n: usize,
+        width: usize,
+        height: usize,
+        intrinsics: [Intrinsics; 3],
+        c2w: Vec<[Pose; 3]>,
+        depth: Vec<[Vec<f32>; 3]>,
+        first_rgb: [RgbFrame; 3],
+        truth_dir: Option<PathBuf>,
+    ) -> Result<SourceDemo> {
         let (task, episode) = (&ep.task_id, &ep.episode_id);
         let pp = &ep.paths.proprio;
         let jp = &ep.proprio.joint_position;
         if jp.row_len() != 14 {
-            return Err(EditError::Input(pp.clone(), format!("state/joint/position has {} columns, expected 14", jp.row_len())));
+            return Err(EditError::Input(
+                pp.clone(),
+                format!("state/joint/position has {} columns, expected 14", jp.row_len()),
+            ));
         }
         let joints = (0..n).map(|i| std::array::from_fn(|k| jp.row(i)[k])).collect();
         let eff = &ep.proprio.effector_position;
-        let gripper = (0..n).map(|i| if eff.row_len() >= 2 { [eff.row(i)[0], eff.row(i)[1]] } else { [0.0; 2] }).collect();
+        let gripper =
+            (0..n).map(|i| if eff.row_len() >= 2 { [eff.row(i)[0], eff.row(i)[1]] } else { [0.0; 2] }).collect();
         let cmd = ep.proprio.action_effector_full(pp)?;
-        let gripper_cmd = (0..n).map(|i| if cmd.row_len() >= 2 { [cmd.row(i)[0], cmd.row(i)[1]] } else { [0.0; 2] }).collect();
-        let row2 = |a: &data::h5::Array<f64>| if a.rows() > 0 && a.row_len() >= 2 { [a.row(0)[0], a.row(0)[1]] } else { [0.0; 2] };
+        let gripper_cmd =
+            (0..n).map(|i| if cmd.row_len() >= 2 { [cmd.row(i)[0], cmd.row(i)[1]] } else { [0.0; 2] }).collect();
+        let row2 = |a: &data::h5::Array<f64>| {
+            if a.rows() > 0 && a.row_len() >= 2 { [a.row(0)[0], a.row(0)[1]] } else { [0.0; 2] }
+        };
         Ok(SourceDemo {
             name: format!("{task}_{episode}"),
             n,

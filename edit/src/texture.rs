@@ -11,7 +11,13 @@ use crate::segment::SceneSeg;
 use crate::source::SourceDemo;
 use data::video::RgbFrame;
 
-pub fn retexture(src: &SourceDemo, robot: &RobotModel, seg: &SceneSeg, tex: &image::RgbImage, tile: f64) -> ([RgbFrame; 3], usize) {
+pub fn retexture(
+    src: &SourceDemo,
+    robot: &RobotModel,
+    seg: &SceneSeg,
+    tex: &image::RgbImage,
+    tile: f64,
+) -> ([RgbFrame; 3], usize) {
     let parts = RobotParts::new(robot);
     let q0 = robot.values(&src.joints[0], src.head, src.waist, src.gripper[0]);
     let (tw, th) = (tex.width() as f64, tex.height() as f64);
@@ -26,12 +32,22 @@ pub fn retexture(src: &SourceDemo, robot: &RobotModel, seg: &SceneSeg, tex: &ima
             .enumerate()
             .filter(|(i, z)| **z > 0.0 && !rob[*i])
             .map(|(i, &z)| (i, un.at(i, z)))
-            .filter(|(_, p)| seg.plane.signed_distance(p).abs() < 0.006 && (p[0] as f64) > t[0] && (p[0] as f64) < t[1] && (p[1] as f64) > t[2] && (p[1] as f64) < t[3])
+            .filter(|(_, p)| {
+                seg.plane.signed_distance(p).abs() < 0.006
+                    && (p[0] as f64) > t[0]
+                    && (p[0] as f64) < t[1]
+                    && (p[1] as f64) > t[2]
+                    && (p[1] as f64) < t[3]
+            })
             // Not an object's own surface (a basket's floor lies on the table plane too).
-            .filter(|(_, p)| !seg.objects.iter().any(|b| b.contains(&nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))))
+            .filter(|(_, p)| {
+                !seg.objects.iter().any(|b| b.contains(&nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)))
+            })
             .collect();
         let orig = f.data.clone();
-        let lum = |i: usize| (orig[3 * i] as f64 * 0.299 + orig[3 * i + 1] as f64 * 0.587 + orig[3 * i + 2] as f64 * 0.114).max(1.0);
+        let lum = |i: usize| {
+            (orig[3 * i] as f64 * 0.299 + orig[3 * i + 1] as f64 * 0.587 + orig[3 * i + 2] as f64 * 0.114).max(1.0)
+        };
         let mean = table.iter().map(|(i, _)| lum(*i)).sum::<f64>() / table.len().max(1) as f64;
         for (i, p) in &table {
             let u = ((p[0] as f64 / tile).rem_euclid(1.0) * tw) as u32;

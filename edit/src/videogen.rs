@@ -16,14 +16,17 @@ use crate::{EditError, Result};
 use data::camera::{CAMERAS, read_extrinsics_aligned, read_intrinsics};
 use data::geom::Pose;
 use data::proprio::ProprioStats;
-use data::video::{RgbFrame, VideoCodec, write_video};
 use data::vgep::{Crop, Enabled, Episode, arms, psnr, ssim, to_rgb, view_frame, window};
+use data::video::{RgbFrame, VideoCodec, write_video};
 use std::path::{Path, PathBuf};
 
 fn npz_array(path: &Path, descr: &str) -> Result<(Vec<usize>, Vec<u8>)> {
     let (d, shape, bytes) = crate::npz::read(path)?;
     if d != descr || shape.len() != 4 || shape[1] != 3 {
-        return Err(EditError::Input(path.into(), format!("expected arr_0 of dtype {descr} and shape (T, 3, H, W), found {d} {shape:?}")));
+        return Err(EditError::Input(
+            path.into(),
+            format!("expected arr_0 of dtype {descr} and shape (T, 3, H, W), found {d} {shape:?}"),
+        ));
     }
     Ok((shape, bytes))
 }
@@ -33,18 +36,37 @@ pub fn open_demo(dir: &Path) -> Result<Episode> {
     let (shape, depth) = npz_array(&dir.join("depthmap.npz"), "<u2")?;
     let (cshape, canny) = npz_array(&dir.join("depthmap_canny.npz"), "|u1")?;
     if cshape != shape {
-        return Err(EditError::Input(dir.join("depthmap_canny.npz"), format!("shape {cshape:?} differs from depthmap.npz {shape:?}")));
+        return Err(EditError::Input(
+            dir.join("depthmap_canny.npz"),
+            format!("shape {cshape:?} differs from depthmap.npz {shape:?}"),
+        ));
     }
     let (n, h, w) = (shape[0], shape[2], shape[3]);
     let plane = h * w;
-    let depth: Vec<[Vec<f32>; 3]> = (0..n).map(|t| std::array::from_fn(|v| (0..plane).map(|i| { let k = 2 * ((t * 3 + v) * plane + i); u16::from_le_bytes([depth[k], depth[k + 1]]) as f32 / 1000.0 }).collect())).collect();
-    let canny: Vec<[Vec<u8>; 3]> = (0..n).map(|t| std::array::from_fn(|v| canny[(t * 3 + v) * plane..(t * 3 + v + 1) * plane].to_vec())).collect();
+    let depth: Vec<[Vec<f32>; 3]> = (0..n)
+        .map(|t| {
+            std::array::from_fn(|v| {
+                (0..plane)
+                    .map(|i| {
+                        let k = 2 * ((t * 3 + v) * plane + i);
+                        u16::from_le_bytes([depth[k], depth[k + 1]]) as f32 / 1000.0
+                    })
+                    .collect()
+            })
+        })
+        .collect();
+    let canny: Vec<[Vec<u8>; 3]> =
+        (0..n).map(|t| std::array::from_fn(|v| canny[(t * 3 + v) * plane..(t * 3 + v + 1) * plane].to_vec())).collect();
     let mut first = vec![];
     let mut ks = vec![];
     for cam in CAMERAS {
         let p = dir.join(format!("{cam}_frame.png"));
         let img = image::open(&p).map_err(|e| data::DataError::image(&p, e))?.to_rgb8();
-        let img = if (img.width() as usize, img.height() as usize) != (w, h) { image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle) } else { img };
+        let img = if (img.width() as usize, img.height() as usize) != (w, h) {
+            image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle)
+        } else {
+            img
+        };
         first.push(RgbFrame { width: w as u32, height: h as u32, data: img.into_raw() });
         ks.push(read_intrinsics(&dir.join(format!("{cam}_intrinsic_params.json")), w as u32, h as u32)?);
     }
@@ -67,7 +89,17 @@ pub fn open_demo(dir: &Path) -> Result<Episode> {
     let tool = meta.as_ref().and_then(|m| m["tool_offset_m"].as_f64()).unwrap_or(data::vgep::TOOL_OFFSET);
     let name = dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "demo".into());
     let first: [RgbFrame; 3] = first.try_into().map_err(|_| EditError::Failed("three views".into()))?;
-    Ok(Episode::from_memory(&name, ks.try_into().map_err(|_| EditError::Failed("three views".into()))?, c2w, (ee, tool), gripper, vec![first], depth, canny, (w, h))?)
+    Ok(Episode::from_memory(
+        &name,
+        ks.try_into().map_err(|_| EditError::Failed("three views".into()))?,
+        c2w,
+        (ee, tool),
+        gripper,
+        vec![first],
+        depth,
+        canny,
+        (w, h),
+    )?)
 }
 
 /// The first frame of each view repeated over the whole episode (`[N][3 views]`, planar
@@ -107,7 +139,12 @@ pub fn measure(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize)) -
 }
 
 /// Truth above generated for each view, at `cols` frames spread over the episode (×4 nearest).
-pub fn contact_sheet(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usize), cols: usize) -> Result<image::RgbImage> {
+pub fn contact_sheet(
+    ep: &Episode,
+    frames: &[[Vec<f32>; 3]],
+    (h, w): (usize, usize),
+    cols: usize,
+) -> Result<image::RgbImage> {
     let n = frames.len();
     let ks: Vec<usize> = (0..cols).map(|j| j * (n - 1) / (cols - 1).max(1)).collect();
     let crops: [Crop; 3] = std::array::from_fn(|v| Crop::full(&ep.intrinsics[v]));
@@ -123,7 +160,11 @@ pub fn contact_sheet(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usi
                 for y in 0..h {
                     for x in 0..w {
                         let i = (y * w + x) * 3;
-                        img.put_pixel((j * w + x) as u32, (r * h + y) as u32, image::Rgb([f.data[i], f.data[i + 1], f.data[i + 2]]));
+                        img.put_pixel(
+                            (j * w + x) as u32,
+                            (r * h + y) as u32,
+                            image::Rgb([f.data[i], f.data[i + 1], f.data[i + 2]]),
+                        );
                     }
                 }
             }
@@ -133,7 +174,13 @@ pub fn contact_sheet(ep: &Episode, frames: &[[Vec<f32>; 3]], (h, w): (usize, usi
 }
 
 /// Write one generated demo (frames `[N][3 views]`, planar [−1, 1]) to `<out>/<name>/`.
-pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (usize, usize), metrics: Option<(serde_json::Value, image::RgbImage)>) -> Result<PathBuf> {
+pub fn write_generated(
+    out: &Path,
+    name: &str,
+    frames: &[[Vec<f32>; 3]],
+    size: (usize, usize),
+    metrics: Option<(serde_json::Value, image::RgbImage)>,
+) -> Result<PathBuf> {
     let dest = out.join(name);
     if dest.exists() {
         return Err(EditError::Input(dest, "already exists (remove it to generate again)".into()));
@@ -148,10 +195,13 @@ pub fn write_generated(out: &Path, name: &str, frames: &[[Vec<f32>; 3]], size: (
         for (v, cam) in CAMERAS.iter().enumerate() {
             let f = to_rgb(&views[v], size);
             let p = d.join(format!("{cam}_color.jpg"));
-            image::RgbImage::from_raw(f.width, f.height, f.data).ok_or_else(|| EditError::Failed("frame size".into()))?.save(&p).map_err(|e| data::DataError::image(&p, e))?;
+            image::RgbImage::from_raw(f.width, f.height, f.data)
+                .ok_or_else(|| EditError::Failed("frame size".into()))?
+                .save(&p)
+                .map_err(|e| data::DataError::image(&p, e))?;
         }
     }
-    let preview: Vec<RgbFrame> = train::videogen::trainer::side_by_side(frames, None, size).iter().map(|f| f.upscaled(s)).collect();
+    let preview: Vec<RgbFrame> = data::vgep::side_by_side(frames, None, size).iter().map(|f| f.upscaled(s)).collect();
     write_video(&stage.join("preview.mp4"), VideoCodec::Av1, 30, &preview)?;
     if let Some((m, sheet)) = metrics {
         data::atomic::write_json(&stage.join("metrics.json"), &m)?;

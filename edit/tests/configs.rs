@@ -5,7 +5,10 @@ use std::path::Path;
 
 fn load(name: &str) -> EditConfig {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/edit").join(name);
-    let c: EditConfig = train::config::load(&p, &[]).unwrap_or_else(|e| panic!("{}: {e}", p.display())).parse().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let c: EditConfig = data::config::load(&p, &[])
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .parse()
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     c.validate().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     c
 }

@@ -11,14 +11,24 @@ use std::path::Path;
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 fn source(dir: &Path) -> SourceDemo {
-    let cfg = SynthConfig { flavor: Flavor::Real, episodes: 1, frames: 120, seed: 5, width: 160, height: 120, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta };
+    let cfg = SynthConfig {
+        flavor: Flavor::Real,
+        episodes: 1,
+        frames: 120,
+        seed: 5,
+        width: 160,
+        height: 120,
+        task_id: 9001,
+        with_cup: false,
+        param_layout: ParamLayout::Beta,
+    };
     let ids = data::synth::generate(dir, &cfg, &|_, _| {}).unwrap();
     SourceDemo::open(dir, "9001", &ids[0], &DepthSource::Truth, None).unwrap()
 }
 
 fn config(sets: &[&str]) -> EditConfig {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    train::config::load(&Path::new(ROOT).join("../configs/edit/synth_world.toml"), &sets).unwrap().parse().unwrap()
+    data::config::load(&Path::new(ROOT).join("../configs/edit/synth_world.toml"), &sets).unwrap().parse().unwrap()
 }
 
 fn edit(src: &SourceDemo, cfg: &EditConfig, out: &Path, n: usize) -> Summary {
@@ -42,7 +52,22 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
     assert_eq!(s.segmentation.objects.len(), 2);
     for d in &s.demos {
         let dir = &d.path;
-        for f in ["head_frame.png", "hand_left_frame.png", "hand_right_frame.png", "head_extrinsic_params_aligned.json", "hand_left_extrinsic_params_aligned.json", "head_intrinsic_params.json", "aligned_joints.h5", "meta_info.json", "depthmap.npz", "depthmap_canny.npz", "first_frame.ply", "eval_preview.png", "depth_preview.mp4", "canny_preview.mp4"] {
+        for f in [
+            "head_frame.png",
+            "hand_left_frame.png",
+            "hand_right_frame.png",
+            "head_extrinsic_params_aligned.json",
+            "hand_left_extrinsic_params_aligned.json",
+            "head_intrinsic_params.json",
+            "aligned_joints.h5",
+            "meta_info.json",
+            "depthmap.npz",
+            "depthmap_canny.npz",
+            "first_frame.ply",
+            "eval_preview.png",
+            "depth_preview.mp4",
+            "canny_preview.mp4",
+        ] {
             assert!(dir.join(f).exists(), "{} missing", dir.join(f).display());
         }
         let meta: serde_json::Value = data::atomic::read_json(&dir.join("meta_info.json")).unwrap();
@@ -70,7 +95,10 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
             let rec = &p.end_position.row(k)[3..6];
             assert!((0..3).all(|i| (e[i] - rec[i]).abs() < 1e-9));
         }
-        assert_eq!(data::camera::read_extrinsics_aligned(&dir.join("hand_right_extrinsic_params_aligned.json")).unwrap().len(), t);
+        assert_eq!(
+            data::camera::read_extrinsics_aligned(&dir.join("hand_right_extrinsic_params_aligned.json")).unwrap().len(),
+            t
+        );
         // Joint limits hold on every frame.
         for k in 0..t {
             for (a, arm) in robot.arms.iter().enumerate() {
@@ -104,12 +132,33 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
     assert!(!out.join(".staging").exists(), "the half demo's staging folder is gone after the resume");
 
     // Ablations move the numbers the way the paper says (same seed, same candidates).
-    let off = edit(&src, &config(&["options.previews=false", "options.pose_correction=false"]), &tmp.path().join("no_pose"), 2);
-    assert!(region(&off, "arm", "mae_m") > 5.0 * region(&s, "arm", "mae_m").max(1e-3), "arm {} vs {}", region(&off, "arm", "mae_m"), region(&s, "arm", "mae_m"));
+    let off = edit(
+        &src,
+        &config(&["options.previews=false", "options.pose_correction=false"]),
+        &tmp.path().join("no_pose"),
+        2,
+    );
+    assert!(
+        region(&off, "arm", "mae_m") > 5.0 * region(&s, "arm", "mae_m").max(1e-3),
+        "arm {} vs {}",
+        region(&off, "arm", "mae_m"),
+        region(&s, "arm", "mae_m")
+    );
     assert!(region(&off, "uncovered", "ghost_2cm") > region(&s, "uncovered", "ghost_2cm"));
-    let nobg = edit(&src, &config(&["options.previews=false", "options.background=\"none\""]), &tmp.path().join("no_bg"), 2);
-    assert!(region(&nobg, "uncovered", "mae_m") > region(&s, "uncovered", "mae_m"), "uncovered {} vs {}", region(&nobg, "uncovered", "mae_m"), region(&s, "uncovered", "mae_m"));
-    let jump = edit(&src, &config(&["options.previews=false", "options.smooth_relocation=false"]), &tmp.path().join("no_smooth"), 2);
+    let nobg =
+        edit(&src, &config(&["options.previews=false", "options.background=\"none\""]), &tmp.path().join("no_bg"), 2);
+    assert!(
+        region(&nobg, "uncovered", "mae_m") > region(&s, "uncovered", "mae_m"),
+        "uncovered {} vs {}",
+        region(&nobg, "uncovered", "mae_m"),
+        region(&s, "uncovered", "mae_m")
+    );
+    let jump = edit(
+        &src,
+        &config(&["options.previews=false", "options.smooth_relocation=false"]),
+        &tmp.path().join("no_smooth"),
+        2,
+    );
     let j = |s: &Summary| s.demos.iter().map(|d| d.step_jump.unwrap()[0]).sum::<f64>();
     assert!(j(&jump) > 3.0 * j(&s), "first-frame change {} vs {}", j(&jump), j(&s));
 }
@@ -118,11 +167,19 @@ fn edited_demos_match_the_re_rendered_truth_and_resume() {
 fn an_identity_edit_reproduces_the_source() {
     let tmp = tempfile::tempdir().unwrap();
     let src = source(&tmp.path().join("synth"));
-    let cfg = config(&["options.previews=false", "generation.trans_range.object=[[0.0,0.0,0.0],[0.0,0.0,0.0]]", "generation.trans_range.target=[[0.0,0.0,0.0],[0.0,0.0,0.0]]", "generation.rot_range.object=[0.0,0.0]", "generation.rot_range.target=[0.0,0.0]", "options.smooth_relocation=false"]);
+    let cfg = config(&[
+        "options.previews=false",
+        "generation.trans_range.object=[[0.0,0.0,0.0],[0.0,0.0,0.0]]",
+        "generation.trans_range.target=[[0.0,0.0,0.0],[0.0,0.0,0.0]]",
+        "generation.rot_range.object=[0.0,0.0]",
+        "generation.rot_range.target=[0.0,0.0]",
+        "options.smooth_relocation=false",
+    ]);
     let s = edit(&src, &cfg, &tmp.path().join("edit"), 1);
     let d = &s.demos[0];
     let meta: serde_json::Value = data::atomic::read_json(&d.path.join("meta_info.json")).unwrap();
-    let frames: Vec<usize> = meta["source_frames"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+    let frames: Vec<usize> =
+        meta["source_frames"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
     assert_eq!(frames.len(), src.n, "identity keeps the source's timing");
     let (_, _, bytes) = edit::npz::read(&d.path.join("depthmap.npz")).unwrap();
     let px = src.width * src.height;
@@ -160,8 +217,15 @@ fn bad_input_names_the_file_or_key() {
     assert!(e.contains("hand_left/000007.png"), "{e}");
     // A typo in the config.
     let cfg_path = tmp.path().join("typo.toml");
-    std::fs::write(&cfg_path, format!("extends = \"{}\"\n[options]\npose_corection = false\n", Path::new(ROOT).join("../configs/edit/synth_world.toml").display())).unwrap();
-    let e = train::config::load(&cfg_path, &[]).and_then(|l| l.parse::<EditConfig>()).err().unwrap().to_string();
+    std::fs::write(
+        &cfg_path,
+        format!(
+            "extends = \"{}\"\n[options]\npose_corection = false\n",
+            Path::new(ROOT).join("../configs/edit/synth_world.toml").display()
+        ),
+    )
+    .unwrap();
+    let e = data::config::load(&cfg_path, &[]).and_then(|l| l.parse::<EditConfig>()).err().unwrap().to_string();
     assert!(e.contains("pose_corection"), "{e}");
     // Masks from files: a wrong-sized mask is refused naming the file.
     let masks = tmp.path().join("masks");
@@ -174,7 +238,13 @@ fn bad_input_names_the_file_or_key() {
     let mut cfg = config(&["options.segmenter=\"files\""]);
     cfg.options.mask_dir = Some(masks.clone());
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
-    let e = run(&Job { cfg: &cfg, src: &src, robot: &robot, out: &tmp.path().join("e"), n_demos: 1, eval_every: 0 }, &|_| {}).err().unwrap().to_string();
+    let e = run(
+        &Job { cfg: &cfg, src: &src, robot: &robot, out: &tmp.path().join("e"), n_demos: 1, eval_every: 0 },
+        &|_| {},
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(e.contains("head_mug.png") && e.contains("10×10"), "{e}");
 }
 
@@ -190,7 +260,9 @@ fn texture_hook_replaces_only_the_table_in_the_first_frame() {
     let (frames, n) = edit::texture::retexture(&src, &robot, &seg, &tex, 0.25);
     assert!(n > 1000, "{n} pixels");
     // Truth: changed pixels are table pixels (instance 1) of frame 0.
-    let (_, _, inst) = data::synth::truth::read_instance_png(&src.truth_dir.as_ref().unwrap().join("instance/head/000000.png")).unwrap();
+    let (_, _, inst) =
+        data::synth::truth::read_instance_png(&src.truth_dir.as_ref().unwrap().join("instance/head/000000.png"))
+            .unwrap();
     let (mut changed, mut on_table) = (0, 0);
     for i in 0..src.width * src.height {
         if frames[0].data[3 * i..3 * i + 3] != src.first_rgb[0].data[3 * i..3 * i + 3] {
@@ -200,7 +272,10 @@ fn texture_hook_replaces_only_the_table_in_the_first_frame() {
             }
         }
     }
-    assert!(changed > 500 && on_table as f64 > 0.97 * changed as f64, "{on_table} of {changed} changed pixels are table");
+    assert!(
+        changed > 500 && on_table as f64 > 0.97 * changed as f64,
+        "{on_table} of {changed} changed pixels are table"
+    );
 }
 
 #[test]
@@ -209,7 +284,11 @@ fn dual_arm_segments_and_unreachable_layouts() {
     let src = source(&tmp.path().join("synth"));
     // Both arms listed: the right one works on the mug, then the left one moves while the right
     // (engaged) follows the mug rigidly with per-frame IK.
-    let cfg = config(&["fixed_arms=[]", "options.segmenter=\"truth\"", "parsing_frames={prepare=10, \"right-motion-1\"=0, \"right-skill-1\"=40, \"left-motion-1\"=90, end=119}"]);
+    let cfg = config(&[
+        "fixed_arms=[]",
+        "options.segmenter=\"truth\"",
+        "parsing_frames={prepare=10, \"right-motion-1\"=0, \"right-skill-1\"=40, \"left-motion-1\"=90, end=119}",
+    ]);
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
     let parsed = edit::segments::parse_manual(cfg.parsing_frames.as_ref().unwrap(), &cfg.moving_arms(), src.n).unwrap();
     let seg = edit::segment::segment(&src, &robot, &cfg, &parsed).unwrap();
@@ -233,12 +312,24 @@ fn dual_arm_segments_and_unreachable_layouts() {
     }
     assert!(plan.stats.ee_pos_mm_max < 5.0, "{:?}", plan.stats);
     // Layouts far out of reach: every candidate is rejected and counted; nothing is written.
-    let far = config(&["generation.trans_range.object=[[0.6,0.6,0.0],[0.7,0.7,0.0]]", "generation.trans_range.target=[[-0.7,-0.7,0.0],[-0.6,-0.6,0.0]]", "generation.check_multiply=2", "options.previews=false"]);
+    let far = config(&[
+        "generation.trans_range.object=[[0.6,0.6,0.0],[0.7,0.7,0.0]]",
+        "generation.trans_range.target=[[-0.7,-0.7,0.0],[-0.6,-0.6,0.0]]",
+        "generation.check_multiply=2",
+        "options.previews=false",
+    ]);
     let out = tmp.path().join("far");
     let s = edit(&src, &far, &out, 2);
     assert!(s.demos.is_empty());
     assert_eq!(s.rejections.checked, 8);
-    assert_eq!(s.rejections.ik + s.rejections.overlap + s.rejections.order + s.failed_plans.len(), 8, "{:?}", s.rejections);
-    let written = std::fs::read_dir(&out).map(|r| r.filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains("_trans_")).count()).unwrap_or(0);
+    assert_eq!(
+        s.rejections.ik + s.rejections.overlap + s.rejections.order + s.failed_plans.len(),
+        8,
+        "{:?}",
+        s.rejections
+    );
+    let written = std::fs::read_dir(&out)
+        .map(|r| r.filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains("_trans_")).count())
+        .unwrap_or(0);
     assert_eq!(written, 0);
 }

@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+#[path = "../../tests/support/fixtures.rs"]
+mod fixtures;
+
 fn weights() -> PathBuf {
-    let root = std::env::var_os("R2E_FIXTURES").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"));
-    let p = root.join("vggt_A/weights.safetensors");
-    assert!(p.exists(), "{} not found (set R2E_FIXTURES)", p.display());
-    p
+    fixtures::file("vggt_A/weights.safetensors")
 }
 
 #[test]
@@ -23,7 +23,13 @@ fn recon_writes_depth_cameras_and_points_for_episode_frames() {
     ok(Command::new(bin).args(["synth", "--frames", "60", "--width", "640", "--height", "480", "--out"]).arg(&root));
     let ep = root.join("observations/9001/1");
     let out = tmp.path().join("recon");
-    ok(Command::new(bin).args(["recon", "--preset", "tiny", "--weights"]).arg(weights()).arg("--episode").arg(&ep).args(["--frames", "0,30", "--known-intrinsics", "--out"]).arg(&out));
+    ok(Command::new(bin)
+        .args(["recon", "--preset", "tiny", "--weights"])
+        .arg(weights())
+        .arg("--episode")
+        .arg(&ep)
+        .args(["--frames", "0,30", "--known-intrinsics", "--out"])
+        .arg(&out));
     for f in ["000000", "000030"] {
         let d = out.join(f);
         let depth = image::open(d.join("depth/head.png")).unwrap().to_luma16();
@@ -52,7 +58,13 @@ fn recon_writes_depth_cameras_and_points_for_episode_frames() {
 
     // bf16 weights and activations: the same depth to bf16 precision.
     let out16 = tmp.path().join("recon_bf16");
-    ok(Command::new(bin).args(["recon", "--preset", "tiny", "--weights"]).arg(weights()).arg("--episode").arg(&ep).args(["--frames", "30", "--known-intrinsics", "--bf16", "--out"]).arg(&out16));
+    ok(Command::new(bin)
+        .args(["recon", "--preset", "tiny", "--weights"])
+        .arg(weights())
+        .arg("--episode")
+        .arg(&ep)
+        .args(["--frames", "30", "--known-intrinsics", "--bf16", "--out"])
+        .arg(&out16));
     let npy = |p: PathBuf| -> Vec<f32> {
         let b = std::fs::read(p).unwrap();
         let hl = u16::from_le_bytes([b[8], b[9]]) as usize;

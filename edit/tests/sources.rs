@@ -6,26 +6,40 @@ use data::synth::{Flavor, ParamLayout, SynthConfig};
 use edit::config::EditConfig;
 use edit::robot::RobotModel;
 use edit::source::{DepthSource, SourceDemo};
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+#[path = "../../tests/support/fixtures.rs"]
+mod fixtures;
 
 fn synth(dir: &Path, w: u32, h: u32) -> String {
-    let cfg = SynthConfig { flavor: Flavor::Real, episodes: 1, frames: 60, seed: 5, width: w, height: h, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta };
+    let cfg = SynthConfig {
+        flavor: Flavor::Real,
+        episodes: 1,
+        frames: 60,
+        seed: 5,
+        width: w,
+        height: h,
+        task_id: 9001,
+        with_cup: false,
+        param_layout: ParamLayout::Beta,
+    };
     data::synth::generate(dir, &cfg, &|_, _| {}).unwrap().remove(0)
 }
 
 #[test]
 fn metric_vggt_source_lifts_every_view_into_the_robot_world() {
     use burn::backend::Flex;
-    let fx = std::env::var_os("R2E_FIXTURES").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"));
-    let weights = fx.join("vggt_A/weights.safetensors");
-    assert!(weights.exists(), "{} not found (set R2E_FIXTURES)", weights.display());
+    let weights = fixtures::file("vggt_A/weights.safetensors");
     let tmp = tempfile::tempdir().unwrap();
     let ep = synth(tmp.path(), 640, 480);
     let dev = Default::default();
     let mut model = models::vggt::VggtConfig::preset("tiny").unwrap().init::<Flex>(&dev);
     model.load_checkpoint(&weights).unwrap();
     let calls = std::sync::Mutex::new(0);
-    let s = SourceDemo::reconstruct(tmp.path(), "9001", &ep, &model, &dev, 30.0, Some(2), &|_, _| *calls.lock().unwrap() += 1).unwrap();
+    let s = SourceDemo::reconstruct(tmp.path(), "9001", &ep, &model, &dev, 30.0, Some(2), &|_, _| {
+        *calls.lock().unwrap() += 1
+    })
+    .unwrap();
     assert_eq!((s.n, s.width, s.height, *calls.lock().unwrap()), (2, 518, 392, 2));
     let raw = data::agibot::RawEpisode::open(tmp.path(), "9001", &ep).unwrap();
     for f in 0..2 {
@@ -34,7 +48,10 @@ fn metric_vggt_source_lifts_every_view_into_the_robot_world() {
         assert!(d < 1e-4, "frame {f}: {d}");
         for v in 0..3 {
             let zero = s.depth[f][v].iter().filter(|z| **z == 0.0).count() as f64 / s.depth[f][v].len() as f64;
-            assert!((0.25..0.4).contains(&zero), "view {v}: {zero} of pixels dropped by the 30th-percentile confidence filter");
+            assert!(
+                (0.25..0.4).contains(&zero),
+                "view {v}: {zero} of pixels dropped by the 30th-percentile confidence filter"
+            );
             assert!(s.depth[f][v].iter().all(|z| z.is_finite() && *z >= 0.0));
         }
     }
@@ -46,15 +63,24 @@ fn an_external_background_is_rescaled_to_frame_zero_by_the_table_plane() {
     let tmp = tempfile::tempdir().unwrap();
     let ep = synth(&tmp.path().join("s"), 160, 120);
     let src = SourceDemo::open(&tmp.path().join("s"), "9001", &ep, &DepthSource::Truth, None).unwrap();
-    let cfg: EditConfig = train::config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/edit/synth_world.toml"), &[]).unwrap().parse().unwrap();
+    let cfg: EditConfig =
+        data::config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/edit/synth_world.toml"), &[])
+            .unwrap()
+            .parse()
+            .unwrap();
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
     let parsed = edit::segments::parse_auto(&src.gripper, &cfg.moving_arms(), 30, 20, 20).unwrap();
     let seg = edit::segment::segment(&src, &robot, &cfg, &parsed).unwrap();
     // An "inpainted" background whose depth model got the scale 20 % short.
     let bgdir = tmp.path().join("bg");
     for (c, cam) in data::camera::CAMERAS.iter().enumerate() {
-        let d = data::depth::DepthMap { width: 160, height: 120, metres: src.depth[0][c].iter().map(|z| z * 0.8).collect() };
-        data::depth::write_depth_png(&bgdir.join(format!("{cam}.png")), &d, data::depth::DepthUnit::Millimetre).unwrap();
+        let d = data::depth::DepthMap {
+            width: 160,
+            height: 120,
+            metres: src.depth[0][c].iter().map(|z| z * 0.8).collect(),
+        };
+        data::depth::write_depth_png(&bgdir.join(format!("{cam}.png")), &d, data::depth::DepthUnit::Millimetre)
+            .unwrap();
     }
     let (bg, scales) = edit::background::external(&src, &seg, &bgdir).unwrap();
     for s in scales {

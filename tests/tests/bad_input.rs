@@ -57,7 +57,8 @@ fn corrupt_episodes_are_reported_with_file_and_field() {
 
     // Unreadable video.
     let r = fresh("video");
-    std::fs::write(r.join(format!("observations/9001/{ep}/videos/hand_right_color.mp4")), b"\0\0\0\x18ftypmp42garbage").unwrap();
+    std::fs::write(r.join(format!("observations/9001/{ep}/videos/hand_right_color.mp4")), b"\0\0\0\x18ftypmp42garbage")
+        .unwrap();
     let e = err_of(&r, ep);
     assert!(e.contains("hand_right_color.mp4"), "{e}");
 
@@ -67,7 +68,9 @@ fn corrupt_episodes_are_reported_with_file_and_field() {
     assert!(idx.entries[0].error.as_deref().unwrap().contains("hand_right_color.mp4"));
     assert_eq!(idx.episodes().count(), 0);
     for d in ["trunc", "field", "count", "depth", "video"] {
-        let _ = std::fs::remove_dir_all(good.parent().unwrap().join(format!("{}_{d}", good.file_name().unwrap().to_string_lossy())));
+        let _ = std::fs::remove_dir_all(
+            good.parent().unwrap().join(format!("{}_{d}", good.file_name().unwrap().to_string_lossy())),
+        );
     }
 }
 
@@ -105,7 +108,8 @@ fn failed_writes_leave_nothing_behind_and_generation_resumes() {
     assert!(r.is_err());
     assert_eq!(std::fs::read_dir(dir.path().join("x")).unwrap().count(), 0, "no temp or partial file left");
 
-    let v = data::video::VideoWriter::create(&dir.path().join("v.mp4"), data::video::VideoCodec::H264, 64, 64, 30).unwrap();
+    let v =
+        data::video::VideoWriter::create(&dir.path().join("v.mp4"), data::video::VideoCodec::H264, 64, 64, 30).unwrap();
     drop(v);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().filter(|e| e.as_ref().unwrap().path().is_file()).count(), 0);
 

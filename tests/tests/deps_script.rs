@@ -7,7 +7,8 @@ use std::process::Command;
 
 fn dry_run(root: &Path) -> Vec<String> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/deps.sh");
-    let out = Command::new("bash").arg(&script).arg("--dry-run").env("R2E_DEPS_ROOT", root).output().expect("bash runs");
+    let out =
+        Command::new("bash").arg(&script).arg("--dry-run").env("R2E_DEPS_ROOT", root).output().expect("bash runs");
     assert!(out.status.success(), "deps.sh --dry-run failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).split_whitespace().map(String::from).collect()
 }
@@ -42,7 +43,11 @@ fn a_complete_root_needs_nothing_and_each_missing_piece_is_named() {
     touch(r, "usr/bin/pkg-config", "");
     touch(r, "usr/lib/x86_64-linux-gnu/libclang-cpp.so.14", "");
     for m in AV {
-        touch(r, &format!("usr/lib/x86_64-linux-gnu/pkgconfig/{m}.pc"), &format!("Name: {m}\nDescription: fake\nVersion: 59.37.100\n"));
+        touch(
+            r,
+            &format!("usr/lib/x86_64-linux-gnu/pkgconfig/{m}.pc"),
+            &format!("Name: {m}\nDescription: fake\nVersion: 59.37.100\n"),
+        );
     }
     // bindgen's runtime loading takes a suffix-versioned libclang; the headers are clang's own.
     touch(r, "usr/lib/llvm-14/lib/libclang.so.1", "");
@@ -51,7 +56,11 @@ fn a_complete_root_needs_nothing_and_each_missing_piece_is_named() {
     assert!(dry_run(r).is_empty(), "{:?}", dry_run(r));
     std::fs::remove_file(r.join("usr/lib/x86_64-linux-gnu/pkgconfig/libswscale.pc")).unwrap();
     assert_eq!(dry_run(r), vec!["libavcodec-dev", "libavformat-dev", "libavutil-dev", "libswscale-dev"]);
-    touch(r, "usr/lib/x86_64-linux-gnu/pkgconfig/libswscale.pc", "Name: libswscale\nDescription: fake\nVersion: 6.7.100\n");
+    touch(
+        r,
+        "usr/lib/x86_64-linux-gnu/pkgconfig/libswscale.pc",
+        "Name: libswscale\nDescription: fake\nVersion: 6.7.100\n",
+    );
     std::fs::remove_file(r.join("usr/lib/llvm-14/lib/libclang.so.1")).unwrap();
     touch(r, "usr/lib/x86_64-linux-gnu/libclang-14.so.1", "");
     assert!(dry_run(r).is_empty(), "libclang-N.so.N is one of bindgen's names");

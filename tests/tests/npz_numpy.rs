@@ -23,7 +23,17 @@ fn numpy_reads_every_value_of_deflated_and_stored_npz() {
     let shape = [5usize, 3, 24, 32];
     let n: usize = shape.iter().product();
     // Depth-like: smooth ramps in mm, a few holes (0) and the clamp value 65535.
-    let depth: Vec<u16> = (0..n).map(|i| if i % 97 == 0 { 0 } else if i % 101 == 0 { 65535 } else { 400 + (i % 768) as u16 * 3 }).collect();
+    let depth: Vec<u16> = (0..n)
+        .map(|i| {
+            if i % 97 == 0 {
+                0
+            } else if i % 101 == 0 {
+                65535
+            } else {
+                400 + (i % 768) as u16 * 3
+            }
+        })
+        .collect();
     let edges: Vec<u8> = (0..n).map(|i| if (i * 7) % 13 == 0 { 255 } else { 0 }).collect();
     let mut sizes = vec![];
     for (storage, method) in [(NpzStorage::Deflate, 8u32), (NpzStorage::Stored, 0)] {

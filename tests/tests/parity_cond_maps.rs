@@ -21,10 +21,20 @@ fn ray_maps_and_global_depth_normalisation_match_the_reference() {
         let (mut got_o, mut got_d) = (vec![], vec![]);
         for b in 0..n {
             let kk = &k[9 * b..9 * b + 9];
-            let intr = Intrinsics { fx: kk[0] as f64, fy: kk[4] as f64, ppx: kk[2] as f64, ppy: kk[5] as f64, width: w as u32, height: h as u32 };
+            let intr = Intrinsics {
+                fx: kk[0] as f64,
+                fy: kk[4] as f64,
+                ppx: kk[2] as f64,
+                ppy: kk[5] as f64,
+                width: w as u32,
+                height: h as u32,
+            };
             let m = &c2w[16 * b..16 * b + 16];
             let r = |i: usize, j: usize| m[4 * i + j] as f64;
-            let pose = pose_from_rt([[r(0, 0), r(0, 1), r(0, 2)], [r(1, 0), r(1, 1), r(1, 2)], [r(2, 0), r(2, 1), r(2, 2)]], [r(0, 3), r(1, 3), r(2, 3)]);
+            let pose = pose_from_rt(
+                [[r(0, 0), r(0, 1), r(0, 2)], [r(1, 0), r(1, 1), r(1, 2)], [r(2, 0), r(2, 1), r(2, 2)]],
+                [r(0, 3), r(1, 3), r(2, 3)],
+            );
             let (o, d) = edit::conditions::ray_map(&intr, &pose);
             got_o.extend(o.into_iter().flatten());
             got_d.extend(d.into_iter().flatten());
@@ -41,8 +51,16 @@ fn ray_maps_and_global_depth_normalisation_match_the_reference() {
         let (si, cin) = read_tensor(&out, "cond_in");
         let (so, want) = read_tensor(&out, "cond_resized");
         // Future frames go to T_lat = T_f/4 + 1 latent frames: n_mem + (T − n_mem)/4 + 1 = T_out.
-        let n_mem = (0..si[3]).find(|m| m + (si[3] - m) / 4 + 1 == so[3]).expect("a memory-frame count fits the shapes");
-        let (got, gs) = edit::conditions::resize_conditions(&cin, [si[0], si[1], si[2], si[3], si[4], si[5]], n_mem, so[3] - n_mem, so[4], so[5]);
+        let n_mem =
+            (0..si[3]).find(|m| m + (si[3] - m) / 4 + 1 == so[3]).expect("a memory-frame count fits the shapes");
+        let (got, gs) = edit::conditions::resize_conditions(
+            &cin,
+            [si[0], si[1], si[2], si[3], si[4], si[5]],
+            n_mem,
+            so[3] - n_mem,
+            so[4],
+            so[5],
+        );
         let e = rel_max_err("cond_resized", &gs, &got, &so, &want);
         assert!(e < 1e-5, "{}: cond_resized {e:.2e} (memory frames {n_mem})", dir.display());
     }

@@ -23,9 +23,11 @@ fn host<const D: usize>(t: Tensor<Flex, D>) -> (Vec<usize>, Vec<f32>) {
 #[test]
 fn patch_time_and_view_embeddings_match_the_reference() {
     for dir in fixture_dirs("cosmos_mv_") {
-        let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        let cfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
         let u = |k: &str| cfg[k].as_u64().unwrap_or_else(|| panic!("config.json: {k}")) as usize;
-        let patch: Vec<usize> = cfg["patch_size"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        let patch: Vec<usize> =
+            cfg["patch_size"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
         let views = cfg["_call"]["n_view"].as_u64().unwrap() as usize;
         let ec = EmbedConfig {
             in_channels: u("in_channels"),
@@ -36,10 +38,22 @@ fn patch_time_and_view_embeddings_match_the_reference() {
         };
         let dev = Default::default();
         let mut emb = ec.init::<Flex>(&dev);
-        models::vggt::import::load_safetensors_mapped(&mut emb, &dir.join("weights.safetensors"), "", KEYS, &["transformer_blocks.", "norm_out.", "proj_out."]).unwrap();
+        models::import::load_safetensors_mapped(
+            &mut emb,
+            &dir.join("weights.safetensors"),
+            "",
+            KEYS,
+            &["transformer_blocks.", "norm_out.", "proj_out."],
+        )
+        .unwrap();
         let inp = dir.join("inputs.safetensors");
         let out = dir.join("outputs.safetensors");
-        let tokens = emb.patchify(&ec, tensor(&inp, "hidden_states"), tensor(&inp, "condition_mask"), ec.concat_padding_mask.then(|| tensor(&inp, "padding_mask")));
+        let tokens = emb.patchify(
+            &ec,
+            tensor(&inp, "hidden_states"),
+            tensor(&inp, "condition_mask"),
+            ec.concat_padding_mask.then(|| tensor(&inp, "padding_mask")),
+        );
         let (gs, g) = host(tokens);
         let (ws, w) = read_tensor(&out, "patch_embed_out");
         let e = rel_max_err("patch_embed_out", &gs, &g, &ws, &w);

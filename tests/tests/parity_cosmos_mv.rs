@@ -29,28 +29,58 @@ fn check<const D: usize>(dir: &std::path::Path, name: &str, t: Tensor<Flex, D>, 
 #[test]
 fn multiview_dit_forward_matches_the_reference_stage_by_stage() {
     for dir in fixture_dirs("cosmos_mv_") {
-        let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        let cfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
         let u = |k: &str| cfg[k].as_u64().unwrap_or_else(|| panic!("config.json: {k}")) as usize;
-        let arr = |k: &str| -> Vec<f64> { cfg[k].as_array().unwrap_or_else(|| panic!("config.json: {k}")).iter().map(|v| v.as_f64().unwrap()).collect() };
+        let arr = |k: &str| -> Vec<f64> {
+            cfg[k]
+                .as_array()
+                .unwrap_or_else(|| panic!("config.json: {k}"))
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect()
+        };
         let patch = arr("patch_size");
         let rs = arr("rope_scale");
         let views = cfg["_call"]["n_view"].as_u64().unwrap() as usize;
         let hidden = u("num_attention_heads") * u("attention_head_dim");
         let mc = CosmosMvConfig {
-            embed: EmbedConfig { in_channels: u("in_channels"), hidden, patch: [patch[0] as usize, patch[1] as usize, patch[2] as usize], concat_padding_mask: cfg["concat_padding_mask"].as_bool().unwrap(), views: cfg["use_view_embed"].as_bool().unwrap().then_some(views) },
-            block: BlockConfig { hidden, heads: u("num_attention_heads"), text_dim: u("text_embed_dim"), lora: u("adaln_lora_dim"), mlp_ratio: cfg["mlp_ratio"].as_f64().unwrap(), cross_view_every: 3 },
+            embed: EmbedConfig {
+                in_channels: u("in_channels"),
+                hidden,
+                patch: [patch[0] as usize, patch[1] as usize, patch[2] as usize],
+                concat_padding_mask: cfg["concat_padding_mask"].as_bool().unwrap(),
+                views: cfg["use_view_embed"].as_bool().unwrap().then_some(views),
+            },
+            block: BlockConfig {
+                hidden,
+                heads: u("num_attention_heads"),
+                text_dim: u("text_embed_dim"),
+                lora: u("adaln_lora_dim"),
+                mlp_ratio: cfg["mlp_ratio"].as_f64().unwrap(),
+                cross_view_every: 3,
+            },
             num_layers: u("num_layers"),
             out_channels: u("out_channels"),
             rope_scale: [rs[0], rs[1], rs[2]],
         };
         let dev = Default::default();
         let mut m = mc.init::<Flex>(&dev);
-        models::vggt::import::load_safetensors_mapped(&mut m, &dir.join("weights.safetensors"), "", &keys(), &[]).unwrap();
+        models::import::load_safetensors_mapped(&mut m, &dir.join("weights.safetensors"), "", &keys(), &[]).unwrap();
         let inp = dir.join("inputs.safetensors");
         let t: Tensor<Flex, 5> = tensor(&inp, "timestep");
         let [bv, _, nt, _, _] = t.dims();
         let (_, fps) = read_tensor(&inp, "fps");
-        let (out, tr) = m.forward(&mc, tensor(&inp, "hidden_states"), tensor(&inp, "condition_mask"), t.reshape([bv, nt]), tensor(&inp, "encoder_hidden_states"), mc.embed.concat_padding_mask.then(|| tensor(&inp, "padding_mask")), views, Some(fps[0] as f64));
+        let (out, tr) = m.forward(
+            &mc,
+            tensor(&inp, "hidden_states"),
+            tensor(&inp, "condition_mask"),
+            t.reshape([bv, nt]),
+            tensor(&inp, "encoder_hidden_states"),
+            mc.embed.concat_padding_mask.then(|| tensor(&inp, "padding_mask")),
+            views,
+            Some(fps[0] as f64),
+        );
         check(&dir, "patch_embed_out", tr.patch_tokens, 1e-5);
         for (i, (taps, h)) in tr.blocks.into_iter().enumerate() {
             check(&dir, &format!("block{i}_attn1_out"), taps.attn1, 1e-4);
@@ -64,7 +94,16 @@ fn multiview_dit_forward_matches_the_reference_stage_by_stage() {
         // misses the reference's intra-view block 1.
         let within = CosmosMvConfig { block: BlockConfig { cross_view_every: 1, ..mc.block.clone() }, ..mc.clone() };
         let t: Tensor<Flex, 5> = tensor(&inp, "timestep");
-        let (_, tr) = m.forward(&within, tensor(&inp, "hidden_states"), tensor(&inp, "condition_mask"), t.reshape([bv, nt]), tensor(&inp, "encoder_hidden_states"), mc.embed.concat_padding_mask.then(|| tensor(&inp, "padding_mask")), views, Some(fps[0] as f64));
+        let (_, tr) = m.forward(
+            &within,
+            tensor(&inp, "hidden_states"),
+            tensor(&inp, "condition_mask"),
+            t.reshape([bv, nt]),
+            tensor(&inp, "encoder_hidden_states"),
+            mc.embed.concat_padding_mask.then(|| tensor(&inp, "padding_mask")),
+            views,
+            Some(fps[0] as f64),
+        );
         let (ws, w) = read_tensor(&dir.join("outputs.safetensors"), "block1_attn1_out");
         let got = tr.blocks.into_iter().nth(1).unwrap().0.attn1;
         let e = rel_max_err("block1 across views", &got.dims(), &got.into_data().to_vec::<f32>().unwrap(), &ws, &w);

@@ -20,7 +20,8 @@ fn sigma_schedules_and_euler_steps_match_the_reference() {
     for dir in fixture_dirs("flow_match_") {
         let path = dir.join("outputs.safetensors");
         let bytes = std::fs::read(&path).unwrap();
-        let names: Vec<String> = safetensors::SafeTensors::deserialize(&bytes).unwrap().names().into_iter().map(|s| s.to_string()).collect();
+        let names: Vec<String> =
+            safetensors::SafeTensors::deserialize(&bytes).unwrap().names().into_iter().map(|s| s.to_string()).collect();
         let (_, train) = read_tensor(&path, "train_sigmas");
         let ours = f.train_sigmas();
         assert_eq!(train.len(), ours.len());
@@ -36,7 +37,10 @@ fn sigma_schedules_and_euler_steps_match_the_reference() {
             let (_, ts) = read_tensor(&path, &format!("timesteps_{n}"));
             assert!(f.timesteps(n).iter().zip(&ts).all(|(a, b)| rel(*a, *b as f64) < 1e-6), "timesteps N = {n}");
             let (_, mt) = read_tensor(&path, &format!("model_t_{n}"));
-            assert!(got[..n].iter().zip(&mt).all(|(s, t)| rel(FlowMatch::model_t(*s), *t as f64) < 1e-6), "model t N = {n}");
+            assert!(
+                got[..n].iter().zip(&mt).all(|(s, t)| rel(FlowMatch::model_t(*s), *t as f64) < 1e-6),
+                "model t N = {n}"
+            );
             schedules.push(got);
         }
         assert!(!schedules.is_empty(), "{}: no sigmas_<N>", path.display());
@@ -49,9 +53,13 @@ fn sigma_schedules_and_euler_steps_match_the_reference() {
             let (_, v) = g("v");
             let (sigma, sigma_next) = (g("sigma").1[0] as f64, g("sigma_next").1[0] as f64);
             // The step's σ pair is consecutive in one of the schedules.
-            let k = schedules.iter().find_map(|s| s.windows(2).position(|w| rel(w[0], sigma) < 1e-6 && rel(w[1], sigma_next) < 1e-6)).unwrap_or_else(|| panic!("{st}: σ {sigma} → {sigma_next} in no schedule"));
+            let k = schedules
+                .iter()
+                .find_map(|s| s.windows(2).position(|w| rel(w[0], sigma) < 1e-6 && rel(w[1], sigma_next) < 1e-6))
+                .unwrap_or_else(|| panic!("{st}: σ {sigma} → {sigma_next} in no schedule"));
             let t = |d: Vec<f32>| Tensor::<Flex, 1>::from_floats(d.as_slice(), &dev);
-            let (sig, sig_n) = (schedules.iter().find(|s| s.len() > k + 1 && rel(s[k], sigma) < 1e-6).unwrap()[k], sigma_next);
+            let (sig, sig_n) =
+                (schedules.iter().find(|s| s.len() > k + 1 && rel(s[k], sigma) < 1e-6).unwrap()[k], sigma_next);
             let x0 = FlowMatch::x0(t(x.clone()), t(v.clone()), FlowMatch::model_t(sig));
             let d = FlowMatch::direction(t(x.clone()), x0.clone(), sig);
             let (next, x0b) = FlowMatch::step(t(x.clone()), t(v), sig, sig_n);

@@ -89,7 +89,12 @@ fn ground_truth_normalisation_and_pose_encoding_match_every_fixture() {
         for (mode, scale) in [("gt_metric", false), ("gt_upstream", true)] {
             let mut b = raw_batch(&f);
             b.normalize(scale);
-            for (name, got) in [("extrinsics", &b.extrinsics), ("world_points", &b.world_points), ("depths", &b.depths), ("cam_points", &b.cam_points)] {
+            for (name, got) in [
+                ("extrinsics", &b.extrinsics),
+                ("world_points", &b.world_points),
+                ("depths", &b.depths),
+                ("cam_points", &b.cam_points),
+            ] {
                 let (ws, want) = read_tensor(&f, &format!("{mode}.{name}"));
                 let e = rel_max_err(name, &ws, got, &ws, &want);
                 assert!(e < 1e-5, "{}: {mode}.{name}: {e:.2e}", dir.display());
@@ -121,14 +126,29 @@ fn every_loss_term_and_objective_matches_every_fixture() {
                 close(&format!("{mode}.{name}.loss_FL"), c.fl, v(&format!("{name}.loss_FL")));
             }
             let rc = |g, q| RegConfig { gamma: 1.0, alpha: 0.2, gradient: g, valid_range: q };
-            for (name, g, q) in [("depth", GradKind::Grad, 0.98), ("depth_gradconf", GradKind::GradConf, 0.98), ("depth_noquantile", GradKind::Grad, -1.0)] {
-                let r = upstream_term(p.depth.clone(), t.depth.clone(), t.mask.clone(), p.depth_conf.clone(), &rc(g, q));
+            for (name, g, q) in [
+                ("depth", GradKind::Grad, 0.98),
+                ("depth_gradconf", GradKind::GradConf, 0.98),
+                ("depth_noquantile", GradKind::Grad, -1.0),
+            ] {
+                let r =
+                    upstream_term(p.depth.clone(), t.depth.clone(), t.mask.clone(), p.depth_conf.clone(), &rc(g, q));
                 close(&format!("{mode}.{name}.conf"), r.conf, v(&format!("{name}.loss_conf_depth")));
                 close(&format!("{mode}.{name}.reg"), r.reg, v(&format!("{name}.loss_reg_depth")));
                 close(&format!("{mode}.{name}.grad"), r.grad, v(&format!("{name}.loss_grad_depth")));
             }
-            for (name, g, q) in [("point", GradKind::Normal, 0.98), ("point_normalconf", GradKind::NormalConf, 0.98), ("point_noquantile", GradKind::Normal, -1.0)] {
-                let r = upstream_term(p.world_points.clone(), t.world_points.clone(), t.mask.clone(), p.world_points_conf.clone(), &rc(g, q));
+            for (name, g, q) in [
+                ("point", GradKind::Normal, 0.98),
+                ("point_normalconf", GradKind::NormalConf, 0.98),
+                ("point_noquantile", GradKind::Normal, -1.0),
+            ] {
+                let r = upstream_term(
+                    p.world_points.clone(),
+                    t.world_points.clone(),
+                    t.mask.clone(),
+                    p.world_points_conf.clone(),
+                    &rc(g, q),
+                );
                 close(&format!("{mode}.{name}.conf"), r.conf, v(&format!("{name}.loss_conf_point")));
                 close(&format!("{mode}.{name}.reg"), r.reg, v(&format!("{name}.loss_reg_point")));
                 close(&format!("{mode}.{name}.grad"), r.grad, v(&format!("{name}.loss_grad_point")));

@@ -45,7 +45,13 @@ fn aggregator_matches_every_vggt_fixture() {
         let cfg = config(&dir);
         let dev = Default::default();
         let mut agg = cfg.init::<Flex>(&dev);
-        load_safetensors(&mut agg, &dir.join("weights.safetensors"), "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).expect("fixture weights load");
+        load_safetensors(
+            &mut agg,
+            &dir.join("weights.safetensors"),
+            "aggregator.",
+            &["camera_head.", "depth_head.", "point_head.", "track_head."],
+        )
+        .expect("fixture weights load");
         let images = images(&dir, &dev);
         let out = agg.forward(images);
         let o = dir.join("outputs.safetensors");
@@ -66,8 +72,9 @@ fn batches_are_independent_and_wrong_checkpoints_are_refused() {
         let dev = Default::default();
         let mut agg = cfg.init::<Flex>(&dev);
         let w = dir.join("weights.safetensors");
-        load_safetensors(&mut agg, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."]).unwrap();
-        let one = images(&dir, &dev);
+        load_safetensors(&mut agg, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."])
+            .unwrap();
+        let one = images(dir, &dev);
         let other = one.clone().flip([1]);
         let both = Tensor::cat(vec![one.clone(), other.clone()], 0);
         let a = agg.forward(one).tokens.pop().unwrap();
@@ -79,11 +86,14 @@ fn batches_are_independent_and_wrong_checkpoints_are_refused() {
 
         // A deeper model than the file: the missing parameters are listed.
         let mut deeper = AggregatorConfig { depth: cfg.depth + 1, ..config(dir) }.init::<Flex>(&dev);
-        let e = load_safetensors(&mut deeper, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head."]).unwrap_err().to_string();
+        let e = load_safetensors(&mut deeper, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head."])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("weights.safetensors") && e.contains(&format!("frame_blocks.{}", cfg.depth)), "{e}");
         // Keys outside the allow-list are unused: an error naming them.
         let mut agg2 = cfg.init::<Flex>(&dev);
-        let e = load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
+        let e =
+            load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
         assert!(e.contains("depth_head."), "{e}");
     }
 }
@@ -97,7 +107,8 @@ fn camera_head_iterations_match_every_vggt_fixture() {
         let dev = Default::default();
         let w = dir.join("weights.safetensors");
         let mut head = hc.init::<Flex>(&dev);
-        load_safetensors(&mut head, &w, "camera_head.", &["aggregator.", "depth_head.", "point_head.", "track_head."]).expect("camera head loads");
+        load_safetensors(&mut head, &w, "camera_head.", &["aggregator.", "depth_head.", "point_head.", "track_head."])
+            .expect("camera head loads");
         // Feed the reference aggregator output so the head is tested on its own.
         let o = dir.join("outputs.safetensors");
         let (ts, tv) = read_tensor(&o, &format!("aggregated_tokens.{}", cfg.depth - 1));
@@ -125,12 +136,20 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
             })
             .collect();
         let is = images(&dir, &dev).dims();
-        for (key, out, conf) in [("depth_head", "depth", "depth_conf"), ("point_head", "world_points", "world_points_conf")] {
-            let hc: DptHeadConfig = if key == "depth_head" { full.depth_head.clone() } else { full.point_head.clone() }.unwrap_or_else(|| panic!("config.json: {key}"));
+        for (key, out, conf) in
+            [("depth_head", "depth", "depth_conf"), ("point_head", "world_points", "world_points_conf")]
+        {
+            let hc: DptHeadConfig = if key == "depth_head" { full.depth_head.clone() } else { full.point_head.clone() }
+                .unwrap_or_else(|| panic!("config.json: {key}"));
             let mut head = hc.init::<Flex>(&dev);
-            let others: Vec<String> = ["aggregator.", "camera_head.", "depth_head.", "point_head.", "track_head."].iter().filter(|p| !p.starts_with(key)).map(|s| s.to_string()).collect();
+            let others: Vec<String> = ["aggregator.", "camera_head.", "depth_head.", "point_head.", "track_head."]
+                .iter()
+                .filter(|p| !p.starts_with(key))
+                .map(|s| s.to_string())
+                .collect();
             let others: Vec<&str> = others.iter().map(String::as_str).collect();
-            load_safetensors(&mut head, &dir.join("weights.safetensors"), &format!("{key}."), &others).unwrap_or_else(|e| panic!("{key}: {e}"));
+            load_safetensors(&mut head, &dir.join("weights.safetensors"), &format!("{key}."), &others)
+                .unwrap_or_else(|e| panic!("{key}: {e}"));
             let (pred, c) = head.forward(&tokens, is[3], is[4], cfg.patch_start_idx());
             check(out, pred, &o, out);
             check(conf, c, &o, conf);
@@ -198,7 +217,7 @@ fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
         assert_eq!((ws, &wv), (es, &ev), "Linear weights are written back [out, in]");
         let mut back = cfg.init::<Flex>(&dev);
         back.load_safetensors(&out).unwrap();
-        let x = images(&dir, &dev);
+        let x = images(dir, &dev);
         let d: f32 = (m.forward(x.clone()).depth.unwrap() - back.forward(x).depth.unwrap()).abs().max().into_scalar();
         assert_eq!(d, 0.0);
     }
@@ -218,7 +237,19 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
         let mut entries: Vec<(String, PtTensor)> = st
             .tensors()
             .into_iter()
-            .map(|(k, v)| (k, PtTensor { shape: v.shape().to_vec(), data: v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect() }))
+            .map(|(k, v)| {
+                (
+                    k,
+                    PtTensor {
+                        shape: v.shape().to_vec(),
+                        data: v
+                            .data()
+                            .chunks_exact(4)
+                            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                            .collect(),
+                    },
+                )
+            })
             .collect();
         entries.sort_by(|a, b| a.0.cmp(&b.0));
         let tmp = tempfile::tempdir().unwrap();
@@ -226,7 +257,7 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
         let wrapped = tmp.path().join("metric_vggt_cotrain.pth");
         write_state_dict(&plain, &entries, None).unwrap();
         write_state_dict(&wrapped, &entries, Some("model_state_dict")).unwrap();
-        let x = images(&dir, &dev);
+        let x = images(dir, &dev);
         let o = dir.join("outputs.safetensors");
         for p in [&plain, &wrapped] {
             let mut m = cfg.init::<Flex>(&dev);
@@ -243,8 +274,8 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
 
 #[test]
 fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
+    use models::import::save_burnpack;
     use models::vggt::VggtConfig;
-    use models::vggt::import::save_burnpack;
     for dir in &fixture_dirs("vggt_") {
         let cfg = full_config(dir);
         if dir.file_name().is_some_and(|n| n == "vggt_A") {
@@ -258,14 +289,18 @@ fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
         save_burnpack(&m, &bpk).unwrap();
         let mut back = cfg.init::<Flex>(&dev);
         back.load_checkpoint(&bpk).unwrap();
-        let x = images(&dir, &dev);
+        let x = images(dir, &dev);
         let a = m.forward(x.clone());
         let b = back.forward(x);
         let d: f32 = (a.world_points.unwrap() - b.world_points.unwrap()).abs().max().into_scalar();
         assert_eq!(d, 0.0);
         // A .bpk of another size is refused with the missing keys named.
         let depth = cfg.aggregator.depth;
-        let mut other = VggtConfig { aggregator: models::vggt::AggregatorConfig { depth: depth + 1, ..cfg.aggregator.clone() }, ..cfg.clone() }.init::<Flex>(&dev);
+        let mut other = VggtConfig {
+            aggregator: models::vggt::AggregatorConfig { depth: depth + 1, ..cfg.aggregator.clone() },
+            ..cfg.clone()
+        }
+        .init::<Flex>(&dev);
         let e = other.load_checkpoint(&bpk).unwrap_err().to_string();
         assert!(e.contains("vggt_tiny.bpk") && e.contains(&format!("frame_blocks.{depth}")), "{e}");
     }
@@ -279,12 +314,16 @@ fn whole_model_handles_batches_and_non_square_inputs() {
         let cfg: VggtConfig = full_config(dir);
         let mut m = cfg.init::<Flex>(&dev);
         m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
-        let one = images(&dir, &dev);
+        let one = images(dir, &dev);
         let a = m.forward(one.clone());
         let b = m.forward(Tensor::cat(vec![one.clone(), one.clone().flip([1])], 0));
         let d: f32 = (b.depth.clone().unwrap().narrow(0, 0, 1) - a.depth.unwrap()).abs().max().into_scalar();
         assert!(d < 1e-5, "batch row 0 equals the single run: {d}");
-        let p: f32 = (b.pose_enc_list.last().unwrap().clone().narrow(0, 0, 1) - a.pose_enc_list.last().unwrap().clone()).abs().max().into_scalar();
+        let p: f32 = (b.pose_enc_list.last().unwrap().clone().narrow(0, 0, 1)
+            - a.pose_enc_list.last().unwrap().clone())
+        .abs()
+        .max()
+        .into_scalar();
         assert!(p < 1e-5, "{p}");
         // One patch row fewer and one more than the fixture (the position embedding is resized).
         let [_, s, _, h0, w0] = one.dims();

@@ -23,20 +23,28 @@ fn check(dir: &std::path::Path, name: &str, t: Tensor<Flex, 5>) {
 #[test]
 fn wan_vae_encode_and_decode_match_the_reference() {
     for dir in fixture_dirs("wan_vae_") {
-        let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
-        let us = |k: &str| -> Vec<usize> { c[k].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect() };
-        let fs = |k: &str| -> Vec<f32> { c[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect() };
+        let c: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        let us =
+            |k: &str| -> Vec<usize> { c[k].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect() };
+        let fs =
+            |k: &str| -> Vec<f32> { c[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect() };
         let cfg = WanVaeConfig {
             base_dim: c["base_dim"].as_u64().unwrap() as usize,
             z_dim: c["z_dim"].as_u64().unwrap() as usize,
             dim_mult: us("dim_mult"),
             num_res_blocks: c["num_res_blocks"].as_u64().unwrap() as usize,
-            temperal_downsample: c["temperal_downsample"].as_array().unwrap().iter().map(|v| v.as_bool().unwrap()).collect(),
+            temperal_downsample: c["temperal_downsample"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_bool().unwrap())
+                .collect(),
             latents_mean: fs("latents_mean"),
             latents_std: fs("latents_std"),
         };
         let mut vae = cfg.init::<Flex>(&Default::default());
-        models::vggt::import::load_safetensors_mapped(&mut vae, &dir.join("weights.safetensors"), "", KEYS, &[]).unwrap();
+        models::import::load_safetensors_mapped(&mut vae, &dir.join("weights.safetensors"), "", KEYS, &[]).unwrap();
         let inp = dir.join("inputs.safetensors");
         check(&dir, "video_moments", vae.encode_moments(tensor(&inp, "video")));
         check(&dir, "image_moments", vae.encode_moments(tensor(&inp, "image")));
@@ -48,7 +56,10 @@ fn wan_vae_encode_and_decode_match_the_reference() {
         check(&dir, "decoded", vae.decode(tensor(&inp, "z")));
         // Tiled paths with the fixture's tiling (sample tile/stride), and their untiled twins.
         let t = &c["_tiling_for_*48"];
-        let tiling = models::vae::Tiling { tile: t["tile_sample_min_height"].as_u64().unwrap() as usize, stride: t["tile_sample_stride_height"].as_u64().unwrap() as usize };
+        let tiling = models::vae::Tiling {
+            tile: t["tile_sample_min_height"].as_u64().unwrap() as usize,
+            stride: t["tile_sample_stride_height"].as_u64().unwrap() as usize,
+        };
         check(&dir, "tiled_video48_moments", vae.encode_moments_tiled(tensor(&inp, "video48"), tiling));
         check(&dir, "tiled_decoded48", vae.decode_tiled(tensor(&inp, "z48"), tiling));
         check(&dir, "untiled_video48_moments", vae.encode_moments(tensor(&inp, "video48")));

@@ -27,7 +27,12 @@ fn real_episode_reads_through_the_raw_release_reader_and_matches_ground_truth() 
     let rob = urdf::read_urdf(&root.join(format!("ground_truth/9001/{}/robot.urdf", ids[0]))).unwrap();
     let p = &ep.proprio;
     for t in [0, 30, 59] {
-        let q = g1::joint_values(p.joint_position.row(t), [p.head_position.row(t)[0], p.head_position.row(t)[1]], [p.waist_position.row(t)[0], p.waist_position.row(t)[1]], [0.0, 0.0]);
+        let q = g1::joint_values(
+            p.joint_position.row(t),
+            [p.head_position.row(t)[0], p.head_position.row(t)[1]],
+            [p.waist_position.row(t)[0], p.waist_position.row(t)[1]],
+            [0.0, 0.0],
+        );
         let fl = rob.link_pose(&q, g1::RIGHT_FLANGE).unwrap();
         let pos = &p.end_position.data[t * 6 + 3..t * 6 + 6];
         assert!((fl.translation.vector - nalgebra::Vector3::from_column_slice(pos)).norm() < 1e-9);
@@ -68,7 +73,8 @@ fn real_episode_reads_through_the_raw_release_reader_and_matches_ground_truth() 
     let cams: serde_json::Value = serde_json::from_slice(&std::fs::read(gt_dir.join("cameras.json")).unwrap()).unwrap();
     for (c, cam) in ["head", "hand_left", "hand_right"].iter().enumerate() {
         let m = &cams[cam]["c2w"][10];
-        let t_gt = nalgebra::Vector3::new(m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap(), m[2][3].as_f64().unwrap());
+        let t_gt =
+            nalgebra::Vector3::new(m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap(), m[2][3].as_f64().unwrap());
         let d = (ep.extrinsics[c][10].translation.vector - t_gt).norm();
         assert!(d > 1e-6 && d < 0.02, "{cam} drift {d}");
     }
@@ -106,7 +112,11 @@ fn generation_is_deterministic_per_seed() {
     assert_eq!(ids_a, ids_b);
     let rel = format!("proprio_stats/9001/{}/proprio_stats.h5", ids_a[0]);
     assert_eq!(std::fs::read(a.path().join(&rel)).unwrap(), std::fs::read(b.path().join(&rel)).unwrap());
-    for f in ["observations/9001/{}/depth/head_depth_000017.png", "parameters/9001/{}/parameters/camera/hand_left_extrinsic_params_aligned.json", "observations/9001/{}/videos/head_color.mp4"] {
+    for f in [
+        "observations/9001/{}/depth/head_depth_000017.png",
+        "parameters/9001/{}/parameters/camera/hand_left_extrinsic_params_aligned.json",
+        "observations/9001/{}/videos/head_color.mp4",
+    ] {
         let f = f.replace("{}", &ids_a[0]);
         assert_eq!(std::fs::read(a.path().join(&f)).unwrap(), std::fs::read(b.path().join(&f)).unwrap(), "{f}");
     }

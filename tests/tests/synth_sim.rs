@@ -1,7 +1,7 @@
 //! The synthetic world in the AgiBot-DigitalWorld layout, read back through the sim reader.
 
-use data::digital_world::SimEpisode;
 use data::depth::{DepthUnit, read_depth_png};
+use data::digital_world::SimEpisode;
 use data::robot::g1;
 use data::synth::Flavor;
 use r2e2r_tests::{generate, small};
@@ -34,7 +34,13 @@ fn sim_episode_reads_back_with_clean_depth_for_every_view_and_exact_poses() {
     for (c, cam) in ["head", "hand_left", "hand_right"].iter().enumerate() {
         let d = ep.depth(20, c).unwrap();
         let g = read_depth_png(&gt.join(format!("depth/{cam}/000020.png")), DepthUnit::TenthMillimetre).unwrap();
-        let max = d.metres.iter().zip(&g.metres).filter(|(_, g)| **g > 0.0 && **g < 65.0).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let max = d
+            .metres
+            .iter()
+            .zip(&g.metres)
+            .filter(|(_, g)| **g > 0.0 && **g < 65.0)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
         assert!(max <= 0.00056, "{cam}: {max}");
         assert!(d.metres.iter().filter(|v| **v > 0.0).count() > d.metres.len() / 2);
     }
@@ -66,10 +72,14 @@ fn synthetic_episodes_export_to_metric_vggt_frame_folders() {
             assert!(valid > fv.depth.metres.len() / 3, "{} valid {valid}", fv.view);
             assert!(fv.intrinsics.fx != fv.intrinsics.fy);
         }
-        let gt = dir.path().join(match flavor { Flavor::Real => format!("ground_truth/9001/{}", ids[0]), Flavor::Sim => format!("ground_truth/{}/{}", data::synth::write_sim::twin(&cfg), ids[0]) });
+        let gt = dir.path().join(match flavor {
+            Flavor::Real => format!("ground_truth/9001/{}", ids[0]),
+            Flavor::Sim => format!("ground_truth/{}/{}", data::synth::write_sim::twin(&cfg), ids[0]),
+        });
         let cams: serde_json::Value = serde_json::from_slice(&std::fs::read(gt.join("cameras.json")).unwrap()).unwrap();
         let m = &cams["hand_right"]["c2w"][20];
-        let t_gt = nalgebra::Vector3::new(m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap(), m[2][3].as_f64().unwrap());
+        let t_gt =
+            nalgebra::Vector3::new(m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap(), m[2][3].as_f64().unwrap());
         let d = (v[2].c2w.translation.vector - t_gt).norm();
         match flavor {
             Flavor::Sim => assert!(d < 1e-5, "sim poses are exact: {d}"),
@@ -79,12 +89,16 @@ fn synthetic_episodes_export_to_metric_vggt_frame_folders() {
             // --truth: the same layout with exact poses and the clean head depth.
             let tout = tempfile::tempdir().unwrap();
             data::synth::export::export_frames_with(dir.path(), flavor, tout.path(), 20, true).unwrap();
-            let t = read_frame(tout.path(), variant, &s[1].0, &s[1].1, 20, &["head", "hand_left", "hand_right"]).unwrap();
+            let t =
+                read_frame(tout.path(), variant, &s[1].0, &s[1].1, 20, &["head", "hand_left", "hand_right"]).unwrap();
             assert!((t[2].c2w.translation.vector - t_gt).norm() < 1e-5, "truth export: exact poses");
-            let clean = data::depth::read_depth_png(&gt.join("depth/head/000020.png"), data::depth::DepthUnit::TenthMillimetre).unwrap();
+            let clean =
+                data::depth::read_depth_png(&gt.join("depth/head/000020.png"), data::depth::DepthUnit::TenthMillimetre)
+                    .unwrap();
             let worst = t[0].depth.metres.iter().zip(&clean.metres).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
             assert!(worst <= 0.0006, "truth head depth is the clean one to mm quantisation: {worst}");
-            let sensor_diff = v[0].depth.metres.iter().zip(&clean.metres).filter(|(a, b)| (*a - *b).abs() > 0.002).count();
+            let sensor_diff =
+                v[0].depth.metres.iter().zip(&clean.metres).filter(|(a, b)| (*a - *b).abs() > 0.002).count();
             assert!(sensor_diff > 100, "the sensor export differs from the truth ({sensor_diff} pixels)");
         }
     }

@@ -14,7 +14,12 @@ fn vggt_1b_preset_matches_the_upstream_key_list() {
     let mut want = BTreeMap::new();
     for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
         let f: Vec<&str> = line.split('\t').collect();
-        let shape: Vec<usize> = f[1].trim_matches(|c| c == '[' || c == ']').split(',').filter(|s| !s.trim().is_empty()).map(|s| s.trim().parse().unwrap()).collect();
+        let shape: Vec<usize> = f[1]
+            .trim_matches(|c| c == '[' || c == ']')
+            .split(',')
+            .filter(|s| !s.trim().is_empty())
+            .map(|s| s.trim().parse().unwrap())
+            .collect();
         if !f[0].starts_with("track_head.") {
             want.insert(f[0].to_string(), shape);
         }

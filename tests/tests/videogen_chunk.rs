@@ -15,9 +15,18 @@ use models::videogen::model::{CosmosMvConfig, keys};
 fn vae_dit_and_sampler_generate_a_chunk() {
     let fx = r2e2r_tests::fixtures_dir();
     let dev = Default::default();
-    let vcfg = WanVaeConfig { base_dim: 8, z_dim: 16, dim_mult: vec![1, 2, 4, 4], num_res_blocks: 2, temperal_downsample: vec![false, true, true], latents_mean: vec![0.0; 16], latents_std: vec![1.0; 16] };
+    let vcfg = WanVaeConfig {
+        base_dim: 8,
+        z_dim: 16,
+        dim_mult: vec![1, 2, 4, 4],
+        num_res_blocks: 2,
+        temperal_downsample: vec![false, true, true],
+        latents_mean: vec![0.0; 16],
+        latents_std: vec![1.0; 16],
+    };
     let mut vae = vcfg.init::<Flex>(&dev);
-    models::vggt::import::load_safetensors_mapped(&mut vae, &fx.join("wan_vae_tiny/weights.safetensors"), "", VAE_KEYS, &[]).unwrap();
+    models::import::load_safetensors_mapped(&mut vae, &fx.join("wan_vae_tiny/weights.safetensors"), "", VAE_KEYS, &[])
+        .unwrap();
     let mc = CosmosMvConfig {
         embed: EmbedConfig { in_channels: 32, hidden: 32, patch: [1, 2, 2], concat_padding_mask: true, views: Some(3) },
         block: BlockConfig { hidden: 32, heads: 2, text_dim: 16, lora: 8, mlp_ratio: 4.0, cross_view_every: 3 },
@@ -26,7 +35,8 @@ fn vae_dit_and_sampler_generate_a_chunk() {
         rope_scale: [1.0, 3.0, 3.0],
     };
     let mut dit = mc.init::<Flex>(&dev);
-    models::vggt::import::load_safetensors_mapped(&mut dit, &fx.join("cosmos_mv_tiny/weights.safetensors"), "", &keys(), &[]).unwrap();
+    models::import::load_safetensors_mapped(&mut dit, &fx.join("cosmos_mv_tiny/weights.safetensors"), "", &keys(), &[])
+        .unwrap();
     // 3 views: one memory frame (encoded alone) + a 5-frame future clip (→ 2 latent frames), 64×64.
     // One noise draw for both runs, so only the conditions differ.
     let eps0 = Tensor::<Flex, 5>::random([3, 16, 3, 8, 8], burn::tensor::Distribution::Normal(0.0, 1.0), &dev);

@@ -8,7 +8,11 @@ use models::videogen::import::Reinit;
 use models::videogen::model::CosmosMvConfig;
 use std::collections::HashMap;
 
-fn rewrite(src: &std::path::Path, dst: &std::path::Path, edit: impl Fn(&str, Vec<usize>, Vec<u8>) -> Option<(Vec<usize>, Vec<u8>)>) {
+fn rewrite(
+    src: &std::path::Path,
+    dst: &std::path::Path,
+    edit: impl Fn(&str, Vec<usize>, Vec<u8>) -> Option<(Vec<usize>, Vec<u8>)>,
+) {
     let bytes = std::fs::read(src).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let mut out: HashMap<String, (Vec<usize>, Vec<u8>)> = HashMap::new();
@@ -17,7 +21,12 @@ fn rewrite(src: &std::path::Path, dst: &std::path::Path, edit: impl Fn(&str, Vec
             out.insert(name, v);
         }
     }
-    let views: Vec<(String, safetensors::tensor::TensorView)> = out.iter().map(|(k, (s, d))| (k.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap())).collect();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = out
+        .iter()
+        .map(|(k, (s, d))| {
+            (k.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap())
+        })
+        .collect();
     safetensors::serialize_to_file(views, None, dst).unwrap();
 }
 
@@ -40,8 +49,19 @@ fn check_fixture(dir: &std::path::Path) {
     let ge = tmp.path().join("ge.safetensors");
     let cut_cols = 6 * cfg.embed.patch.iter().product::<usize>();
     let bytes = std::fs::read(&w).unwrap();
-    let orig = safetensors::SafeTensors::deserialize(&bytes).unwrap().tensor("patch_embed.proj.weight").unwrap().shape().to_vec();
-    rewrite(&w, &ge, |name, s, d| if name == "patch_embed.proj.weight" { Some((vec![s[0], s[1] - cut_cols], d[..s[0] * (s[1] - cut_cols) * 4].to_vec())) } else { Some((s, d)) });
+    let orig = safetensors::SafeTensors::deserialize(&bytes)
+        .unwrap()
+        .tensor("patch_embed.proj.weight")
+        .unwrap()
+        .shape()
+        .to_vec();
+    rewrite(&w, &ge, |name, s, d| {
+        if name == "patch_embed.proj.weight" {
+            Some((vec![s[0], s[1] - cut_cols], d[..s[0] * (s[1] - cut_cols) * 4].to_vec()))
+        } else {
+            Some((s, d))
+        }
+    });
     let mut m2 = cfg.init::<Flex>(&dev);
     let e = m2.load_checkpoint(&cfg, &ge, Reinit::Strict).err().unwrap().to_string();
     assert!(e.contains("patch_embed.proj.weight") && e.contains("Reinit::PatchEmbed"), "{e}");

@@ -4,8 +4,8 @@
 //! allocated.
 
 use burn::backend::Flex;
-use models::videogen::model::CosmosMvConfig;
 use models::vggt::keys::upstream_param_shapes;
+use models::videogen::model::CosmosMvConfig;
 use std::collections::BTreeMap;
 
 fn spec() -> BTreeMap<String, Vec<usize>> {
@@ -15,14 +15,25 @@ fn spec() -> BTreeMap<String, Vec<usize>> {
     let mut out = BTreeMap::new();
     for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
         let (name, rest) = line.split_once(' ').unwrap();
-        let shape: Vec<usize> = rest[rest.find('[').unwrap() + 1..rest.find(']').unwrap()].split(',').map(|s| s.trim().parse().unwrap()).collect();
+        let shape: Vec<usize> = rest[rest.find('[').unwrap() + 1..rest.find(']').unwrap()]
+            .split(',')
+            .map(|s| s.trim().parse().unwrap())
+            .collect();
         if let Some(k) = name.strip_prefix("transformer_blocks.0.") {
             block0.push((k.to_string(), shape.clone()));
         }
         out.insert(name.to_string(), shape);
     }
     // "transformer_blocks.{1..27}.* repeat the transformer_blocks.0.* keys and shapes".
-    let layers = text.lines().find_map(|l| l.split("transformer_blocks.{1..").nth(1).and_then(|r| r.split('}').next()).and_then(|n| n.parse::<usize>().ok())).expect("the repeat line");
+    let layers = text
+        .lines()
+        .find_map(|l| {
+            l.split("transformer_blocks.{1..")
+                .nth(1)
+                .and_then(|r| r.split('}').next())
+                .and_then(|n| n.parse::<usize>().ok())
+        })
+        .expect("the repeat line");
     for i in 1..=layers {
         for (k, s) in &block0 {
             out.insert(format!("transformer_blocks.{i}.{k}"), s.clone());

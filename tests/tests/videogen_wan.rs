@@ -12,7 +12,17 @@ fn the_wan_codec_trains_and_generates() {
     for vae in fixture_dirs("wan_vae_") {
         let tmp = tempfile::tempdir().unwrap();
         let root = tmp.path().join("world");
-        let sc = data::synth::SynthConfig { flavor: data::synth::Flavor::Real, episodes: 2, frames: 60, seed: 3, width: 96, height: 72, task_id: 9001, with_cup: false, param_layout: data::synth::ParamLayout::Beta };
+        let sc = data::synth::SynthConfig {
+            flavor: data::synth::Flavor::Real,
+            episodes: 2,
+            frames: 60,
+            seed: 3,
+            width: 96,
+            height: 72,
+            task_id: 9001,
+            with_cup: false,
+            param_layout: data::synth::ParamLayout::Beta,
+        };
         data::synth::generate(&root, &sc, &|_, _| {}).unwrap();
         let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/videogen/synth_tiny.toml");
         let sets: Vec<String> = vec![
@@ -31,23 +41,38 @@ fn the_wan_codec_trains_and_generates() {
             "run.checkpoint_every=0".into(),
             "conditions.sample_steps=2".into(),
         ];
-        let l = train::config::load(&base, &sets).unwrap();
+        let l = data::config::load(&base, &sets).unwrap();
         let cfg: train::videogen::config::VideogenConfig = l.parse().unwrap();
         let codec = train::videogen::trainer::codec::<Flex>(&cfg, &Default::default()).unwrap();
-        assert_eq!((codec.channels(), codec.latent_frames(5), codec.latent_frames(25), codec.spatial_factor()), (16, 2, 7, 8));
+        assert_eq!(
+            (codec.channels(), codec.latent_frames(5), codec.latent_frames(25), codec.spatial_factor()),
+            (16, 2, 7, 8)
+        );
         let (mut losses, mut evals) = (vec![], vec![]);
-        train::<Autodiff<Flex>>(&cfg, &l.resolved(), &tmp.path().join("run"), false, None, &Default::default(), &mut |e| match e {
-            Event::Step { loss, .. } => losses.push(*loss),
-            Event::Eval { psnr, video, .. } => evals.push((*psnr, video.clone())),
-            _ => {}
-        })
+        train::<Autodiff<Flex>>(
+            &cfg,
+            &l.resolved(),
+            &tmp.path().join("run"),
+            false,
+            None,
+            &Default::default(),
+            &mut |e| match e {
+                Event::Step { loss, .. } => losses.push(*loss),
+                Event::Eval { psnr, video, .. } => evals.push((*psnr, video.clone())),
+                _ => {}
+            },
+        )
         .unwrap();
         assert_eq!(losses.len(), 2);
         assert!(losses.iter().all(|l| l.is_finite() && *l > 0.0), "{losses:?}");
         assert_eq!(evals.len(), 1);
         assert!(evals[0].0.is_finite() && evals[0].1.exists(), "{evals:?}");
         // A wrong codec/preset pairing is refused with the channel arithmetic.
-        let bad: train::videogen::config::VideogenConfig = train::config::load(&base, &[sets.clone(), vec!["model.preset=\"tiny_pixel\"".into()]].concat()).unwrap().parse().unwrap();
+        let bad: train::videogen::config::VideogenConfig =
+            data::config::load(&base, &[sets.clone(), vec!["model.preset=\"tiny_pixel\"".into()]].concat())
+                .unwrap()
+                .parse()
+                .unwrap();
         let e = train::videogen::trainer::model_config(&bad, 16).unwrap_err().to_string();
         assert!(e.contains("needs 32"), "{e}");
     }

@@ -17,11 +17,15 @@ pub fn time(warm: usize, reps: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..warm {
         f();
     }
-    median((0..reps).map(|_| {
-        let t = Instant::now();
-        f();
-        t.elapsed().as_secs_f64()
-    }).collect())
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
 }
 
 /// GFLOP/s of an n×n×n f32 matmul.
@@ -58,7 +62,12 @@ pub fn block_fwd_bwd_ms<B: AutodiffBackend>(dev: &B::Device, tokens: usize, fuse
 pub fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)).and_then(|k| k.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|k| k.parse::<f64>().ok())
+        })
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
@@ -79,23 +88,39 @@ pub fn vggt_transformer_flops(cfg: &models::vggt::VggtConfig, views: usize, h: u
     let dino = s * a.dino.depth as f64 * blk(nd, a.dino.embed_dim as f64, a.dino.mlp_ratio);
     let frame = s * a.depth as f64 * blk(p, a.embed_dim as f64, a.mlp_ratio);
     let global = a.depth as f64 * blk(s * p, a.embed_dim as f64, a.mlp_ratio);
-    let cam = cfg.camera_head.as_ref().map_or(0.0, |c| c.num_iterations as f64 * c.trunk_depth as f64 * blk(s, c.dim_in as f64, c.mlp_ratio));
+    let cam = cfg
+        .camera_head
+        .as_ref()
+        .map_or(0.0, |c| c.num_iterations as f64 * c.trunk_depth as f64 * blk(s, c.dim_in as f64, c.mlp_ratio));
     dino + frame + global + cam
 }
 
 /// (forward ms, peak MiB) of `model` on `views` random images of h×w.
-pub fn vggt_forward<B: Backend>(model: &models::vggt::Vggt<B>, views: usize, h: usize, w: usize, dev: &B::Device) -> (f64, f64) {
+pub fn vggt_forward<B: Backend>(
+    model: &models::vggt::Vggt<B>,
+    views: usize,
+    h: usize,
+    w: usize,
+    dev: &B::Device,
+) -> (f64, f64) {
     let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
     let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
     reset_peak_rss();
-    let ms = 1e3 * time(0, 3, || {
-        let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
-    });
+    let ms = 1e3
+        * time(0, 3, || {
+            let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
+        });
     (ms, peak_rss_mib())
 }
 
 /// (forward+backward ms, peak MiB), loss = mean depth + mean pose encoding.
-pub fn vggt_forward_backward<B: AutodiffBackend>(model: &models::vggt::Vggt<B>, views: usize, h: usize, w: usize, dev: &B::Device) -> (f64, f64) {
+pub fn vggt_forward_backward<B: AutodiffBackend>(
+    model: &models::vggt::Vggt<B>,
+    views: usize,
+    h: usize,
+    w: usize,
+    dev: &B::Device,
+) -> (f64, f64) {
     let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
     let step = || {
         let o = model.forward(x.clone());
@@ -111,27 +136,44 @@ pub fn vggt_forward_backward<B: AutodiffBackend>(model: &models::vggt::Vggt<B>, 
 
 /// Forward ms of each part of `model` on `views` random images of h×w: DINO patch embedding,
 /// the alternating blocks (aggregator minus DINO), camera head, depth head, point head.
-pub fn vggt_parts<B: Backend>(model: &models::vggt::Vggt<B>, views: usize, h: usize, w: usize, dev: &B::Device) -> Vec<(&'static str, f64)> {
+pub fn vggt_parts<B: Backend>(
+    model: &models::vggt::Vggt<B>,
+    views: usize,
+    h: usize,
+    w: usize,
+    dev: &B::Device,
+) -> Vec<(&'static str, f64)> {
     let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
     let agg = model.aggregator.forward(x.clone());
     let flat = x.clone().reshape([views, 3, h, w]);
-    let dino = 1e3 * time(0, 3, || {
-        let _ = model.aggregator.patch_embed.forward(flat.clone()).x_norm_patchtokens.into_data();
-    });
-    let all = 1e3 * time(0, 3, || {
-        let _ = model.aggregator.forward(x.clone()).tokens.last().map(|t| t.clone().into_data());
-    });
+    let dino = 1e3
+        * time(0, 3, || {
+            let _ = model.aggregator.patch_embed.forward(flat.clone()).x_norm_patchtokens.into_data();
+        });
+    let all = 1e3
+        * time(0, 3, || {
+            let _ = model.aggregator.forward(x.clone()).tokens.last().map(|t| t.clone().into_data());
+        });
     let mut rows = vec![("DINO patch embed", dino), ("frame/global blocks", all - dino)];
     if let Some(c) = &model.camera_head {
-        rows.push(("camera head", 1e3 * time(0, 3, || {
-            let _ = c.forward(agg.tokens.last().expect("tokens").clone()).pop().map(|p| p.into_data());
-        })));
+        rows.push((
+            "camera head",
+            1e3 * time(0, 3, || {
+                let _ = c
+                    .forward(agg.tokens.last().expect("the aggregator returns one token set per layer").clone())
+                    .pop()
+                    .map(|p| p.into_data());
+            }),
+        ));
     }
     for (name, head) in [("depth head", &model.depth_head), ("point head", &model.point_head)] {
         if let Some(d) = head {
-            rows.push((name, 1e3 * time(0, 3, || {
-                let _ = d.forward(&agg.tokens, h, w, agg.patch_start_idx).1.into_data();
-            })));
+            rows.push((
+                name,
+                1e3 * time(0, 3, || {
+                    let _ = d.forward(&agg.tokens, h, w, agg.patch_start_idx).1.into_data();
+                }),
+            ));
         }
     }
     rows
@@ -151,8 +193,12 @@ pub fn random_recon_batch(b: usize, s: usize, h: usize, w: usize) -> crate::reco
         w,
         images: (0..3 * n).map(|_| r.gen_range(0.0..1.0)).collect(),
         depths,
-        extrinsics: (0..b * s).flat_map(|i| [1.0, 0.0, 0.0, 0.05 * i as f32, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]).collect(),
-        intrinsics: (0..b * s).flat_map(|_| [w as f32, 0.0, w as f32 / 2.0, 0.0, w as f32, h as f32 / 2.0, 0.0, 0.0, 1.0]).collect(),
+        extrinsics: (0..b * s)
+            .flat_map(|i| [1.0, 0.0, 0.0, 0.05 * i as f32, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+            .collect(),
+        intrinsics: (0..b * s)
+            .flat_map(|_| [w as f32, 0.0, w as f32 / 2.0, 0.0, w as f32, h as f32 / 2.0, 0.0, 0.0, 1.0])
+            .collect(),
         cam_points: pts.clone(),
         world_points: pts,
         point_masks: vec![true; n],

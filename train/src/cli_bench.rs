@@ -1,20 +1,22 @@
 //! `train bench`: the benchmark tables (backend matmul / ViT block, VGGT forward and training
 //! step side by side with PyTorch, the VGGT-1B bf16 forward, the DiT via `bench_dit`).
 
-use anyhow::{Context, Result};
 use crate::bench_dit;
+use anyhow::{Context, Result};
+use data::config::load;
 use std::path::PathBuf;
 use train::bench;
-use train::config::load;
 
 pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&str>) -> Result<()> {
-    use train::backend::{Inner, NAME, Train, device};
+    use models::backend::{Inner, NAME, Train, device};
     let what: Vec<&str> = what.split(',').map(str::trim).collect();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     println!("machine: {threads} threads; backend `{NAME}`\n");
     if what.contains(&"backend") {
         let dev = device::<Inner>();
-        println!("| backend | matmul 1024³ f32 GFLOP/s | ViT block (384-d, 6 heads) | tokens | fwd ms | fwd fused ms | fwd+bwd ms | fwd+bwd fused ms |");
+        println!(
+            "| backend | matmul 1024³ f32 GFLOP/s | ViT block (384-d, 6 heads) | tokens | fwd ms | fwd fused ms | fwd+bwd ms | fwd+bwd fused ms |"
+        );
         println!("|---|---|---|---|---|---|---|---|");
         let g = bench::matmul_gflops::<Inner>(&dev, 1024);
         for t in tokens.split(',') {
@@ -63,12 +65,21 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
         let ids = data::synth::generate(dir.path(), &cfg, &|_, _| {})?;
         let synth_s = t0.elapsed().as_secs_f64();
         if what.contains(&"synth") {
-            println!("| synthetic world (real flavour, 640×480, 3 views, AV1 + PNG + ground truth) | frames | seconds | episode frames/s | view renders/s |");
+            println!(
+                "| synthetic world (real flavour, 640×480, 3 views, AV1 + PNG + ground truth) | frames | seconds | episode frames/s | view renders/s |"
+            );
             println!("|---|---|---|---|---|");
-            println!("| render + encode + write | {frames} | {synth_s:.1} | {:.1} | {:.1} |\n", frames as f64 / synth_s, 3.0 * frames as f64 / synth_s);
+            println!(
+                "| render + encode + write | {frames} | {synth_s:.1} | {:.1} | {:.1} |\n",
+                frames as f64 / synth_s,
+                3.0 * frames as f64 / synth_s
+            );
         }
         if what.contains(&"decode") {
-            let vids: Vec<PathBuf> = ["head", "hand_left", "hand_right"].iter().map(|c| dir.path().join(format!("observations/9001/{}/videos/{c}_color.mp4", ids[0]))).collect();
+            let vids: Vec<PathBuf> = ["head", "hand_left", "hand_right"]
+                .iter()
+                .map(|c| dir.path().join(format!("observations/9001/{}/videos/{c}_color.mp4", ids[0])))
+                .collect();
             let t0 = std::time::Instant::now();
             let mut n = 0;
             for v in &vids {
@@ -77,7 +88,8 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
             let seq = t0.elapsed().as_secs_f64();
             let t0 = std::time::Instant::now();
             let par: usize = std::thread::scope(|s| {
-                let hs: Vec<_> = vids.iter().map(|v| s.spawn(move || data::video::decode_each(v, |_, _| true))).collect();
+                let hs: Vec<_> =
+                    vids.iter().map(|v| s.spawn(move || data::video::decode_each(v, |_, _| true))).collect();
                 hs.into_iter().map(|h| h.join().expect("decode thread").unwrap_or(0)).sum()
             });
             let par_s = t0.elapsed().as_secs_f64();
@@ -100,20 +112,41 @@ struct VggtCase {
 
 fn vggt_cases() -> Result<Vec<VggtCase>> {
     use models::vggt::VggtConfig;
-    let mut cases = vec![VggtCase { name: "tiny".into(), cfg: VggtConfig::tiny(), shape: (3, 56, 56), torch_arg: "tiny".into() }];
+    let mut cases =
+        vec![VggtCase { name: "tiny".into(), cfg: VggtConfig::tiny(), shape: (3, 56, 56), torch_arg: "tiny".into() }];
     // Every `vggt_*` fixture under R2E_FIXTURES, at its own input size.
     let root = PathBuf::from(std::env::var("R2E_FIXTURES").unwrap_or_else(|_| "../shared/fixtures".into()));
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&root).map(|r| r.flatten().map(|e| e.path()).filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("vggt_"))).collect()).unwrap_or_default();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&root)
+        .map(|r| {
+            r.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("vggt_")))
+                .collect()
+        })
+        .unwrap_or_default();
     dirs.sort();
     for d in dirs {
         let file = d.join("config.json");
         let cfg = VggtConfig::from_reference_file(&file)?;
         let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&file)?)?;
-        let dims: Vec<usize> = j["inputs"]["images"].as_array().and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect()).with_context(|| format!("{}: inputs.images", file.display()))?;
+        let dims: Vec<usize> = j["inputs"]["images"]
+            .as_array()
+            .and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect())
+            .with_context(|| format!("{}: inputs.images", file.display()))?;
         anyhow::ensure!(dims.len() == 4, "{}: inputs.images must be [S, 3, H, W]", file.display());
-        cases.push(VggtCase { name: format!("fixture {}", d.file_name().unwrap_or_default().to_string_lossy()), cfg, shape: (dims[0], dims[2], dims[3]), torch_arg: d.display().to_string() });
+        cases.push(VggtCase {
+            name: format!("fixture {}", d.file_name().unwrap_or_default().to_string_lossy()),
+            cfg,
+            shape: (dims[0], dims[2], dims[3]),
+            torch_arg: d.display().to_string(),
+        });
     }
-    cases.push(VggtCase { name: "mid (384-d, 12 deep)".into(), cfg: VggtConfig::mid(), shape: (3, 294, 518), torch_arg: "mid".into() });
+    cases.push(VggtCase {
+        name: "mid (384-d, 12 deep)".into(),
+        cfg: VggtConfig::mid(),
+        shape: (3, 294, 518),
+        torch_arg: "mid".into(),
+    });
     Ok(cases)
 }
 
@@ -124,7 +157,19 @@ fn torch_vggt(python: &str, case: &VggtCase) -> Result<(f64, f64)> {
     let reps = if h * w > 100_000 { "2" } else { "5" };
     let out = std::process::Command::new(python)
         .arg(&script)
-        .args(["--bench", &case.torch_arg, "--views", &s.to_string(), "--h", &h.to_string(), "--w", &w.to_string(), "--reps", reps, "--threads"])
+        .args([
+            "--bench",
+            &case.torch_arg,
+            "--views",
+            &s.to_string(),
+            "--h",
+            &h.to_string(),
+            "--w",
+            &w.to_string(),
+            "--reps",
+            reps,
+            "--threads",
+        ])
         .arg(std::thread::available_parallelism().map_or(1, |n| n.get()).to_string())
         .output()
         .with_context(|| format!("running {python} {}", script.display()))?;
@@ -135,11 +180,13 @@ fn torch_vggt(python: &str, case: &VggtCase) -> Result<(f64, f64)> {
 }
 
 fn bench_vggt(torch: Option<&str>) -> Result<()> {
-    use train::backend::{Inner, NAME, Train, device};
+    use models::backend::{Inner, NAME, Train, device};
     let dev = device::<Inner>();
     // This CPU's FP32 peak: 2 cores × 2 AVX-512 FMA units × 16 lanes × 2 FLOP × 2.6 GHz.
     const PEAK_GFLOPS: f64 = 333.0;
-    print!("| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |");
+    print!(
+        "| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |"
+    );
     if torch.is_some() {
         print!(" PyTorch fwd ms | PyTorch fwd+bwd ms | ratio fwd | ratio fwd+bwd |");
     }
@@ -154,7 +201,11 @@ fn bench_vggt(torch: Option<&str>) -> Result<()> {
         let mt = case.cfg.init::<Train>(&dev);
         let (b_ms, b_mib) = bench::vggt_forward_backward(&mt, s, h, w, &dev);
         drop(mt);
-        print!("| {NAME} | {} | {s} × {h}×{w} | {f_ms:.0} | {f_mib:.0} | {gf:.1} ({:.0} %) | {b_ms:.0} | {b_mib:.0} |", case.name, 100.0 * gf / PEAK_GFLOPS);
+        print!(
+            "| {NAME} | {} | {s} × {h}×{w} | {f_ms:.0} | {f_mib:.0} | {gf:.1} ({:.0} %) | {b_ms:.0} | {b_mib:.0} |",
+            case.name,
+            100.0 * gf / PEAK_GFLOPS
+        );
         if let Some(py) = torch {
             let (tf, tb) = torch_vggt(py, &case)?;
             print!(" {tf:.0} | {tb:.0} | {:.2} | {:.2} |", f_ms / tf, b_ms / tb);
@@ -168,10 +219,17 @@ fn bench_vggt(torch: Option<&str>) -> Result<()> {
 /// Samples/s and peak memory of one `train recon` step (hybrid loss, AdamW, batch of one
 /// 3-view sample), tiny and mid, with the PyTorch twin's step beside it.
 fn bench_recon_step(torch: Option<&str>) -> Result<()> {
-    use train::backend::{NAME, Train, device};
+    use models::backend::{NAME, Train, device};
     let dev = device::<Train>();
-    let base: train::recon::config::ReconConfig = load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/recon/synth_tiny.toml"), &["optim.bf16=false".into()])?.parse()?;
-    println!("| backend | config | views × H×W | step ms | samples/s | peak MiB |{}", if torch.is_some() { " PyTorch step ms | burn/PyTorch |" } else { "" });
+    let base: train::recon::config::ReconConfig = load(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/recon/synth_tiny.toml"),
+        &["optim.bf16=false".into()],
+    )?
+    .parse()?;
+    println!(
+        "| backend | config | views × H×W | step ms | samples/s | peak MiB |{}",
+        if torch.is_some() { " PyTorch step ms | burn/PyTorch |" } else { "" }
+    );
     println!("|---|---|---|---|---|---|{}", if torch.is_some() { "---|---|" } else { "" });
     for (preset, (s, h, w)) in [("tiny", (3, 168, 224)), ("mid", (3, 294, 518))] {
         let mut cfg = base.clone();
@@ -182,8 +240,13 @@ fn bench_recon_step(torch: Option<&str>) -> Result<()> {
         let batch = bench::random_recon_batch(1, s, h, w);
         let mut m = Some(model);
         let mut step = || -> Result<()> {
-            let (g, _) = train::recon::trainer::micro_step(m.as_ref().expect("model"), &batch, &cfg, &dev)?;
-            let (nm, _) = opt.step(&sched, m.take().expect("model"), g);
+            let (g, _) = train::recon::trainer::micro_step(
+                m.as_ref().expect("the model is put back after each step"),
+                &batch,
+                &cfg,
+                &dev,
+            )?;
+            let (nm, _) = opt.step(&sched, m.take().expect("the model is put back after each step"), g);
             m = Some(nm);
             Ok(())
         };
@@ -200,9 +263,24 @@ fn bench_recon_step(torch: Option<&str>) -> Result<()> {
         print!("| {NAME} | {preset} | {s} × {h}×{w} | {ms:.0} | {:.2} | {:.0} |", 1e3 / ms, bench::peak_rss_mib());
         if let Some(py) = torch {
             let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_vggt.py");
-            let out = std::process::Command::new(py).arg(&script).args(["--train-step", preset, "--views", &s.to_string(), "--h", &h.to_string(), "--w", &w.to_string(), "--reps", &reps.to_string()]).output()?;
+            let out = std::process::Command::new(py)
+                .arg(&script)
+                .args([
+                    "--train-step",
+                    preset,
+                    "--views",
+                    &s.to_string(),
+                    "--h",
+                    &h.to_string(),
+                    "--w",
+                    &w.to_string(),
+                    "--reps",
+                    &reps.to_string(),
+                ])
+                .output()?;
             anyhow::ensure!(out.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
-            let j: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default())?;
+            let j: serde_json::Value =
+                serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default())?;
             let t = j["step_ms"].as_f64().unwrap_or(f64::NAN);
             print!(" {t:.0} | {:.2} |", ms / t);
         }
@@ -214,19 +292,29 @@ fn bench_recon_step(torch: Option<&str>) -> Result<()> {
 
 /// Peak memory of one `vggt_1b()` forward on 3 × 294×518 (random weights), f32 or bf16.
 fn bench_vggt_1b(bf16: bool) -> Result<()> {
-    use train::backend::{Inner, NAME, device};
+    use models::backend::{Inner, NAME, device};
     let dev = device::<Inner>();
     if bf16 {
-        burn::tensor::set_default_dtypes::<Inner>(&dev, burn::tensor::FloatDType::BF16, burn::tensor::IntDType::I32).map_err(|e| anyhow::anyhow!("backend `{NAME}` cannot default to bf16: {e:?}"))?;
+        burn::tensor::set_default_dtypes::<Inner>(&dev, burn::tensor::FloatDType::BF16, burn::tensor::IntDType::I32)
+            .map_err(|e| anyhow::anyhow!("backend `{NAME}` cannot default to bf16: {e:?}"))?;
     }
     bench::reset_peak_rss();
     let m = models::vggt::VggtConfig::vggt_1b().init::<Inner>(&dev);
-    let x = burn::tensor::Tensor::<Inner, 5>::random([1, 3, 3, 294, 518], burn::tensor::Distribution::Uniform(0.0, 1.0), &dev);
+    let x = burn::tensor::Tensor::<Inner, 5>::random(
+        [1, 3, 3, 294, 518],
+        burn::tensor::Distribution::Uniform(0.0, 1.0),
+        &dev,
+    );
     let param_mib = (burn::module::Module::num_params(&m) * if bf16 { 2 } else { 4 }) as f64 / (1024.0 * 1024.0);
     let t0 = std::time::Instant::now();
     let _ = m.forward(x).depth.map(|d| d.into_data());
     println!("| backend | model | dtype | views × H×W | parameters MiB | forward peak RSS MiB | forward s |");
     println!("|---|---|---|---|---|---|---|");
-    println!("| {NAME} | vggt_1b | {} | 3 × 294×518 | {param_mib:.0} | {:.0} | {:.1} |\n", if bf16 { "bf16" } else { "f32" }, bench::peak_rss_mib(), t0.elapsed().as_secs_f64());
+    println!(
+        "| {NAME} | vggt_1b | {} | 3 × 294×518 | {param_mib:.0} | {:.0} | {:.1} |\n",
+        if bf16 { "bf16" } else { "f32" },
+        bench::peak_rss_mib(),
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }

@@ -2,18 +2,21 @@
 //! DiT (its EMA when kept) is written as `model.bpk` (with `prompt.safetensors` beside it, read by `infer videogen`).
 
 use anyhow::Result;
+use data::config::Loaded;
 use std::path::Path;
-use train::config::Loaded;
 use train::videogen::config::VideogenConfig;
 
 pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
     use indicatif::{ProgressBar, ProgressStyle};
-    use train::backend::{NAME, Train, device};
+    use models::backend::{NAME, Train, device};
     use train::videogen::trainer::{Event, train};
     let resolved = loaded.resolved();
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
     let bar = ProgressBar::new(cfg.run.steps as u64);
-    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let mut on = |e: &Event| match e {
         Event::Start { first_step, train_episodes, val_episodes, parameters, .. } => {
             bar.set_position(*first_step);
@@ -24,13 +27,16 @@ pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: b
             bar.set_position(*step);
             bar.set_message(format!("loss {loss:.4}  lr {lr:.2e}  {samples_per_s:.2} samples/s"));
         }
-        Event::Eval { step, psnr, ssim, video } => bar.println(format!("step {step} held-out first chunk: PSNR {psnr:.2} dB  SSIM {ssim:.4}  ({})", video.display())),
+        Event::Eval { step, psnr, ssim, video } => bar.println(format!(
+            "step {step} held-out first chunk: PSNR {psnr:.2} dB  SSIM {ssim:.4}  ({})",
+            video.display()
+        )),
         Event::Checkpoint { dir, .. } => bar.println(format!("checkpoint {}", dir.display())),
     };
     let out = train::<Train>(cfg, &resolved, dir, resume, None, &device::<Train>(), &mut on)?;
     bar.finish();
     // The weights generation uses (the EMA when `optim.ema_decay` keeps one).
-    models::vggt::import::save_burnpack(&out.sampling(), &dir.join("model.bpk"))?;
+    models::import::save_burnpack(&out.sampling(), &dir.join("model.bpk"))?;
     let png = dir.join("metrics.png");
     train::plot::plot_videogen_metrics(&dir.join("metrics.jsonl"), &png)?;
     tracing::info!("wrote {} and {}", dir.join("model.bpk").display(), png.display());

@@ -68,7 +68,12 @@ pub fn update<B: Backend, M: Module<B>>(avg: M, model: &M, decay: f64) -> M {
     model.visit(&mut c);
     let mut b = Blend { stack: vec![], from: c.out, decay, missing: vec![] };
     let out = avg.map(&mut b);
-    assert!(b.missing.is_empty() && b.from.is_empty(), "EMA and model differ: {:?} / {:?}", b.missing, b.from.keys().collect::<Vec<_>>());
+    assert!(
+        b.missing.is_empty() && b.from.is_empty(),
+        "EMA and model differ: {:?} / {:?}",
+        b.missing,
+        b.from.keys().collect::<Vec<_>>()
+    );
     out
 }
 

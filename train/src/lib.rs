@@ -1,10 +1,14 @@
-//! Training-side plumbing shared by the `train` and `infer` binaries: experiment configs
-//! (TOML with `extends`), the backend selection, run folders and benchmarks.
+//! Training: the `train recon` (Metric-VGGT) and `train videogen` (multi-view DiT) loops, and
+//! what both share and neither owns: checkpoints (`checkpoint`), the `[run]` section, seeded
+//! generators and prefetching (`run`), the optimizer and schedules (`optim`), the weight EMA,
+//! colour augmentation, errors, plots and benchmarks. Nothing here is used at inference time:
+//! generation lives in `models::videogen`, configs in `data::config`.
 
-pub mod backend;
+pub mod augment;
 pub mod bench;
-pub mod config;
+pub mod checkpoint;
 pub mod ema;
+pub mod error;
 pub mod optim;
 pub mod plot;
 pub mod recon;

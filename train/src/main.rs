@@ -3,8 +3,8 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use data::config::{Loaded, load};
 use std::path::{Path, PathBuf};
-use train::config::{Loaded, load};
 
 mod bench_dit;
 mod cli_bench;
@@ -13,7 +13,10 @@ mod convert;
 use convert::{convert, convert_dit};
 
 #[derive(Parser)]
-#[command(name = "train", about = "r2e2r training: Metric-VGGT (recon), the multi-view video DiT (videogen), benchmarks")]
+#[command(
+    name = "train",
+    about = "r2e2r training: Metric-VGGT (recon), the multi-view video DiT (videogen), benchmarks"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -97,7 +100,10 @@ enum Cmd {
     },
 }
 
-fn prepare_run<T: serde::de::DeserializeOwned>(a: &RunArgs, name_of: impl Fn(&T) -> (String, String)) -> Result<(T, Loaded, PathBuf)> {
+fn prepare_run<T: serde::de::DeserializeOwned>(
+    a: &RunArgs,
+    name_of: impl Fn(&T) -> (String, String),
+) -> Result<(T, Loaded, PathBuf)> {
     let loaded = load(&a.config, &a.sets)?;
     let cfg: T = loaded.parse()?;
     let (out_dir, name) = name_of(&cfg);
@@ -115,16 +121,22 @@ fn prepare_run<T: serde::de::DeserializeOwned>(a: &RunArgs, name_of: impl Fn(&T)
 fn main() -> Result<()> {
     // SAFETY: first statement of main, before any thread is started.
     unsafe { data::video::quiet_encoder_logs() };
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
     match Cli::parse().cmd {
         Cmd::Recon(a) => {
-            let (cfg, loaded, dir) = prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            let (cfg, loaded, dir) =
+                prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
             if !a.dry_run {
                 run_recon(&cfg, &loaded, &dir, a.resume.is_some())?;
             }
         }
         Cmd::Videogen(a) => {
-            let (cfg, loaded, dir) = prepare_run::<train::videogen::config::VideogenConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            let (cfg, loaded, dir) = prepare_run::<train::videogen::config::VideogenConfig>(&a, |c| {
+                (c.run.out_dir.clone(), c.run.name.clone())
+            })?;
             if !a.dry_run {
                 cli_videogen::run_videogen(&cfg, &loaded, &dir, a.resume.is_some())?;
             }
@@ -149,10 +161,15 @@ fn config_body(s: &str) -> String {
 
 /// `--resume DIR`: the latest checkpoint must come from the same resolved config.
 pub(crate) fn check_resume(dir: &Path, resolved: &str) -> Result<()> {
-    match train::recon::checkpoint::latest(dir) {
+    match train::checkpoint::latest(dir) {
         Some(ck) => {
-            let st: train::recon::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
-            anyhow::ensure!(config_body(&st.config) == config_body(resolved), "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values", dir.display(), ck.join("state.json").display());
+            let st: train::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
+            anyhow::ensure!(
+                config_body(&st.config) == config_body(resolved),
+                "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values",
+                dir.display(),
+                ck.join("state.json").display()
+            );
             tracing::info!("resuming from {} (step {})", ck.display(), st.step);
         }
         None => tracing::info!("--resume {}: no checkpoint yet, starting from step 0", dir.display()),
@@ -162,12 +179,15 @@ pub(crate) fn check_resume(dir: &Path, resolved: &str) -> Result<()> {
 
 fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
     use indicatif::{ProgressBar, ProgressStyle};
-    use train::backend::{NAME, Train};
+    use models::backend::{NAME, Train};
     use train::recon::trainer::{Event, train};
     let resolved = loaded.resolved();
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
     let bar = ProgressBar::new(cfg.run.steps as u64);
-    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let mut on = |e: &Event| match e {
         Event::Start { first_step, train_samples, .. } => {
             bar.set_position(*first_step);
@@ -178,10 +198,18 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
             let obj = terms.first().map_or(f64::NAN, |t| t.1);
             bar.set_message(format!("loss {obj:.4}  lr {lr_heads:.2e}  {samples_per_s:.2} samples/s"));
         }
-        Event::Eval { step, set, metrics } => bar.println(format!("step {step} eval {set}: AbsRel {:.4}  δ<1.25 {:.3}  RMSE {:.4} m  rot {:.2}°  trans {:.4} m  AUC@30 {:.3}", metrics.abs_rel, metrics.delta_1_25, metrics.rmse_m, metrics.rot_err_deg, metrics.trans_err_m, metrics.auc30)),
+        Event::Eval { step, set, metrics } => bar.println(format!(
+            "step {step} eval {set}: AbsRel {:.4}  δ<1.25 {:.3}  RMSE {:.4} m  rot {:.2}°  trans {:.4} m  AUC@30 {:.3}",
+            metrics.abs_rel,
+            metrics.delta_1_25,
+            metrics.rmse_m,
+            metrics.rot_err_deg,
+            metrics.trans_err_m,
+            metrics.auc30
+        )),
         Event::Checkpoint { dir, .. } => bar.println(format!("checkpoint {}", dir.display())),
     };
-    let devs = train::backend::devices(cfg.run.devices);
+    let devs = models::backend::devices(cfg.run.devices);
     if devs.len() > 1 {
         tracing::info!("data parallel over {} devices: {devs:?}", devs.len());
     }
@@ -189,7 +217,7 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
     bar.finish();
     let st = dir.join("model.safetensors");
     models::vggt::import::export_safetensors(&model, &st)?;
-    models::vggt::import::save_burnpack(&model, &dir.join("model.bpk"))?;
+    models::import::save_burnpack(&model, &dir.join("model.bpk"))?;
     let png = dir.join("metrics.png");
     train::plot::plot_metrics(&dir.join("metrics.jsonl"), &png)?;
     tracing::info!("wrote {} (upstream key names), model.bpk and {}", st.display(), png.display());
@@ -197,7 +225,7 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
 }
 
 fn recon_figure(config: &Path, sets: &[String], runs: &[PathBuf], sample: usize, out: &Path) -> Result<()> {
-    use train::backend::{Inner, device};
+    use models::backend::{Inner, device};
     use train::recon::{data, figure, trainer};
     let cfg: train::recon::config::ReconConfig = load(config, sets)?.parse()?;
     let root = cfg.data.eval_real.first().context("the config has no data.eval_real root")?;
@@ -205,23 +233,45 @@ fn recon_figure(config: &Path, sets: &[String], runs: &[PathBuf], sample: usize,
     anyhow::ensure!(sample < src.samples.len(), "--sample {sample}: {root} has {} samples", src.samples.len());
     let base = cfg.data.aug.base_width;
     let hw = (((base as f64 * cfg.data.eval_aspect / 14.0).floor() as usize * 14).max(14), base);
-    let mut rng = data::rng_for(0, 0);
-    let b = trainer::prepare(data::load_sample(&src, sample, cfg.data.images_per_sample, hw, &cfg.data.aug, false, &mut rng)?, &cfg);
+    let mut rng = train::run::rng_for(0, 0);
+    let b = trainer::prepare(
+        data::load_sample(&src, sample, cfg.data.images_per_sample, hw, &cfg.data.aug, false, &mut rng)?,
+        &cfg,
+    );
     let s = b.s;
-    let truth: Vec<[f32; 12]> = (0..s).map(|v| b.extrinsics[v * 12..][..12].try_into().expect("12")).collect();
+    let truth: Vec<[f32; 12]> =
+        (0..s).map(|v| b.extrinsics[v * 12..][..12].try_into().expect("12 extrinsic values per view")).collect();
     let mut panels = vec![("TRUTH".to_string(), figure::points(&b, &b.depths, &truth))];
     let dev = device::<Inner>();
     for r in runs {
         let mut m = models::vggt::VggtConfig::preset(&cfg.model.preset).context("model.preset")?.init::<Inner>(&dev);
-        m.load_checkpoint(&r.join("model.bpk")).with_context(|| format!("loading {}", r.join("model.bpk").display()))?;
+        m.load_checkpoint(&r.join("model.bpk"))
+            .with_context(|| format!("loading {}", r.join("model.bpk").display()))?;
         let o = m.forward(trainer::images::<Inner>(&b, &dev));
-        let depth: Vec<f32> = o.depth.context("depth head")?.into_data().convert::<f32>().into_vec().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let pose: Vec<f32> = o.pose_enc_list.last().context("camera head")?.clone().into_data().convert::<f32>().into_vec().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let depth: Vec<f32> = o
+            .depth
+            .context("depth head")?
+            .into_data()
+            .convert::<f32>()
+            .into_vec()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let pose: Vec<f32> = o
+            .pose_enc_list
+            .last()
+            .context("camera head")?
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .into_vec()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let name = r.file_name().map(|n| n.to_string_lossy().to_uppercase().replace('_', " ")).unwrap_or_default();
         panels.push((name, figure::points(&b, &depth, &figure::extrinsics_from_pose(&pose, s))));
     }
     let img = figure::render(&panels, 320, &|img, x, y, t| train::plot::text(img, x, y, t, image::Rgb([0, 0, 0])));
-    ::data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| ::data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))?;
+    ::data::atomic::write_with(out, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| ::data::error::DataError::Image { path: tmp.into(), msg: e.to_string() })
+    })?;
     tracing::info!("wrote {}", out.display());
     Ok(())
 }

@@ -118,7 +118,9 @@ impl<B: AutodiffBackend> ModuleMapper<B> for Update<'_, B> {
         let path = self.stack.join(".");
         let Some(g) = self.grads.remove::<B::InnerBackend, D>(param.id) else { return param };
         let cfg = &self.opt.cfg;
-        let Some(group) = cfg.groups.iter().find(|gr| gr.prefix.is_empty() || path.starts_with(&gr.prefix)) else { return param };
+        let Some(group) = cfg.groups.iter().find(|gr| gr.prefix.is_empty() || path.starts_with(&gr.prefix)) else {
+            return param;
+        };
         if group.frozen {
             return param;
         }
@@ -129,7 +131,11 @@ impl<B: AutodiffBackend> ModuleMapper<B> for Update<'_, B> {
         let n = dims.iter().product::<usize>();
         let g = g.reshape([n]) * self.clip_scale;
         let dev = g.device();
-        let st = self.opt.state.remove(&path).unwrap_or_else(|| Moments { m: Tensor::zeros([n], &dev), v: Tensor::zeros([n], &dev) });
+        let st = self
+            .opt
+            .state
+            .remove(&path)
+            .unwrap_or_else(|| Moments { m: Tensor::zeros([n], &dev), v: Tensor::zeros([n], &dev) });
         let m = st.m * b1 + g.clone() * (1.0 - b1);
         let v = st.v * b2 + g.clone() * g * (1.0 - b2);
         let bc1 = 1.0 - b1.powi(t);

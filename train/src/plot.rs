@@ -98,7 +98,9 @@ fn panel(img: &mut RgbImage, ox: u32, oy: u32, title: &str, series: &[(Rgb<u8>, 
     let (xmin, xmax) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
     let (ymin, ymax) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
     let (xs, ys) = ((xmax - xmin).max(1e-12), (ymax - ymin).max(1e-12));
-    let map = |p: (f64, f64)| (x0 as f64 + (p.0 - xmin) / xs * (x1 - x0) as f64, y1 as f64 - (p.1 - ymin) / ys * (y1 - y0) as f64);
+    let map = |p: (f64, f64)| {
+        (x0 as f64 + (p.0 - xmin) / xs * (x1 - x0) as f64, y1 as f64 - (p.1 - ymin) / ys * (y1 - y0) as f64)
+    };
     for (col, s) in series {
         for w in s.windows(2) {
             line(img, map(w[0]), map(w[1]), *col);
@@ -120,7 +122,8 @@ pub fn plot_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataErr
     let names = ["abs_rel", "delta_1_25", "rmse_m", "rot_err_deg", "trans_err_m", "auc30"];
     let mut ev: Vec<[Vec<(f64, f64)>; 2]> = names.iter().map(|_| [vec![], vec![]]).collect();
     for (i, l) in s.lines().enumerate() {
-        let v: serde_json::Value = serde_json::from_str(l).map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
+        let v: serde_json::Value = serde_json::from_str(l)
+            .map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
         let step = v["step"].as_f64().unwrap_or(0.0);
         match v["event"].as_str() {
             Some("step") => {
@@ -148,7 +151,10 @@ pub fn plot_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error::DataErr
         let (ox, oy) = ((idx as u32 % 2) * W, (idx as u32 / 2) * H);
         panel(&mut img, ox, oy, &format!("{t}  REAL/SIM"), &[(orange, ev[j][0].clone()), (blue, ev[j][1].clone())]);
     }
-    data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))
+    data::atomic::write_with(out, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() })
+    })
 }
 
 /// Render a `train videogen` `metrics.jsonl` (loss; held-out PSNR and SSIM) into `out`.
@@ -157,7 +163,8 @@ pub fn plot_videogen_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error
     let (mut loss, mut psnr, mut ssim) = (vec![], vec![], vec![]);
     let mut by_sigma: Vec<Vec<(f64, f64)>> = vec![vec![]; 8];
     for (i, l) in s.lines().enumerate() {
-        let v: serde_json::Value = serde_json::from_str(l).map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
+        let v: serde_json::Value = serde_json::from_str(l)
+            .map_err(|e| data::error::DataError::Invalid { path: jsonl.into(), msg: format!("line {}: {e}", i + 1) })?;
         let step = v["step"].as_f64().unwrap_or(0.0);
         match v["event"].as_str() {
             Some("step") => {
@@ -178,7 +185,14 @@ pub fn plot_videogen_metrics(jsonl: &Path, out: &Path) -> Result<(), data::error
     panel(&mut img, W, 0, "HELD-OUT PSNR DB", &[(Rgb([230, 120, 0]), psnr)]);
     panel(&mut img, 0, H, "HELD-OUT SSIM", &[(Rgb([30, 90, 220]), ssim)]);
     // σ buckets from low (light) to high (dark) noise.
-    let series: Vec<(Rgb<u8>, Vec<(f64, f64)>)> = by_sigma.into_iter().enumerate().map(|(b, s)| (Rgb([(220 - 27 * b) as u8, (160 - 20 * b) as u8, 40]), s)).collect();
+    let series: Vec<(Rgb<u8>, Vec<(f64, f64)>)> = by_sigma
+        .into_iter()
+        .enumerate()
+        .map(|(b, s)| (Rgb([(220 - 27 * b) as u8, (160 - 20 * b) as u8, 40]), s))
+        .collect();
     panel(&mut img, W, H, "LOSS BY SIGMA BUCKET  LIGHT LOW  DARK HIGH", &series);
-    data::atomic::write_with(out, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() }))
+    data::atomic::write_with(out, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png)
+            .map_err(|e| data::error::DataError::Image { path: tmp.into(), msg: e.to_string() })
+    })
 }

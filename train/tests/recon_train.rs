@@ -6,22 +6,15 @@
 use burn::backend::{Autodiff, Flex};
 use burn::module::Module;
 use burn::prelude::*;
-use data::synth::{Flavor, ParamLayout, SynthConfig};
 use std::path::Path;
 use train::optim::{AdamW, AdamWConfig, Group, Schedule, param_paths};
 use train::recon::config::ReconConfig;
 use train::recon::trainer::{micro_step, train};
 
-type A = Autodiff<Flex>;
+mod common;
+use common::recon_frames as frames;
 
-fn frames(dir: &Path) {
-    for (flavor, seed, name) in [(Flavor::Real, 5, "real"), (Flavor::Sim, 6, "sim")] {
-        let cfg = SynthConfig { flavor, episodes: 1, frames: 60, seed, width: 128, height: 96, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta };
-        let root = dir.join(format!("{name}_raw"));
-        data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episode");
-        data::synth::export::export_frames(&root, flavor, &dir.join(name), 20).expect("frame folders");
-    }
-}
+type A = Autodiff<Flex>;
 
 fn config(dir: &Path, steps: usize) -> ReconConfig {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/recon/synth_tiny.toml");
@@ -41,7 +34,7 @@ fn config(dir: &Path, steps: usize) -> ReconConfig {
         "data.samples_per_batch=1".into(),
         "data.workers=2".into(),
     ];
-    train::config::load(&root, &sets).expect("config").parse().expect("schema")
+    data::config::load(&root, &sets).expect("config").parse().expect("schema")
 }
 
 /// Every parameter value of `m`, in visiting order.
@@ -64,12 +57,17 @@ fn interrupted_and_resumed_run_equals_the_uninterrupted_one() {
     let cfg = config(dir.path(), 4);
     let dev = Default::default();
     let mut events = vec![];
-    let full = train::<A>(&cfg, "cfg", &dir.path().join("full"), false, None, &[dev], &mut |e| events.push(serde_json::to_string(e).unwrap())).expect("full run");
+    let full = train::<A>(&cfg, "cfg", &dir.path().join("full"), false, None, &[dev], &mut |e| {
+        events.push(serde_json::to_string(e).unwrap())
+    })
+    .expect("full run");
     let run = dir.path().join("split");
     let _ = train::<A>(&cfg, "cfg", &run, false, Some(2), &[dev], &mut |_| {}).expect("first half");
-    assert!(train::recon::checkpoint::latest(&run).is_some_and(|p| p.ends_with("step_0000002")));
+    assert!(train::checkpoint::latest(&run).is_some_and(|p| p.ends_with("step_0000002")));
     let mut ev2 = vec![];
-    let resumed = train::<A>(&cfg, "cfg", &run, true, None, &[dev], &mut |e| ev2.push(serde_json::to_string(e).unwrap())).expect("resumed half");
+    let resumed =
+        train::<A>(&cfg, "cfg", &run, true, None, &[dev], &mut |e| ev2.push(serde_json::to_string(e).unwrap()))
+            .expect("resumed half");
     // The second invocation really continued from the checkpoint: it started at step 2 and
     // took two steps (a fresh start would also end equal, from the same seed).
     assert!(ev2[0].contains("\"first_step\":2"), "{}", ev2[0]);
@@ -79,7 +77,16 @@ fn interrupted_and_resumed_run_equals_the_uninterrupted_one() {
     let diff = a.iter().zip(&b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
     assert_eq!(diff, 0, "{diff} of {} parameters differ after resume", a.len());
     // The logged losses of steps 3–4 agree too.
-    let log = |p: &Path| std::fs::read_to_string(p.join("metrics.jsonl")).unwrap().lines().filter(|l| l.contains("\"step\":3,") || l.contains("\"step\":4,")).map(|l| l.split("\"samples_per_s\"").next().unwrap().to_string() + &l.split("\"terms\"").nth(1).unwrap_or("").to_string()).collect::<Vec<_>>();
+    let log = |p: &Path| {
+        std::fs::read_to_string(p.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.contains("\"step\":3,") || l.contains("\"step\":4,"))
+            .map(|l| {
+                l.split("\"samples_per_s\"").next().unwrap().to_string() + l.split("\"terms\"").nth(1).unwrap_or("")
+            })
+            .collect::<Vec<_>>()
+    };
     assert_eq!(log(&dir.path().join("full")), log(&run));
     assert!(events.iter().any(|e| e.contains("\"event\":\"checkpoint\"")));
 }
@@ -101,14 +108,22 @@ fn accumulated_micro_batches_give_the_full_batch_update() {
     assert!(before == params(&model), "the step must not touch the model it was given a clone of");
     cfg.run.accum_steps = 2;
     // The trainer's own accumulation path, on one device.
-    let (g_acc, _) = train::recon::trainer::accumulated_grads(&model, vec![batch.sample(0), batch.sample(1)], &cfg, &[dev]).expect("micro batches");
+    let (g_acc, _) =
+        train::recon::trainer::accumulated_grads(&model, vec![batch.sample(0), batch.sample(1)], &cfg, &[dev])
+            .expect("micro batches");
     let mut o2 = train::recon::trainer::optimizer::<A>(&cfg);
     let (m_acc, n_acc) = o2.step(&sched, model.clone(), g_acc);
     assert!((n_full - n_acc).abs() <= 1e-4 * n_full, "gradient norms {n_full} vs {n_acc}");
     let (a, b, p0) = (params(&m_full), params(&m_acc), params(&model));
     let moved = a.iter().zip(&p0).filter(|(x, y)| x != y).count();
     assert!(moved > a.len() / 2, "the step moved {moved} of {} parameters", a.len());
-    let worst = a.iter().zip(&b).zip(&p0).map(|((x, y), z)| (x - y).abs() / (x - z).abs().max(1e-12)).filter(|e| e.is_finite()).fold(0f32, f32::max);
+    let worst = a
+        .iter()
+        .zip(&b)
+        .zip(&p0)
+        .map(|((x, y), z)| (x - y).abs() / (x - z).abs().max(1e-12))
+        .filter(|e| e.is_finite())
+        .fold(0f32, f32::max);
     // Adam normalises by √v: where a gradient is ~0 the update is noise-sensitive, so compare
     // relative to the step taken and allow 1 % there.
     let close = a.iter().zip(&b).filter(|(x, y)| (*x - *y).abs() <= 1e-6 + 1e-3 * x.abs()).count();
@@ -145,7 +160,16 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(dir.path(), 1);
     let (g, _) = micro_step(&model, &batch, &cfg, &dev).expect("grads");
-    let cfg_of = |wd: f64, clip: f64, frozen: bool| AdamWConfig { betas: [0.9, 0.999], eps: 1e-8, weight_decay: wd, clip_grad_norm: clip, groups: vec![Group { prefix: "aggregator".into(), lr: 1e-3, frozen }, Group { prefix: String::new(), lr: 1e-2, frozen: false }] };
+    let cfg_of = |wd: f64, clip: f64, frozen: bool| AdamWConfig {
+        betas: [0.9, 0.999],
+        eps: 1e-8,
+        weight_decay: wd,
+        clip_grad_norm: clip,
+        groups: vec![
+            Group { prefix: "aggregator".into(), lr: 1e-3, frozen },
+            Group { prefix: String::new(), lr: 1e-2, frozen: false },
+        ],
+    };
     let sched = Schedule { total: 1, warmup: 0, min_lr: 0.0 };
     let paths = param_paths::<A, _>(&model);
     let split_at = paths.iter().position(|(p, _)| !p.starts_with("aggregator")).expect("heads after the aggregator");
@@ -166,7 +190,9 @@ fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
         s.0
     };
     let backbone_len: usize = sizes[..split_at].iter().sum();
-    let step_sizes = |a: &[f32], b: &[f32], r: std::ops::Range<usize>| -> Vec<f32> { r.map(|i| (a[i] - b[i]).abs()).filter(|d| *d > 0.0).collect() };
+    let step_sizes = |a: &[f32], b: &[f32], r: std::ops::Range<usize>| -> Vec<f32> {
+        r.map(|i| (a[i] - b[i]).abs()).filter(|d| *d > 0.0).collect()
+    };
     let bb = step_sizes(&p1, &p0, 0..backbone_len);
     let hd = step_sizes(&p1, &p0, backbone_len..p0.len());
     let median = |mut v: Vec<f32>| {
@@ -228,7 +254,8 @@ fn bf16_forward_reaches_the_f32_master_weights() {
     let batch = train::bench::random_recon_batch(1, 3, 28, 28);
     let (g, terms) = micro_step(&model, &batch, &cfg, &dev).expect("bf16 step");
     assert!(terms[0].1.is_finite() && terms[0].1 > 0.0, "{terms:?}");
-    let gw = g.get::<Flex, 2>(model.aggregator.frame_blocks[0].attn.qkv.weight.id).expect("gradient on the f32 parameter");
+    let gw =
+        g.get::<Flex, 2>(model.aggregator.frame_blocks[0].attn.qkv.weight.id).expect("gradient on the f32 parameter");
     assert_eq!(gw.dtype(), burn::tensor::DType::F32);
     let s: f32 = gw.abs().sum().into_scalar();
     assert!(s.is_finite() && s > 0.0);

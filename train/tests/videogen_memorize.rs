@@ -11,9 +11,9 @@ use burn::backend::{Autodiff, Flex};
 use burn::module::AutodiffModule;
 use burn::prelude::*;
 use data::vgep::Enabled;
+use models::videogen::generate::{GenOptions, Generator};
 use rand::SeedableRng;
 use train::optim::{AdamW, AdamWConfig, Group, Schedule};
-use train::videogen::generate::{GenOptions, Generator};
 
 type A = Autodiff<Flex>;
 
@@ -23,7 +23,19 @@ mod common;
 fn a_memorised_clip_is_regenerated_by_the_sampler() {
     let tmp = tempfile::tempdir().unwrap();
     let root = common::world(tmp.path(), 1);
-    let off = ["model.prediction=\"x0\"", "data.sample_size=[16, 24]", "data.batch_size=1", "data.val_episodes=0", "data.random_crop=false", "data.colour_jitter=0.0", "conditions.depth_dropout=0.0", "conditions.canny_dropout=0.0", "conditions.all_dropout=0.0", "conditions.traj_dropout=0.0", "conditions.rays_dropout=0.0"];
+    let off = [
+        "model.prediction=\"x0\"",
+        "data.sample_size=[16, 24]",
+        "data.batch_size=1",
+        "data.val_episodes=0",
+        "data.random_crop=false",
+        "data.colour_jitter=0.0",
+        "conditions.depth_dropout=0.0",
+        "conditions.canny_dropout=0.0",
+        "conditions.all_dropout=0.0",
+        "conditions.traj_dropout=0.0",
+        "conditions.rays_dropout=0.0",
+    ];
     let (cfg, _) = common::config(&root, &off);
     let (tr, _) = train::videogen::data::episodes(&cfg).unwrap();
     let ep = &tr[0];
@@ -35,9 +47,15 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
     let clip = train::videogen::data::sample(ep, &idx, &cfg, false, &mut rng).unwrap();
 
     let (m, mut dit, prompt) = common::tiny_dit(&cfg);
-    let codec = train::videogen::codec::Codec::<Flex>::Pixel;
+    let codec = models::vae::codec::Codec::<Flex>::Pixel;
     let lr = 3e-3;
-    let mut opt = AdamW::<A>::new(AdamWConfig { betas: [0.9, 0.95], eps: 1e-8, weight_decay: 0.0, clip_grad_norm: 1.0, groups: vec![Group { prefix: String::new(), lr, frozen: false }] });
+    let mut opt = AdamW::<A>::new(AdamWConfig {
+        betas: [0.9, 0.95],
+        eps: 1e-8,
+        weight_decay: 0.0,
+        clip_grad_norm: 1.0,
+        groups: vec![Group { prefix: String::new(), lr, frozen: false }],
+    });
     let steps = 400u64;
     let sched = Schedule { total: steps, warmup: 20, min_lr: lr * 0.05 };
     let mut losses = vec![];
@@ -59,7 +77,17 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
     let inner = dit.valid();
     let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt, model: &cfg.model };
     let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
-    let o = GenOptions { size: (h, w), chunk, n_prev: np, steps: 6, on: Enabled::ALL, off_by_four: false, max_frames: Some(chunk + 1), window_depth_range: false, seed: 1 };
+    let o = GenOptions {
+        size: (h, w),
+        chunk,
+        n_prev: np,
+        steps: 6,
+        on: Enabled::ALL,
+        off_by_four: false,
+        max_frames: Some(chunk + 1),
+        window_depth_range: false,
+        seed: 1,
+    };
     let made = g.episode(ep, &o, &mut |_, _| {}).unwrap();
     assert_eq!(made.len(), chunk + 1);
     let t = idx.len();
@@ -71,8 +99,15 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
         }
     }
     let mean = psnr.iter().sum::<f64>() / psnr.len() as f64;
-    eprintln!("memorised clip: loss {:.4} → {tail:.4}; regenerated PSNR {mean:.2} dB (min {:.2})", losses[0], psnr.iter().cloned().fold(f64::INFINITY, f64::min));
-    assert!(mean >= 30.0, "the sampler does not regenerate the memorised clip: {mean:.2} dB (loss {tail:.4}); per frame/view {psnr:?}");
+    eprintln!(
+        "memorised clip: loss {:.4} → {tail:.4}; regenerated PSNR {mean:.2} dB (min {:.2})",
+        losses[0],
+        psnr.iter().cloned().fold(f64::INFINITY, f64::min)
+    );
+    assert!(
+        mean >= 30.0,
+        "the sampler does not regenerate the memorised clip: {mean:.2} dB (loss {tail:.4}); per frame/view {psnr:?}"
+    );
 }
 
 /// A residual head starts as an exact copy: its zero output projection (set by `build`) gives
@@ -84,7 +119,7 @@ fn a_fresh_residual_head_copies_its_memory_frame() {
     let root = common::world(tmp.path(), 1);
     let (cfg, _) = common::config(&root, &["model.prediction=\"residual\"", "data.val_episodes=0"]);
     let (tr, _) = train::videogen::data::episodes(&cfg).unwrap();
-    let codec = train::videogen::codec::Codec::<Flex>::Pixel;
+    let codec = models::vae::codec::Codec::<Flex>::Pixel;
     let m = train::videogen::trainer::model_config(&cfg, 3).unwrap();
     assert_eq!(m.embed.in_channels, 19 + 3, "the reference frame's channels are input");
     let dit = train::videogen::trainer::build::<Flex>(&cfg, &m, &Default::default(), &mut |_| {}).unwrap();
@@ -92,7 +127,17 @@ fn a_fresh_residual_head_copies_its_memory_frame() {
     let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &Default::default()).reshape([ps[0], ps[1], ps[2]]);
     let g = Generator { cfg: &m, dit: &dit, codec: &codec, prompt, model: &cfg.model };
     let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
-    let o = GenOptions { size: (h, w), chunk: cfg.data.chunk, n_prev: cfg.data.n_previous, steps: 6, on: Enabled::ALL, off_by_four: false, max_frames: Some(2 * cfg.data.chunk + 1), window_depth_range: false, seed: 1 };
+    let o = GenOptions {
+        size: (h, w),
+        chunk: cfg.data.chunk,
+        n_prev: cfg.data.n_previous,
+        steps: 6,
+        on: Enabled::ALL,
+        off_by_four: false,
+        max_frames: Some(2 * cfg.data.chunk + 1),
+        window_depth_range: false,
+        seed: 1,
+    };
     let made = g.episode(&tr[0], &o, &mut |_, _| {}).unwrap();
     assert_eq!(made.len(), 2 * cfg.data.chunk + 1);
     for (f, views) in made.iter().enumerate().skip(1) {

@@ -6,8 +6,9 @@ use burn::backend::{Autodiff, Flex};
 use burn::module::{AutodiffModule, Module};
 use burn::prelude::*;
 use data::vgep::{COND_CHANNELS, window_intrinsics};
+use models::videogen::load::load_run;
 use rand::SeedableRng;
-use train::videogen::trainer::{Event, load_run, train};
+use train::videogen::trainer::{Event, train};
 
 type A = Autodiff<Flex>;
 
@@ -52,7 +53,11 @@ fn samples_hold_the_released_inputs() {
     }
     // Depth is normalised over the whole sample (all views and frames): −1 and +1 both occur.
     for s in 0..2 {
-        let vals: Vec<f32> = (0..3).flat_map(|v| b.cond[((s * 3 + v) * COND_CHANNELS + 9) * plane..((s * 3 + v) * COND_CHANNELS + 10) * plane].to_vec()).collect();
+        let vals: Vec<f32> = (0..3)
+            .flat_map(|v| {
+                b.cond[((s * 3 + v) * COND_CHANNELS + 9) * plane..((s * 3 + v) * COND_CHANNELS + 10) * plane].to_vec()
+            })
+            .collect();
         let (lo, hi) = vals.iter().fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
         assert!((lo + 1.0).abs() < 1e-5 && (hi - 1.0).abs() < 1e-5, "{lo} {hi}");
     }
@@ -80,8 +85,14 @@ fn the_objective_overfits_one_clip() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let batch = train::videogen::data::train_batch(&tr, &cfg, &mut rng).unwrap();
     let (m, mut dit, prompt) = common::tiny_dit(&cfg);
-    let codec = train::videogen::codec::Codec::<Flex>::Pixel;
-    let mut opt = AdamW::<A>::new(AdamWConfig { betas: [0.9, 0.95], eps: 1e-8, weight_decay: 5e-5, clip_grad_norm: 1.0, groups: vec![Group { prefix: String::new(), lr: 3e-3, frozen: false }] });
+    let codec = models::vae::codec::Codec::<Flex>::Pixel;
+    let mut opt = AdamW::<A>::new(AdamWConfig {
+        betas: [0.9, 0.95],
+        eps: 1e-8,
+        weight_decay: 5e-5,
+        clip_grad_norm: 1.0,
+        groups: vec![Group { prefix: String::new(), lr: 3e-3, frozen: false }],
+    });
     let sched = Schedule { total: 1000, warmup: 10, min_lr: 3e-3 };
     let mut losses = vec![];
     for step in 0..150u64 {
@@ -124,7 +135,17 @@ fn training_logs_validates_resumes_exactly_and_loads_back() {
     // straight.
     // The EMA of the weights (kept in the checkpoints) resumes exactly too; the cosine LR
     // schedule depends on the step only.
-    let (cfg, res) = config(&root, &["run.steps=6", "run.eval_every=0", "run.checkpoint_every=3", "run.accum_steps=2", "optim.ema_decay=0.9", "optim.min_lr=1e-4"]);
+    let (cfg, res) = config(
+        &root,
+        &[
+            "run.steps=6",
+            "run.eval_every=0",
+            "run.checkpoint_every=3",
+            "run.accum_steps=2",
+            "optim.ema_decay=0.9",
+            "optim.min_lr=1e-4",
+        ],
+    );
     let straight = train::<A>(&cfg, &res, &tmp.path().join("a"), false, None, &dev, &mut |_| {}).unwrap();
     train::<A>(&cfg, &res, &tmp.path().join("b"), false, Some(3), &dev, &mut |_| {}).unwrap();
     assert!(tmp.path().join("b/checkpoints/step_0000003/ema.bpk").is_file());

@@ -4,6 +4,9 @@
 //! Data mapping: `state/joint/position[:, 0..7]` → left joints 1–7, `[:, 7..14]` → right;
 //! `state/head/position` = [yaw, pitch]; `state/waist/position` = [pitch, lift].
 
+// The kinematic numbers are the URDF's as quoted (1.5708, 3.14, …), not π rounded by us.
+#![allow(clippy::approx_constant)]
+
 use super::{Geometry, Joint, JointKind, JointValues, Link, Robot, Visual};
 use crate::geom::Pose;
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
@@ -13,12 +16,22 @@ pub const WAIST_PITCH: &str = "idx02_waist_pitch_joint";
 pub const HEAD_YAW: &str = "idx03_head_yaw_joint";
 pub const HEAD_PITCH: &str = "idx04_head_pitch_joint";
 pub const LEFT_JOINTS: [&str; 7] = [
-    "idx05_left_arm_joint1", "idx06_left_arm_joint2", "idx07_left_arm_joint3", "idx08_left_arm_joint4",
-    "idx09_left_arm_joint5", "idx10_left_arm_joint6", "idx11_left_arm_joint7",
+    "idx05_left_arm_joint1",
+    "idx06_left_arm_joint2",
+    "idx07_left_arm_joint3",
+    "idx08_left_arm_joint4",
+    "idx09_left_arm_joint5",
+    "idx10_left_arm_joint6",
+    "idx11_left_arm_joint7",
 ];
 pub const RIGHT_JOINTS: [&str; 7] = [
-    "idx12_right_arm_joint1", "idx13_right_arm_joint2", "idx14_right_arm_joint3", "idx15_right_arm_joint4",
-    "idx16_right_arm_joint5", "idx17_right_arm_joint6", "idx18_right_arm_joint7",
+    "idx12_right_arm_joint1",
+    "idx13_right_arm_joint2",
+    "idx14_right_arm_joint3",
+    "idx15_right_arm_joint4",
+    "idx16_right_arm_joint5",
+    "idx17_right_arm_joint6",
+    "idx18_right_arm_joint7",
 ];
 pub const LEFT_FLANGE: &str = "arm_left_link7";
 pub const RIGHT_FLANGE: &str = "arm_right_link7";
@@ -35,7 +48,17 @@ pub const CAMERA_LINKS: [&str; 3] = ["head_camera_link", "hand_left_camera_link"
 const PI: f64 = std::f64::consts::PI;
 
 fn j(name: &str, kind: JointKind, parent: &str, child: &str, xyz: [f64; 3], rpy: [f64; 3], lim: (f64, f64)) -> Joint {
-    Joint { name: name.into(), kind, parent: parent.into(), child: child.into(), xyz, rpy, axis: [0.0, 0.0, 1.0], lower: lim.0, upper: lim.1 }
+    Joint {
+        name: name.into(),
+        kind,
+        parent: parent.into(),
+        child: child.into(),
+        xyz,
+        rpy,
+        axis: [0.0, 0.0, 1.0],
+        lower: lim.0,
+        upper: lim.1,
+    }
 }
 
 fn rpy_of(m: Matrix3<f64>) -> [f64; 3] {
@@ -48,18 +71,35 @@ fn rpy_of(m: Matrix3<f64>) -> [f64; 3] {
 /// head on `head_pitch_link`, wrists on the flanges with a ~26° tilt about the flange x axis.
 pub fn camera_mounts() -> [(&'static str, &'static str, Pose); 3] {
     let head_r = Matrix3::new(0.007, 0.007, 1.0, 0.018, 1.0, -0.007, -1.0, 0.018, 0.007);
-    let head = Pose::from_parts(Translation3::new(0.094, -0.0545, -0.0161), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&head_r)));
+    let head = Pose::from_parts(
+        Translation3::new(0.094, -0.0545, -0.0161),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&head_r)),
+    );
     let tilt = UnitQuaternion::from_euler_angles(-26f64.to_radians(), 0.0, 0.0);
     let left = Pose::from_parts(Translation3::new(-0.005, -0.068, 0.051), tilt);
     let right = Pose::from_parts(Translation3::new(-0.007, -0.063, 0.047), tilt);
-    [("head_pitch_link", CAMERA_LINKS[0], head), ("arm_left_link7", CAMERA_LINKS[1], left), ("arm_right_link7", CAMERA_LINKS[2], right)]
+    [
+        ("head_pitch_link", CAMERA_LINKS[0], head),
+        ("arm_left_link7", CAMERA_LINKS[1], left),
+        ("arm_right_link7", CAMERA_LINKS[2], right),
+    ]
 }
 
 fn cyl(r: f64, len: f64, z: f64, rgba: [f64; 4]) -> Visual {
-    Visual { origin_xyz: [0.0, 0.0, z], origin_rpy: [0.0; 3], geometry: Geometry::Cylinder { radius: r, length: len }, rgba }
+    Visual {
+        origin_xyz: [0.0, 0.0, z],
+        origin_rpy: [0.0; 3],
+        geometry: Geometry::Cylinder { radius: r, length: len },
+        rgba,
+    }
 }
 fn cyl_y(r: f64, len: f64, y: f64, rgba: [f64; 4]) -> Visual {
-    Visual { origin_xyz: [0.0, y, 0.0], origin_rpy: [PI / 2.0, 0.0, 0.0], geometry: Geometry::Cylinder { radius: r, length: len }, rgba }
+    Visual {
+        origin_xyz: [0.0, y, 0.0],
+        origin_rpy: [PI / 2.0, 0.0, 0.0],
+        geometry: Geometry::Cylinder { radius: r, length: len },
+        rgba,
+    }
 }
 fn bx(size: [f64; 3], xyz: [f64; 3], rgba: [f64; 4]) -> Visual {
     Visual { origin_xyz: xyz, origin_rpy: [0.0; 3], geometry: Geometry::Box { size }, rgba }
@@ -70,14 +110,63 @@ pub fn robot() -> Robot {
     use JointKind::*;
     let mut joints = vec![
         j(WAIST_LIFT, Prismatic, "base_link", "waist_lift_link", [0.0, 0.0, 0.3485], [0.0; 3], (0.0, 0.55)),
-        j(WAIST_PITCH, Revolute, "waist_lift_link", "waist_pitch_link", [0.131, 0.0, 0.0], [-1.5708, 0.0, 0.0], (0.0, 1.5708)),
-        j(HEAD_YAW, Revolute, "waist_pitch_link", "head_yaw_link", [0.0, -0.441, 0.0], [1.5708, 0.0, 0.0], (-1.5708, 1.5708)),
-        j(HEAD_PITCH, Revolute, "head_yaw_link", "head_pitch_link", [0.050238, 0.0, 0.060065], [-1.5708, 0.0, 0.0], (-0.3488, 0.5236)),
-        j("idx99_arm_base_joint", Fixed, "waist_pitch_link", "arm_base_link", [0.0, -0.305, 0.0], [1.5708, 0.0, 0.0], (0.0, 0.0)),
-        j("arm_left_base_joint", Fixed, "arm_base_link", "arm_left_base_link", [0.0, 0.025, 0.0], [-1.5708, 0.0, 0.0], (0.0, 0.0)),
-        j("arm_right_base_joint", Fixed, "arm_base_link", "arm_right_base_link", [0.0, -0.025, 0.0], [-1.5707927, -2.65e-6, 3.1415927], (0.0, 0.0)),
+        j(
+            WAIST_PITCH,
+            Revolute,
+            "waist_lift_link",
+            "waist_pitch_link",
+            [0.131, 0.0, 0.0],
+            [-1.5708, 0.0, 0.0],
+            (0.0, 1.5708),
+        ),
+        j(
+            HEAD_YAW,
+            Revolute,
+            "waist_pitch_link",
+            "head_yaw_link",
+            [0.0, -0.441, 0.0],
+            [1.5708, 0.0, 0.0],
+            (-1.5708, 1.5708),
+        ),
+        j(
+            HEAD_PITCH,
+            Revolute,
+            "head_yaw_link",
+            "head_pitch_link",
+            [0.050238, 0.0, 0.060065],
+            [-1.5708, 0.0, 0.0],
+            (-0.3488, 0.5236),
+        ),
+        j(
+            "idx99_arm_base_joint",
+            Fixed,
+            "waist_pitch_link",
+            "arm_base_link",
+            [0.0, -0.305, 0.0],
+            [1.5708, 0.0, 0.0],
+            (0.0, 0.0),
+        ),
+        j(
+            "arm_left_base_joint",
+            Fixed,
+            "arm_base_link",
+            "arm_left_base_link",
+            [0.0, 0.025, 0.0],
+            [-1.5708, 0.0, 0.0],
+            (0.0, 0.0),
+        ),
+        j(
+            "arm_right_base_joint",
+            Fixed,
+            "arm_base_link",
+            "arm_right_base_link",
+            [0.0, -0.025, 0.0],
+            [-1.5707927, -2.65e-6, 3.1415927],
+            (0.0, 0.0),
+        ),
     ];
-    let lims = [(-3.14, 3.14), (-2.09, 2.09), (-3.14, 3.14), (-1.48, 1.48), (-3.14, 3.14), (-1.74, 1.74), (-3.14, 3.14)];
+    let lims =
+        [(-3.14, 3.14), (-2.09, 2.09), (-3.14, 3.14), (-1.48, 1.48), (-3.14, 3.14), (-1.74, 1.74), (-3.14, 3.14)];
     for (side, names) in [("left", LEFT_JOINTS), ("right", RIGHT_JOINTS)] {
         let (j1z, j2rpy, j3rpy) = if side == "left" {
             (0.1859, [-1.5708, 0.0, 1.5708], [-1.5707927, 1.5707927, 3.1415927])
@@ -98,17 +187,41 @@ pub fn robot() -> Robot {
             joints.push(j(names[k], Revolute, &parent, &format!("arm_{side}_link{}", k + 1), *xyz, *rpy, lims[k]));
         }
         let yaw = if side == "left" { -0.5236 } else { 0.5236 };
-        joints.push(j(&format!("{side}_hand_joint"), Fixed, &format!("arm_{side}_link7"), &format!("hand_{side}_base_link"), [0.0; 3], [0.0, 0.0, yaw], (0.0, 0.0)));
+        joints.push(j(
+            &format!("{side}_hand_joint"),
+            Fixed,
+            &format!("arm_{side}_link7"),
+            &format!("hand_{side}_base_link"),
+            [0.0; 3],
+            [0.0, 0.0, yaw],
+            (0.0, 0.0),
+        ));
         let fingers = if side == "left" { LEFT_FINGERS } else { RIGHT_FINGERS };
         for (f, sign) in fingers.iter().zip([1.0, -1.0]) {
-            let mut fj = j(f, Prismatic, &format!("hand_{side}_base_link"), &f.replace("_joint", "_link"), [0.0, 0.0, 0.09], [0.0; 3], (0.0, FINGER_OPEN));
+            let mut fj = j(
+                f,
+                Prismatic,
+                &format!("hand_{side}_base_link"),
+                &f.replace("_joint", "_link"),
+                [0.0, 0.0, 0.09],
+                [0.0; 3],
+                (0.0, FINGER_OPEN),
+            );
             fj.axis = [0.0, sign, 0.0];
             joints.push(fj);
         }
     }
     for (parent, child, mount) in camera_mounts() {
         let t = mount.translation.vector;
-        joints.push(j(&format!("{child}_joint"), Fixed, parent, child, [t.x, t.y, t.z], rpy_of(mount.rotation.to_rotation_matrix().into_inner()), (0.0, 0.0)));
+        joints.push(j(
+            &format!("{child}_joint"),
+            Fixed,
+            parent,
+            child,
+            [t.x, t.y, t.z],
+            rpy_of(mount.rotation.to_rotation_matrix().into_inner()),
+            (0.0, 0.0),
+        ));
     }
 
     let grey = [0.72, 0.73, 0.75, 1.0];
@@ -131,9 +244,18 @@ pub fn robot() -> Robot {
         links.push(Link { name: format!("arm_{side}_link5"), visuals: vec![] });
         links.push(Link { name: format!("arm_{side}_link6"), visuals: vec![cyl_y(0.04, 0.1805, -0.09, grey)] });
         links.push(Link { name: format!("arm_{side}_link7"), visuals: vec![cyl(0.04, 0.03, 0.015, dark)] });
-        links.push(Link { name: format!("hand_{side}_base_link"), visuals: vec![bx([0.045, 0.07, 0.04], [0.0, 0.0, 0.065], dark)] });
-        links.push(Link { name: format!("{side}_finger_a_link"), visuals: vec![bx([0.016, 0.01, 0.07], [0.0, 0.005, 0.035], grey)] });
-        links.push(Link { name: format!("{side}_finger_b_link"), visuals: vec![bx([0.016, 0.01, 0.07], [0.0, -0.005, 0.035], grey)] });
+        links.push(Link {
+            name: format!("hand_{side}_base_link"),
+            visuals: vec![bx([0.045, 0.07, 0.04], [0.0, 0.0, 0.065], dark)],
+        });
+        links.push(Link {
+            name: format!("{side}_finger_a_link"),
+            visuals: vec![bx([0.016, 0.01, 0.07], [0.0, 0.005, 0.035], grey)],
+        });
+        links.push(Link {
+            name: format!("{side}_finger_b_link"),
+            visuals: vec![bx([0.016, 0.01, 0.07], [0.0, -0.005, 0.035], grey)],
+        });
     }
     for c in CAMERA_LINKS {
         links.push(Link { name: c.into(), visuals: vec![] });

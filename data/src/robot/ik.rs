@@ -42,10 +42,24 @@ fn error(robot: &Robot, q: &JointValues, link: &str, tool: &Pose, target: &Pose,
     Some(Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z))
 }
 
+/// The range of a joint without limits in the URDF (the URDF convention for "any angle").
+#[allow(clippy::approx_constant)]
+const UNLIMITED: (f64, f64) = (-3.14, 3.14);
+
 /// Solve for the joints named `joints` so that `link ∘ tool` reaches `target` (root frame).
 /// Other joints keep their values from `seed`.
-pub fn solve(robot: &Robot, joints: &[&str], link: &str, tool: &Pose, target: &Pose, seed: &JointValues, opt: &IkOptions, rng: &mut impl Rng) -> IkSolution {
-    let limits: Vec<(f64, f64)> = joints.iter().map(|n| robot.joint(n).map(|j| (j.lower, j.upper)).unwrap_or((-3.14, 3.14))).collect();
+pub fn solve(
+    robot: &Robot,
+    joints: &[&str],
+    link: &str,
+    tool: &Pose,
+    target: &Pose,
+    seed: &JointValues,
+    opt: &IkOptions,
+    rng: &mut impl Rng,
+) -> IkSolution {
+    let limits: Vec<(f64, f64)> =
+        joints.iter().map(|n| robot.joint(n).map(|j| (j.lower, j.upper)).unwrap_or(UNLIMITED)).collect();
     let mut best: Option<IkSolution> = None;
     for attempt in 0..=opt.restarts {
         let mut q = seed.clone();
@@ -69,8 +83,16 @@ pub fn solve(robot: &Robot, joints: &[&str], link: &str, tool: &Pose, target: &P
     best.expect("at least one attempt runs")
 }
 
-#[allow(clippy::too_many_arguments)]
-fn descend(robot: &Robot, joints: &[&str], limits: &[(f64, f64)], link: &str, tool: &Pose, target: &Pose, mut q: JointValues, opt: &IkOptions) -> IkSolution {
+fn descend(
+    robot: &Robot,
+    joints: &[&str],
+    limits: &[(f64, f64)],
+    link: &str,
+    tool: &Pose,
+    target: &Pose,
+    mut q: JointValues,
+    opt: &IkOptions,
+) -> IkSolution {
     let n = joints.len();
     let h = 1e-6;
     let w = opt.rot_weight;
@@ -125,7 +147,16 @@ mod tests {
             *seed.get_mut(n).unwrap() += 0.25;
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        let sol = solve(&rob, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &Pose::identity(), &target, &seed, &IkOptions::default(), &mut rng);
+        let sol = solve(
+            &rob,
+            &g1::RIGHT_JOINTS,
+            g1::RIGHT_FLANGE,
+            &Pose::identity(),
+            &target,
+            &seed,
+            &IkOptions::default(),
+            &mut rng,
+        );
         assert!(sol.converged, "pos {} rot {}", sol.pos_err, sol.rot_err);
         let got = rob.link_pose(&sol.q, g1::RIGHT_FLANGE).unwrap();
         assert!((got.translation.vector - target.translation.vector).norm() < 1e-3);

@@ -35,15 +35,22 @@ pub struct Joint {
 
 impl Joint {
     pub fn origin(&self) -> Pose {
-        Isometry3::from_parts(Translation3::new(self.xyz[0], self.xyz[1], self.xyz[2]), UnitQuaternion::from_euler_angles(self.rpy[0], self.rpy[1], self.rpy[2]))
+        Isometry3::from_parts(
+            Translation3::new(self.xyz[0], self.xyz[1], self.xyz[2]),
+            UnitQuaternion::from_euler_angles(self.rpy[0], self.rpy[1], self.rpy[2]),
+        )
     }
     /// parent_from_child at joint value `q`.
     pub fn transform(&self, q: f64) -> Pose {
         let axis = nalgebra::Unit::new_normalize(Vector3::from(self.axis));
         let motion = match self.kind {
             JointKind::Fixed => Pose::identity(),
-            JointKind::Revolute => Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&axis, q)),
-            JointKind::Prismatic => Isometry3::from_parts(Translation3::from(axis.into_inner() * q), UnitQuaternion::identity()),
+            JointKind::Revolute => {
+                Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&axis, q))
+            }
+            JointKind::Prismatic => {
+                Isometry3::from_parts(Translation3::from(axis.into_inner() * q), UnitQuaternion::identity())
+            }
         };
         self.origin() * motion
     }
@@ -51,13 +58,23 @@ impl Joint {
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum Geometry {
-    Box { size: [f64; 3] },
+    Box {
+        size: [f64; 3],
+    },
     /// Along the local z axis, centred.
-    Cylinder { radius: f64, length: f64 },
-    Sphere { radius: f64 },
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
     /// A mesh file (STL, OBJ, DAE), `filename` as written in the URDF (`package://` or relative
     /// to the URDF's folder), scaled per axis. Loaded by the renderer that needs it.
-    Mesh { filename: String, scale: [f64; 3] },
+    Mesh {
+        filename: String,
+        scale: [f64; 3],
+    },
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -21,13 +21,24 @@ pub fn to_urdf(r: &Robot) -> String {
                 Geometry::Box { size } => format!("<box size=\"{}\"/>", v3(*size)),
                 Geometry::Cylinder { radius, length } => format!("<cylinder radius=\"{radius}\" length=\"{length}\"/>"),
                 Geometry::Sphere { radius } => format!("<sphere radius=\"{radius}\"/>"),
-                Geometry::Mesh { filename, scale } => format!("<mesh filename=\"{filename}\" scale=\"{}\"/>", v3(*scale)),
+                Geometry::Mesh { filename, scale } => {
+                    format!("<mesh filename=\"{filename}\" scale=\"{}\"/>", v3(*scale))
+                }
             };
             let c = v.rgba;
             for tag in ["visual", "collision"] {
-                let _ = writeln!(s, "    <{tag}>\n      <origin xyz=\"{}\" rpy=\"{}\"/>\n      <geometry>{g}</geometry>", v3(v.origin_xyz), v3(v.origin_rpy));
+                let _ = writeln!(
+                    s,
+                    "    <{tag}>\n      <origin xyz=\"{}\" rpy=\"{}\"/>\n      <geometry>{g}</geometry>",
+                    v3(v.origin_xyz),
+                    v3(v.origin_rpy)
+                );
                 if tag == "visual" {
-                    let _ = writeln!(s, "      <material name=\"\"><color rgba=\"{} {} {} {}\"/></material>", c[0], c[1], c[2], c[3]);
+                    let _ = writeln!(
+                        s,
+                        "      <material name=\"\"><color rgba=\"{} {} {} {}\"/></material>",
+                        c[0], c[1], c[2], c[3]
+                    );
                 }
                 let _ = writeln!(s, "    </{tag}>");
             }
@@ -44,7 +55,13 @@ pub fn to_urdf(r: &Robot) -> String {
         let _ = writeln!(s, "    <parent link=\"{}\"/>\n    <child link=\"{}\"/>", j.parent, j.child);
         let _ = writeln!(s, "    <origin xyz=\"{}\" rpy=\"{}\"/>", v3(j.xyz), v3(j.rpy));
         if j.kind != JointKind::Fixed {
-            let _ = writeln!(s, "    <axis xyz=\"{}\"/>\n    <limit lower=\"{}\" upper=\"{}\" effort=\"100\" velocity=\"3\"/>", v3(j.axis), j.lower, j.upper);
+            let _ = writeln!(
+                s,
+                "    <axis xyz=\"{}\"/>\n    <limit lower=\"{}\" upper=\"{}\" effort=\"100\" velocity=\"3\"/>",
+                v3(j.axis),
+                j.lower,
+                j.upper
+            );
         }
         let _ = writeln!(s, "  </joint>");
     }
@@ -54,7 +71,11 @@ pub fn to_urdf(r: &Robot) -> String {
 
 fn parse_v3(path: &Path, what: &str, s: Option<&str>, default: [f64; 3]) -> Result<[f64; 3]> {
     let Some(s) = s else { return Ok(default) };
-    let v: Vec<f64> = s.split_whitespace().map(|x| x.parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(|_| DataError::invalid(path, format!("{what}: `{s}` is not three numbers")))?;
+    let v: Vec<f64> = s
+        .split_whitespace()
+        .map(|x| x.parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| DataError::invalid(path, format!("{what}: `{s}` is not three numbers")))?;
     if v.len() != 3 {
         return Err(DataError::invalid(path, format!("{what}: `{s}` is not three numbers")));
     }
@@ -62,7 +83,10 @@ fn parse_v3(path: &Path, what: &str, s: Option<&str>, default: [f64; 3]) -> Resu
 }
 
 fn attr_f(path: &Path, n: roxmltree::Node, a: &str, what: &str) -> Result<f64> {
-    n.attribute(a).ok_or_else(|| DataError::missing(path, format!("{what}@{a}")))?.parse().map_err(|_| DataError::invalid(path, format!("{what}@{a} is not a number")))
+    n.attribute(a)
+        .ok_or_else(|| DataError::missing(path, format!("{what}@{a}")))?
+        .parse()
+        .map_err(|_| DataError::invalid(path, format!("{what}@{a} is not a number")))
 }
 
 /// Parse URDF XML. `path` is used in error messages only.
@@ -79,13 +103,25 @@ pub fn parse_urdf(xml: &str, path: &Path) -> Result<Robot> {
         for v in l.children().filter(|n| n.has_tag_name("visual")) {
             let what = format!("link {name} visual");
             let o = v.children().find(|n| n.has_tag_name("origin"));
-            let g = v.children().find(|n| n.has_tag_name("geometry")).and_then(|g| g.children().find(|n| n.is_element())).ok_or_else(|| DataError::missing(path, format!("{what}/geometry")))?;
+            let g = v
+                .children()
+                .find(|n| n.has_tag_name("geometry"))
+                .and_then(|g| g.children().find(|n| n.is_element()))
+                .ok_or_else(|| DataError::missing(path, format!("{what}/geometry")))?;
             let geometry = match g.tag_name().name() {
-                "box" => Geometry::Box { size: parse_v3(path, &format!("{what} box size"), g.attribute("size"), [0.0; 3])? },
-                "cylinder" => Geometry::Cylinder { radius: attr_f(path, g, "radius", &what)?, length: attr_f(path, g, "length", &what)? },
+                "box" => {
+                    Geometry::Box { size: parse_v3(path, &format!("{what} box size"), g.attribute("size"), [0.0; 3])? }
+                }
+                "cylinder" => Geometry::Cylinder {
+                    radius: attr_f(path, g, "radius", &what)?,
+                    length: attr_f(path, g, "length", &what)?,
+                },
                 "sphere" => Geometry::Sphere { radius: attr_f(path, g, "radius", &what)? },
                 "mesh" => Geometry::Mesh {
-                    filename: g.attribute("filename").ok_or_else(|| DataError::missing(path, format!("{what} mesh@filename")))?.to_string(),
+                    filename: g
+                        .attribute("filename")
+                        .ok_or_else(|| DataError::missing(path, format!("{what} mesh@filename")))?
+                        .to_string(),
                     scale: parse_v3(path, &format!("{what} mesh scale"), g.attribute("scale"), [1.0; 3])?,
                 },
                 other => return Err(DataError::invalid(path, format!("{what}: geometry `{other}` is not supported"))),
@@ -99,8 +135,18 @@ pub fn parse_urdf(xml: &str, path: &Path) -> Result<Robot> {
                 .map(|c| [c[0], c[1], c[2], c[3]])
                 .unwrap_or([0.7, 0.7, 0.7, 1.0]);
             visuals.push(Visual {
-                origin_xyz: parse_v3(path, &format!("{what} origin xyz"), o.and_then(|o| o.attribute("xyz")), [0.0; 3])?,
-                origin_rpy: parse_v3(path, &format!("{what} origin rpy"), o.and_then(|o| o.attribute("rpy")), [0.0; 3])?,
+                origin_xyz: parse_v3(
+                    path,
+                    &format!("{what} origin xyz"),
+                    o.and_then(|o| o.attribute("xyz")),
+                    [0.0; 3],
+                )?,
+                origin_rpy: parse_v3(
+                    path,
+                    &format!("{what} origin rpy"),
+                    o.and_then(|o| o.attribute("rpy")),
+                    [0.0; 3],
+                )?,
                 geometry,
                 rgba,
             });
@@ -117,14 +163,21 @@ pub fn parse_urdf(xml: &str, path: &Path) -> Result<Robot> {
             other => return Err(DataError::invalid(path, format!("joint {name}: type {other:?} is not supported"))),
         };
         let link_of = |tag: &str| -> Result<String> {
-            j.children().find(|n| n.has_tag_name(tag)).and_then(|n| n.attribute("link")).map(str::to_string).ok_or_else(|| DataError::missing(path, format!("joint {name}/{tag}@link")))
+            j.children()
+                .find(|n| n.has_tag_name(tag))
+                .and_then(|n| n.attribute("link"))
+                .map(str::to_string)
+                .ok_or_else(|| DataError::missing(path, format!("joint {name}/{tag}@link")))
         };
         let o = j.children().find(|n| n.has_tag_name("origin"));
         let lim = j.children().find(|n| n.has_tag_name("limit"));
         let (lower, upper) = match (kind, lim, j.attribute("type")) {
             (_, _, Some("continuous")) => (-f64::INFINITY, f64::INFINITY),
             (JointKind::Fixed, _, _) => (0.0, 0.0),
-            (_, Some(l), _) => (attr_f(path, l, "lower", &format!("joint {name} limit"))?, attr_f(path, l, "upper", &format!("joint {name} limit"))?),
+            (_, Some(l), _) => (
+                attr_f(path, l, "lower", &format!("joint {name} limit"))?,
+                attr_f(path, l, "upper", &format!("joint {name} limit"))?,
+            ),
             (_, None, _) => return Err(DataError::missing(path, format!("joint {name}/limit"))),
         };
         joints.push(Joint {
@@ -134,13 +187,22 @@ pub fn parse_urdf(xml: &str, path: &Path) -> Result<Robot> {
             child: link_of("child")?,
             xyz: parse_v3(path, &format!("joint {name} origin xyz"), o.and_then(|o| o.attribute("xyz")), [0.0; 3])?,
             rpy: parse_v3(path, &format!("joint {name} origin rpy"), o.and_then(|o| o.attribute("rpy")), [0.0; 3])?,
-            axis: parse_v3(path, &format!("joint {name} axis"), j.children().find(|n| n.has_tag_name("axis")).and_then(|a| a.attribute("xyz")), [1.0, 0.0, 0.0])?,
+            axis: parse_v3(
+                path,
+                &format!("joint {name} axis"),
+                j.children().find(|n| n.has_tag_name("axis")).and_then(|a| a.attribute("xyz")),
+                [1.0, 0.0, 0.0],
+            )?,
             lower,
             upper,
         });
     }
     let children: std::collections::HashSet<&str> = joints.iter().map(|j| j.child.as_str()).collect();
-    let root_link = links.iter().find(|l| !children.contains(l.name.as_str())).map(|l| l.name.clone()).ok_or_else(|| DataError::invalid(path, "no root link"))?;
+    let root_link = links
+        .iter()
+        .find(|l| !children.contains(l.name.as_str()))
+        .map(|l| l.name.clone())
+        .ok_or_else(|| DataError::invalid(path, "no root link"))?;
     Ok(Robot { name: root.attribute("name").unwrap_or("robot").to_string(), root: root_link, links, joints })
 }
 
@@ -177,7 +239,8 @@ mod tests {
         let rr = [1.0736, -0.6105, -0.2793, 1.2836, -0.7302, -1.4487, 0.1876];
         let arms: Vec<f64> = l.iter().chain(rr.iter()).copied().collect();
         let q = g1::joint_values(&arms, [0.0, 0.4363], [0.5061, 0.27], [0.0, 0.0]);
-        for (link, want) in [(g1::LEFT_FLANGE, [0.6010, 0.3058, 0.7494]), (g1::RIGHT_FLANGE, [0.6068, -0.3039, 0.7536])] {
+        for (link, want) in [(g1::LEFT_FLANGE, [0.6010, 0.3058, 0.7494]), (g1::RIGHT_FLANGE, [0.6068, -0.3039, 0.7536])]
+        {
             let got = back.link_pose(&q, link).unwrap().translation.vector;
             assert!((0..3).all(|k| (got[k] - want[k]).abs() < 2e-3), "{link}: {got:?}");
         }

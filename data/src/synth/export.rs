@@ -24,9 +24,24 @@ fn gt_poses(gt: &Path) -> Result<Vec<Vec<Pose>>> {
             let list = v[cam]["c2w"].as_array().ok_or_else(|| DataError::missing(&p, format!("{cam}.c2w")))?;
             list.iter()
                 .map(|m| {
-                    let at = |i: usize, j: usize| m[i][j].as_f64().ok_or_else(|| DataError::invalid(&p, format!("{cam}.c2w is not 4×4 numbers")));
-                    let r = Matrix3::new(at(0, 0)?, at(0, 1)?, at(0, 2)?, at(1, 0)?, at(1, 1)?, at(1, 2)?, at(2, 0)?, at(2, 1)?, at(2, 2)?);
-                    Ok(Pose::from_parts(Translation3::new(at(0, 3)?, at(1, 3)?, at(2, 3)?), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r))))
+                    let at = |i: usize, j: usize| {
+                        m[i][j].as_f64().ok_or_else(|| DataError::invalid(&p, format!("{cam}.c2w is not 4×4 numbers")))
+                    };
+                    let r = Matrix3::new(
+                        at(0, 0)?,
+                        at(0, 1)?,
+                        at(0, 2)?,
+                        at(1, 0)?,
+                        at(1, 1)?,
+                        at(1, 2)?,
+                        at(2, 0)?,
+                        at(2, 1)?,
+                        at(2, 2)?,
+                    );
+                    Ok(Pose::from_parts(
+                        Translation3::new(at(0, 3)?, at(1, 3)?, at(2, 3)?),
+                        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r)),
+                    ))
                 })
                 .collect()
         })
@@ -34,12 +49,20 @@ fn gt_poses(gt: &Path) -> Result<Vec<Vec<Pose>>> {
 }
 
 fn subdirs(p: &Path) -> Result<Vec<String>> {
-    let mut v: Vec<String> = std::fs::read_dir(p).map_err(|e| DataError::io(p, e))?.filter_map(|e| e.ok()).filter(|e| e.path().is_dir()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let mut v: Vec<String> = std::fs::read_dir(p)
+        .map_err(|e| DataError::io(p, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
     v.sort();
     Ok(v)
 }
 
 /// Export every episode of a synthetic root; frames 0, every, 2·every, …; returns samples written.
+/// Frames `idx` of camera `c` of an opened episode.
+type FramesOf = Box<dyn Fn(usize, &[usize]) -> Result<Vec<crate::video::RgbFrame>>>;
+
 pub fn export_frames(root: &Path, flavor: Flavor, out: &Path, every: usize) -> Result<usize> {
     export_frames_with(root, flavor, out, every, false)
 }
@@ -51,14 +74,17 @@ pub fn export_frames(root: &Path, flavor: Flavor, out: &Path, every: usize) -> R
 pub fn export_frames_with(root: &Path, flavor: Flavor, out: &Path, every: usize, truth: bool) -> Result<usize> {
     let every = every.max(1);
     let mut count = 0;
-    let base = root.join(match flavor { Flavor::Real => "proprio_stats", Flavor::Sim => "meta_info" });
+    let base = root.join(match flavor {
+        Flavor::Real => "proprio_stats",
+        Flavor::Sim => "meta_info",
+    });
     for task in subdirs(&base)? {
         for ep in subdirs(&base.join(&task))? {
             let gt = root.join(format!("ground_truth/{task}/{ep}"));
-            let (n, intr, poses, variant, frames_of): (usize, _, Vec<Vec<Pose>>, Variant, Box<dyn Fn(usize, &[usize]) -> Result<Vec<crate::video::RgbFrame>>>) = match flavor {
+            let (n, intr, poses, variant, frames_of): (usize, _, Vec<Vec<Pose>>, Variant, FramesOf) = match flavor {
                 Flavor::Real => {
                     let e = RawEpisode::open(root, &task, &ep)?;
-                    let poses = if truth { gt_poses(&gt)? } else { e.extrinsics.iter().cloned().collect() };
+                    let poses = if truth { gt_poses(&gt)? } else { e.extrinsics.to_vec() };
                     (e.n_frames, e.intrinsics, poses, Variant::Real, Box::new(move |c, idx| e.frames(c, idx)))
                 }
                 Flavor::Sim => {
@@ -73,11 +99,25 @@ pub fn export_frames_with(root: &Path, flavor: Flavor, out: &Path, every: usize,
                 let mut views = vec![];
                 for (c, cam) in CAMERAS.iter().enumerate() {
                     let depth = match (flavor, c) {
-                        (Flavor::Real, 0) if !truth => read_depth_png(&root.join(format!("observations/{task}/{ep}/depth/head_depth_{f:06}.png")), DepthUnit::Millimetre)?,
-                        (Flavor::Real, _) => read_depth_png(&gt.join(format!("depth/{cam}/{f:06}.png")), DepthUnit::TenthMillimetre)?,
-                        (Flavor::Sim, _) => read_depth_png(&root.join(format!("observations/{task}/{ep}/depth/{f}/{cam}.png")), DepthUnit::Millimetre)?,
+                        (Flavor::Real, 0) if !truth => read_depth_png(
+                            &root.join(format!("observations/{task}/{ep}/depth/head_depth_{f:06}.png")),
+                            DepthUnit::Millimetre,
+                        )?,
+                        (Flavor::Real, _) => {
+                            read_depth_png(&gt.join(format!("depth/{cam}/{f:06}.png")), DepthUnit::TenthMillimetre)?
+                        }
+                        (Flavor::Sim, _) => read_depth_png(
+                            &root.join(format!("observations/{task}/{ep}/depth/{f}/{cam}.png")),
+                            DepthUnit::Millimetre,
+                        )?,
                     };
-                    views.push(FrameView { view: cam.to_string(), rgb: colour[c][k].clone(), depth, intrinsics: intr[c], c2w: poses[c][f] });
+                    views.push(FrameView {
+                        view: cam.to_string(),
+                        rgb: colour[c][k].clone(),
+                        depth,
+                        intrinsics: intr[c],
+                        c2w: poses[c][f],
+                    });
                 }
                 frames.push((f, views));
             }

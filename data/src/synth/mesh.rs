@@ -8,9 +8,14 @@ use nalgebra::{Point3, Vector3};
 pub enum Texture {
     Plain,
     /// Procedural wood-like stripes in world x/y with the given period (m).
-    Wood { period: f64 },
+    Wood {
+        period: f64,
+    },
     /// Checker in world x/y with the given cell size (m) and second colour.
-    Checker { cell: f64, other: [f32; 3] },
+    Checker {
+        cell: f64,
+        other: [f32; 3],
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

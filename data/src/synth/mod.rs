@@ -11,8 +11,8 @@ pub mod noise;
 pub mod preview;
 pub mod raster;
 pub mod scene;
-pub mod stage;
 pub mod script;
+pub mod stage;
 pub mod truth;
 pub mod write_real;
 pub mod write_sim;
@@ -21,9 +21,9 @@ use crate::error::Result;
 use crate::geom::{Intrinsics, Pose};
 use crate::robot::{Geometry, Robot, g1};
 use mesh::{Material, Triangle, cuboid, cylinder, place, sphere};
-use raster::Render;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use raster::Render;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -70,7 +70,17 @@ pub struct SynthConfig {
 
 impl Default for SynthConfig {
     fn default() -> Self {
-        SynthConfig { flavor: Flavor::Real, episodes: 1, frames: 300, seed: 0, width: 640, height: 480, task_id: 9001, with_cup: false, param_layout: ParamLayout::Beta }
+        SynthConfig {
+            flavor: Flavor::Real,
+            episodes: 1,
+            frames: 300,
+            seed: 0,
+            width: 640,
+            height: 480,
+            task_id: 9001,
+            with_cup: false,
+            param_layout: ParamLayout::Beta,
+        }
     }
 }
 
@@ -114,7 +124,10 @@ impl EpisodeWorld {
         }
         let (scene, demo) = best.expect("at least one layout");
         if demo.max_ik_error >= KEY_TOL {
-            tracing::warn!("no reachable layout in {MAX_LAYOUTS} draws; keyframe IK error {:.1} mm", demo.max_ik_error * 1e3);
+            tracing::warn!(
+                "no reachable layout in {MAX_LAYOUTS} draws; keyframe IK error {:.1} mm",
+                demo.max_ik_error * 1e3
+            );
         }
         let statics = scene.static_triangles();
         EpisodeWorld { robot, scene, demo, intrinsics: intrinsics(cfg), statics }
@@ -146,7 +159,13 @@ impl EpisodeWorld {
 /// Triangles of `scene` (static part `statics`) with its objects at `object_poses` and the robot
 /// at joint values `q`; robot link k gets instance `ID_ROBOT_BASE + k`. Mesh visuals are skipped
 /// (the synthetic robot is made of primitives).
-pub fn state_triangles(statics: &[Triangle], scene: &scene::Scene, robot: &Robot, object_poses: &[Pose], q: &crate::robot::JointValues) -> Vec<Triangle> {
+pub fn state_triangles(
+    statics: &[Triangle],
+    scene: &scene::Scene,
+    robot: &Robot,
+    object_poses: &[Pose],
+    q: &crate::robot::JointValues,
+) -> Vec<Triangle> {
     let mut tris = statics.to_vec();
     for (i, p) in object_poses.iter().enumerate() {
         scene.object_triangles(i, p, &mut tris);

@@ -35,7 +35,10 @@ pub fn sensor_depth(r: &Render, rng: &mut impl Rng) -> DepthMap {
             }
             let c = &r.rgb.data[i * 3..i * 3 + 3];
             let lum = 0.299 * c[0] as f32 + 0.587 * c[1] as f32 + 0.114 * c[2] as f32;
-            let p_hole = if edge > 0.04 { 0.7 } else { 0.0f32 }.max(if lum < 35.0 { 0.5 } else { 0.0 }).max(if r.specular[i] { 0.35 } else { 0.0 }).max(0.004);
+            let p_hole = if edge > 0.04 { 0.7 } else { 0.0f32 }
+                .max(if lum < 35.0 { 0.5 } else { 0.0 })
+                .max(if r.specular[i] { 0.35 } else { 0.0 })
+                .max(0.004);
             if rng.gen_range(0.0f32..1.0) < p_hole {
                 out[i] = 0.0;
                 continue;

@@ -9,7 +9,8 @@ use std::path::Path;
 /// A perceptual-ish blue→green→yellow→red ramp for t in [0, 1].
 pub fn colormap(t: f32) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
-    let stops = [[48.0, 18.0, 59.0], [40.0, 150.0, 235.0], [100.0, 235.0, 90.0], [245.0, 200.0, 40.0], [180.0, 20.0, 10.0]];
+    let stops =
+        [[48.0, 18.0, 59.0], [40.0, 150.0, 235.0], [100.0, 235.0, 90.0], [245.0, 200.0, 40.0], [180.0, 20.0, 10.0]];
     let x = t * 4.0;
     let i = (x.floor() as usize).min(3);
     let f = x - i as f32;
@@ -53,5 +54,7 @@ pub fn sheet(rows: &[(usize, [Render; 3])], step: u32) -> RgbImage {
 
 pub fn write_sheet(path: &Path, rows: &[(usize, [Render; 3])], step: u32) -> Result<()> {
     let img = sheet(rows, step);
-    crate::atomic::write_with(path, |tmp| img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| DataError::image(path, e)))
+    crate::atomic::write_with(path, |tmp| {
+        img.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| DataError::image(path, e))
+    })
 }

@@ -53,6 +53,30 @@ fn shade(t: &Triangle, world: &Point3<f64>, n: &Vector3<f64>, light: &Light) -> 
     [(c[0] * k).min(1.0), (c[1] * k).min(1.0), (c[2] * k).min(1.0)]
 }
 
+/// A camera-space triangle projected to pixels: its screen vertices, signed area and the
+/// pixel bounding box clipped to a `w`×`h` image (inclusive), or None when degenerate or off
+/// screen. Shared by this renderer and `edit`'s depth rasteriser.
+pub struct ScreenTri {
+    pub s: [(f64, f64); 3],
+    pub area: f64,
+    pub x: (i64, i64),
+    pub y: (i64, i64),
+}
+
+pub fn project_tri(cam: &[Point3<f64>; 3], k: &Intrinsics, (w, h): (i64, i64)) -> Option<ScreenTri> {
+    let s: [(f64, f64); 3] = cam.map(|p| (k.fx * p.x / p.z + k.ppx, k.fy * p.y / p.z + k.ppy));
+    let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[1].1 - s[0].1) * (s[2].0 - s[0].0);
+    if area.abs() < 1e-12 {
+        return None;
+    }
+    let lo = |f: fn(&(f64, f64)) -> f64| s.iter().map(f).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
+    let hi = |f: fn(&(f64, f64)) -> f64, n: i64| {
+        s.iter().map(f).fold(f64::NEG_INFINITY, f64::max).floor().min(n as f64 - 1.0) as i64
+    };
+    let (x, y) = ((lo(|p| p.0), hi(|p| p.0, w)), (lo(|p| p.1), hi(|p| p.1, h)));
+    (x.0 <= x.1 && y.0 <= y.1).then_some(ScreenTri { s, area, x, y })
+}
+
 /// Clip a camera-space triangle against z = NEAR; returns 0, 1 or 2 triangles.
 pub fn clip_near(v: [Point3<f64>; 3]) -> Vec<[Point3<f64>; 3]> {
     let inside: Vec<bool> = v.iter().map(|p| p.z >= NEAR).collect();
@@ -101,18 +125,11 @@ pub fn render(tris: &[Triangle], k: &Intrinsics, c2w: &Pose, light: &Light) -> R
         }
         let flat_colour = matches!(t.material.texture, Texture::Plain).then(|| shade(t, &t.v[0], &nw, light));
         for ct in clip_near(cam) {
-            let s: Vec<(f64, f64)> = ct.iter().map(|p| (k.fx * p.x / p.z + k.ppx, k.fy * p.y / p.z + k.ppy)).collect();
-            let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[1].1 - s[0].1) * (s[2].0 - s[0].0);
-            if area.abs() < 1e-12 {
+            let Some(ScreenTri { s, area, x: (minx, maxx), y: (miny, maxy) }) =
+                project_tri(&ct, k, (w as i64, h as i64))
+            else {
                 continue;
-            }
-            let minx = s.iter().map(|p| p.0).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
-            let maxx = s.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max).floor().min(w as f64 - 1.0) as i64;
-            let miny = s.iter().map(|p| p.1).fold(f64::INFINITY, f64::min).ceil().max(0.0) as i64;
-            let maxy = s.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max).floor().min(h as f64 - 1.0) as i64;
-            if minx > maxx || miny > maxy {
-                continue;
-            }
+            };
             let inv_z = [1.0 / ct[0].z, 1.0 / ct[1].z, 1.0 / ct[2].z];
             for y in miny..=maxy {
                 let py = y as f64;
@@ -135,7 +152,12 @@ pub fn render(tris: &[Triangle], k: &Intrinsics, c2w: &Pose, light: &Light) -> R
                         Some(c) => c,
                         None => {
                             // Perspective-correct world position of the sample.
-                            let pc = Point3::from((ct[0].coords * (e0 * inv_z[0]) + ct[1].coords * (e1 * inv_z[1]) + ct[2].coords * (e2 * inv_z[2])) * z);
+                            let pc = Point3::from(
+                                (ct[0].coords * (e0 * inv_z[0])
+                                    + ct[1].coords * (e1 * inv_z[1])
+                                    + ct[2].coords * (e2 * inv_z[2]))
+                                    * z,
+                            );
                             shade(t, &(c2w * pc), &nw, light)
                         }
                     };
@@ -161,7 +183,10 @@ mod tests {
 
     fn cam_looking_down(height: f64) -> Pose {
         // OpenCV camera whose z axis points to world −z (x right = world x, y down = world −y).
-        Pose::from_parts(Translation3::new(0.0, 0.0, height), UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0))
+        Pose::from_parts(
+            Translation3::new(0.0, 0.0, height),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        )
     }
 
     #[test]
@@ -171,9 +196,21 @@ mod tests {
         // A large tilted plane through the origin: z = 0.2·x.
         let tilt = UnitQuaternion::from_euler_angles(0.0, -0.2f64.atan(), 0.0);
         let mut tris = vec![];
-        place(&mut tris, &cuboid([20.0, 20.0, 1e-6]), &Pose::from_parts(Translation3::identity(), tilt), Material::plain([0.5; 3]), 1);
+        place(
+            &mut tris,
+            &cuboid([20.0, 20.0, 1e-6]),
+            &Pose::from_parts(Translation3::identity(), tilt),
+            Material::plain([0.5; 3]),
+            1,
+        );
         // A box 0.2×0.3×0.25 standing on the origin.
-        place(&mut tris, &cuboid([0.2, 0.3, 0.25]), &Pose::from_parts(Translation3::new(0.0, 0.0, 0.125 + 0.5), UnitQuaternion::identity()), Material::plain([0.9; 3]), 2);
+        place(
+            &mut tris,
+            &cuboid([0.2, 0.3, 0.25]),
+            &Pose::from_parts(Translation3::new(0.0, 0.0, 0.125 + 0.5), UnitQuaternion::identity()),
+            Material::plain([0.9; 3]),
+            2,
+        );
         let c2w = cam_looking_down(1.5);
         let r = render(&tris, &k, &c2w, &light);
         let mut checked = (0, 0);

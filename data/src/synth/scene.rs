@@ -71,7 +71,13 @@ impl Scene {
     /// reachable band in front of the robot.
     pub fn sample(rng: &mut impl Rng, with_cup: bool) -> Scene {
         let height = rng.gen_range(0.66..0.70);
-        let table = Table { centre: [0.78, 0.0], size: [0.7, 1.4], height, colour: [rng.gen_range(0.45..0.7), rng.gen_range(0.3..0.45), rng.gen_range(0.15..0.3)], wood_period: rng.gen_range(0.03..0.08) };
+        let table = Table {
+            centre: [0.78, 0.0],
+            size: [0.7, 1.4],
+            height,
+            colour: [rng.gen_range(0.45..0.7), rng.gen_range(0.3..0.45), rng.gen_range(0.15..0.3)],
+            wood_period: rng.gen_range(0.03..0.08),
+        };
         let mug_r = rng.gen_range(0.035..0.045);
         let mug = Object {
             name: "mug".into(),
@@ -113,20 +119,54 @@ impl Scene {
     }
 
     pub fn light(&self) -> Light {
-        Light { dir: Vector3::from(self.light_dir), intensity: self.light_intensity, ambient: self.ambient, sky: self.wall_colour }
+        Light {
+            dir: Vector3::from(self.light_dir),
+            intensity: self.light_intensity,
+            ambient: self.ambient,
+            sky: self.wall_colour,
+        }
     }
 
     /// Static triangles: floor, back wall, table (top and legs).
     pub fn static_triangles(&self) -> Vec<Triangle> {
         let mut out = vec![];
         let t = &self.table;
-        place(&mut out, &cuboid([8.0, 8.0, 0.01]), &yaw_pose(1.0, 0.0, -0.005, 0.0), Material::plain(self.floor_colour), ID_BACKGROUND);
-        place(&mut out, &cuboid([0.05, 8.0, 4.0]), &yaw_pose(2.6, 0.0, 2.0, 0.0), Material::plain(self.wall_colour), ID_BACKGROUND);
+        place(
+            &mut out,
+            &cuboid([8.0, 8.0, 0.01]),
+            &yaw_pose(1.0, 0.0, -0.005, 0.0),
+            Material::plain(self.floor_colour),
+            ID_BACKGROUND,
+        );
+        place(
+            &mut out,
+            &cuboid([0.05, 8.0, 4.0]),
+            &yaw_pose(2.6, 0.0, 2.0, 0.0),
+            Material::plain(self.wall_colour),
+            ID_BACKGROUND,
+        );
         let top = Material { albedo: t.colour, texture: Texture::Wood { period: t.wood_period }, specular: false };
-        place(&mut out, &cuboid([t.size[0], t.size[1], 0.03]), &yaw_pose(t.centre[0], t.centre[1], t.height - 0.015, 0.0), top, ID_TABLE);
+        place(
+            &mut out,
+            &cuboid([t.size[0], t.size[1], 0.03]),
+            &yaw_pose(t.centre[0], t.centre[1], t.height - 0.015, 0.0),
+            top,
+            ID_TABLE,
+        );
         for (dx, dy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
-            let p = yaw_pose(t.centre[0] + dx * (t.size[0] / 2.0 - 0.05), t.centre[1] + dy * (t.size[1] / 2.0 - 0.05), (t.height - 0.03) / 2.0, 0.0);
-            place(&mut out, &cuboid([0.04, 0.04, t.height - 0.03]), &p, Material::plain([t.colour[0] * 0.6, t.colour[1] * 0.6, t.colour[2] * 0.6]), ID_TABLE);
+            let p = yaw_pose(
+                t.centre[0] + dx * (t.size[0] / 2.0 - 0.05),
+                t.centre[1] + dy * (t.size[1] / 2.0 - 0.05),
+                (t.height - 0.03) / 2.0,
+                0.0,
+            );
+            place(
+                &mut out,
+                &cuboid([0.04, 0.04, t.height - 0.03]),
+                &p,
+                Material::plain([t.colour[0] * 0.6, t.colour[1] * 0.6, t.colour[2] * 0.6]),
+                ID_TABLE,
+            );
         }
         out
     }
@@ -141,15 +181,29 @@ impl Scene {
                 let body = pose * Pose::translation(0.0, 0.0, h / 2.0);
                 place(out, &cylinder(r, h, 24, (true, false)), &body, m, o.instance);
                 // Inside wall (seen through the open top) and the coffee-dark bottom.
-                let inner: Vec<_> = cylinder(r * 0.9, h * 0.95, 24, (false, false)).into_iter().map(|t| [t[0], t[2], t[1]]).collect();
-                place(out, &inner, &(pose * Pose::translation(0.0, 0.0, h * 0.525)), Material::plain([o.colour[0] * 0.5, o.colour[1] * 0.5, o.colour[2] * 0.5]), o.instance);
+                let inner: Vec<_> =
+                    cylinder(r * 0.9, h * 0.95, 24, (false, false)).into_iter().map(|t| [t[0], t[2], t[1]]).collect();
+                place(
+                    out,
+                    &inner,
+                    &(pose * Pose::translation(0.0, 0.0, h * 0.525)),
+                    Material::plain([o.colour[0] * 0.5, o.colour[1] * 0.5, o.colour[2] * 0.5]),
+                    o.instance,
+                );
                 if o.kind == ObjectKind::Mug {
                     let handle = pose * Pose::translation(r, 0.0, h * 0.55);
                     place(out, &half_torus(h * 0.28, 0.008, 10, 6), &handle, m, o.instance);
                 }
             }
             ObjectKind::Basket => {
-                let m = Material { albedo: o.colour, texture: Texture::Checker { cell: 0.02, other: [o.colour[0] * 0.7, o.colour[1] * 0.7, o.colour[2] * 0.7] }, specular: false };
+                let m = Material {
+                    albedo: o.colour,
+                    texture: Texture::Checker {
+                        cell: 0.02,
+                        other: [o.colour[0] * 0.7, o.colour[1] * 0.7, o.colour[2] * 0.7],
+                    },
+                    specular: false,
+                };
                 place(out, &open_box(o.dims, 0.008), pose, m, o.instance);
             }
         }

@@ -91,12 +91,22 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
     let m = mug.pose.translation.vector;
     let b = basket.pose.translation.vector;
     let drop_z = table + 0.008 + 0.6 * h;
-    let rot = |yaw: f64| UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * UnitQuaternion::from_euler_angles(0.0, -TILT, 0.0) * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+    let rot = |yaw: f64| {
+        UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
+            * UnitQuaternion::from_euler_angles(0.0, -TILT, 0.0)
+            * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0)
+    };
     let pick = |yaw: f64| -> Vec<Pose> {
-        [grasp_z + 0.10, grasp_z, grasp_z, grasp_z + 0.10].iter().map(|z| Pose::from_parts(Translation3::new(m.x, m.y, *z), rot(yaw))).collect()
+        [grasp_z + 0.10, grasp_z, grasp_z, grasp_z + 0.10]
+            .iter()
+            .map(|z| Pose::from_parts(Translation3::new(m.x, m.y, *z), rot(yaw)))
+            .collect()
     };
     let place = |yaw: f64| -> Vec<Pose> {
-        [drop_z + basket.dims[2] + 0.05, drop_z, drop_z, drop_z + 0.10].iter().map(|z| Pose::from_parts(Translation3::new(b.x, b.y, *z), rot(yaw))).collect()
+        [drop_z + basket.dims[2] + 0.05, drop_z, drop_z, drop_z + 0.10]
+            .iter()
+            .map(|z| Pose::from_parts(Translation3::new(b.x, b.y, *z), rot(yaw)))
+            .collect()
     };
     let probe = IkOptions { restarts: 4, ..IkOptions::default() };
     let mut rr = rand_chacha::ChaCha8Rng::seed_from_u64(rng.r#gen());
@@ -104,7 +114,10 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         let mut best = (0.0, f64::INFINITY);
         for i in 0..YAW_CANDIDATES {
             let y = std::f64::consts::TAU * i as f64 / YAW_CANDIDATES as f64;
-            let e = make(y).iter().map(|k| solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, k, &q0, &probe, &mut rr).pos_err).fold(0.0, f64::max);
+            let e = make(y)
+                .iter()
+                .map(|k| solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, k, &q0, &probe, &mut rr).pos_err)
+                .fold(0.0, f64::max);
             if e < best.1 {
                 best = (y, e);
             }
@@ -167,7 +180,11 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
     let mut mug_pose = mug.pose;
     for t in 0..n {
         let seg = bounds.windows(2).position(|w| t >= w[0] && t < w[1]).unwrap_or(keys.len() - 2);
-        let s = if t >= *bounds.last().expect("non-empty") { 1.0 } else { min_jerk((t - bounds[seg]) as f64 / (bounds[seg + 1] - bounds[seg]).max(1) as f64) };
+        let s = if t >= *bounds.last().expect("non-empty") {
+            1.0
+        } else {
+            min_jerk((t - bounds[seg]) as f64 / (bounds[seg + 1] - bounds[seg]).max(1) as f64)
+        };
         // Motion segments (approach, carry) interpolate in joint space between keyframe
         // solutions; skill segments track the straight Cartesian path, falling back on the
         // joint-space path where the tracking IK cannot follow it.
@@ -182,7 +199,8 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
                 ik_errors.push(sol.pos_err);
                 q = sol.q;
             } else {
-                let p = robot.link_pose(&joint_path, g1::RIGHT_FLANGE).expect("flange") * tool;
+                let p =
+                    robot.link_pose(&joint_path, g1::RIGHT_FLANGE).expect("the G1 robot has this flange link") * tool;
                 ik_errors.push((p.translation.vector - target.translation.vector).norm());
                 q = joint_path;
             }
@@ -200,7 +218,7 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
             _ => 0.0,
         };
         let c = if (2..6).contains(&seg) { 1.0 } else { 0.0 };
-        let tcp = robot.link_pose(&q, g1::RIGHT_FLANGE).expect("flange") * tool;
+        let tcp = robot.link_pose(&q, g1::RIGHT_FLANGE).expect("the G1 robot has this flange link") * tool;
         if seg == 3 && attach.is_none() {
             attach = Some(tcp.inverse() * mug_pose);
         }
@@ -219,10 +237,26 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
     }
     let lift_end = bounds[4];
     let segments = vec![
-        ActionSegment { start_frame: 0, end_frame: lift_end, action_text: format!("Pick up the {} from the table.", mug.name), skill: "Pick".into() },
-        ActionSegment { start_frame: lift_end, end_frame: bounds[8].max(lift_end + 1), action_text: format!("Place the {} into the {}.", mug.name, basket.name), skill: "Place".into() },
+        ActionSegment {
+            start_frame: 0,
+            end_frame: lift_end,
+            action_text: format!("Pick up the {} from the table.", mug.name),
+            skill: "Pick".into(),
+        },
+        ActionSegment {
+            start_frame: lift_end,
+            end_frame: bounds[8].max(lift_end + 1),
+            action_text: format!("Place the {} into the {}.", mug.name, basket.name),
+            skill: "Place".into(),
+        },
     ];
-    let ph = |kind: &str, name: &str, a: usize, b: usize| Phase { arm: "right".into(), kind: kind.into(), name: name.into(), start_frame: a, end_frame: b };
+    let ph = |kind: &str, name: &str, a: usize, b: usize| Phase {
+        arm: "right".into(),
+        kind: kind.into(),
+        name: name.into(),
+        start_frame: a,
+        end_frame: b,
+    };
     let phases = vec![
         ph("motion", "approach", bounds[0], bounds[1]),
         ph("skill", "pick", bounds[1], bounds[4]),
@@ -246,8 +280,15 @@ mod tests {
             let last = w.demo.object_poses.last().unwrap();
             let (mug, basket) = (last[0].translation.vector, last[1].translation.vector);
             let b = &w.scene.objects[1].dims;
-            assert!((mug.x - basket.x).abs() < b[0] / 2.0 && (mug.y - basket.y).abs() < b[1] / 2.0, "episode {k}: mug at {mug:?}, basket at {basket:?}");
-            assert!((mug.z - w.scene.table.height - 0.008).abs() < 0.01, "episode {k}: mug rests on the basket floor, z = {}", mug.z);
+            assert!(
+                (mug.x - basket.x).abs() < b[0] / 2.0 && (mug.y - basket.y).abs() < b[1] / 2.0,
+                "episode {k}: mug at {mug:?}, basket at {basket:?}"
+            );
+            assert!(
+                (mug.z - w.scene.table.height - 0.008).abs() < 0.01,
+                "episode {k}: mug rests on the basket floor, z = {}",
+                mug.z
+            );
             // Joint limits hold on every frame.
             for row in &w.demo.joints {
                 for (name, q) in g1::RIGHT_JOINTS.iter().zip(&row[7..]) {

@@ -10,9 +10,18 @@ use std::path::{Path, PathBuf};
 /// Render every frame; encode the three views into `videos` (view order); write per-frame
 /// ground truth into `gt` plus whatever `extra(t, renders)` writes (on worker threads); then write
 /// `gt/preview.png` from frames 0, N/2 and N−1.
-pub fn render_episode(w: &EpisodeWorld, n: usize, videos: &[PathBuf; 3], codec: VideoCodec, gt: &Path, extra: &(dyn Fn(usize, &[Render; 3]) -> Result<()> + Sync), progress: &dyn Fn(usize)) -> Result<()> {
+pub fn render_episode(
+    w: &EpisodeWorld,
+    n: usize,
+    videos: &[PathBuf; 3],
+    codec: VideoCodec,
+    gt: &Path,
+    extra: &(dyn Fn(usize, &[Render; 3]) -> Result<()> + Sync),
+    progress: &dyn Fn(usize),
+) -> Result<()> {
     let k = w.intrinsics[0];
-    let mut writers = videos.iter().map(|p| VideoWriter::create(p, codec, k.width, k.height, 30)).collect::<Result<Vec<_>>>()?;
+    let mut writers =
+        videos.iter().map(|p| VideoWriter::create(p, codec, k.width, k.height, 30)).collect::<Result<Vec<_>>>()?;
     let par = |t: usize, r: &[Render; 3]| -> Result<()> {
         extra(t, r)?;
         truth::write_frame(gt, t, r)

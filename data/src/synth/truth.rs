@@ -14,8 +14,8 @@
 //! | `preview.png` | contact sheet: frames 0, N/2, N−1 × (colour, depth, instance) × 3 views |
 //! | `done` | written last: the episode is complete |
 
-use super::raster::Render;
 use super::EpisodeWorld;
+use super::raster::Render;
 use crate::camera::CAMERAS;
 use crate::depth::{DepthUnit, write_depth_png};
 use crate::error::{DataError, Result};
@@ -40,11 +40,14 @@ pub fn for_each_frame(
     let mut t0 = 0;
     while t0 < n {
         let t1 = (t0 + CHUNK).min(n);
-        let batch: Vec<Result<[Render; 3]>> = (t0..t1).into_par_iter().map(|t| {
-            let r = w.render(t);
-            par(t, &r)?;
-            Ok(r)
-        }).collect();
+        let batch: Vec<Result<[Render; 3]>> = (t0..t1)
+            .into_par_iter()
+            .map(|t| {
+                let r = w.render(t);
+                par(t, &r)?;
+                Ok(r)
+            })
+            .collect();
         for (k, r) in batch.into_iter().enumerate() {
             seq(t0 + k, r?)?;
         }
@@ -55,8 +58,12 @@ pub fn for_each_frame(
 }
 
 pub fn write_instance_png(path: &Path, r: &Render) -> Result<()> {
-    let buf: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(r.depth.width, r.depth.height, r.instance.clone()).ok_or_else(|| DataError::image(path, "instance buffer size"))?;
-    crate::atomic::write_with(path, |tmp| buf.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| DataError::image(path, e)))
+    let buf: ImageBuffer<Luma<u16>, Vec<u16>> =
+        ImageBuffer::from_raw(r.depth.width, r.depth.height, r.instance.clone())
+            .ok_or_else(|| DataError::image(path, "instance buffer size"))?;
+    crate::atomic::write_with(path, |tmp| {
+        buf.save_with_format(tmp, image::ImageFormat::Png).map_err(|e| DataError::image(path, e))
+    })
 }
 
 pub fn read_instance_png(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
@@ -85,17 +92,26 @@ pub fn write_episode(dir: &Path, w: &EpisodeWorld, n: usize) -> Result<()> {
     let mut cams = serde_json::Map::new();
     let poses: Vec<[crate::geom::Pose; 3]> = (0..n).map(|t| w.camera_poses(t)).collect();
     for (c, cam) in CAMERAS.iter().enumerate() {
-        cams.insert(cam.to_string(), json!({"intrinsics": w.intrinsics[c], "c2w": poses.iter().map(|p| mat(&p[c])).collect::<Vec<_>>()}));
+        cams.insert(
+            cam.to_string(),
+            json!({"intrinsics": w.intrinsics[c], "c2w": poses.iter().map(|p| mat(&p[c])).collect::<Vec<_>>()}),
+        );
     }
     crate::atomic::write_json(&dir.join("cameras.json"), &cams)?;
     let mut objs = serde_json::Map::new();
     for (i, o) in w.scene.objects.iter().enumerate() {
-        objs.insert(o.name.clone(), json!({"world_from_object": (0..n).map(|t| mat(&w.demo.object_poses[t][i])).collect::<Vec<_>>()}));
+        objs.insert(
+            o.name.clone(),
+            json!({"world_from_object": (0..n).map(|t| mat(&w.demo.object_poses[t][i])).collect::<Vec<_>>()}),
+        );
     }
     crate::atomic::write_json(&dir.join("objects.json"), &objs)?;
     crate::atomic::write_json(&dir.join("scene.json"), &w.scene)?;
     crate::atomic::write_json(&dir.join("phases.json"), &w.demo.phases)?;
-    crate::atomic::write_json(&dir.join("demo.json"), &json!({"keyframe_ik_error_m": w.demo.max_ik_error, "path_deviation_m": w.demo.ik_errors}))?;
+    crate::atomic::write_json(
+        &dir.join("demo.json"),
+        &json!({"keyframe_ik_error_m": w.demo.max_ik_error, "path_deviation_m": w.demo.ik_errors}),
+    )?;
     let mut ids = serde_json::Map::new();
     ids.insert("0".into(), json!("background"));
     ids.insert("1".into(), json!("table"));

@@ -34,7 +34,13 @@ pub fn camera_dir(layout: ParamLayout, task: u64, ep: u64) -> PathBuf {
 
 fn trees(cfg: &SynthConfig, ep: u64) -> [PathBuf; 4] {
     let t = cfg.task_id;
-    [format!("observations/{t}/{ep}"), format!("parameters/{t}/{ep}"), format!("proprio_stats/{t}/{ep}"), format!("ground_truth/{t}/{ep}")].map(PathBuf::from)
+    [
+        format!("observations/{t}/{ep}"),
+        format!("parameters/{t}/{ep}"),
+        format!("proprio_stats/{t}/{ep}"),
+        format!("ground_truth/{t}/{ep}"),
+    ]
+    .map(PathBuf::from)
 }
 
 /// Build the proprio streams from the scripted demo.
@@ -48,7 +54,7 @@ pub fn proprio(w: &EpisodeWorld, n: usize, order: QuatOrder) -> ProprioStats {
         for (tt, (p_out, o_out)) in [(t, (&mut ep, &mut eo)), ((t + 1).min(n - 1), (&mut aep, &mut aeo))] {
             let q = w.joint_values(tt);
             for fl in [g1::LEFT_FLANGE, g1::RIGHT_FLANGE] {
-                let p = w.robot.link_pose(&q, fl).expect("flange");
+                let p = w.robot.link_pose(&q, fl).expect("the G1 robot has this flange link");
                 p_out.extend_from_slice(p.translation.vector.as_slice());
                 o_out.extend_from_slice(&order.from_quat(&p.rotation));
             }
@@ -97,7 +103,9 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
     let obs = stage.join(&rel[0]);
     let gt = stage.join(&rel[3]);
     let videos = CAMERAS.map(|cam| obs.join(format!("videos/{cam}_color.mp4")));
-    let noise_rngs: Vec<Mutex<ChaCha8Rng>> = (0..n).map(|t| Mutex::new(ChaCha8Rng::seed_from_u64(episode_seed(cfg, k).wrapping_add(7919 * t as u64)))).collect();
+    let noise_rngs: Vec<Mutex<ChaCha8Rng>> = (0..n)
+        .map(|t| Mutex::new(ChaCha8Rng::seed_from_u64(episode_seed(cfg, k).wrapping_add(7919 * t as u64))))
+        .collect();
     let head_depth = |t: usize, r: &[super::raster::Render; 3]| -> Result<()> {
         let mut rg = noise_rngs[t].lock().expect("rng mutex");
         let d = sensor_depth(&r[0], &mut *rg);

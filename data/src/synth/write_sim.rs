@@ -22,12 +22,15 @@ use std::path::{Path, PathBuf};
 /// The 34 joint names of DigitalWorld `state/joint/position` (order as released; the 12
 /// passive finger joint names, unknown from the spec, are ours).
 pub fn joint_names() -> Vec<String> {
-    let mut v: Vec<String> = ["joint_lift_body", "joint_body_pitch", "joint_head_yaw", "joint_head_pitch"].map(String::from).to_vec();
+    let mut v: Vec<String> =
+        ["joint_lift_body", "joint_body_pitch", "joint_head_yaw", "joint_head_pitch"].map(String::from).to_vec();
     for k in 1..=7 {
         v.push(format!("Joint{k}_l"));
         v.push(format!("Joint{k}_r"));
     }
-    v.extend(["left_Left_1_Joint", "left_Right_1_Joint", "right_Left_1_Joint", "right_Right_1_Joint"].map(String::from));
+    v.extend(
+        ["left_Left_1_Joint", "left_Right_1_Joint", "right_Left_1_Joint", "right_Right_1_Joint"].map(String::from),
+    );
     for hand in ["left", "right"] {
         for finger in ["Left", "Right"] {
             for j in 2..=4 {
@@ -51,12 +54,14 @@ pub fn twin(cfg: &SynthConfig) -> String {
 
 fn proprio_states(w: &EpisodeWorld, n: usize) -> H5Tree {
     let mut t = H5Tree::default();
-    let f32s = |shape: Vec<usize>, v: Vec<f64>| H5Value::F32(Array::new(shape, v.into_iter().map(|x| x as f32).collect()));
+    let f32s =
+        |shape: Vec<usize>, v: Vec<f64>| H5Value::F32(Array::new(shape, v.into_iter().map(|x| x as f32).collect()));
     let mut joints = vec![];
     let (mut ep, mut eo) = (vec![], vec![]);
     for f in 0..n {
         let j = &w.demo.joints[f];
-        let mut row = vec![super::script::WAIST[1], super::script::WAIST[0], super::script::HEAD[0], super::script::HEAD[1]];
+        let mut row =
+            vec![super::script::WAIST[1], super::script::WAIST[0], super::script::HEAD[0], super::script::HEAD[1]];
         for k in 0..7 {
             row.push(j[k]);
             row.push(j[7 + k]);
@@ -68,7 +73,7 @@ fn proprio_states(w: &EpisodeWorld, n: usize) -> H5Tree {
         joints.extend(row);
         let q = w.joint_values(f);
         for fl in [g1::LEFT_FLANGE, g1::RIGHT_FLANGE] {
-            let p = w.robot.link_pose(&q, fl).expect("flange");
+            let p = w.robot.link_pose(&q, fl).expect("the G1 robot has this flange link");
             ep.extend_from_slice(p.translation.vector.as_slice());
             eo.extend_from_slice(&QuatOrder::Wxyz.from_quat(&p.rotation));
         }
@@ -92,7 +97,8 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
     let id = uuid(cfg, k);
     let tw = twin(cfg);
     let n = cfg.frames;
-    let rel = [format!("meta_info/{tw}/{id}"), format!("observations/{tw}/{id}"), format!("ground_truth/{tw}/{id}")].map(PathBuf::from);
+    let rel = [format!("meta_info/{tw}/{id}"), format!("observations/{tw}/{id}"), format!("ground_truth/{tw}/{id}")]
+        .map(PathBuf::from);
     if root.join(&rel[2]).join("done").exists() && root.join(&rel[0]).join("task_info.json").exists() {
         progress(n);
         return Ok(id);
@@ -119,7 +125,8 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
         params.insert(cam.to_string(), json!({"intrinsic": {"fx": k_.fx, "fy": k_.fy, "ppx": k_.ppx, "ppy": k_.ppy, "width": k_.width, "height": k_.height}, "extrinsic": rows}));
     }
     crate::atomic::write_json(&meta.join("parameter.json"), &params)?;
-    let segs: Vec<ActionSegment> = world.demo.segments.iter().map(|s| ActionSegment { action_text: String::new(), ..s.clone() }).collect();
+    let segs: Vec<ActionSegment> =
+        world.demo.segments.iter().map(|s| ActionSegment { action_text: String::new(), ..s.clone() }).collect();
     let info = EpisodeTaskInfo {
         episode_id: json!(id),
         task_name: "place_mug_into_basket".into(),

@@ -12,7 +12,11 @@ pub fn assert_clean_output(dir: &Path, numbered: bool) {
         assert!(!name.starts_with('.'), "{}: hidden entry {name} left after the run", dir.display());
         if numbered && e.path().is_dir() {
             let tail = name.rsplit('_').next().unwrap();
-            assert!(tail.parse::<i64>().is_ok(), "{}: sub-folder {name} breaks the authors' int(name.split('_')[-1]) sort", dir.display());
+            assert!(
+                tail.parse::<i64>().is_ok(),
+                "{}: sub-folder {name} breaks the authors' int(name.split('_')[-1]) sort",
+                dir.display()
+            );
         }
     }
 }

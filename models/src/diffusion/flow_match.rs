@@ -50,7 +50,16 @@ impl FlowMatch {
     /// N Karras σ plus the final one (= σ_min): N + 1 entries.
     pub fn sigmas(&self, steps: usize) -> Vec<f64> {
         let (a, b) = (self.sigma_max.powf(1.0 / self.rho), self.sigma_min.powf(1.0 / self.rho));
-        let mut s: Vec<f64> = (0..steps).map(|i| if steps == 1 { self.sigma_max } else { (a + i as f64 / (steps - 1) as f64 * (b - a)).powf(self.rho) }).collect();
+        let mut s: Vec<f64> =
+            (0..steps)
+                .map(|i| {
+                    if steps == 1 {
+                        self.sigma_max
+                    } else {
+                        (a + i as f64 / (steps - 1) as f64 * (b - a)).powf(self.rho)
+                    }
+                })
+                .collect();
         s.push(*s.last().expect("steps ≥ 1"));
         s
     }
@@ -86,12 +95,22 @@ impl FlowMatch {
     }
 
     /// x + (σ_next − σ)·d.
-    pub fn euler<B: Backend, const D: usize>(x: Tensor<B, D>, d: Tensor<B, D>, sigma: f64, sigma_next: f64) -> Tensor<B, D> {
+    pub fn euler<B: Backend, const D: usize>(
+        x: Tensor<B, D>,
+        d: Tensor<B, D>,
+        sigma: f64,
+        sigma_next: f64,
+    ) -> Tensor<B, D> {
         x + d.mul_scalar(sigma_next - sigma)
     }
 
     /// One sampling step from the network's velocity: (x_next, x0).
-    pub fn step<B: Backend, const D: usize>(x: Tensor<B, D>, v: Tensor<B, D>, sigma: f64, sigma_next: f64) -> (Tensor<B, D>, Tensor<B, D>) {
+    pub fn step<B: Backend, const D: usize>(
+        x: Tensor<B, D>,
+        v: Tensor<B, D>,
+        sigma: f64,
+        sigma_next: f64,
+    ) -> (Tensor<B, D>, Tensor<B, D>) {
         let x0 = Self::x0(x.clone(), v, Self::model_t(sigma));
         let d = Self::direction(x.clone(), x0.clone(), sigma);
         (Self::euler(x, d, sigma, sigma_next), x0)

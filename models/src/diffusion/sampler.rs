@@ -25,7 +25,13 @@ fn replace_front<B: Backend>(x: Tensor<B, 5>, mem: &Tensor<B, 5>) -> Tensor<B, 5
 /// Sample latents `[BV, C, T, H, W]` from unit noise `eps`; `memory` holds the clean latents of
 /// the first frames (`[BV, C, n_mem, H, W]`, possibly `n_mem = 0`); `velocity(input, t)` is the
 /// network on the c_in-scaled input with per-frame timesteps.
-pub fn sample<B: Backend>(fm: &FlowMatch, steps: usize, eps: Tensor<B, 5>, memory: &Tensor<B, 5>, mut velocity: impl FnMut(Tensor<B, 5>, &[f64]) -> Tensor<B, 5>) -> Tensor<B, 5> {
+pub fn sample<B: Backend>(
+    fm: &FlowMatch,
+    steps: usize,
+    eps: Tensor<B, 5>,
+    memory: &Tensor<B, 5>,
+    mut velocity: impl FnMut(Tensor<B, 5>, &[f64]) -> Tensor<B, 5>,
+) -> Tensor<B, 5> {
     let sig = fm.sigmas(steps);
     let nt = eps.dims()[2];
     let n_mem = memory.dims()[2];

@@ -37,8 +37,12 @@ impl AttentionConfig {
         assert_eq!(self.dim % self.num_heads, 0, "dim {} not divisible by {} heads", self.dim, self.num_heads);
         Attention {
             qkv: LinearConfig::new(self.dim, 3 * self.dim).with_bias(self.qkv_bias).init(device),
-            q_norm: self.qk_norm.then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
-            k_norm: self.qk_norm.then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
+            q_norm: self
+                .qk_norm
+                .then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
+            k_norm: self
+                .qk_norm
+                .then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
             proj: LinearConfig::new(self.dim, self.dim).init(device),
             num_heads: self.num_heads,
             fused: self.fused,
@@ -87,10 +91,8 @@ impl<B: Backend> Attention<B> {
             q = super::rope2d::apply_rope2d(q, cos, sin);
             k = super::rope2d::apply_rope2d(k, cos, sin);
         }
-        let o = if self.fused && super::host_attention::eligible(&q) {
-            super::host_attention::host_sdpa(q, k, v)
-        } else if self.fused {
-            match super::host_attention_grad::try_sdpa(q, k, v) {
+        let o = if self.fused {
+            match super::host::sdpa(q, k, v) {
                 Ok(o) => o,
                 Err((q, k, v)) => self.sdpa(q, k, v).swap_dims(1, 2).reshape([b, n, c]),
             }

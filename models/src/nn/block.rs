@@ -49,10 +49,14 @@ pub struct Block<B: Backend> {
 
 impl BlockConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> Block<B> {
-        let ls = || self.init_values.map(|v| LayerScale { gamma: Param::from_tensor(Tensor::full([self.dim], v, device)) });
+        let ls =
+            || self.init_values.map(|v| LayerScale { gamma: Param::from_tensor(Tensor::full([self.dim], v, device)) });
         Block {
             norm1: LayerNormConfig::new(self.dim).with_epsilon(self.norm_eps).init(device),
-            attn: AttentionConfig::new(self.dim, self.num_heads).with_fused(self.fused_attention).with_qk_norm(self.qk_norm).init(device),
+            attn: AttentionConfig::new(self.dim, self.num_heads)
+                .with_fused(self.fused_attention)
+                .with_qk_norm(self.qk_norm)
+                .init(device),
             ls1: ls(),
             norm2: LayerNormConfig::new(self.dim).with_epsilon(self.norm_eps).init(device),
             mlp: MlpConfig::new(self.dim, (self.dim as f64 * self.mlp_ratio) as usize).init(device),

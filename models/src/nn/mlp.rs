@@ -1,9 +1,9 @@
 //! Two-layer GELU MLP (`fc1`, `fc2`).
 
+use super::fast::{gelu, linear};
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use super::fast::{gelu, linear};
 
 #[derive(Config, Debug)]
 pub struct MlpConfig {
@@ -22,7 +22,10 @@ pub struct Mlp<B: Backend> {
 
 impl MlpConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> Mlp<B> {
-        Mlp { fc1: LinearConfig::new(self.dim, self.hidden).init(device), fc2: LinearConfig::new(self.hidden, self.out.unwrap_or(self.dim)).init(device) }
+        Mlp {
+            fc1: LinearConfig::new(self.dim, self.hidden).init(device),
+            fc2: LinearConfig::new(self.hidden, self.out.unwrap_or(self.dim)).init(device),
+        }
     }
 }
 

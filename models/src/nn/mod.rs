@@ -4,11 +4,7 @@
 pub mod attention;
 pub mod block;
 pub mod fast;
-pub mod host_attention;
-pub mod host_conv;
-pub mod host_conv_grad;
-pub mod host_attention_grad;
-pub mod host_gelu;
+pub mod host;
 pub mod mlp;
 pub mod resize;
 pub mod rope2d;
@@ -20,7 +16,10 @@ pub use mlp::{Mlp, MlpConfig};
 /// `t` in the float dtype `dtype` (a no-op when it already is): constants built inside a
 /// forward (normalisation, position tables, resize weights) follow the activations, so a bf16
 /// copy of a model runs while the default dtype stays f32 (mixed-precision training).
-pub fn cast_like<B: burn::prelude::Backend, const D: usize>(t: burn::prelude::Tensor<B, D>, dtype: burn::tensor::DType) -> burn::prelude::Tensor<B, D> {
+pub fn cast_like<B: burn::prelude::Backend, const D: usize>(
+    t: burn::prelude::Tensor<B, D>,
+    dtype: burn::tensor::DType,
+) -> burn::prelude::Tensor<B, D> {
     use burn::tensor::{DType, FloatDType};
     let f = match dtype {
         DType::F64 => FloatDType::F64,

@@ -71,7 +71,7 @@ pub fn bilinear<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_c
     if (h, w) == (out_h, out_w) {
         return x;
     }
-    if x.dtype() == burn::tensor::DType::F32 && !B::ad_enabled(&x.device()) && super::fast::host_backend::<B>() {
+    if x.dtype() == burn::tensor::DType::F32 && !B::ad_enabled(&x.device()) && super::host::is_flex::<B>() {
         return bilinear_host(x, out_h, out_w, align_corners);
     }
     let (dev, dt) = (x.device(), x.dtype());
@@ -127,7 +127,8 @@ pub fn bicubic_aa<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize) -> Te
     // In f32 whatever the model's dtype, as upstream interpolates the position embedding.
     let x = super::cast_like(x, burn::tensor::DType::F32);
     let ry = super::cast_like(bicubic_aa_matrix::<B>(out_h, h, &dev), burn::tensor::DType::F32).unsqueeze::<4>();
-    let rxt = super::cast_like(bicubic_aa_matrix::<B>(out_w, w, &dev).transpose(), burn::tensor::DType::F32).unsqueeze::<4>();
+    let rxt =
+        super::cast_like(bicubic_aa_matrix::<B>(out_w, w, &dev).transpose(), burn::tensor::DType::F32).unsqueeze::<4>();
     super::cast_like(ry.matmul(x.matmul(rxt)), dt)
 }
 
@@ -163,12 +164,18 @@ mod tests {
         let x = Tensor::<Flex, 4>::random([2, 3, 5, 7], Distribution::Normal(0.0, 1.0), &dev);
         for ac in [true, false] {
             for (oh, ow) in [(11, 9), (3, 4)] {
-                let b = interpolate(x.clone(), [oh, ow], InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(ac));
+                let b = interpolate(
+                    x.clone(),
+                    [oh, ow],
+                    InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(ac),
+                );
                 // Flex without autodiff: the direct host path; under autodiff: the matmul form.
                 let a = bilinear(x.clone(), oh, ow, ac);
                 a.into_data().assert_approx_eq::<f32>(&b.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
                 let xa = Tensor::<burn::backend::Autodiff<Flex>, 4>::from_data(x.clone().into_data(), &dev);
-                bilinear(xa, oh, ow, ac).into_data().assert_approx_eq::<f32>(&b.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+                bilinear(xa, oh, ow, ac)
+                    .into_data()
+                    .assert_approx_eq::<f32>(&b.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
             }
         }
     }

@@ -6,7 +6,12 @@
 use burn::prelude::*;
 
 /// cos and sin tables `[B, 1, N, head_dim]` for integer positions `pos[b][n] = (y, x)`.
-pub fn rope2d_tables<B: Backend>(pos: &[Vec<(usize, usize)>], head_dim: usize, frequency: f64, device: &B::Device) -> (Tensor<B, 4>, Tensor<B, 4>) {
+pub fn rope2d_tables<B: Backend>(
+    pos: &[Vec<(usize, usize)>],
+    head_dim: usize,
+    frequency: f64,
+    device: &B::Device,
+) -> (Tensor<B, 4>, Tensor<B, 4>) {
     assert_eq!(head_dim % 4, 0, "2-D RoPE needs head_dim divisible by 4, got {head_dim}");
     let d = head_dim / 2;
     let inv: Vec<f64> = (0..d / 2).map(|j| 1.0 / frequency.powf((2 * j) as f64 / d as f64)).collect();
@@ -50,7 +55,8 @@ mod tests {
         let x = Tensor::<Flex, 4>::random([1, 2, 3, 16], Distribution::Normal(0.0, 1.0), &dev);
         let (c, s) = rope2d_tables::<Flex>(&[vec![(0, 0), (3, 5), (7, 2)]], 16, 100.0, &dev);
         let y = apply_rope2d(x.clone(), &c, &s);
-        let n0: f32 = x.clone().powf_scalar(2.0).sum_dim(3).sub(y.clone().powf_scalar(2.0).sum_dim(3)).abs().max().into_scalar();
+        let n0: f32 =
+            x.clone().powf_scalar(2.0).sum_dim(3).sub(y.clone().powf_scalar(2.0).sum_dim(3)).abs().max().into_scalar();
         assert!(n0 < 1e-4, "rotations keep norms");
         let d0: f32 = (x.clone().narrow(2, 0, 1) - y.narrow(2, 0, 1)).abs().max().into_scalar();
         assert_eq!(d0, 0.0, "position (0,0) is not rotated");

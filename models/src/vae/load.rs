@@ -2,7 +2,7 @@
 //! (`diffusion_pytorch_model.safetensors`), strictly (missing or unused keys are errors).
 
 use super::{KEYS, WanVae, WanVaeConfig};
-use crate::vggt::import::ImportError;
+use crate::import::ImportError;
 use burn::prelude::*;
 use std::path::Path;
 
@@ -15,8 +15,14 @@ impl WanVaeConfig {
             dim_mult: vec![1, 2, 4, 4],
             num_res_blocks: 2,
             temperal_downsample: vec![false, true, true],
-            latents_mean: vec![-0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508, 0.4134, -0.0715, 0.5517, -0.3632, -0.1922, -0.9497, 0.2503, -0.2921],
-            latents_std: vec![2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743, 3.2687, 2.1526, 2.8652, 1.5579, 1.6382, 1.1253, 2.8251, 1.916],
+            latents_mean: vec![
+                -0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508, 0.4134, -0.0715, 0.5517, -0.3632,
+                -0.1922, -0.9497, 0.2503, -0.2921,
+            ],
+            latents_std: vec![
+                2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743, 3.2687, 2.1526, 2.8652, 1.5579, 1.6382,
+                1.1253, 2.8251, 1.916,
+            ],
         }
     }
 
@@ -37,8 +43,14 @@ impl WanVaeConfig {
             latents_mean: arr("latents_mean")?.iter().filter_map(|v| v.as_f64().map(|x| x as f32)).collect(),
             latents_std: arr("latents_std")?.iter().filter_map(|v| v.as_f64().map(|x| x as f32)).collect(),
         };
-        if cfg.latents_mean.len() != cfg.z_dim || cfg.latents_std.len() != cfg.z_dim || cfg.temperal_downsample.len() + 1 != cfg.dim_mult.len() {
-            return Err(bad("latents_mean/latents_std must have z_dim entries and temperal_downsample one fewer than dim_mult".into()));
+        if cfg.latents_mean.len() != cfg.z_dim
+            || cfg.latents_std.len() != cfg.z_dim
+            || cfg.temperal_downsample.len() + 1 != cfg.dim_mult.len()
+        {
+            return Err(bad(
+                "latents_mean/latents_std must have z_dim entries and temperal_downsample one fewer than dim_mult"
+                    .into(),
+            ));
         }
         Ok(cfg)
     }
@@ -59,13 +71,17 @@ impl WanVaeConfig {
 /// `.safetensors` file with a `config.json` beside it.
 pub fn load_vae<B: Backend>(path: &Path, device: &B::Device) -> Result<(WanVaeConfig, WanVae<B>), ImportError> {
     let (cfg_path, weights) = if path.is_dir() {
-        let w = ["diffusion_pytorch_model.safetensors", "weights.safetensors"].iter().map(|f| path.join(f)).find(|p| p.exists()).unwrap_or_else(|| path.join("diffusion_pytorch_model.safetensors"));
+        let w = ["diffusion_pytorch_model.safetensors", "weights.safetensors"]
+            .iter()
+            .map(|f| path.join(f))
+            .find(|p| p.exists())
+            .unwrap_or_else(|| path.join("diffusion_pytorch_model.safetensors"));
         (path.join("config.json"), w)
     } else {
         (path.with_file_name("config.json"), path.to_path_buf())
     };
     let cfg = WanVaeConfig::from_diffusers_json(&cfg_path)?;
     let mut vae = cfg.init::<B>(device);
-    crate::vggt::import::load_safetensors_mapped(&mut vae, &weights, "", KEYS, &[])?;
+    crate::import::load_safetensors_mapped(&mut vae, &weights, "", KEYS, &[])?;
     Ok((cfg, vae))
 }

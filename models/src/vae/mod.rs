@@ -11,6 +11,7 @@ use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{silu, softmax};
 
+pub mod codec;
 pub mod load;
 pub mod tiled;
 pub use load::load_vae;
@@ -80,7 +81,15 @@ pub struct Item<B: Backend> {
 }
 
 fn res<B: Backend>(i: usize, o: usize, d: &B::Device) -> Item<B> {
-    Item { norm1: Some(Rms::new(i, d)), conv1: Some(conv3(i, o, 3, d)), norm2: Some(Rms::new(o, d)), conv2: Some(conv3(o, o, 3, d)), conv_shortcut: (i != o).then(|| conv3(i, o, 1, d)), resample: None, time_conv: None }
+    Item {
+        norm1: Some(Rms::new(i, d)),
+        conv1: Some(conv3(i, o, 3, d)),
+        norm2: Some(Rms::new(o, d)),
+        conv2: Some(conv3(o, o, 3, d)),
+        conv_shortcut: (i != o).then(|| conv3(i, o, 1, d)),
+        resample: None,
+        time_conv: None,
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -122,12 +131,18 @@ impl<B: Backend> Item<B> {
                     Some(c) => c.forward(x.clone()),
                     None => x.clone(),
                 };
-                let y = causal(self.conv1.as_ref().expect("res"), silu(self.norm1.as_ref().expect("res").forward(x)));
-                let y = causal(self.conv2.as_ref().expect("res"), silu(self.norm2.as_ref().expect("res").forward(y)));
+                let y = causal(
+                    self.conv1.as_ref().expect("a residual block has norm1/conv1 and norm2/conv2"),
+                    silu(self.norm1.as_ref().expect("a residual block has norm1/conv1 and norm2/conv2").forward(x)),
+                );
+                let y = causal(
+                    self.conv2.as_ref().expect("a residual block has norm1/conv1 and norm2/conv2"),
+                    silu(self.norm2.as_ref().expect("a residual block has norm1/conv1 and norm2/conv2").forward(y)),
+                );
                 y + h
             }
             Kind::Down2d | Kind::Down3d => {
-                let r = self.resample.as_ref().expect("resample");
+                let r = self.resample.as_ref().expect("a resampling block has its resample layers");
                 // ZeroPad2d(0, 1, 0, 1), then the stride-2 convolution.
                 let y = per_frame(x, |f| {
                     let [n, c, h, w] = f.dims();
@@ -149,11 +164,12 @@ impl<B: Backend> Item<B> {
                         let [b, c2, tr, h, w] = rest.dims();
                         let c = c2 / 2;
                         // Channels [2, C] → frames interleaved (2t, 2t+1).
-                        let rest = rest.reshape([b, 2, c, tr, h, w]).permute([0, 2, 3, 1, 4, 5]).reshape([b, c, 2 * tr, h, w]);
+                        let rest =
+                            rest.reshape([b, 2, c, tr, h, w]).permute([0, 2, 3, 1, 4, 5]).reshape([b, c, 2 * tr, h, w]);
                         x = Tensor::cat(vec![x.narrow(2, 0, 1), rest], 2);
                     }
                 }
-                let r = self.resample.as_ref().expect("resample");
+                let r = self.resample.as_ref().expect("a resampling block has its resample layers");
                 per_frame(x, |f| {
                     let [n, c, h, w] = f.dims();
                     let up = f.reshape([n, c, h, 1, w, 1]).expand([n, c, h, 2, w, 2]).reshape([n, c, 2 * h, 2 * w]);
@@ -235,11 +251,22 @@ pub struct WanVae<B: Backend> {
 
 fn mid<B: Backend>(c: usize, d: &B::Device) -> Mid<B> {
     let c2 = |i, o| Conv2dConfig::new([i, o], [1, 1]).init(d);
-    Mid { resnets: vec![res(c, c, d), res(c, c, d)], attentions: vec![Attn { norm: Rms2 { gamma: Param::from_tensor(Tensor::ones([c, 1, 1], d)) }, to_qkv: c2(c, 3 * c), proj: c2(c, c) }] }
+    Mid {
+        resnets: vec![res(c, c, d), res(c, c, d)],
+        attentions: vec![Attn {
+            norm: Rms2 { gamma: Param::from_tensor(Tensor::ones([c, 1, 1], d)) },
+            to_qkv: c2(c, 3 * c),
+            proj: c2(c, c),
+        }],
+    }
 }
 
 fn resample<B: Backend>(i: usize, o: usize, down: bool, time: Option<(usize, usize, usize)>, d: &B::Device) -> Item<B> {
-    let r = if down { Conv2dConfig::new([i, o], [3, 3]).with_stride([2, 2]).init(d) } else { Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(d) };
+    let r = if down {
+        Conv2dConfig::new([i, o], [3, 3]).with_stride([2, 2]).init(d)
+    } else {
+        Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(d)
+    };
     let tc = time.map(|(a, b, s)| Conv3dConfig::new([a, b], [3, 1, 1]).with_stride([s, 1, 1]).init(d));
     Item { norm1: None, conv1: None, norm2: None, conv2: None, conv_shortcut: None, resample: Some(r), time_conv: tc }
 }
@@ -260,8 +287,14 @@ impl WanVaeConfig {
                 down.push(resample(cout, cout, true, t.then_some((cout, cout, 2)), d));
             }
         }
-        let top = *dims.last().expect("dims");
-        let encoder = Encoder { conv_in: conv3(3, b, 3, d), down_blocks: down, mid_block: mid(top, d), norm_out: Rms::new(top, d), conv_out: conv3(top, 2 * self.z_dim, 3, d) };
+        let top = *dims.last().expect("a tensor has at least one axis");
+        let encoder = Encoder {
+            conv_in: conv3(3, b, 3, d),
+            down_blocks: down,
+            mid_block: mid(top, d),
+            norm_out: Rms::new(top, d),
+            conv_out: conv3(top, 2 * self.z_dim, 3, d),
+        };
         // Decoder: dims reversed, the temporal upsampling mirrors the downsampling.
         let rdims: Vec<usize> = std::iter::once(top).chain(self.dim_mult.iter().rev().map(|m| m * b)).collect();
         let up_t: Vec<bool> = self.temperal_downsample.iter().rev().copied().collect();
@@ -275,11 +308,21 @@ impl WanVaeConfig {
                 resnets.push(res(cin, cout, d));
                 cin = cout;
             }
-            let upsamplers = if i + 1 < self.dim_mult.len() { vec![resample(cout, cout / 2, false, up_t[i].then_some((cout, 2 * cout, 1)), d)] } else { vec![] };
+            let upsamplers = if i + 1 < self.dim_mult.len() {
+                vec![resample(cout, cout / 2, false, up_t[i].then_some((cout, 2 * cout, 1)), d)]
+            } else {
+                vec![]
+            };
             ups.push(UpBlock { resnets, upsamplers });
         }
-        let last = *rdims.last().expect("dims");
-        let decoder = Decoder { conv_in: conv3(self.z_dim, top, 3, d), mid_block: mid(top, d), up_blocks: ups, norm_out: Rms::new(last, d), conv_out: conv3(last, 3, 3, d) };
+        let last = *rdims.last().expect("a tensor has at least one axis");
+        let decoder = Decoder {
+            conv_in: conv3(self.z_dim, top, 3, d),
+            mid_block: mid(top, d),
+            up_blocks: ups,
+            norm_out: Rms::new(last, d),
+            conv_out: conv3(last, 3, 3, d),
+        };
         let c1 = |c| Conv3dConfig::new([c, c], [1, 1, 1]).init(d);
         WanVae { encoder, quant_conv: c1(2 * self.z_dim), post_quant_conv: c1(self.z_dim), decoder }
     }

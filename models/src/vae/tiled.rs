@@ -28,7 +28,7 @@ struct Host {
 
 impl Host {
     fn of<B: Backend>(t: Tensor<B, 5>) -> Host {
-        Host { dims: t.dims(), v: t.into_data().to_vec::<f32>().expect("f32") }
+        Host { dims: t.dims(), v: t.into_data().to_vec::<f32>().expect("the tensor holds f32") }
     }
     fn at(&self, n: usize, y: usize, x: usize) -> usize {
         let [_, _, _, h, w] = self.dims;
@@ -59,7 +59,14 @@ fn blend(a: &Host, b: &mut Host, e: usize, horizontal: bool) {
     }
 }
 
-fn tiled<B: Backend>(x: Tensor<B, 5>, tile: usize, stride: usize, scale_num: usize, scale_den: usize, f: impl Fn(Tensor<B, 5>) -> Tensor<B, 5>) -> Tensor<B, 5> {
+fn tiled<B: Backend>(
+    x: Tensor<B, 5>,
+    tile: usize,
+    stride: usize,
+    scale_num: usize,
+    scale_den: usize,
+    f: impl Fn(Tensor<B, 5>) -> Tensor<B, 5>,
+) -> Tensor<B, 5> {
     let [b, _, _, h, w] = x.dims();
     let dev = x.device();
     let out = |v: usize| v * scale_num / scale_den;

@@ -38,7 +38,14 @@ pub struct AggregatorOut<B: Backend> {
 impl AggregatorConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> Aggregator<B> {
         let c = self.embed_dim;
-        let block = || BlockConfig::new(c, self.num_heads).with_mlp_ratio(self.mlp_ratio).with_init_values(Some(self.init_values)).with_norm_eps(1e-5).with_qk_norm(self.qk_norm).init(device);
+        let block = || {
+            BlockConfig::new(c, self.num_heads)
+                .with_mlp_ratio(self.mlp_ratio)
+                .with_init_values(Some(self.init_values))
+                .with_norm_eps(1e-5)
+                .with_qk_norm(self.qk_norm)
+                .init(device)
+        };
         Aggregator {
             camera_token: Param::from_tensor(Tensor::zeros([1, 2, 1, c], device)),
             register_token: Param::from_tensor(Tensor::zeros([1, 2, self.num_register_tokens, c], device)),
@@ -73,14 +80,26 @@ impl<B: Backend> Aggregator<B> {
         let patches = dino.x_norm_patchtokens.clone();
         let [_, hw, c] = patches.dims();
         let r = self.register_token.dims()[2];
-        let tokens = Tensor::cat(vec![first_and_rest(self.camera_token.val(), b, s), first_and_rest(self.register_token.val(), b, s), patches], 1);
+        let tokens = Tensor::cat(
+            vec![
+                first_and_rest(self.camera_token.val(), b, s),
+                first_and_rest(self.register_token.val(), b, s),
+                patches,
+            ],
+            1,
+        );
         let p = 1 + r + hw;
         let (h, w) = (hh / self.patch_embed.patch_size, ww / self.patch_embed.patch_size);
         let mut frame_pos = vec![(0usize, 0usize); 1 + r];
         frame_pos.extend((0..h).flat_map(|y| (0..w).map(move |x| (y + 1, x + 1))));
         let hd = c / self.num_heads;
         // Tables repeated over the heads (not broadcast): a same-shape multiply is Flex's fast path.
-        let per_head = |(c, s): (Tensor<B, 4>, Tensor<B, 4>)| (crate::nn::cast_like(c.repeat_dim(1, self.num_heads), dt), crate::nn::cast_like(s.repeat_dim(1, self.num_heads), dt));
+        let per_head = |(c, s): (Tensor<B, 4>, Tensor<B, 4>)| {
+            (
+                crate::nn::cast_like(c.repeat_dim(1, self.num_heads), dt),
+                crate::nn::cast_like(s.repeat_dim(1, self.num_heads), dt),
+            )
+        };
         let rope_frame = per_head(rope2d_tables::<B>(&vec![frame_pos.clone(); b * s], hd, self.rope_freq, &dev));
         let global_pos: Vec<(usize, usize)> = (0..s).flat_map(|_| frame_pos.iter().copied()).collect();
         let rope_global = per_head(rope2d_tables::<B>(&vec![global_pos; b], hd, self.rope_freq, &dev));

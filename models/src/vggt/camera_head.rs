@@ -38,7 +38,15 @@ impl CameraHeadConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> CameraHead<B> {
         let d = self.dim_in;
         CameraHead {
-            trunk: (0..self.trunk_depth).map(|_| BlockConfig::new(d, self.num_heads).with_mlp_ratio(self.mlp_ratio).with_init_values(Some(self.init_values)).with_norm_eps(1e-5).init(device)).collect(),
+            trunk: (0..self.trunk_depth)
+                .map(|_| {
+                    BlockConfig::new(d, self.num_heads)
+                        .with_mlp_ratio(self.mlp_ratio)
+                        .with_init_values(Some(self.init_values))
+                        .with_norm_eps(1e-5)
+                        .init(device)
+                })
+                .collect(),
             token_norm: LayerNormConfig::new(d).with_epsilon(1e-5).init(device),
             trunk_norm: LayerNormConfig::new(d).with_epsilon(1e-5).init(device),
             empty_pose_tokens: Param::from_tensor(Tensor::zeros([1, 1, POSE_DIM], device)),

@@ -47,7 +47,17 @@ impl AggregatorConfig {
             rope_freq: 100.0,
             init_values: 0.01,
             aa_block_size: 1,
-            dino: DinoConfig { img_size: 518, patch_size: 14, embed_dim: 1024, depth: 24, num_heads: 16, mlp_ratio: 4.0, num_register_tokens: 4, init_values: 1.0, norm_eps: 1e-6 },
+            dino: DinoConfig {
+                img_size: 518,
+                patch_size: 14,
+                embed_dim: 1024,
+                depth: 24,
+                num_heads: 16,
+                mlp_ratio: 4.0,
+                num_register_tokens: 4,
+                init_values: 1.0,
+                norm_eps: 1e-6,
+            },
         }
     }
 
@@ -63,7 +73,17 @@ impl AggregatorConfig {
             rope_freq: 100.0,
             init_values: 0.01,
             aa_block_size: 1,
-            dino: DinoConfig { img_size: 56, patch_size: 14, embed_dim: 64, depth: 2, num_heads: 4, mlp_ratio: 4.0, num_register_tokens: 2, init_values: 1.0, norm_eps: 1e-6 },
+            dino: DinoConfig {
+                img_size: 56,
+                patch_size: 14,
+                embed_dim: 64,
+                depth: 2,
+                num_heads: 4,
+                mlp_ratio: 4.0,
+                num_register_tokens: 2,
+                init_values: 1.0,
+                norm_eps: 1e-6,
+            },
         }
     }
 

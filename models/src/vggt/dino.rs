@@ -46,9 +46,19 @@ impl DinoConfig {
             pos_embed: zeros3(1 + grid * grid, c),
             register_tokens: zeros3(self.num_register_tokens, c),
             mask_token: Param::from_tensor(Tensor::zeros([1, c], device)),
-            patch_embed: PatchEmbed { proj: Conv2dConfig::new([3, c], [self.patch_size, self.patch_size]).with_stride([self.patch_size, self.patch_size]).init(device) },
+            patch_embed: PatchEmbed {
+                proj: Conv2dConfig::new([3, c], [self.patch_size, self.patch_size])
+                    .with_stride([self.patch_size, self.patch_size])
+                    .init(device),
+            },
             blocks: (0..self.depth)
-                .map(|_| BlockConfig::new(c, self.num_heads).with_mlp_ratio(self.mlp_ratio).with_init_values(Some(self.init_values)).with_norm_eps(self.norm_eps).init(device))
+                .map(|_| {
+                    BlockConfig::new(c, self.num_heads)
+                        .with_mlp_ratio(self.mlp_ratio)
+                        .with_init_values(Some(self.init_values))
+                        .with_norm_eps(self.norm_eps)
+                        .init(device)
+                })
                 .collect(),
             norm: LayerNormConfig::new(c).with_epsilon(self.norm_eps).init(device),
             patch_size: self.patch_size,

@@ -2,7 +2,7 @@
 //! position-embedded, resized), RefineNet fusion with residual conv units, upsampling to the
 //! image size and `exp`/`inv_log` activations with `expp1` confidences.
 
-use crate::nn::host_conv::conv2d;
+use crate::nn::fast::conv2d;
 use crate::nn::resize::bilinear;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
@@ -26,7 +26,10 @@ pub struct DptHeadConfig {
 }
 
 fn conv(i: usize, o: usize, k: usize, stride: usize, bias: bool) -> Conv2dConfig {
-    Conv2dConfig::new([i, o], [k, k]).with_stride([stride, stride]).with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2)).with_bias(bias)
+    Conv2dConfig::new([i, o], [k, k])
+        .with_stride([stride, stride])
+        .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
+        .with_bias(bias)
 }
 
 /// `RCU(x) = conv2(relu(conv1(relu(x)))) + relu(x)`: upstream's in-place ReLU also rewrites the skip.
@@ -103,8 +106,14 @@ impl DptHeadConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> DptHead<B> {
         let (f, oc) = (self.features, self.out_channels);
         let ffb = |res: bool| FeatureFusionBlock {
-            res_conf_unit1: res.then(|| ResidualConvUnit { conv1: conv(f, f, 3, 1, true).init(device), conv2: conv(f, f, 3, 1, true).init(device) }),
-            res_conf_unit2: ResidualConvUnit { conv1: conv(f, f, 3, 1, true).init(device), conv2: conv(f, f, 3, 1, true).init(device) },
+            res_conf_unit1: res.then(|| ResidualConvUnit {
+                conv1: conv(f, f, 3, 1, true).init(device),
+                conv2: conv(f, f, 3, 1, true).init(device),
+            }),
+            res_conf_unit2: ResidualConvUnit {
+                conv1: conv(f, f, 3, 1, true).init(device),
+                conv2: conv(f, f, 3, 1, true).init(device),
+            },
             out_conv: conv(f, f, 1, 1, true).init(device),
         };
         DptHead {
@@ -161,13 +170,21 @@ fn apply_pos_embed<B: Backend>(x: Tensor<B, 4>, img_w: usize, img_h: usize) -> T
             }
         }
     }
-    let e = crate::nn::cast_like(Tensor::<B, 1>::from_floats(emb.as_slice(), &x.device()).reshape([1, c, h, w]), x.dtype()).expand([n, c, h, w]);
+    let e =
+        crate::nn::cast_like(Tensor::<B, 1>::from_floats(emb.as_slice(), &x.device()).reshape([1, c, h, w]), x.dtype())
+            .expand([n, c, h, w]);
     x + e
 }
 
 impl<B: Backend> DptHead<B> {
     /// tokens: aggregator outputs `[B, S, P, 2C]`; returns (`[B, S, H, W, output_dim−1]`, conf `[B, S, H, W]`).
-    pub fn forward(&self, tokens: &[Tensor<B, 4>], img_h: usize, img_w: usize, patch_start_idx: usize) -> (Tensor<B, 5>, Tensor<B, 4>) {
+    pub fn forward(
+        &self,
+        tokens: &[Tensor<B, 4>],
+        img_h: usize,
+        img_w: usize,
+        patch_start_idx: usize,
+    ) -> (Tensor<B, 5>, Tensor<B, 4>) {
         let [b, s, p, c] = tokens[0].dims();
         let (h, w) = (img_h / self.patch_size, img_w / self.patch_size);
         let mut levels = vec![];

@@ -5,7 +5,8 @@ use super::aggregator::{Aggregator, AggregatorOut};
 use super::camera_head::{CameraHead, CameraHeadConfig};
 use super::config::AggregatorConfig;
 use super::dpt_head::{DptHead, DptHeadConfig};
-use super::import::{ImportError, load_burnpack, load_pytorch, load_safetensors};
+use super::import::{load_pytorch, load_safetensors};
+use crate::import::{ImportError, load_burnpack};
 use burn::module::Module;
 use burn::prelude::*;
 use std::path::Path;
@@ -21,7 +22,14 @@ pub struct VggtConfig {
     pub point_head: Option<DptHeadConfig>,
 }
 
-fn dpt(dim_in: usize, output_dim: usize, activation: &str, features: usize, out_channels: [usize; 4], idx: [usize; 4]) -> DptHeadConfig {
+fn dpt(
+    dim_in: usize,
+    output_dim: usize,
+    activation: &str,
+    features: usize,
+    out_channels: [usize; 4],
+    idx: [usize; 4],
+) -> DptHeadConfig {
     DptHeadConfig::new(dim_in, 14, output_dim, activation.into(), features, out_channels, idx)
 }
 
@@ -31,7 +39,14 @@ impl VggtConfig {
         let c = 2 * 1024;
         VggtConfig {
             aggregator: AggregatorConfig::vggt_1b(),
-            camera_head: Some(CameraHeadConfig { dim_in: c, trunk_depth: 4, num_heads: 16, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+            camera_head: Some(CameraHeadConfig {
+                dim_in: c,
+                trunk_depth: 4,
+                num_heads: 16,
+                mlp_ratio: 4.0,
+                init_values: 0.01,
+                num_iterations: 4,
+            }),
             depth_head: Some(dpt(c, 2, "exp", 256, [256, 512, 1024, 1024], [4, 11, 17, 23])),
             point_head: Some(dpt(c, 4, "inv_log", 256, [256, 512, 1024, 1024], [4, 11, 17, 23])),
         }
@@ -40,7 +55,14 @@ impl VggtConfig {
     pub fn tiny() -> Self {
         VggtConfig {
             aggregator: AggregatorConfig::tiny(),
-            camera_head: Some(CameraHeadConfig { dim_in: 128, trunk_depth: 2, num_heads: 4, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+            camera_head: Some(CameraHeadConfig {
+                dim_in: 128,
+                trunk_depth: 2,
+                num_heads: 4,
+                mlp_ratio: 4.0,
+                init_values: 0.01,
+                num_iterations: 4,
+            }),
             depth_head: Some(dpt(128, 2, "exp", 16, [8, 16, 32, 32], [0, 0, 1, 1])),
             point_head: Some(dpt(128, 4, "inv_log", 16, [8, 16, 32, 32], [0, 0, 1, 1])),
         }
@@ -51,8 +73,21 @@ impl VggtConfig {
         let big = AggregatorConfig::vggt_1b();
         let c = 2 * 384;
         VggtConfig {
-            aggregator: AggregatorConfig { embed_dim: 384, depth: 12, num_heads: 6, dino: DinoConfig { embed_dim: 384, depth: 12, num_heads: 6, ..big.dino.clone() }, ..big },
-            camera_head: Some(CameraHeadConfig { dim_in: c, trunk_depth: 4, num_heads: 6, mlp_ratio: 4.0, init_values: 0.01, num_iterations: 4 }),
+            aggregator: AggregatorConfig {
+                embed_dim: 384,
+                depth: 12,
+                num_heads: 6,
+                dino: DinoConfig { embed_dim: 384, depth: 12, num_heads: 6, ..big.dino.clone() },
+                ..big
+            },
+            camera_head: Some(CameraHeadConfig {
+                dim_in: c,
+                trunk_depth: 4,
+                num_heads: 6,
+                mlp_ratio: 4.0,
+                init_values: 0.01,
+                num_iterations: 4,
+            }),
             depth_head: Some(dpt(c, 2, "exp", 64, [48, 96, 192, 384], [2, 5, 8, 11])),
             point_head: Some(dpt(c, 4, "inv_log", 64, [48, 96, 192, 384], [2, 5, 8, 11])),
         }
@@ -97,7 +132,10 @@ pub struct VggtOutput<B: Backend> {
 struct Cast(burn::tensor::FloatDType);
 
 impl<B: Backend> burn::module::ModuleMapper<B> for Cast {
-    fn map_float<const D: usize>(&mut self, param: burn::module::Param<Tensor<B, D>>) -> burn::module::Param<Tensor<B, D>> {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<B, D>>,
+    ) -> burn::module::Param<Tensor<B, D>> {
         let dt = self.0;
         param.map(|t| t.cast(dt))
     }
@@ -113,9 +151,15 @@ impl<B: Backend> Vggt<B> {
     pub fn forward(&self, images: Tensor<B, 5>) -> VggtOutput<B> {
         let [_, _, _, h, w] = images.dims();
         let agg = self.aggregator.forward(images);
-        let pose_enc_list = self.camera_head.as_ref().map(|c| c.forward(agg.tokens.last().expect("depth ≥ 1").clone())).unwrap_or_default();
-        let (depth, depth_conf) = self.depth_head.as_ref().map(|d| d.forward(&agg.tokens, h, w, agg.patch_start_idx)).unzip();
-        let (world_points, world_points_conf) = self.point_head.as_ref().map(|d| d.forward(&agg.tokens, h, w, agg.patch_start_idx)).unzip();
+        let pose_enc_list = self
+            .camera_head
+            .as_ref()
+            .map(|c| c.forward(agg.tokens.last().expect("depth ≥ 1").clone()))
+            .unwrap_or_default();
+        let (depth, depth_conf) =
+            self.depth_head.as_ref().map(|d| d.forward(&agg.tokens, h, w, agg.patch_start_idx)).unzip();
+        let (world_points, world_points_conf) =
+            self.point_head.as_ref().map(|d| d.forward(&agg.tokens, h, w, agg.patch_start_idx)).unzip();
         VggtOutput { pose_enc_list, depth, depth_conf, world_points, world_points_conf, aggregated: agg }
     }
 
@@ -142,7 +186,10 @@ impl<B: Backend> Vggt<B> {
                     Err(e) => Err(e),
                 },
             },
-            _ => Err(ImportError::Store { path: path.into(), msg: "unknown checkpoint type (expected .safetensors, .pt, .pth or .bin)".into() }),
+            _ => Err(ImportError::Store {
+                path: path.into(),
+                msg: "unknown checkpoint type (expected .safetensors, .pt, .pth or .bin)".into(),
+            }),
         }
     }
 }

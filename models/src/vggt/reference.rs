@@ -28,16 +28,23 @@ impl Reader<'_> {
         self.get(v, sec, k)?.as_f64().ok_or_else(|| self.err(format!("`{sec}.{k}` is not a number")))
     }
     fn u(&self, v: &Value, sec: &str, k: &str) -> Result<usize, ConfigError> {
-        self.get(v, sec, k)?.as_u64().map(|x| x as usize).ok_or_else(|| self.err(format!("`{sec}.{k}` is not a non-negative integer")))
+        self.get(v, sec, k)?
+            .as_u64()
+            .map(|x| x as usize)
+            .ok_or_else(|| self.err(format!("`{sec}.{k}` is not a non-negative integer")))
     }
     fn b(&self, v: &Value, sec: &str, k: &str) -> Result<bool, ConfigError> {
         self.get(v, sec, k)?.as_bool().ok_or_else(|| self.err(format!("`{sec}.{k}` is not a boolean")))
     }
     fn s(&self, v: &Value, sec: &str, k: &str) -> Result<String, ConfigError> {
-        self.get(v, sec, k)?.as_str().map(str::to_string).ok_or_else(|| self.err(format!("`{sec}.{k}` is not a string")))
+        self.get(v, sec, k)?
+            .as_str()
+            .map(str::to_string)
+            .ok_or_else(|| self.err(format!("`{sec}.{k}` is not a string")))
     }
     fn arr4(&self, v: &Value, sec: &str, k: &str) -> Result<[usize; 4], ConfigError> {
-        let a: Option<Vec<usize>> = self.get(v, sec, k)?.as_array().and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect());
+        let a: Option<Vec<usize>> =
+            self.get(v, sec, k)?.as_array().and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect());
         a.and_then(|a| a.try_into().ok()).ok_or_else(|| self.err(format!("`{sec}.{k}` is not a list of 4 integers")))
     }
 }
@@ -104,7 +111,8 @@ impl VggtConfig {
     pub fn from_reference_file(path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
         let bytes = std::fs::read(path).map_err(|e| ConfigError { file: file.clone(), msg: e.to_string() })?;
-        let j: Value = serde_json::from_slice(&bytes).map_err(|e| ConfigError { file: file.clone(), msg: format!("not JSON: {e}") })?;
+        let j: Value = serde_json::from_slice(&bytes)
+            .map_err(|e| ConfigError { file: file.clone(), msg: format!("not JSON: {e}") })?;
         Self::from_reference_json(&j, &file)
     }
 }

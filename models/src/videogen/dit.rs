@@ -14,7 +14,8 @@ use burn::prelude::*;
 use burn::tensor::activation::{gelu, silu};
 
 /// diffusers → burn names of the blocks.
-pub const KEYS: &[(&str, &str)] = &[(r"\.to_out\.0\.", ".to_out."), (r"\.ff\.net\.0\.proj\.", ".ff.proj_in."), (r"\.ff\.net\.2\.", ".ff.proj_out.")];
+pub const KEYS: &[(&str, &str)] =
+    &[(r"\.to_out\.0\.", ".to_out."), (r"\.ff\.net\.0\.proj\.", ".ff.proj_in."), (r"\.ff\.net\.2\.", ".ff.proj_out.")];
 
 #[derive(Module, Debug)]
 pub struct AdaLnLora<B: Backend> {
@@ -82,13 +83,30 @@ impl BlockConfig {
         let hd = d / self.heads;
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
         let ada = || AdaLnLora { linear_1: lin(d, self.lora), linear_2: lin(self.lora, 3 * d) };
-        let attn = |kv: usize| Attention { to_q: lin(d, d), to_k: lin(kv, d), to_v: lin(kv, d), to_out: lin(d, d), norm_q: RmsNorm::new(hd, device), norm_k: RmsNorm::new(hd, device) };
+        let attn = |kv: usize| Attention {
+            to_q: lin(d, d),
+            to_k: lin(kv, d),
+            to_v: lin(kv, d),
+            to_out: lin(d, d),
+            norm_q: RmsNorm::new(hd, device),
+            norm_k: RmsNorm::new(hd, device),
+        };
         let inner = (d as f64 * self.mlp_ratio) as usize;
-        CosmosBlock { norm1: ada(), attn1: attn(d), norm2: ada(), attn2: attn(self.text_dim), norm3: ada(), ff: FeedForward { proj_in: lin(d, inner), proj_out: lin(inner, d) } }
+        CosmosBlock {
+            norm1: ada(),
+            attn1: attn(d),
+            norm2: ada(),
+            attn2: attn(self.text_dim),
+            norm3: ada(),
+            ff: FeedForward { proj_in: lin(d, inner), proj_out: lin(inner, d) },
+        }
     }
     pub fn init_head<B: Backend>(&self, out_features: usize, device: &B::Device) -> OutHead<B> {
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
-        OutHead { norm_out: AdaLnLora { linear_1: lin(self.hidden, self.lora), linear_2: lin(self.lora, 2 * self.hidden) }, proj_out: lin(self.hidden, out_features) }
+        OutHead {
+            norm_out: AdaLnLora { linear_1: lin(self.hidden, self.lora), linear_2: lin(self.lora, 2 * self.hidden) },
+            proj_out: lin(self.hidden, out_features),
+        }
     }
 }
 
@@ -109,15 +127,26 @@ fn rotate_half<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
 /// Without autodiff the backend's fused attention runs (flex: a KV-tiled CPU kernel that never
 /// holds the score matrix — the 25 344-token cross-view blocks of the 2B model would need
 /// 16·25 344² scores); on `Autodiff<Flex>` our host kernel with its own block-wise backward
-/// (`nn::host_attention_grad`, nothing N×M kept); with other autodiff backends (whose
+/// (`nn::host`, nothing N×M kept); with other autodiff backends (whose
 /// `attention` backward is the decomposed form anyway) the written-out form below.
 fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
     let [b, h, l, d] = q.dims();
     let dv = v.dims()[3];
     if !B::ad_enabled(&q.device()) {
-        return burn::tensor::module::attention(q, k, v, None, None, burn::tensor::ops::AttentionModuleOptions { scale: Some(1.0 / (d as f64).sqrt()), softcap: None, is_causal: false });
+        return burn::tensor::module::attention(
+            q,
+            k,
+            v,
+            None,
+            None,
+            burn::tensor::ops::AttentionModuleOptions {
+                scale: Some(1.0 / (d as f64).sqrt()),
+                softcap: None,
+                is_causal: false,
+            },
+        );
     }
-    let (q, k, v) = match crate::nn::host_attention_grad::try_sdpa(q, k, v) {
+    let (q, k, v) = match crate::nn::host::sdpa_autodiff(q, k, v) {
         // `[B, L, H·dv]` token layout back to heads.
         Ok(o) => return o.reshape([b, l, h, dv]).swap_dims(1, 2),
         Err(t) => t,
@@ -126,7 +155,8 @@ fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor
     let s = q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt());
     // The product form pays off where broadcasts are slow (flex); libtorch and the GPU backends
     // broadcast natively and run their own softmax faster.
-    let s = if B::name(&s.device()).contains("flex") { softmax_rows(s) } else { burn::tensor::activation::softmax(s, 3) };
+    let s =
+        if B::name(&s.device()).contains("flex") { softmax_rows(s) } else { burn::tensor::activation::softmax(s, 3) };
     s.matmul(v)
 }
 
@@ -168,8 +198,17 @@ impl<B: Backend> Attention<B> {
 impl<B: Backend> CosmosBlock<B> {
     /// `x` `[BV, L, D]`; `et` `[BV, L, D]`, `temb` `[BV, L, 3D]` broadcast per token; `rope` (cos,
     /// sin) `[L, head_dim]`; `text` `[B, L_txt, text_dim]`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward(&self, x: Tensor<B, 3>, et: Tensor<B, 3>, temb: Tensor<B, 3>, rope: (&Tensor<B, 2>, &Tensor<B, 2>), text: &Tensor<B, 3>, heads: usize, views: usize, cross_view: bool) -> (Tensor<B, 3>, Taps<B>) {
+    pub fn forward(
+        &self,
+        x: Tensor<B, 3>,
+        et: Tensor<B, 3>,
+        temb: Tensor<B, 3>,
+        rope: (&Tensor<B, 2>, &Tensor<B, 2>),
+        text: &Tensor<B, 3>,
+        heads: usize,
+        views: usize,
+        cross_view: bool,
+    ) -> (Tensor<B, 3>, Taps<B>) {
         let [bv, l, dm] = x.dims();
         let b = bv / views;
         let m = self.norm1.chunks(et.clone(), temb.clone());
@@ -186,7 +225,9 @@ impl<B: Backend> CosmosBlock<B> {
         };
         let o = if cross_view {
             // (b v) h l d → b h (v l) d
-            let g = |t: Tensor<B, 4>| t.reshape([b, views, heads, l, hd]).swap_dims(1, 2).reshape([b, heads, views * l, hd]);
+            let g = |t: Tensor<B, 4>| {
+                t.reshape([b, views, heads, l, hd]).swap_dims(1, 2).reshape([b, heads, views * l, hd])
+            };
             let o = sdpa(g(q), g(k), g(v));
             o.reshape([b, heads, views, l, hd]).swap_dims(1, 2).reshape([bv, heads, l, hd])
         } else {

@@ -79,8 +79,13 @@ impl EmbedConfig {
         let lin = |i, o, bias| LinearConfig::new(i, o).with_bias(bias).init(device);
         Embeddings {
             patch_embed: PatchEmbed { proj: lin(self.patch_features(), d, false) },
-            time_embed: TimeEmbed { t_embedder: TimestepEmbedder { linear_1: lin(d, d, false), linear_2: lin(d, 3 * d, false) }, norm: RmsNorm::new(d, device) },
-            view_embed: self.views.map(|v| Param::from_tensor(Tensor::random([v, d], burn::tensor::Distribution::Normal(0.0, 1.0), device))),
+            time_embed: TimeEmbed {
+                t_embedder: TimestepEmbedder { linear_1: lin(d, d, false), linear_2: lin(d, 3 * d, false) },
+                norm: RmsNorm::new(d, device),
+            },
+            view_embed: self.views.map(|v| {
+                Param::from_tensor(Tensor::random([v, d], burn::tensor::Distribution::Normal(0.0, 1.0), device))
+            }),
             view_ada: self.views.map(|_| lin(d, 3 * d, true)),
         }
     }
@@ -91,12 +96,21 @@ pub fn sinusoid<B: Backend>(t: Tensor<B, 1>, dim: usize) -> Tensor<B, 2> {
     let half = dim / 2;
     let f: Vec<f32> = (0..half).map(|k| (-(10000f64.ln()) * k as f64 / half as f64).exp() as f32).collect();
     let n = t.dims()[0];
-    let arg = t.reshape([n, 1]) * Tensor::<B, 1>::from_floats(f.as_slice(), &Default::default()).to_device(&Default::default()).reshape([1, half]);
+    let arg = t.reshape([n, 1])
+        * Tensor::<B, 1>::from_floats(f.as_slice(), &Default::default())
+            .to_device(&Default::default())
+            .reshape([1, half]);
     Tensor::cat(vec![arg.clone().cos(), arg.sin()], 1)
 }
 
 impl<B: Backend> Embeddings<B> {
-    pub fn patchify(&self, cfg: &EmbedConfig, x: Tensor<B, 5>, cond_mask: Tensor<B, 5>, padding: Option<Tensor<B, 4>>) -> Tensor<B, 5> {
+    pub fn patchify(
+        &self,
+        cfg: &EmbedConfig,
+        x: Tensor<B, 5>,
+        cond_mask: Tensor<B, 5>,
+        padding: Option<Tensor<B, 4>>,
+    ) -> Tensor<B, 5> {
         patchify(&self.patch_embed, cfg, x, cond_mask, padding)
     }
     pub fn time(&self, t: Tensor<B, 1>, dim: usize) -> (Tensor<B, 2>, Tensor<B, 2>) {
@@ -109,7 +123,13 @@ impl<B: Backend> Embeddings<B> {
 
 /// Patch tokens `[BV, T', H', W', D]` from `x` `[BV, C, T, H, W]` (latents and conditions), the
 /// condition mask `[BV, 1, T, H, W]` and the padding mask `[1, 1, Hp, Wp]`.
-pub fn patchify<B: Backend>(pe: &PatchEmbed<B>, cfg: &EmbedConfig, x: Tensor<B, 5>, cond_mask: Tensor<B, 5>, padding: Option<Tensor<B, 4>>) -> Tensor<B, 5> {
+pub fn patchify<B: Backend>(
+    pe: &PatchEmbed<B>,
+    cfg: &EmbedConfig,
+    x: Tensor<B, 5>,
+    cond_mask: Tensor<B, 5>,
+    padding: Option<Tensor<B, 4>>,
+) -> Tensor<B, 5> {
     {
         let [bv, _, t, h, w] = x.dims();
         let mut parts = vec![x, cond_mask];
@@ -120,7 +140,9 @@ pub fn patchify<B: Backend>(pe: &PatchEmbed<B>, cfg: &EmbedConfig, x: Tensor<B, 
             let iy: Vec<i64> = (0..h).map(|y| (y * ph / h) as i64).collect();
             let ix: Vec<i64> = (0..w).map(|x| (x * pw / w) as i64).collect();
             let dev = p.device();
-            let p = p.select(2, Tensor::<B, 1, Int>::from_ints(iy.as_slice(), &dev)).select(3, Tensor::<B, 1, Int>::from_ints(ix.as_slice(), &dev));
+            let p = p
+                .select(2, Tensor::<B, 1, Int>::from_ints(iy.as_slice(), &dev))
+                .select(3, Tensor::<B, 1, Int>::from_ints(ix.as_slice(), &dev));
             parts.push(p.reshape([1, 1, 1, h, w]).expand([bv, 1, t, h, w]));
         }
         let x = Tensor::cat(parts, 1);
@@ -136,12 +158,19 @@ pub fn patchify<B: Backend>(pe: &PatchEmbed<B>, cfg: &EmbedConfig, x: Tensor<B, 
 /// (temb `[N, 3D]`, embedded_timestep `[N, D]`) for per-frame timesteps `t` (N).
 pub fn time<B: Backend>(te: &TimeEmbed<B>, t: Tensor<B, 1>, dim: usize) -> (Tensor<B, 2>, Tensor<B, 2>) {
     let s = sinusoid(t, dim);
-    let temb = crate::nn::fast::linear(&te.t_embedder.linear_2, silu(crate::nn::fast::linear(&te.t_embedder.linear_1, s.clone())));
+    let temb = crate::nn::fast::linear(
+        &te.t_embedder.linear_2,
+        silu(crate::nn::fast::linear(&te.t_embedder.linear_1, s.clone())),
+    );
     (temb, te.norm.forward(s, 1e-6))
 }
 
 /// `view_ada(SiLU(view_embed[v]))` for each row of a batch of `rows` (row = b·V + v): `[rows, 3D]`.
-pub fn view<B: Backend>(view_embed: Option<&Param<Tensor<B, 2>>>, view_ada: Option<&Linear<B>>, rows: usize) -> Option<Tensor<B, 2>> {
+pub fn view<B: Backend>(
+    view_embed: Option<&Param<Tensor<B, 2>>>,
+    view_ada: Option<&Linear<B>>,
+    rows: usize,
+) -> Option<Tensor<B, 2>> {
     let (e, ada) = (view_embed?, view_ada?);
     let e = e.val();
     let v = e.dims()[0];

@@ -6,7 +6,7 @@
 //! report says so (the CLI logs it); it is never done silently.
 
 use super::model::{CosmosMvConfig, CosmosMvDit, keys};
-use crate::vggt::import::{ImportError, load_safetensors_mapped};
+use crate::import::{ImportError, load_safetensors_mapped};
 use burn::prelude::*;
 use std::path::Path;
 
@@ -40,11 +40,18 @@ fn header_shape(path: &Path, name: &str) -> Result<Option<Vec<usize>>, ImportErr
     let mut h = vec![0u8; n];
     f.read_exact(&mut h).map_err(|e| err(format!("header: {e}")))?;
     let v: serde_json::Value = serde_json::from_slice(&h).map_err(|e| err(format!("header: {e}")))?;
-    Ok(v.get(name).and_then(|t| t["shape"].as_array()).map(|s| s.iter().filter_map(|d| d.as_u64().map(|d| d as usize)).collect()))
+    Ok(v.get(name)
+        .and_then(|t| t["shape"].as_array())
+        .map(|s| s.iter().filter_map(|d| d.as_u64().map(|d| d as usize)).collect()))
 }
 
 impl<B: Backend> CosmosMvDit<B> {
-    pub fn load_checkpoint(&mut self, cfg: &CosmosMvConfig, path: &Path, policy: Reinit) -> Result<LoadReport, ImportError> {
+    pub fn load_checkpoint(
+        &mut self,
+        cfg: &CosmosMvConfig,
+        path: &Path,
+        policy: Reinit,
+    ) -> Result<LoadReport, ImportError> {
         let ours = vec![cfg.embed.hidden, cfg.embed.patch_features()];
         let theirs = header_shape(path, PATCH)?;
         let mismatch = theirs.as_ref().is_some_and(|s| *s != ours);
@@ -54,7 +61,12 @@ impl<B: Backend> CosmosMvDit<B> {
         }
         let theirs = theirs.expect("mismatch implies a shape");
         if policy == Reinit::Strict {
-            return Err(ImportError::Store { path: path.into(), msg: format!("`{PATCH}` is {theirs:?} in the file, the model's is {ours:?} (another number of input channels; load with Reinit::PatchEmbed to re-initialise it)") });
+            return Err(ImportError::Store {
+                path: path.into(),
+                msg: format!(
+                    "`{PATCH}` is {theirs:?} in the file, the model's is {ours:?} (another number of input channels; load with Reinit::PatchEmbed to re-initialise it)"
+                ),
+            });
         }
         // Everything but the patch embedding, through a path filter; then the only acceptable
         // leftovers are that one tensor on both sides.

@@ -41,7 +41,15 @@ pub struct Trace<B: Backend> {
 }
 
 impl CosmosMvConfig {
-    fn sized(in_channels: usize, hidden: usize, heads: usize, layers: usize, text_dim: usize, lora: usize, views: Option<usize>) -> Self {
+    fn sized(
+        in_channels: usize,
+        hidden: usize,
+        heads: usize,
+        layers: usize,
+        text_dim: usize,
+        lora: usize,
+        views: Option<usize>,
+    ) -> Self {
         CosmosMvConfig {
             embed: EmbedConfig { in_channels, hidden, patch: [1, 2, 2], concat_padding_mask: true, views },
             block: BlockConfig { hidden, heads, text_dim, lora, mlp_ratio: 4.0, cross_view_every: 3 },
@@ -89,8 +97,14 @@ impl CosmosMvConfig {
     pub fn from_diffusers_json(path: &std::path::Path, views: usize) -> Result<Self, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        let u = |k: &str| v[k].as_u64().map(|x| x as usize).ok_or_else(|| format!("{}: missing field `{k}`", path.display()));
-        let arr = |k: &str| -> Result<Vec<f64>, String> { v[k].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).ok_or_else(|| format!("{}: missing field `{k}`", path.display())) };
+        let u = |k: &str| {
+            v[k].as_u64().map(|x| x as usize).ok_or_else(|| format!("{}: missing field `{k}`", path.display()))
+        };
+        let arr = |k: &str| -> Result<Vec<f64>, String> {
+            v[k].as_array()
+                .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+                .ok_or_else(|| format!("{}: missing field `{k}`", path.display()))
+        };
         let (patch, rs) = (arr("patch_size")?, arr("rope_scale")?);
         if patch.len() != 3 || rs.len() != 3 {
             return Err(format!("{}: `patch_size` and `rope_scale` need 3 entries", path.display()));
@@ -99,8 +113,21 @@ impl CosmosMvConfig {
         let hidden = heads * u("attention_head_dim")?;
         let views = v["_call"]["n_view"].as_u64().map_or(views, |x| x as usize);
         Ok(CosmosMvConfig {
-            embed: EmbedConfig { in_channels: u("in_channels")?, hidden, patch: [patch[0] as usize, patch[1] as usize, patch[2] as usize], concat_padding_mask: v["concat_padding_mask"].as_bool().unwrap_or(true), views: v["use_view_embed"].as_bool().unwrap_or(true).then_some(views) },
-            block: BlockConfig { hidden, heads, text_dim: u("text_embed_dim")?, lora: u("adaln_lora_dim")?, mlp_ratio: v["mlp_ratio"].as_f64().unwrap_or(4.0), cross_view_every: 3 },
+            embed: EmbedConfig {
+                in_channels: u("in_channels")?,
+                hidden,
+                patch: [patch[0] as usize, patch[1] as usize, patch[2] as usize],
+                concat_padding_mask: v["concat_padding_mask"].as_bool().unwrap_or(true),
+                views: v["use_view_embed"].as_bool().unwrap_or(true).then_some(views),
+            },
+            block: BlockConfig {
+                hidden,
+                heads,
+                text_dim: u("text_embed_dim")?,
+                lora: u("adaln_lora_dim")?,
+                mlp_ratio: v["mlp_ratio"].as_f64().unwrap_or(4.0),
+                cross_view_every: 3,
+            },
             num_layers: u("num_layers")?,
             out_channels: u("out_channels")?,
             rope_scale: [rs[0], rs[1], rs[2]],
@@ -116,17 +143,23 @@ impl CosmosMvConfig {
             "small_pixel" => Ok(Self::small_pixel(views)),
             o => match o.strip_prefix("json:") {
                 Some(p) => Self::from_diffusers_json(std::path::Path::new(p), views),
-                None => Err(format!("preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, tiny_pixel, small_pixel, json:<config.json>)")),
+                None => Err(format!(
+                    "preset `{o}` is not known (r2e2r_2b, ge_sim_2b, tiny, tiny_pixel, small_pixel, json:<config.json>)"
+                )),
             },
         }
     }
     /// Upstream parameter name of one of ours (the inverse of `keys()`).
     pub fn upstream_name(ours: &str) -> String {
-        ours.replace("view_ada.", "view_ada.1.").replace(".to_out.", ".to_out.0.").replace(".ff.proj_in.", ".ff.net.0.proj.").replace(".ff.proj_out.", ".ff.net.2.")
+        ours.replace("view_ada.", "view_ada.1.")
+            .replace(".to_out.", ".to_out.0.")
+            .replace(".ff.proj_in.", ".ff.net.0.proj.")
+            .replace(".ff.proj_out.", ".ff.net.2.")
     }
     pub fn init<B: Backend>(&self, device: &B::Device) -> CosmosMvDit<B> {
         let e = self.embed.init::<B>(device);
-        let head: OutHead<B> = self.block.init_head(self.out_channels * self.embed.patch.iter().product::<usize>(), device);
+        let head: OutHead<B> =
+            self.block.init_head(self.out_channels * self.embed.patch.iter().product::<usize>(), device);
         CosmosMvDit {
             patch_embed: e.patch_embed,
             time_embed: e.time_embed,
@@ -143,8 +176,17 @@ impl<B: Backend> CosmosMvDit<B> {
     /// `x` `[B·V, C, T, H, W]` (latents + conditions), `cond_mask` `[B·V, 1, T, H, W]`, `t`
     /// `[B·V, T]` per-frame timesteps, `text` `[B, L, text_dim]`, `padding` `[1, 1, Hp, Wp]`;
     /// returns the velocity `[B·V, C_out, T, H, W]` and the trace.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward(&self, cfg: &CosmosMvConfig, x: Tensor<B, 5>, cond_mask: Tensor<B, 5>, t: Tensor<B, 2>, text: Tensor<B, 3>, padding: Option<Tensor<B, 4>>, views: usize, fps: Option<f64>) -> (Tensor<B, 5>, Trace<B>) {
+    pub fn forward(
+        &self,
+        cfg: &CosmosMvConfig,
+        x: Tensor<B, 5>,
+        cond_mask: Tensor<B, 5>,
+        t: Tensor<B, 2>,
+        text: Tensor<B, 3>,
+        padding: Option<Tensor<B, 4>>,
+        views: usize,
+        fps: Option<f64>,
+    ) -> (Tensor<B, 5>, Trace<B>) {
         let dev = x.device();
         let [bv, _, nt, _, _] = x.dims();
         let d = cfg.embed.hidden;
@@ -161,12 +203,22 @@ impl<B: Backend> CosmosMvDit<B> {
             temb = temb + v.reshape([bv, 1, 3 * d]);
         }
         // Per frame → per token (tokens in (t, h, w) order; p_t = 1 frames per token row).
-        let per_token = |e: Tensor<B, 3>, k: usize| e.reshape([bv, nt, 1, k]).expand([bv, nt, hp * wp, k]).reshape([bv, l, k]);
+        let per_token =
+            |e: Tensor<B, 3>, k: usize| e.reshape([bv, nt, 1, k]).expand([bv, nt, hp * wp, k]).reshape([bv, l, k]);
         let (temb, et) = (per_token(temb, 3 * d), per_token(et.reshape([bv, nt, d]), d));
         let mut h = tokens.clone().reshape([bv, l, d]);
         let mut blocks = vec![];
         for (i, b) in self.transformer_blocks.iter().enumerate() {
-            let (nh, taps) = b.forward(h, et.clone(), temb.clone(), (&cos, &sin), &text, heads, views, i % cfg.block.cross_view_every == 0);
+            let (nh, taps) = b.forward(
+                h,
+                et.clone(),
+                temb.clone(),
+                (&cos, &sin),
+                &text,
+                heads,
+                views,
+                i % cfg.block.cross_view_every == 0,
+            );
             h = nh;
             blocks.push((taps, h.clone()));
         }

@@ -17,7 +17,14 @@ fn freqs(dim: usize, ratio: f64) -> Vec<f64> {
 }
 
 /// (cos, sin), each `[T·H·W, head_dim]` row-major, for a latent grid of `t`×`h`×`w` tokens.
-pub fn tables(head_dim: usize, t: usize, h: usize, w: usize, fps: Option<f64>, rope_scale: [f64; 3]) -> (Vec<f32>, Vec<f32>) {
+pub fn tables(
+    head_dim: usize,
+    t: usize,
+    h: usize,
+    w: usize,
+    fps: Option<f64>,
+    rope_scale: [f64; 3],
+) -> (Vec<f32>, Vec<f32>) {
     let (dt, dh, dw) = split(head_dim);
     let (ft, fh, fw) = (freqs(dt, rope_scale[0]), freqs(dh, rope_scale[1]), freqs(dw, rope_scale[2]));
     let tscale = fps.map_or(1.0, |f| 24.0 / f);

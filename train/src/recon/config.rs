@@ -9,32 +9,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReconConfig {
-    pub run: RunSection,
+    pub run: crate::run::RunSection,
     pub model: ModelSection,
     pub data: DataSection,
     pub loss: LossConfig,
     pub optim: OptimSection,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RunSection {
-    pub name: String,
-    /// Parent folder of the run folders (`<out_dir>/<name>/`).
-    pub out_dir: String,
-    pub seed: u64,
-    /// Optimizer steps.
-    pub steps: usize,
-    /// Micro-batches per optimizer step (the loss of each is divided by this).
-    pub accum_steps: usize,
-    /// Optimizer steps between evaluations (0 = only at the end).
-    pub eval_every: usize,
-    pub log_every: usize,
-    /// Optimizer steps between checkpoints (0 = only at the end).
-    pub checkpoint_every: usize,
-    /// Devices for data parallelism (micro-batches of a step run one per device; see
-    /// `trainer::accumulated_grads`). 1 = one device.
-    pub devices: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

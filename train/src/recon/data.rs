@@ -13,12 +13,13 @@
 //! allows.
 
 use super::gt::Batch;
+use crate::augment::{Jitter, apply_colour};
+use crate::run::rng_for;
 use data::frames::{FrameView, Variant, list_samples, read_frame};
 use data::geom::Intrinsics;
 use data::transform::View;
 use nalgebra::{Matrix4, Vector4};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand::Rng;
 use std::path::{Path, PathBuf};
 
 pub const VIEWS: [&str; 3] = ["head", "hand_left", "hand_right"];
@@ -78,7 +79,11 @@ impl Mixture {
     pub fn pick(&self, rng: &mut impl Rng) -> (&Source, usize) {
         let (nr, ns) = (Self::count(&self.real), Self::count(&self.sim));
         assert!(nr + ns > 0, "no training samples");
-        let from_real = if self.real_ratio < 0.0 { rng.gen_range(0..nr + ns) < nr } else { nr > 0 && (ns == 0 || rng.gen_bool(self.real_ratio.clamp(0.0, 1.0))) };
+        let from_real = if self.real_ratio < 0.0 {
+            rng.gen_range(0..nr + ns) < nr
+        } else {
+            nr > 0 && (ns == 0 || rng.gen_bool(self.real_ratio.clamp(0.0, 1.0)))
+        };
         let (set, n) = if from_real { (&self.real, nr) } else { (&self.sim, ns) };
         let mut k = rng.gen_range(0..n);
         for s in set {
@@ -93,7 +98,8 @@ impl Mixture {
 
 /// Per-batch target size.
 pub fn batch_shape(rng: &mut impl Rng, aug: &AugConfig) -> (usize, usize) {
-    let a = if aug.aspects[1] > aug.aspects[0] { rng.gen_range(aug.aspects[0]..=aug.aspects[1]) } else { aug.aspects[0] };
+    let a =
+        if aug.aspects[1] > aug.aspects[0] { rng.gen_range(aug.aspects[0]..=aug.aspects[1]) } else { aug.aspects[0] };
     let a = (a * 100.0).round() / 100.0;
     let h = ((aug.base_width as f64 * a / 14.0).floor() as usize * 14).max(14);
     (h, aug.base_width)
@@ -113,17 +119,6 @@ fn crop_window(k: &Intrinsics, w: u32, h: u32, target_aspect: f64, sx: f64, sy: 
     (x0, y0, cw, ch)
 }
 
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Jitter {
-    pub on: bool,
-    pub b: f32,
-    pub c: f32,
-    pub s: f32,
-    pub hue: f32,
-    pub gray: bool,
-    pub blur: Option<f32>,
-}
-
 fn draw_jitter(rng: &mut impl Rng, aug: &AugConfig) -> Jitter {
     Jitter {
         on: rng.gen_bool(aug.jitter_p.clamp(0.0, 1.0)),
@@ -136,94 +131,17 @@ fn draw_jitter(rng: &mut impl Rng, aug: &AugConfig) -> Jitter {
     }
 }
 
-fn luma(p: [f32; 3]) -> f32 {
-    0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]
-}
-
-/// Colour jitter (torchvision order b, c, s, h), grayscale and a 5-tap Gaussian blur, on
-/// `[3, H, W]` floats in [0, 1].
-pub(crate) fn apply_colour(img: &mut [f32], w: usize, h: usize, j: &Jitter) {
-    let n = w * h;
-    let px = |img: &[f32], i: usize| [img[i], img[n + i], img[2 * n + i]];
-    let set = |img: &mut [f32], i: usize, p: [f32; 3]| {
-        for c in 0..3 {
-            img[c * n + i] = p[c].clamp(0.0, 1.0);
-        }
-    };
-    if j.on {
-        for i in 0..n {
-            let p = px(img, i);
-            set(img, i, p.map(|v| v * j.b));
-        }
-        let mean = (0..n).map(|i| luma(px(img, i))).sum::<f32>() / n as f32;
-        for i in 0..n {
-            let p = px(img, i);
-            set(img, i, p.map(|v| mean + (v - mean) * j.c));
-        }
-        for i in 0..n {
-            let p = px(img, i);
-            let g = luma(p);
-            set(img, i, p.map(|v| g + (v - g) * j.s));
-        }
-        if j.hue != 0.0 {
-            for i in 0..n {
-                set(img, i, hue_shift(px(img, i), j.hue));
-            }
-        }
-    }
-    if j.gray {
-        for i in 0..n {
-            let g = luma(px(img, i));
-            set(img, i, [g, g, g]);
-        }
-    }
-    if let Some(sigma) = j.blur {
-        let k: Vec<f32> = (-2i32..=2).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
-        let ks: f32 = k.iter().sum();
-        for c in 0..3 {
-            let plane = &mut img[c * n..(c + 1) * n];
-            let src = plane.to_vec();
-            let mut tmp = vec![0f32; n];
-            for y in 0..h {
-                for x in 0..w {
-                    tmp[y * w + x] = (-2i32..=2).map(|d| k[(d + 2) as usize] * src[y * w + (x as i32 + d).clamp(0, w as i32 - 1) as usize]).sum::<f32>() / ks;
-                }
-            }
-            for y in 0..h {
-                for x in 0..w {
-                    plane[y * w + x] = (-2i32..=2).map(|d| k[(d + 2) as usize] * tmp[(y as i32 + d).clamp(0, h as i32 - 1) as usize * w + x]).sum::<f32>() / ks;
-                }
-            }
-        }
-    }
-}
-
-/// Rotate the hue by `shift` turns (HSV).
-fn hue_shift(p: [f32; 3], shift: f32) -> [f32; 3] {
-    let (mx, mn) = (p[0].max(p[1]).max(p[2]), p[0].min(p[1]).min(p[2]));
-    let d = mx - mn;
-    if d <= 0.0 {
-        return p;
-    }
-    let mut hh = if mx == p[0] { ((p[1] - p[2]) / d).rem_euclid(6.0) } else if mx == p[1] { (p[2] - p[0]) / d + 2.0 } else { (p[0] - p[1]) / d + 4.0 } / 6.0;
-    hh = (hh + shift).rem_euclid(1.0);
-    let (s, v) = (d / mx, mx);
-    let hi = (hh * 6.0).floor();
-    let f = hh * 6.0 - hi;
-    let (pp, q, t) = (v * (1.0 - s), v * (1.0 - s * f), v * (1.0 - s * (1.0 - f)));
-    match hi as i32 % 6 {
-        0 => [v, t, pp],
-        1 => [q, v, pp],
-        2 => [pp, v, t],
-        3 => [pp, q, v],
-        4 => [t, pp, v],
-        _ => [v, pp, q],
-    }
-}
-
 /// Load and augment one sample (S views of one frame folder at the batch size (h, w)) as a
 /// batch of one (`train = false`: no augmentation, centred crop).
-pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize), aug: &AugConfig, train: bool, rng: &mut impl Rng) -> data::error::Result<Batch> {
+pub fn load_sample(
+    src: &Source,
+    idx: usize,
+    views: usize,
+    (h, w): (usize, usize),
+    aug: &AugConfig,
+    train: bool,
+    rng: &mut impl Rng,
+) -> data::error::Result<Batch> {
     let (task, ep, frame) = &src.samples[idx];
     let names: Vec<&str> = VIEWS[..views.min(3)].to_vec();
     let fv: Vec<FrameView> = read_frame(&src.root, src.variant, task, ep, *frame, &names)?;
@@ -231,17 +149,41 @@ pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize
     let own = rng.gen_bool(aug.cojitter.clamp(0.0, 1.0));
     let c2w0 = data::geom::pose_matrix(&fv[0].c2w);
     let inv0 = c2w0.try_inverse().unwrap_or_else(Matrix4::identity);
-    let mut s = Batch { b: 1, s: names.len(), h, w, images: vec![], depths: vec![], extrinsics: vec![], intrinsics: vec![], cam_points: vec![], world_points: vec![], point_masks: vec![], is_sim: vec![src.variant == Variant::Sim] };
+    let mut s = Batch {
+        b: 1,
+        s: names.len(),
+        h,
+        w,
+        images: vec![],
+        depths: vec![],
+        extrinsics: vec![],
+        intrinsics: vec![],
+        cam_points: vec![],
+        world_points: vec![],
+        point_masks: vec![],
+        is_sim: vec![src.variant == Variant::Sim],
+    };
     for v in fv {
-        let (sx, sy) = if train { (rng.gen_range(aug.scales[0]..=aug.scales[1].max(aug.scales[0])).min(1.0), rng.gen_range(aug.scales[0]..=aug.scales[1].max(aug.scales[0])).min(1.0)) } else { (1.0, 1.0) };
+        let (sx, sy) = if train {
+            (
+                rng.gen_range(aug.scales[0]..=aug.scales[1].max(aug.scales[0])).min(1.0),
+                rng.gen_range(aug.scales[0]..=aug.scales[1].max(aug.scales[0])).min(1.0),
+            )
+        } else {
+            (1.0, 1.0)
+        };
         let mut depth = v.depth.clone();
         if src.variant == Variant::Real {
             let max = aug.real_depth_max_m as f32;
             let invalid = aug.real_depth_beyond == "invalid";
-            depth.metres.iter_mut().for_each(|d| *d = if *d > max { if invalid { 0.0 } else { max } } else { d.max(0.0) });
+            depth
+                .metres
+                .iter_mut()
+                .for_each(|d| *d = if *d > max { if invalid { 0.0 } else { max } } else { d.max(0.0) });
         }
         let view = View { rgb: v.rgb.clone(), depth: Some(depth), intrinsics: v.intrinsics };
-        let (x0, y0, cw, ch) = crop_window(&view.intrinsics, view.rgb.width, view.rgb.height, h as f64 / w as f64, sx, sy);
+        let (x0, y0, cw, ch) =
+            crop_window(&view.intrinsics, view.rgb.width, view.rgb.height, h as f64 / w as f64, sx, sy);
         let view = view.cropped(x0, y0, cw, ch).resized(w as u32, h as u32);
         let n = w * h;
         let mut img = vec![0f32; 3 * n];
@@ -265,7 +207,7 @@ pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize
                 s.extrinsics.push(w2c[(r, c)] as f32);
             }
         }
-        let d = view.depth.expect("depth");
+        let d = view.depth.expect("frame-folder samples carry depth");
         for y in 0..h {
             for x in 0..w {
                 let z = d.metres[y * w + x] as f64;
@@ -282,18 +224,19 @@ pub fn load_sample(src: &Source, idx: usize, views: usize, (h, w): (usize, usize
     Ok(s)
 }
 
-/// A generator for draw k of stream `seed` (batches: one stream per run).
-pub fn rng_for(seed: u64, k: u64) -> ChaCha8Rng {
-    let mut r = ChaCha8Rng::seed_from_u64(seed);
-    r.set_stream(k);
-    r
-}
-
 /// Training batch number `k`: `samples` samples of `views` views, all at one drawn size.
-pub fn train_batch(mix: &Mixture, aug: &AugConfig, samples: usize, views: usize, seed: u64, k: u64) -> data::error::Result<Batch> {
+pub fn train_batch(
+    mix: &Mixture,
+    aug: &AugConfig,
+    samples: usize,
+    views: usize,
+    seed: u64,
+    k: u64,
+) -> data::error::Result<Batch> {
     let mut rng = rng_for(seed, k);
     let hw = batch_shape(&mut rng, aug);
     let picks: Vec<(&Source, usize)> = (0..samples).map(|_| mix.pick(&mut rng)).collect();
-    let loaded: data::error::Result<Vec<Batch>> = picks.into_iter().map(|(s, i)| load_sample(s, i, views, hw, aug, true, &mut rng)).collect();
+    let loaded: data::error::Result<Vec<Batch>> =
+        picks.into_iter().map(|(s, i)| load_sample(s, i, views, hw, aug, true, &mut rng)).collect();
     Ok(Batch::concat(loaded?))
 }

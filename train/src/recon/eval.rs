@@ -21,7 +21,8 @@ pub struct EvalMetrics {
 /// Camera-from-world (R, t) of a pose encoding `[t, q xyzw, fov_h, fov_w]` (`quat_to_mat`
 /// normalises the quaternion).
 pub fn decode_pose(p: &[f32]) -> (Matrix3<f64>, Vector3<f64>) {
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(p[6] as f64, p[3] as f64, p[4] as f64, p[5] as f64));
+    let q =
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(p[6] as f64, p[3] as f64, p[4] as f64, p[5] as f64));
     (q.to_rotation_matrix().into_inner(), Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
 }
 
@@ -98,8 +99,23 @@ impl Accumulator {
     pub fn finish(&self) -> EvalMetrics {
         let n = self.pixels.max(1) as f64;
         let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
-        let auc30 = if self.pair_err.is_empty() { 0.0 } else { (1..=30).map(|t| self.pair_err.iter().filter(|&&e| e < t as f64).count() as f64 / self.pair_err.len() as f64).sum::<f64>() / 30.0 };
-        EvalMetrics { abs_rel: self.abs_rel / n, delta_1_25: self.delta / n, rmse_m: (self.sq / n).sqrt(), rot_err_deg: mean(&self.rot), trans_err_m: mean(&self.trans), auc30, samples: self.samples }
+        let auc30 = if self.pair_err.is_empty() {
+            0.0
+        } else {
+            (1..=30)
+                .map(|t| self.pair_err.iter().filter(|&&e| e < t as f64).count() as f64 / self.pair_err.len() as f64)
+                .sum::<f64>()
+                / 30.0
+        };
+        EvalMetrics {
+            abs_rel: self.abs_rel / n,
+            delta_1_25: self.delta / n,
+            rmse_m: (self.sq / n).sqrt(),
+            rot_err_deg: mean(&self.rot),
+            trans_err_m: mean(&self.trans),
+            auc30,
+            samples: self.samples,
+        }
     }
 }
 
@@ -117,11 +133,33 @@ mod tests {
                 extrinsics.extend([m[(row, 0)] as f32, m[(row, 1)] as f32, m[(row, 2)] as f32, 0.1 * (i * row) as f32]);
             }
         }
-        Batch { b, s, h, w, images: vec![0.0; b * s * 3 * h * w], depths: vec![1.0; 12], extrinsics, intrinsics: vec![0.0; 27], cam_points: vec![0.0; 36], world_points: vec![0.0; 36], point_masks: vec![true; 12], is_sim: vec![false] }
+        Batch {
+            b,
+            s,
+            h,
+            w,
+            images: vec![0.0; b * s * 3 * h * w],
+            depths: vec![1.0; 12],
+            extrinsics,
+            intrinsics: vec![0.0; 27],
+            cam_points: vec![0.0; 36],
+            world_points: vec![0.0; 36],
+            point_masks: vec![true; 12],
+            is_sim: vec![false],
+        }
     }
 
     fn encode(b: &Batch) -> Vec<f32> {
-        (0..b.s).flat_map(|i| super::super::gt::pose_encoding(&b.extrinsics[i * 12..][..12], &[100.0, 0.0, 1.0, 0.0, 100.0, 1.0, 0.0, 0.0, 1.0], 2, 2)).collect()
+        (0..b.s)
+            .flat_map(|i| {
+                super::super::gt::pose_encoding(
+                    &b.extrinsics[i * 12..][..12],
+                    &[100.0, 0.0, 1.0, 0.0, 100.0, 1.0, 0.0, 0.0, 1.0],
+                    2,
+                    2,
+                )
+            })
+            .collect()
     }
 
     #[test]

@@ -27,7 +27,11 @@ pub fn points(b: &Batch, depth: &[f32], extr: &[[f32; 12]]) -> Vec<(Vector3<f64>
                 if z <= 1e-6 || !b.point_masks[i] {
                     continue;
                 }
-                let p = Vector3::new((x as f64 - k[2] as f64) * z / k[0] as f64, (y as f64 - k[5] as f64) * z / k[4] as f64, z);
+                let p = Vector3::new(
+                    (x as f64 - k[2] as f64) * z / k[0] as f64,
+                    (y as f64 - k[5] as f64) * z / k[4] as f64,
+                    z,
+                );
                 let img = &b.images[v * 3 * hw..][..3 * hw];
                 let col = [0, 1, 2].map(|ch| (img[ch * hw + y * w + x] * 255.0).round().clamp(0.0, 255.0) as u8);
                 out.push((rt * p + c, col));
@@ -55,10 +59,16 @@ pub fn extrinsics_from_pose(pose: &[f32], s: usize) -> Vec<[f32; 12]> {
 }
 
 /// Render panels of point clouds with titles drawn by `label` into one PNG-able image.
-pub fn render(panels: &[(String, Vec<(Vector3<f64>, [u8; 3])>)], size: u32, label: &dyn Fn(&mut RgbImage, u32, u32, &str)) -> RgbImage {
+pub fn render(
+    panels: &[(String, Vec<(Vector3<f64>, [u8; 3])>)],
+    size: u32,
+    label: &dyn Fn(&mut RgbImage, u32, u32, &str),
+) -> RgbImage {
     let mut img = RgbImage::from_pixel(size * panels.len() as u32, size + 16, Rgb([255, 255, 255]));
     // Virtual camera: look at the centroid of the true cloud from above-behind, 35° down.
-    let centre = panels.first().map_or(Vector3::new(0.0, 0.0, 1.0), |p| p.1.iter().map(|q| q.0).sum::<Vector3<f64>>() / p.1.len().max(1) as f64);
+    let centre = panels.first().map_or(Vector3::new(0.0, 0.0, 1.0), |p| {
+        p.1.iter().map(|q| q.0).sum::<Vector3<f64>>() / p.1.len().max(1) as f64
+    });
     let rot = Rotation3::from_euler_angles(-35f64.to_radians(), 25f64.to_radians(), 0.0);
     let f = size as f64 * 0.9;
     for (pi, (title, pts)) in panels.iter().enumerate() {

@@ -164,8 +164,10 @@ pub fn pose_encoding(e: &[f32], k: &[f32], h: usize, w: usize) -> [f32; 9] {
 /// Rotation matrix → quaternion (x, y, z, w) by the best-conditioned of the four candidate
 /// formulas (the pytorch3d `matrix_to_quaternion` scheme VGGT uses), then w ≥ 0.
 pub fn mat_to_quat_xyzw(m: &Matrix3<f64>) -> [f64; 4] {
-    let (m00, m01, m02, m10, m11, m12, m20, m21, m22) = (m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]);
-    let q_abs = [1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22, 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22].map(|v: f64| v.max(0.0).sqrt());
+    let (m00, m01, m02, m10, m11, m12, m20, m21, m22) =
+        (m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]);
+    let q_abs = [1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22, 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22]
+        .map(|v: f64| v.max(0.0).sqrt());
     // Candidates in (w, x, y, z).
     let cand = [
         [q_abs[0] * q_abs[0], m21 - m12, m02 - m20, m10 - m01],

@@ -1,6 +1,5 @@
 //! `train recon`: Metric-VGGT hybrid real+sim fine-tuning.
 
-pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod eval;

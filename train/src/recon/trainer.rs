@@ -3,13 +3,15 @@
 //! accumulated batch (two parameter groups, optional global-norm clip, cosine schedule),
 //! `metrics.jsonl`, held-out evaluation, atomic checkpoints and exact resume.
 
-use super::checkpoint::{self, CheckpointError, RunState};
 use super::config::ReconConfig;
-use super::data::{AugConfig, Mixture, Source, load_sample, rng_for, train_batch};
+use super::data::{AugConfig, Mixture, Source, load_sample, train_batch};
 use super::eval::{Accumulator, EvalMetrics};
 use super::gt::Batch;
 use super::loss::{LossKind, Predictions, Targets, objective};
+use crate::checkpoint::{self, RunState};
+pub use crate::error::TrainError;
 use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
+use crate::run::rng_for;
 use burn::module::AutodiffModule;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
@@ -18,20 +20,6 @@ use burn::tensor::backend::AutodiffBackend;
 use data::frames::Variant;
 use models::vggt::{Vggt, VggtConfig};
 use std::path::{Path, PathBuf};
-
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error("{0}")]
-    Config(String),
-    #[error(transparent)]
-    Data(#[from] data::error::DataError),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error(transparent)]
-    Import(#[from] models::vggt::import::ImportError),
-    #[error("step {step}: the loss is not finite ({value})")]
-    NonFinite { step: u64, value: f64 },
-}
 
 /// What the loop reports (the binary turns these into a progress bar and log lines).
 #[derive(Clone, Debug, serde::Serialize)]
@@ -49,7 +37,9 @@ fn sources(roots: &[String], variant: Variant) -> Result<Vec<Source>, TrainError
 
 /// Build the model of `cfg.model` (random or from `init`).
 pub fn build_model<B: Backend>(cfg: &ReconConfig, device: &B::Device) -> Result<Vggt<B>, TrainError> {
-    let mc = VggtConfig::preset(&cfg.model.preset).ok_or_else(|| TrainError::Config(format!("model.preset must be vggt_1b, mid or tiny, not `{}`", cfg.model.preset)))?;
+    let mc = VggtConfig::preset(&cfg.model.preset).ok_or_else(|| {
+        TrainError::Config(format!("model.preset must be vggt_1b, mid or tiny, not `{}`", cfg.model.preset))
+    })?;
     // Seeded random init (then materialised at once, so that nothing else draws in between).
     B::seed(device, cfg.run.seed);
     let mut m = mc.init::<B>(device);
@@ -69,7 +59,10 @@ pub fn optimizer<B: AutodiffBackend>(cfg: &ReconConfig) -> AdamW<B> {
         eps: o.eps,
         weight_decay: o.weight_decay,
         clip_grad_norm: o.clip_grad_norm,
-        groups: vec![Group { prefix: "aggregator".into(), lr: o.lr_backbone, frozen: cfg.model.frozen_backbone }, Group { prefix: String::new(), lr: o.lr_heads, frozen: false }],
+        groups: vec![
+            Group { prefix: "aggregator".into(), lr: o.lr_backbone, frozen: cfg.model.frozen_backbone },
+            Group { prefix: String::new(), lr: o.lr_heads, frozen: false },
+        ],
     })
 }
 
@@ -85,7 +78,12 @@ pub fn prepare(mut b: Batch, cfg: &ReconConfig) -> Batch {
 }
 
 /// Forward + loss + backward of one micro-batch; returns the gradients and the loss terms.
-pub fn micro_step<B: AutodiffBackend>(model: &Vggt<B>, batch: &Batch, cfg: &ReconConfig, device: &B::Device) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
+pub fn micro_step<B: AutodiffBackend>(
+    model: &Vggt<B>,
+    batch: &Batch,
+    cfg: &ReconConfig,
+    device: &B::Device,
+) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
     let x = images::<B>(batch, device);
     let out = if cfg.optim.bf16 {
         // A bf16 copy derived from the f32 parameters: the backward reaches the f32 masters.
@@ -93,10 +91,17 @@ pub fn micro_step<B: AutodiffBackend>(model: &Vggt<B>, batch: &Batch, cfg: &Reco
     } else {
         model.forward(x)
     };
-    let mut p = Predictions::from_output(out).ok_or_else(|| TrainError::Config("the model needs its camera, depth and point heads".into()))?;
+    let mut p = Predictions::from_output(out)
+        .ok_or_else(|| TrainError::Config("the model needs its camera, depth and point heads".into()))?;
     if cfg.optim.bf16 {
         let f = burn::tensor::FloatDType::F32;
-        p = Predictions { pose_enc_list: p.pose_enc_list.into_iter().map(|t| t.cast(f)).collect(), depth: p.depth.cast(f), depth_conf: p.depth_conf.cast(f), world_points: p.world_points.cast(f), world_points_conf: p.world_points_conf.cast(f) };
+        p = Predictions {
+            pose_enc_list: p.pose_enc_list.into_iter().map(|t| t.cast(f)).collect(),
+            depth: p.depth.cast(f),
+            depth_conf: p.depth_conf.cast(f),
+            world_points: p.world_points.cast(f),
+            world_points_conf: p.world_points_conf.cast(f),
+        };
     }
     let t = Targets::<B>::from_batch(batch, device);
     let l = objective(&p, &t, &cfg.loss);
@@ -109,7 +114,12 @@ pub fn micro_step<B: AutodiffBackend>(model: &Vggt<B>, batch: &Batch, cfg: &Reco
 /// Gradients of the micro-batches `batches` (each loss divided by the accumulation count),
 /// summed on `devices[0]`, and the mean loss terms. With several devices, rounds of
 /// `devices.len()` micro-batches run in parallel threads on forks of the model.
-pub fn accumulated_grads<B: AutodiffBackend>(model: &Vggt<B>, batches: Vec<Batch>, cfg: &ReconConfig, devices: &[B::Device]) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
+pub fn accumulated_grads<B: AutodiffBackend>(
+    model: &Vggt<B>,
+    batches: Vec<Batch>,
+    cfg: &ReconConfig,
+    devices: &[B::Device],
+) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
     let main = &devices[0];
     let n = batches.len() as f64;
     let mut results: Vec<(GradientsParams, Vec<(String, f64)>)> = vec![];
@@ -125,10 +135,14 @@ pub fn accumulated_grads<B: AutodiffBackend>(model: &Vggt<B>, batches: Vec<Batch
                     .zip(devices)
                     .map(|(b, d)| {
                         let m = model.clone().fork(d);
-                        s.spawn(move || micro_step(&m, b, cfg, d).map(|(g, t)| (g.to_device::<B, Vggt<B>>(main, &m), t)))
+                        s.spawn(move || {
+                            micro_step(&m, b, cfg, d).map(|(g, t)| (g.to_device::<B, Vggt<B>>(main, &m), t))
+                        })
                     })
                     .collect();
-                hs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(TrainError::Config("a device thread panicked".into())))).collect()
+                hs.into_iter()
+                    .map(|h| h.join().unwrap_or_else(|_| Err(TrainError::Config("a device thread panicked".into()))))
+                    .collect()
             });
             for o in outs {
                 results.push(o?);
@@ -150,7 +164,12 @@ pub fn accumulated_grads<B: AutodiffBackend>(model: &Vggt<B>, batches: Vec<Batch
 }
 
 /// Evenly spaced held-out samples, no augmentation, at the evaluation size.
-fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconConfig, device: &B::Device) -> Result<Option<EvalMetrics>, TrainError> {
+fn eval_set<B: AutodiffBackend>(
+    model: &Vggt<B>,
+    srcs: &[Source],
+    cfg: &ReconConfig,
+    device: &B::Device,
+) -> Result<Option<EvalMetrics>, TrainError> {
     let all: Vec<(&Source, usize)> = srcs.iter().flat_map(|s| (0..s.samples.len()).map(move |i| (s, i))).collect();
     if all.is_empty() {
         return Ok(None);
@@ -165,8 +184,17 @@ fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconCon
         let (s, i) = all[k * all.len() / n];
         let b = prepare(load_sample(s, i, cfg.data.images_per_sample, hw, &aug, false, &mut rng)?, cfg);
         let o = inner.forward(images::<B::InnerBackend>(&b, device));
-        let depth: Vec<f32> = o.depth.expect("depth head").into_data().convert::<f32>().into_vec().expect("f32");
-        let pose: Vec<f32> = o.pose_enc_list.last().expect("camera head").clone().into_data().convert::<f32>().into_vec().expect("f32");
+        let depth: Vec<f32> =
+            o.depth.expect("depth head").into_data().convert::<f32>().into_vec().expect("the tensor holds f32");
+        let pose: Vec<f32> = o
+            .pose_enc_list
+            .last()
+            .expect("camera head")
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .into_vec()
+            .expect("the tensor holds f32");
         acc.add(&b, &depth, &pose);
     }
     Ok(Some(acc.finish()))
@@ -178,21 +206,32 @@ fn eval_set<B: AutodiffBackend>(model: &Vggt<B>, srcs: &[Source], cfg: &ReconCon
 /// optimizer step run in parallel, one per device (data parallelism: a copy of the model per
 /// device, gradients moved to `devices[0]` and summed in micro-batch order, so the update is
 /// the one the same micro-batches give on one device).
-pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, devices: &[B::Device], on: &mut dyn FnMut(&Event)) -> Result<Vggt<B>, TrainError> {
+pub fn train<B: AutodiffBackend>(
+    cfg: &ReconConfig,
+    resolved_config: &str,
+    run_dir: &Path,
+    resume: bool,
+    stop_after: Option<u64>,
+    devices: &[B::Device],
+    on: &mut dyn FnMut(&Event),
+) -> Result<Vggt<B>, TrainError> {
     let device = devices.first().ok_or_else(|| TrainError::Config("no device".into()))?;
     std::fs::create_dir_all(run_dir).map_err(|e| data::error::DataError::io(run_dir, e))?;
-    let mix = Mixture { real: sources(&cfg.data.real, Variant::Real)?, sim: sources(&cfg.data.sim, Variant::Sim)?, real_ratio: cfg.data.real_ratio };
+    let mix = Mixture {
+        real: sources(&cfg.data.real, Variant::Real)?,
+        sim: sources(&cfg.data.sim, Variant::Sim)?,
+        real_ratio: cfg.data.real_ratio,
+    };
     if mix.is_empty() {
         return Err(TrainError::Config("no training samples: data.real and data.sim hold no frame folders".into()));
     }
-    let (eval_real, eval_sim) = (sources(&cfg.data.eval_real, Variant::Real)?, sources(&cfg.data.eval_sim, Variant::Sim)?);
+    let (eval_real, eval_sim) =
+        (sources(&cfg.data.eval_real, Variant::Real)?, sources(&cfg.data.eval_sim, Variant::Sim)?);
     let mut model = build_model::<B>(cfg, device)?;
     let mut opt = optimizer::<B>(cfg);
     let mut step = 0u64;
-    if resume {
-        if let Some(dir) = checkpoint::latest(run_dir) {
-            step = checkpoint::load(&dir, &mut model, &mut opt, device)?.step;
-        }
+    if resume && let Some(dir) = checkpoint::latest(run_dir) {
+        step = checkpoint::load(&dir, &mut model, &mut opt, device)?.step;
     }
     let total = cfg.run.steps as u64;
     let sched = Schedule { total, warmup: cfg.optim.warmup_steps as u64, min_lr: cfg.optim.min_lr };
@@ -200,15 +239,27 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     on(&Event::Start { first_step: step, steps: total, train_samples: mix.len() });
     let c = cfg.clone();
-    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| train_batch(&mix, &c.data.aug, c.data.samples_per_batch, c.data.images_per_sample, c.run.seed, k).map(|b| prepare(b, &c)));
+    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| {
+        train_batch(&mix, &c.data.aug, c.data.samples_per_batch, c.data.images_per_sample, c.run.seed, k)
+            .map(|b| prepare(b, &c))
+    });
     let mut log = crate::run::MetricsLog::open(run_dir)?;
-    let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved_config.to_string() };
+    let state = |step: u64| RunState {
+        step,
+        seed: cfg.run.seed,
+        git_revision: data::config::git_revision(),
+        config: resolved_config.to_string(),
+    };
     while step < end {
         let t0 = std::time::Instant::now();
         let mut batches = vec![];
         for micro in 0..accum {
             let k = step * accum + micro;
-            batches.push(rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??);
+            batches.push(
+                rx[(k % rx.len() as u64) as usize]
+                    .recv()
+                    .map_err(|_| TrainError::Config("data worker stopped".into()))??,
+            );
         }
         let (grads, sums) = accumulated_grads(&model, batches, cfg, devices)?;
         let obj = sums.first().map_or(f64::NAN, |s| s.1);
@@ -219,12 +270,19 @@ pub fn train<B: AutodiffBackend>(cfg: &ReconConfig, resolved_config: &str, run_d
         model = m;
         step += 1;
         let rate = (accum as usize * cfg.data.samples_per_batch) as f64 / t0.elapsed().as_secs_f64();
-        let ev = Event::Step { step, lr_heads: sched.lr(cfg.optim.lr_heads, step - 1), lr_backbone: sched.lr(cfg.optim.lr_backbone, step - 1), grad_norm: norm, samples_per_s: rate, terms: sums };
-        if step % cfg.run.log_every.max(1) as u64 == 0 || step == end {
+        let ev = Event::Step {
+            step,
+            lr_heads: sched.lr(cfg.optim.lr_heads, step - 1),
+            lr_backbone: sched.lr(cfg.optim.lr_backbone, step - 1),
+            grad_norm: norm,
+            samples_per_s: rate,
+            terms: sums,
+        };
+        if step.is_multiple_of(cfg.run.log_every.max(1) as u64) || step == end {
             log.write(&ev)?;
         }
         on(&ev);
-        let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
+        let every = |n: usize| (n > 0 && step.is_multiple_of(n as u64)) || step == total;
         if every(cfg.run.eval_every) {
             for (set, srcs) in [("real", &eval_real), ("sim", &eval_sim)] {
                 if let Some(metrics) = eval_set(&model, srcs, cfg, device)? {

@@ -15,21 +15,12 @@
 //! `val_episodes` are held out.
 
 use super::config::VideogenConfig;
-use crate::recon::data::{Jitter, apply_colour};
+use crate::augment::{Jitter, apply_colour};
 use data::vgep::{COND_CHANNELS, Crop, DepthKind, Enabled, Episode, window};
 use rand::Rng;
 use rand::seq::SliceRandom;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
-
-/// Which depth the config asks for.
-pub fn depth_kind(s: &str, seed: u64) -> DepthKind {
-    match s {
-        "truth" => DepthKind::Truth,
-        "noisy" => DepthKind::Noisy { seed },
-        p => DepthKind::Annotated(PathBuf::from(p)),
-    }
-}
 
 /// Open the episodes of the config: (training, held-out).
 pub fn episodes(cfg: &VideogenConfig) -> data::Result<(Vec<Arc<Episode>>, Vec<Arc<Episode>>)> {
@@ -40,11 +31,28 @@ pub fn episodes(cfg: &VideogenConfig) -> data::Result<(Vec<Arc<Episode>>, Vec<Ar
         let mut eps: Vec<_> = idx.episodes().map(|e| (e.task_id.clone(), e.episode_id.clone())).collect();
         eps.sort();
         if eps.is_empty() {
-            let why: Vec<String> = idx.entries.iter().filter_map(|e| e.error.as_ref().map(|m| format!("{}/{}: {m}", e.task_id, e.episode_id))).take(3).collect();
-            return Err(data::DataError::invalid(root, format!("no valid episodes (observations/, parameters/, proprio_stats/, task_info/){}", if why.is_empty() { String::new() } else { format!("; {}", why.join("; ")) })));
+            let why: Vec<String> = idx
+                .entries
+                .iter()
+                .filter_map(|e| e.error.as_ref().map(|m| format!("{}/{}: {m}", e.task_id, e.episode_id)))
+                .take(3)
+                .collect();
+            return Err(data::DataError::invalid(
+                root,
+                format!(
+                    "no valid episodes (observations/, parameters/, proprio_stats/, task_info/){}",
+                    if why.is_empty() { String::new() } else { format!("; {}", why.join("; ")) }
+                ),
+            ));
         }
         for (t, e) in eps {
-            all.push(Arc::new(Episode::open(root, &t, &e, &depth_kind(&cfg.data.depth, cfg.run.seed), cfg.data.cache_frames)?));
+            all.push(Arc::new(Episode::open(
+                root,
+                &t,
+                &e,
+                &DepthKind::parse(&cfg.data.depth, cfg.run.seed),
+                cfg.data.cache_frames,
+            )?));
         }
     }
     let k = cfg.data.val_episodes.min(all.len().saturating_sub(1));
@@ -53,7 +61,14 @@ pub fn episodes(cfg: &VideogenConfig) -> data::Result<(Vec<Arc<Episode>>, Vec<Ar
 }
 
 /// Frame indices of one sample (memory first, then the future chunk).
-pub fn frame_indexes(n: usize, chunk: usize, n_prev: usize, window_len: usize, (min_sep, max_sep): (usize, usize), rng: &mut impl Rng) -> Vec<usize> {
+pub fn frame_indexes(
+    n: usize,
+    chunk: usize,
+    n_prev: usize,
+    window_len: usize,
+    (min_sep, max_sep): (usize, usize),
+    rng: &mut impl Rng,
+) -> Vec<usize> {
     let sep = rng.gen_range(min_sep.max(1)..=max_sep.max(min_sep).max(1));
     let end = rng.gen_range((chunk * sep).min(n)..=n) as i64;
     let len = window_len.max(chunk + n_prev);
@@ -86,19 +101,42 @@ pub struct Batch {
 impl Batch {
     pub fn concat(v: Vec<Batch>) -> Batch {
         let (t, h, w) = (v[0].t, v[0].h, v[0].w);
-        Batch { samples: v.iter().map(|b| b.samples).sum(), t, h, w, video: v.iter().flat_map(|b| b.video.iter().copied()).collect(), cond: v.iter().flat_map(|b| b.cond.iter().copied()).collect() }
+        Batch {
+            samples: v.iter().map(|b| b.samples).sum(),
+            t,
+            h,
+            w,
+            video: v.iter().flat_map(|b| b.video.iter().copied()).collect(),
+            cond: v.iter().flat_map(|b| b.cond.iter().copied()).collect(),
+        }
     }
 }
 
 /// The jitter of `ColorJitter(0.3, 0.3, 0.3, 0.1)`.
 fn draw_jitter(p: f64, rng: &mut impl Rng) -> Jitter {
-    Jitter { on: rng.gen_bool(p.clamp(0.0, 1.0)), b: rng.gen_range(0.7..1.3), c: rng.gen_range(0.7..1.3), s: rng.gen_range(0.7..1.3), hue: rng.gen_range(-0.1..0.1), gray: false, blur: None }
+    Jitter {
+        on: rng.gen_bool(p.clamp(0.0, 1.0)),
+        b: rng.gen_range(0.7..1.3),
+        c: rng.gen_range(0.7..1.3),
+        s: rng.gen_range(0.7..1.3),
+        hue: rng.gen_range(-0.1..0.1),
+        gray: false,
+        blur: None,
+    }
 }
 
 /// One sample of `ep`; `train` draws the crop and the jitter, otherwise full frames.
-pub fn sample(ep: &Episode, idx: &[usize], cfg: &VideogenConfig, train: bool, rng: &mut impl Rng) -> data::Result<Batch> {
+pub fn sample(
+    ep: &Episode,
+    idx: &[usize],
+    cfg: &VideogenConfig,
+    train: bool,
+    rng: &mut impl Rng,
+) -> data::Result<Batch> {
     let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
-    let crops: [Crop; 3] = std::array::from_fn(|v| if train && cfg.data.random_crop { Crop::random(&ep.intrinsics[v], rng) } else { Crop::full(&ep.intrinsics[v]) });
+    let crops: [Crop; 3] = std::array::from_fn(|v| {
+        if train && cfg.data.random_crop { Crop::random(&ep.intrinsics[v], rng) } else { Crop::full(&ep.intrinsics[v]) }
+    });
     let c = &cfg.conditions;
     let on = Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny };
     let t = idx.len();
@@ -111,12 +149,18 @@ pub fn sample(ep: &Episode, idx: &[usize], cfg: &VideogenConfig, train: bool, rn
             for f in 0..t {
                 for ch in 0..3 {
                     let src = ((v * 3 + ch) * t + f) * plane;
-                    img[ch * plane..(ch + 1) * plane].iter_mut().zip(&win.video[src..src + plane]).for_each(|(d, s)| *d = (s + 1.0) / 2.0);
+                    img[ch * plane..(ch + 1) * plane]
+                        .iter_mut()
+                        .zip(&win.video[src..src + plane])
+                        .for_each(|(d, s)| *d = (s + 1.0) / 2.0);
                 }
                 apply_colour(&mut img, w, h, &j);
                 for ch in 0..3 {
                     let dst = ((v * 3 + ch) * t + f) * plane;
-                    win.video[dst..dst + plane].iter_mut().zip(&img[ch * plane..(ch + 1) * plane]).for_each(|(d, s)| *d = s * 2.0 - 1.0);
+                    win.video[dst..dst + plane]
+                        .iter_mut()
+                        .zip(&img[ch * plane..(ch + 1) * plane])
+                        .for_each(|(d, s)| *d = s * 2.0 - 1.0);
                 }
             }
         }

@@ -44,11 +44,7 @@ pub fn draw(r: &DropoutRates, rng: &mut impl Rng) -> Kept {
 /// The kept conditions of a batch of `n`: one draw shared by the batch (released) or one per
 /// sample.
 pub fn draw_batch(r: &DropoutRates, n: usize, per_sample: bool, rng: &mut impl Rng) -> Vec<Kept> {
-    if per_sample {
-        (0..n).map(|_| draw(r, rng)).collect()
-    } else {
-        vec![draw(r, rng); n]
-    }
+    if per_sample { (0..n).map(|_| draw(r, rng)).collect() } else { vec![draw(r, rng); n] }
 }
 
 /// Zero the channels of dropped conditions in place; `channels` lists each condition's channel
@@ -93,7 +89,12 @@ mod tests {
         assert!(differ);
         // Zeroing: depth channels 0..3 of a 6-channel sample with 4 elements per channel.
         let mut x = vec![1.0f32; 24];
-        apply(&mut x, &Kept { depth: false, canny: true, traj: true, rays: true }, &[(0..3, |k| k.depth), (3..6, |k| k.canny)], 4);
+        apply(
+            &mut x,
+            &Kept { depth: false, canny: true, traj: true, rays: true },
+            &[(0..3, |k| k.depth), (3..6, |k| k.canny)],
+            4,
+        );
         assert!(x[..12].iter().all(|v| *v == 0.0) && x[12..].iter().all(|v| *v == 1.0));
     }
 }

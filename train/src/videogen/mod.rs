@@ -1,11 +1,9 @@
 //! `train videogen`: the multi-view Cosmos DiT trained as the authors' trainer does (data,
-//! codec, objective, dropout, loop) and the long-episode generation `infer videogen` runs.
+//! objective, dropout, loop). The codec, the model spec and generation (which validation runs)
+//! are `models::vae::codec` and `models::videogen`.
 
-pub mod codec;
 pub mod config;
 pub mod data;
 pub mod dropout;
-pub mod generate;
-pub mod load;
 pub mod objective;
 pub mod trainer;

@@ -7,13 +7,13 @@
 //! - loss: mean over (C, T, H, W) of (F − target)²·(1 − cond_mask), then over `B·V` — as
 //!   released the mean divides by all frames, memory ones included (scale T_future/T).
 
-use super::config::{Prediction, Reference, VideoModel};
 use burn::prelude::*;
 use rand::Rng;
 
 /// The memory frames' noise ratios r (sorted pair of U(0, `max`) draws, spread linearly).
 pub fn memory_ratios(n_mem: usize, max: f64, rng: &mut impl Rng) -> Vec<f64> {
-    let (mut a, mut b) = (rng.gen_range(0.0..max.max(f64::MIN_POSITIVE)), rng.gen_range(0.0..max.max(f64::MIN_POSITIVE)));
+    let (mut a, mut b) =
+        (rng.gen_range(0.0..max.max(f64::MIN_POSITIVE)), rng.gen_range(0.0..max.max(f64::MIN_POSITIVE)));
     if a > b {
         std::mem::swap(&mut a, &mut b);
     }
@@ -30,7 +30,13 @@ fn frame_weights(n_frames: usize, ratios: &[Vec<f64>]) -> (Vec<f32>, Vec<f32>) {
 /// `x0`, `noise`: `[B·V, C, T, H, W]`; `sigma[b]` per sample (rows b·V … b·V+V−1); `ratios[r]`
 /// the memory-frame noise ratios of row r (drawn per (b, v) row as released). Returns (noisy
 /// input, velocity target).
-pub fn noisy_and_target<B: Backend>(x0: Tensor<B, 5>, noise: Tensor<B, 5>, sigma: &[f64], views: usize, ratios: &[Vec<f64>]) -> (Tensor<B, 5>, Tensor<B, 5>) {
+pub fn noisy_and_target<B: Backend>(
+    x0: Tensor<B, 5>,
+    noise: Tensor<B, 5>,
+    sigma: &[f64],
+    views: usize,
+    ratios: &[Vec<f64>],
+) -> (Tensor<B, 5>, Tensor<B, 5>) {
     let [bv, _, t, _, _] = x0.dims();
     assert_eq!(ratios.len(), bv, "one ratio list per row");
     let dev = x0.device();
@@ -84,21 +90,13 @@ impl SigmaBuckets {
     }
 }
 
-/// The reference of a `residual` head `[BV, C, 1, h, w]` (None for the other heads): the first
-/// or the last of the `n_prev` memory frames of `lat` (`model.reference`). With the first, copy
-/// errors cannot compound in long generation (it is always the episode's first generated frame);
-/// with the last (the frame before the chunk), `reference_jitter` teaches the model to correct
-/// them. The first of the two tried without jitter: colours drifted darker over 30 chunks.
-pub fn reference_frame<B: Backend>(lat: &Tensor<B, 5>, m: &VideoModel, n_prev: usize) -> Option<Tensor<B, 5>> {
-    (m.prediction == Prediction::Residual).then(|| lat.clone().narrow(2, if m.reference == Reference::Last { n_prev - 1 } else { 0 }, 1))
-}
-
 /// The training degradation of a reference `[R, C, 1, h, w]`: gain and offset U(−a, a) per
 /// (row, channel), a 3×3 box blur (edges averaged over the pixels inside) for half of the rows.
 pub fn degrade_reference<B: Backend>(r: Tensor<B, 5>, a: f64, rng: &mut impl Rng) -> Tensor<B, 5> {
     let [rows, c, _, h, w] = r.dims();
     let dev = r.device();
-    let u = |rng: &mut dyn rand::RngCore, n: usize| -> Vec<f32> { (0..n).map(|_| rng.gen_range(-a..a) as f32).collect() };
+    let u =
+        |rng: &mut dyn rand::RngCore, n: usize| -> Vec<f32> { (0..n).map(|_| rng.gen_range(-a..a) as f32).collect() };
     let gain = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
     let offset = Tensor::<B, 1>::from_floats(u(rng, rows * c).as_slice(), &dev).reshape([rows, c, 1, 1]);
     let blur: Vec<f32> = (0..rows).map(|_| if rng.gen_bool(0.5) { 1.0 } else { 0.0 }).collect();
@@ -126,7 +124,7 @@ mod tests {
         let v = |x: Tensor<Flex, 5>, r: usize, f: usize| x.slice([r..r + 1, 0..1, f..f + 1, 0..1, 0..1]).into_scalar();
         // Memory frame 0 with r = 0 stays clean at any σ; frame 1 (r = 0.5) carries σ·r noise.
         assert_eq!(v(noisy.clone(), 0, 0), 2.0);
-        assert!((v(noisy.clone(), 0, 1) - (0.5 * 2.0 + 0.5 * -1.0)).abs() < 1e-6);
+        assert!((v(noisy.clone(), 0, 1) - (0.5 * 2.0 + -0.5)).abs() < 1e-6);
         assert!((v(noisy.clone(), 2, 1) - (0.75 * 2.0 + 0.25 * 0.5)).abs() < 1e-6);
         // Future frames: (1 − σ)·x0 + σ·n, the same for both views of a sample.
         assert_eq!(v(noisy.clone(), 0, 4), -1.0);
@@ -140,7 +138,11 @@ mod tests {
         assert!(masked_mse(pred, target.clone(), &mask).into_scalar().abs() < 1e-9);
         let off = masked_mse(target.clone() + 1.0, target.clone(), &mask).into_scalar();
         assert!((off - 0.6).abs() < 1e-6, "{off}");
-        let rows = masked_mse_rows(target.clone() + 1.0, target, &mask).into_data().convert::<f32>().into_vec::<f32>().unwrap();
+        let rows = masked_mse_rows(target.clone() + 1.0, target, &mask)
+            .into_data()
+            .convert::<f32>()
+            .into_vec::<f32>()
+            .unwrap();
         assert_eq!(rows.len(), bv);
         assert!(rows.iter().all(|r| (r - 0.6).abs() < 1e-6), "{rows:?}");
         let mut b = SigmaBuckets::default();

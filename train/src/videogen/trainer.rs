@@ -12,25 +12,25 @@
 //! Deviations: the released 8-bit AdamW (bitsandbytes) is a full-precision AdamW here; the
 //! warm-up is `lr·(t+1)/warmup` (torch's `constant_with_warmup` starts from 0 at step 0).
 
-use super::codec::Codec;
 use super::config::{Prediction, VideogenConfig};
 use super::data::{Batch, episodes, sample, train_batch};
 use super::dropout::{DropoutRates, Kept, apply, draw_batch};
-use super::generate::{GenOptions, Generator, latent_conditions};
-use super::objective::{SigmaBuckets, degrade_reference, masked_mse_rows, memory_ratios, noisy_and_target, reference_frame};
-pub use super::load::{RunParts, Trained, load_parts, load_run};
+use super::objective::{SigmaBuckets, degrade_reference, masked_mse_rows, memory_ratios, noisy_and_target};
+use crate::checkpoint::{self, RunState};
+use crate::error::TrainError;
 use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
-use crate::recon::checkpoint::{self, RunState};
-use crate::recon::data::rng_for;
-use crate::recon::trainer::TrainError;
+use crate::run::rng_for;
 use burn::module::AutodiffModule;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 use data::vgep::{COND_CHANNELS, Enabled, Episode};
 use models::diffusion::FlowMatch;
+use models::vae::codec::Codec;
+use models::videogen::generate::{GenOptions, Generator, latent_conditions, reference_frame};
 use models::videogen::import::Reinit;
 use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
+use models::videogen::spec::{read_prompt, write_prompt};
 use rand::Rng;
 use rand_distr::Distribution;
 use std::path::{Path, PathBuf};
@@ -39,51 +39,46 @@ use std::sync::Arc;
 #[derive(Clone, Debug, serde::Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
-    Start { first_step: u64, steps: u64, train_episodes: usize, val_episodes: usize, parameters: usize },
-    Log { msg: String },
+    Start {
+        first_step: u64,
+        steps: u64,
+        train_episodes: usize,
+        val_episodes: usize,
+        parameters: usize,
+    },
+    Log {
+        msg: String,
+    },
     /// `loss_by_sigma`: the mean loss of the samples in each of 8 σ buckets over (0, 1] since
     /// the last logged step (null where none fell).
-    Step { step: u64, loss: f64, lr: f64, grad_norm: f64, samples_per_s: f64, loss_by_sigma: Vec<Option<f64>> },
-    Eval { step: u64, psnr: f64, ssim: f64, video: PathBuf },
-    Checkpoint { step: u64, dir: PathBuf },
+    Step {
+        step: u64,
+        loss: f64,
+        lr: f64,
+        grad_norm: f64,
+        samples_per_s: f64,
+        loss_by_sigma: Vec<Option<f64>>,
+    },
+    Eval {
+        step: u64,
+        psnr: f64,
+        ssim: f64,
+        video: PathBuf,
+    },
+    Checkpoint {
+        step: u64,
+        dir: PathBuf,
+    },
 }
 
 /// The DiT configuration of `cfg`, checked against the codec's latent channels.
 pub fn model_config(cfg: &VideogenConfig, latent_channels: usize) -> Result<CosmosMvConfig, TrainError> {
-    let m = CosmosMvConfig::preset(&cfg.model.preset, cfg.model.views).map_err(TrainError::Config)?;
-    let mut m = m;
-    let extra = cfg.model.prediction.reference_channels(latent_channels);
-    if extra > 0 {
-        if cfg.data.n_previous == 0 {
-            return Err(TrainError::Config("model.prediction = \"residual\" needs data.n_previous ≥ 1 (its reference is a memory frame)".into()));
-        }
-        // The reference frame's channels are ours (no released checkpoint has them).
-        m.embed.in_channels += extra;
-    }
-    let want = latent_channels + COND_CHANNELS + 1 + extra;
-    if m.embed.in_channels != want || m.out_channels != latent_channels {
-        return Err(TrainError::Config(format!(
-            "model.preset `{}` takes {} input / {} output channels; codec `{}` needs {want} (latent {latent_channels} + 15 conditions + mask + {extra} reference) / {latent_channels}",
-            cfg.model.preset, m.embed.in_channels, m.out_channels, cfg.model.codec
-        )));
-    }
-    Ok(m)
+    Ok(models::videogen::spec::model_config(&cfg.model, cfg.data.n_previous, latent_channels)?)
 }
 
 /// The codec of `cfg` (`pixel`, or `wan` from the `model.vae` folder).
 pub fn codec<B: Backend>(cfg: &VideogenConfig, device: &B::Device) -> Result<Codec<B>, TrainError> {
-    match cfg.model.codec.as_str() {
-        "pixel" => Ok(Codec::Pixel),
-        "wan" => {
-            if cfg.model.vae.is_empty() {
-                return Err(TrainError::Config("model.codec = \"wan\" needs model.vae (the Cosmos-Predict2 `vae/` folder)".into()));
-            }
-            let (c, vae) = models::vae::load_vae::<B>(Path::new(&cfg.model.vae), device)?;
-            let tiling = (cfg.data.sample_size[0] > 256).then(models::vae::Tiling::default);
-            Ok(Codec::Wan { cfg: c, vae, tiling })
-        }
-        o => Err(TrainError::Config(format!("model.codec `{o}` is not known (wan, pixel)"))),
-    }
+    Ok(models::videogen::spec::codec(&cfg.model, cfg.data.sample_size, device)?)
 }
 
 /// The constant prompt embedding `[1, L, text_dim]`: `model.prompt` (tensor `prompt`) or a
@@ -92,48 +87,27 @@ pub fn prompt(cfg: &VideogenConfig, text_dim: usize) -> Result<(Vec<usize>, Vec<
     if cfg.model.prompt.is_empty() {
         let mut rng = rng_for(cfg.run.seed, 0x7e47);
         let n = cfg.model.prompt_tokens.max(1);
-        return Ok((vec![1, n, text_dim], (0..n * text_dim).map(|_| rand_distr::StandardNormal.sample(&mut rng)).collect()));
+        return Ok((
+            vec![1, n, text_dim],
+            (0..n * text_dim).map(|_| rand_distr::StandardNormal.sample(&mut rng)).collect(),
+        ));
     }
-    read_prompt(Path::new(&cfg.model.prompt), text_dim)
-}
-
-/// Read a prompt file (safetensors, f32 tensor `prompt` of shape `[1, L, text_dim]`).
-pub fn read_prompt(path: &Path, text_dim: usize) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
-    let bytes = std::fs::read(path).map_err(|e| data::DataError::io(path, e))?;
-    parse_prompt(&bytes, path, text_dim)
-}
-
-/// [`read_prompt`] on the file's bytes (`path` names them in errors).
-pub fn parse_prompt(bytes: &[u8], path: &Path, text_dim: usize) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
-    let bad = |m: String| TrainError::Data(data::DataError::invalid(path, m));
-    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| bad(e.to_string()))?;
-    let t = st.tensor("prompt").map_err(|e| bad(format!("tensor `prompt`: {e}")))?;
-    let shape = t.shape().to_vec();
-    if t.dtype() != safetensors::Dtype::F32 || shape.len() != 3 || shape[0] != 1 || shape[2] != text_dim {
-        return Err(bad(format!("tensor `prompt` must be f32 [1, L, {text_dim}], found {:?} {shape:?}", t.dtype())));
-    }
-    let v: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-    if v.iter().any(|x| !x.is_finite()) {
-        return Err(bad("tensor `prompt` holds NaN or infinite values".into()));
-    }
-    Ok((shape, v))
-}
-
-/// Write the prompt beside the checkpoints (inference reads it from the run folder).
-pub fn write_prompt(path: &Path, shape: &[usize], v: &[f32]) -> Result<(), TrainError> {
-    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
-    let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.to_vec(), &bytes).map_err(|e| TrainError::Config(e.to_string()))?;
-    let out = safetensors::serialize(vec![("prompt".to_string(), view)], None).map_err(|e| TrainError::Config(e.to_string()))?;
-    data::atomic::write_bytes(path, &out)?;
-    Ok(())
+    Ok(read_prompt(Path::new(&cfg.model.prompt), text_dim)?)
 }
 
 pub fn dropout_rates(cfg: &VideogenConfig) -> DropoutRates {
     let c = &cfg.conditions;
-    DropoutRates { depth: c.depth_dropout, canny: c.canny_dropout, all: c.all_dropout, traj: c.traj_dropout, rays: c.rays_dropout }
+    DropoutRates {
+        depth: c.depth_dropout,
+        canny: c.canny_dropout,
+        all: c.all_dropout,
+        traj: c.traj_dropout,
+        rays: c.rays_dropout,
+    }
 }
 
-const CHANNELS: [(std::ops::Range<usize>, fn(&Kept) -> bool); 4] = [(0..3, |k| k.traj), (3..9, |k| k.rays), (9..12, |k| k.depth), (12..15, |k| k.canny)];
+const CHANNELS: [(std::ops::Range<usize>, fn(&Kept) -> bool); 4] =
+    [(0..3, |k| k.traj), (3..9, |k| k.rays), (9..12, |k| k.depth), (12..15, |k| k.canny)];
 
 /// The loss of one batch (differentiable in the DiT) and, per sample, (σ, its loss).
 pub struct BatchLoss<B: Backend> {
@@ -142,7 +116,15 @@ pub struct BatchLoss<B: Backend> {
 }
 
 /// The released loss of one batch (differentiable in the DiT).
-pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, codec: &Codec<B::InnerBackend>, prompt: &Tensor<B::InnerBackend, 3>, b: &Batch, cfg: &VideogenConfig, rng: &mut impl Rng) -> BatchLoss<B> {
+pub fn batch_loss<B: AutodiffBackend>(
+    m: &CosmosMvConfig,
+    dit: &CosmosMvDit<B>,
+    codec: &Codec<B::InnerBackend>,
+    prompt: &Tensor<B::InnerBackend, 3>,
+    b: &Batch,
+    cfg: &VideogenConfig,
+    rng: &mut impl Rng,
+) -> BatchLoss<B> {
     let dev = prompt.device();
     let (v, np) = (cfg.model.views, cfg.data.n_previous);
     let rows = b.samples * v;
@@ -157,28 +139,45 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
         apply(&mut cond[r * per_row..(r + 1) * per_row], &kept[r / v], &CHANNELS, b.t * b.h * b.w);
     }
     let cond = latent_conditions(cond, rows, (b.t, b.h, b.w), np, t - np, (lh, lw));
-    let cond = Tensor::<B::InnerBackend, 1>::from_floats(cond.as_slice(), &dev).reshape([rows, COND_CHANNELS, t, lh, lw]);
+    let cond =
+        Tensor::<B::InnerBackend, 1>::from_floats(cond.as_slice(), &dev).reshape([rows, COND_CHANNELS, t, lh, lw]);
     let fm = FlowMatch::cosmos();
     let sigma: Vec<f64> = (0..b.samples).map(|_| fm.train_sigma(rng.r#gen::<f64>())).collect();
-    let ratios: Vec<Vec<f64>> = (0..rows).map(|_| memory_ratios(np, cfg.conditions.noise_to_first_frame, rng)).collect();
+    let ratios: Vec<Vec<f64>> =
+        (0..rows).map(|_| memory_ratios(np, cfg.conditions.noise_to_first_frame, rng)).collect();
     let noise: Vec<f32> = (0..rows * c * t * lh * lw).map(|_| rand_distr::StandardNormal.sample(rng)).collect();
     let noise = Tensor::<B::InnerBackend, 1>::from_floats(noise.as_slice(), &dev).reshape([rows, c, t, lh, lw]);
     let x0 = lat.clone();
     let reference = reference_frame(&lat, &cfg.model, np).map(|r| {
-        let r = if cfg.model.reference_jitter > 0.0 { degrade_reference(r, cfg.model.reference_jitter, rng) } else { r };
+        let r =
+            if cfg.model.reference_jitter > 0.0 { degrade_reference(r, cfg.model.reference_jitter, rng) } else { r };
         r.expand([rows, c, t, lh, lw])
     });
     let (noisy, target) = noisy_and_target(lat, noise, &sigma, v, &ratios);
     let mask_f: Vec<f32> = (0..t).map(|k| if k < np { 1.0 } else { 0.0 }).collect();
-    let mask = Tensor::<B::InnerBackend, 1>::from_floats(mask_f.as_slice(), &dev).reshape([1, 1, t, 1, 1]).expand([rows, 1, t, lh, lw]);
+    let mask = Tensor::<B::InnerBackend, 1>::from_floats(mask_f.as_slice(), &dev)
+        .reshape([1, 1, t, 1, 1])
+        .expand([rows, 1, t, lh, lw]);
     // Network timestep: σ on future frames (RF t = σ in training), σ_cond's t on memory frames.
     let tc = FlowMatch::model_t(fm.sigma_cond) as f32;
-    let tv: Vec<f32> = (0..rows).flat_map(|r| (0..t).map(|k| if k < np { tc } else { sigma[r / v] as f32 }).collect::<Vec<_>>()).collect();
+    let tv: Vec<f32> = (0..rows)
+        .flat_map(|r| (0..t).map(|k| if k < np { tc } else { sigma[r / v] as f32 }).collect::<Vec<_>>())
+        .collect();
     let tt = Tensor::<B::InnerBackend, 1>::from_floats(tv.as_slice(), &dev).reshape([rows, t]);
     let text = prompt.clone().expand([b.samples, prompt.dims()[1], prompt.dims()[2]]);
     let pad = Tensor::<B::InnerBackend, 4>::zeros([1, 1, lh, lw], &dev);
-    let x = Tensor::<B, 5>::from_inner(Tensor::cat([vec![noisy, cond], reference.iter().cloned().collect()].concat(), 1));
-    let (pred, _) = dit.forward(m, x, Tensor::from_inner(mask), Tensor::from_inner(tt), Tensor::from_inner(text), Some(Tensor::from_inner(pad)), v, Some(30.0));
+    let x =
+        Tensor::<B, 5>::from_inner(Tensor::cat([vec![noisy, cond], reference.iter().cloned().collect()].concat(), 1));
+    let (pred, _) = dit.forward(
+        m,
+        x,
+        Tensor::from_inner(mask),
+        Tensor::from_inner(tt),
+        Tensor::from_inner(text),
+        Some(Tensor::from_inner(pad)),
+        v,
+        Some(30.0),
+    );
     // x0 prediction: the loss is the x0 MSE (uniform over σ).
     let target = match (cfg.model.prediction, reference) {
         (Prediction::Velocity, _) => target,
@@ -187,38 +186,33 @@ pub fn batch_loss<B: AutodiffBackend>(m: &CosmosMvConfig, dit: &CosmosMvDit<B>, 
     };
     let per_row = masked_mse_rows(pred, Tensor::from_inner(target), &mask_f);
     let rows_v: Vec<f32> = per_row.clone().inner().into_data().convert::<f32>().into_vec().expect("f32 losses");
-    let by_sigma = (0..b.samples).map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64)).collect();
+    let by_sigma = (0..b.samples)
+        .map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64))
+        .collect();
     BatchLoss { loss: per_row.mean(), by_sigma }
-}
-
-/// Frames as RGB images with the three views side by side (and the truth above, when given).
-pub fn side_by_side(frames: &[[Vec<f32>; 3]], truth: Option<&[[Vec<f32>; 3]]>, (h, w): (usize, usize)) -> Vec<data::video::RgbFrame> {
-    let rows = 1 + truth.is_some() as usize;
-    frames
-        .iter()
-        .enumerate()
-        .map(|(f, views)| {
-            let mut img = data::video::RgbFrame::new((3 * w) as u32, (rows * h) as u32);
-            for (row, src) in std::iter::once(truth.map(|t| &t[f])).flatten().chain(std::iter::once(views)).enumerate() {
-                for (v, planar) in src.iter().enumerate() {
-                    let rgb = data::vgep::to_rgb(planar, (h, w));
-                    for y in 0..h {
-                        let (a, b) = (((row * h + y) * 3 * w + v * w) * 3, y * w * 3);
-                        img.data[a..a + 3 * w].copy_from_slice(&rgb.data[b..b + 3 * w]);
-                    }
-                }
-            }
-            img
-        })
-        .collect()
 }
 
 /// Generate the first chunk of every held-out episode; mean PSNR/SSIM over its future frames and
 /// the side-by-side video (truth above) of the first episode.
-pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &VideogenConfig, video: &Path) -> Result<(f64, f64), TrainError> {
+pub fn validate<B: Backend>(
+    g: &Generator<'_, B>,
+    val: &[Arc<Episode>],
+    cfg: &VideogenConfig,
+    video: &Path,
+) -> Result<(f64, f64), TrainError> {
     let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
     let c = &cfg.conditions;
-    let o = GenOptions { size: (h, w), chunk: cfg.data.chunk, n_prev: cfg.data.n_previous, steps: cfg.conditions.sample_steps, on: Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny }, off_by_four: false, max_frames: Some(cfg.data.chunk + 1), window_depth_range: false, seed: cfg.run.seed };
+    let o = GenOptions {
+        size: (h, w),
+        chunk: cfg.data.chunk,
+        n_prev: cfg.data.n_previous,
+        steps: cfg.conditions.sample_steps,
+        on: Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny },
+        off_by_four: false,
+        max_frames: Some(cfg.data.chunk + 1),
+        window_depth_range: false,
+        seed: cfg.run.seed,
+    };
     let (mut p, mut s, mut k) = (0.0, 0.0, 0usize);
     for (e, ep) in val.iter().enumerate() {
         let made = g.episode(ep, &o, &mut |_, _| {})?;
@@ -234,7 +228,8 @@ pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &Vi
         }
         if e == 0 {
             let s = 64u32.div_ceil(2 * h as u32).max(1);
-            let sheets: Vec<_> = side_by_side(&made, Some(&tf), (h, w)).iter().map(|f| f.upscaled(s)).collect();
+            let sheets: Vec<_> =
+                data::vgep::side_by_side(&made, Some(&tf), (h, w)).iter().map(|f| f.upscaled(s)).collect();
             data::video::write_video(video, data::video::VideoCodec::Av1, 10, &sheets)?;
         }
     }
@@ -243,7 +238,12 @@ pub fn validate<B: Backend>(g: &Generator<'_, B>, val: &[Arc<Episode>], cfg: &Vi
 
 /// Build the DiT (random init, or `model.init` loaded strictly / with the GE-Sim patch
 /// re-initialisation when `model.reinit_patch_embed`).
-pub fn build<B: Backend>(cfg: &VideogenConfig, m: &CosmosMvConfig, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<CosmosMvDit<B>, TrainError> {
+pub fn build<B: Backend>(
+    cfg: &VideogenConfig,
+    m: &CosmosMvConfig,
+    device: &B::Device,
+    on: &mut dyn FnMut(&Event),
+) -> Result<CosmosMvDit<B>, TrainError> {
     B::seed(device, cfg.run.seed);
     let mut dit = m.init::<B>(device);
     if cfg.model.prediction == Prediction::Residual && cfg.model.init.is_empty() {
@@ -256,11 +256,20 @@ pub fn build<B: Backend>(cfg: &VideogenConfig, m: &CosmosMvConfig, device: &B::D
     if !cfg.model.init.is_empty() {
         let p = Path::new(&cfg.model.init);
         if p.extension().is_some_and(|e| e == "bpk") {
-            models::vggt::import::load_burnpack(&mut dit, p)?;
+            models::import::load_burnpack(&mut dit, p)?;
         } else {
-            let r = dit.load_checkpoint(m, p, if cfg.model.reinit_patch_embed { Reinit::PatchEmbed } else { Reinit::Strict })?;
+            let r = dit.load_checkpoint(
+                m,
+                p,
+                if cfg.model.reinit_patch_embed { Reinit::PatchEmbed } else { Reinit::Strict },
+            )?;
             for (k, s) in r.reinitialised {
-                on(&Event::Log { msg: format!("{}: `{k}` has shape {s:?} there; re-initialised (model.reinit_patch_embed)", p.display()) });
+                on(&Event::Log {
+                    msg: format!(
+                        "{}: `{k}` has shape {s:?} there; re-initialised (model.reinit_patch_embed)",
+                        p.display()
+                    ),
+                });
             }
         }
     }
@@ -281,10 +290,18 @@ impl<B: AutodiffBackend> TrainOutput<B> {
 }
 
 /// The EMA weights of a checkpoint folder (`ema.bpk`).
-pub const EMA_FILE: &str = "ema.bpk";
+pub use models::videogen::load::EMA_FILE;
 
 /// Run (or resume) training into `run_dir`; `stop_after` ends early after that many steps.
-pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: &Path, resume: bool, stop_after: Option<u64>, device: &B::Device, on: &mut dyn FnMut(&Event)) -> Result<TrainOutput<B>, TrainError> {
+pub fn train<B: AutodiffBackend>(
+    cfg: &VideogenConfig,
+    resolved: &str,
+    run_dir: &Path,
+    resume: bool,
+    stop_after: Option<u64>,
+    device: &B::Device,
+    on: &mut dyn FnMut(&Event),
+) -> Result<TrainOutput<B>, TrainError> {
     std::fs::create_dir_all(run_dir.join("samples")).map_err(|e| data::DataError::io(run_dir, e))?;
     let (tr, val) = episodes(cfg)?;
     if tr.is_empty() {
@@ -293,15 +310,24 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
     let codec = codec::<B::InnerBackend>(cfg, device)?;
     let m = model_config(cfg, codec.channels())?;
     let f = codec.spatial_factor() * m.embed.patch[1];
-    if cfg.data.sample_size[0] % f != 0 || cfg.data.sample_size[1] % f != 0 {
-        return Err(TrainError::Config(format!("data.sample_size {:?} must be divisible by {f} (codec × patch)", cfg.data.sample_size)));
+    if !cfg.data.sample_size[0].is_multiple_of(f) || !cfg.data.sample_size[1].is_multiple_of(f) {
+        return Err(TrainError::Config(format!(
+            "data.sample_size {:?} must be divisible by {f} (codec × patch)",
+            cfg.data.sample_size
+        )));
     }
     let mut dit = build::<B>(cfg, &m, device, on)?;
     let (ps, pv) = prompt(cfg, m.block.text_dim)?;
     write_prompt(&run_dir.join("prompt.safetensors"), &ps, &pv)?;
     let prompt_t = Tensor::<B::InnerBackend, 1>::from_floats(pv.as_slice(), device).reshape([ps[0], ps[1], ps[2]]);
     let o = &cfg.optim;
-    let mut opt = AdamW::<B>::new(AdamWConfig { betas: o.betas, eps: o.eps, weight_decay: o.weight_decay, clip_grad_norm: o.clip_grad_norm, groups: vec![Group { prefix: String::new(), lr: o.lr, frozen: false }] });
+    let mut opt = AdamW::<B>::new(AdamWConfig {
+        betas: o.betas,
+        eps: o.eps,
+        weight_decay: o.weight_decay,
+        clip_grad_norm: o.clip_grad_norm,
+        groups: vec![Group { prefix: String::new(), lr: o.lr, frozen: false }],
+    });
     let mut step = 0u64;
     let mut ema = (o.ema_decay > 0.0).then(|| dit.valid());
     if resume && let Some(dir) = checkpoint::latest(run_dir) {
@@ -310,26 +336,46 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
             let p = dir.join(EMA_FILE);
             *e = dit.valid();
             if p.is_file() {
-                models::vggt::import::load_burnpack(e, &p)?;
+                models::import::load_burnpack(e, &p)?;
             } else {
-                on(&Event::Log { msg: format!("{}: no EMA weights in this checkpoint; the average restarts from its weights", dir.display()) });
+                on(&Event::Log {
+                    msg: format!(
+                        "{}: no EMA weights in this checkpoint; the average restarts from its weights",
+                        dir.display()
+                    ),
+                });
             }
         }
     }
     if o.bf16 {
-        on(&Event::Log { msg: "optim.bf16: burn has no autocast; this run computes in f32 (see README, videogen)".into() });
+        on(&Event::Log {
+            msg: "optim.bf16: burn has no autocast; this run computes in f32 (see README, videogen)".into(),
+        });
     }
     let total = cfg.run.steps as u64;
     // After the warm-up: a cosine from lr to optim.min_lr, constant (released) without one.
     let sched = Schedule { total, warmup: o.warmup_steps as u64, min_lr: o.min_lr.unwrap_or(o.lr) };
     let end = stop_after.map_or(total, |n| (step + n).min(total));
-    on(&Event::Start { first_step: step, steps: total, train_episodes: tr.len(), val_episodes: val.len(), parameters: dit.num_params() });
+    on(&Event::Start {
+        first_step: step,
+        steps: total,
+        train_episodes: tr.len(),
+        val_episodes: val.len(),
+        parameters: dit.num_params(),
+    });
     let accum = cfg.run.accum_steps.max(1) as u64;
     let c = cfg.clone();
-    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| train_batch(&tr, &c, &mut rng_for(c.run.seed, k)));
+    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| {
+        train_batch(&tr, &c, &mut rng_for(c.run.seed, k))
+    });
     let mut log = crate::run::MetricsLog::open(run_dir)?;
     let mut buckets = SigmaBuckets::default();
-    let state = |step: u64| RunState { step, seed: cfg.run.seed, git_revision: crate::config::git_revision(), config: resolved.to_string() };
+    let state = |step: u64| RunState {
+        step,
+        seed: cfg.run.seed,
+        git_revision: data::config::git_revision(),
+        config: resolved.to_string(),
+    };
     while step < end {
         let t0 = std::time::Instant::now();
         // `accum_steps` micro-batches per optimizer step (batch k = step·accum + micro), each
@@ -339,7 +385,9 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         let (mut value, mut samples) = (0.0, 0);
         for micro in 0..accum {
             let k = step * accum + micro;
-            let b = rx[(k % rx.len() as u64) as usize].recv().map_err(|_| TrainError::Config("data worker stopped".into()))??;
+            let b = rx[(k % rx.len() as u64) as usize]
+                .recv()
+                .map_err(|_| TrainError::Config("data worker stopped".into()))??;
             let mut rng = rng_for(cfg.run.seed ^ 0x5eed, k);
             let BatchLoss { loss, by_sigma } = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
             for (s, l) in by_sigma {
@@ -361,14 +409,21 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
             ema = Some(crate::ema::update(e, &dit.valid(), crate::ema::decay_at(o.ema_decay, step)));
         }
         step += 1;
-        let logged = step % cfg.run.log_every.max(1) as u64 == 0 || step == end;
+        let logged = step.is_multiple_of(cfg.run.log_every.max(1) as u64) || step == end;
         let loss_by_sigma = if logged { buckets.take() } else { vec![] };
-        let ev = Event::Step { step, loss: value, lr: sched.lr(o.lr, step - 1), grad_norm: norm, samples_per_s: samples as f64 / t0.elapsed().as_secs_f64(), loss_by_sigma };
+        let ev = Event::Step {
+            step,
+            loss: value,
+            lr: sched.lr(o.lr, step - 1),
+            grad_norm: norm,
+            samples_per_s: samples as f64 / t0.elapsed().as_secs_f64(),
+            loss_by_sigma,
+        };
         if logged {
             log.write(&ev)?;
         }
         on(&ev);
-        let every = |n: usize| (n > 0 && step % n as u64 == 0) || step == total;
+        let every = |n: usize| (n > 0 && step.is_multiple_of(n as u64)) || step == total;
         if every(cfg.run.eval_every) && !val.is_empty() {
             let inner = ema.clone().unwrap_or_else(|| dit.valid());
             let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone(), model: &cfg.model };
@@ -380,7 +435,7 @@ pub fn train<B: AutodiffBackend>(cfg: &VideogenConfig, resolved: &str, run_dir: 
         }
         if every(cfg.run.checkpoint_every) || step == end {
             let dir = checkpoint::save_with(run_dir, &dit, &opt, &state(step), |tmp| match &ema {
-                Some(e) => Ok(models::vggt::import::save_burnpack(e, &tmp.join(EMA_FILE))?),
+                Some(e) => Ok(models::import::save_burnpack(e, &tmp.join(EMA_FILE))?),
                 None => Ok(()),
             })?;
             on(&Event::Checkpoint { step, dir });

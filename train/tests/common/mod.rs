@@ -1,4 +1,5 @@
-//! What the video-model tests share: a small synthetic world and the tiny CPU config over it.
+//! What the training tests share: small synthetic worlds (frame folders for `train recon`,
+//! episodes for `train videogen`) and the tiny video config over one.
 // Each test file uses a different subset.
 #![allow(dead_code)]
 
@@ -8,10 +9,41 @@ use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
 use std::path::{Path, PathBuf};
 use train::videogen::config::VideogenConfig;
 
+/// One real-flavour and one sim-flavour 60-frame episode at 128×96 as frame folders
+/// `dir/real`, `dir/sim` (every 20th frame).
+pub fn recon_frames(dir: &Path) {
+    for (flavor, seed, name) in [(data::synth::Flavor::Real, 5, "real"), (data::synth::Flavor::Sim, 6, "sim")] {
+        let cfg = data::synth::SynthConfig {
+            flavor,
+            episodes: 1,
+            frames: 60,
+            seed,
+            width: 128,
+            height: 96,
+            task_id: 9001,
+            with_cup: false,
+            param_layout: data::synth::ParamLayout::Beta,
+        };
+        let root = dir.join(format!("{name}_raw"));
+        data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episode");
+        data::synth::export::export_frames(&root, flavor, &dir.join(name), 20).expect("frame folders");
+    }
+}
+
 /// `episodes` synthetic 60-frame episodes at 96×72 (seed 21) under `dir/world`.
 pub fn world(dir: &Path, episodes: usize) -> PathBuf {
     let root = dir.join("world");
-    let cfg = data::synth::SynthConfig { flavor: data::synth::Flavor::Real, episodes, frames: 60, seed: 21, width: 96, height: 72, task_id: 9001, with_cup: false, param_layout: data::synth::ParamLayout::Beta };
+    let cfg = data::synth::SynthConfig {
+        flavor: data::synth::Flavor::Real,
+        episodes,
+        frames: 60,
+        seed: 21,
+        width: 96,
+        height: 72,
+        task_id: 9001,
+        with_cup: false,
+        param_layout: data::synth::ParamLayout::Beta,
+    };
     data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episodes");
     root
 }
@@ -19,9 +51,16 @@ pub fn world(dir: &Path, episodes: usize) -> PathBuf {
 /// `configs/videogen/synth_tiny.toml` over `root` at 24×32, with `extra` overrides.
 pub fn config(root: &Path, extra: &[&str]) -> (VideogenConfig, String) {
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/videogen/synth_tiny.toml");
-    let mut sets = vec![format!("data.roots=[\"{}\"]", root.display()), "data.sample_size=[24, 32]".into(), "data.sample_n_frames=12".into(), "data.batch_size=2".into(), "data.val_episodes=1".into(), "run.log_every=1".into()];
+    let mut sets = vec![
+        format!("data.roots=[\"{}\"]", root.display()),
+        "data.sample_size=[24, 32]".into(),
+        "data.sample_n_frames=12".into(),
+        "data.batch_size=2".into(),
+        "data.val_episodes=1".into(),
+        "run.log_every=1".into(),
+    ];
     sets.extend(extra.iter().map(|s| s.to_string()));
-    let l = train::config::load(&base, &sets).expect("config");
+    let l = data::config::load(&base, &sets).expect("config");
     (l.parse().expect("schema"), l.resolved())
 }
 

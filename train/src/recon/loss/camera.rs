@@ -37,12 +37,20 @@ fn parts<B: Backend>(pred: Tensor<B, 3>, gt: Tensor<B, 3>, sel: &Tensor<B, 3>, n
 
 fn selection<B: Backend>(valid: &[bool], device: &B::Device) -> (Tensor<B, 3>, usize) {
     let v: Vec<f32> = valid.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-    (Tensor::<B, 1>::from_floats(v.as_slice(), device).reshape([valid.len(), 1, 1]), valid.iter().filter(|&&b| b).count())
+    (
+        Tensor::<B, 1>::from_floats(v.as_slice(), device).reshape([valid.len(), 1, 1]),
+        valid.iter().filter(|&&b| b).count(),
+    )
 }
 
 /// Upstream `compute_camera_loss`: stage i of n weighted `gamma^(n−1−i)`, each part averaged
 /// over stages; `valid[b]` = frame 0 of sequence b has more than 100 valid pixels.
-pub fn upstream_camera<B: Backend>(pred_list: &[Tensor<B, 3>], gt: Tensor<B, 3>, valid: &[bool], cfg: &CameraConfig) -> CameraTerms<B> {
+pub fn upstream_camera<B: Backend>(
+    pred_list: &[Tensor<B, 3>],
+    gt: Tensor<B, 3>,
+    valid: &[bool],
+    cfg: &CameraConfig,
+) -> CameraTerms<B> {
     let n = pred_list.len();
     let dev = gt.device();
     let (sel, n_sel) = selection::<B>(valid, &dev);
@@ -58,14 +66,24 @@ pub fn upstream_camera<B: Backend>(pred_list: &[Tensor<B, 3>], gt: Tensor<B, 3>,
         }
     }
     let (t, r, fl) = (t / n as f64, r / n as f64, fl / n as f64);
-    CameraTerms { camera: t.clone() * cfg.weight_trans + r.clone() * cfg.weight_rot + fl.clone() * cfg.weight_focal, t, r, fl }
+    CameraTerms {
+        camera: t.clone() * cfg.weight_trans + r.clone() * cfg.weight_rot + fl.clone() * cfg.weight_focal,
+        t,
+        r,
+        fl,
+    }
 }
 
 /// The authors' released `camera_loss` on the final pose encoding `[B, S, 9]`: the loop runs
 /// over frames with `frame_weights[i]` (released: `[0.2, 1, 1]` for 3 frames, otherwise
 /// `0.6^(S−1−i)`), each frame's parts averaged over the selected samples (`sim[b]`), summed and
 /// divided by S; `camera = T + R + 0.5·FL`. No sim sample: zero.
-pub fn released_camera<B: Backend>(pred: Tensor<B, 3>, gt: Tensor<B, 3>, sim: &[bool], frame_weights: &[f64]) -> CameraTerms<B> {
+pub fn released_camera<B: Backend>(
+    pred: Tensor<B, 3>,
+    gt: Tensor<B, 3>,
+    sim: &[bool],
+    frame_weights: &[f64],
+) -> CameraTerms<B> {
     let s = pred.dims()[1];
     let dev = gt.device();
     let (sel, n_sel) = selection::<B>(sim, &dev);

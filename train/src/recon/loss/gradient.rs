@@ -7,7 +7,14 @@ use burn::prelude::*;
 use burn::tensor::Bool;
 
 /// `(pred, gt, mask, conf)` with pred/gt `[N, H, W, C]`, mask/conf `[N, H, W]`.
-pub fn gradient_loss<B: Backend>(pred: Tensor<B, 4>, gt: Tensor<B, 4>, mask: Tensor<B, 3, Bool>, conf: Option<Tensor<B, 3>>, gamma: f64, alpha: f64) -> Tensor<B, 1> {
+pub fn gradient_loss<B: Backend>(
+    pred: Tensor<B, 4>,
+    gt: Tensor<B, 4>,
+    mask: Tensor<B, 3, Bool>,
+    conf: Option<Tensor<B, 3>>,
+    gamma: f64,
+    alpha: f64,
+) -> Tensor<B, 1> {
     let [n, h, w, c] = pred.dims();
     let m = mask.unsqueeze_dim::<4>(3).expand([n, h, w, c]);
     let divisor = count(&m);
@@ -36,7 +43,14 @@ pub fn gradient_loss<B: Backend>(pred: Tensor<B, 4>, gt: Tensor<B, 4>, mask: Ten
 /// Cross product along the last axis.
 fn cross<B: Backend>(a: Tensor<B, 4>, b: Tensor<B, 4>) -> Tensor<B, 4> {
     let c = |t: &Tensor<B, 4>, i: usize| t.clone().narrow(3, i, 1);
-    Tensor::cat(vec![c(&a, 1) * c(&b, 2) - c(&a, 2) * c(&b, 1), c(&a, 2) * c(&b, 0) - c(&a, 0) * c(&b, 2), c(&a, 0) * c(&b, 1) - c(&a, 1) * c(&b, 0)], 3)
+    Tensor::cat(
+        vec![
+            c(&a, 1) * c(&b, 2) - c(&a, 2) * c(&b, 1),
+            c(&a, 2) * c(&b, 0) - c(&a, 0) * c(&b, 2),
+            c(&a, 0) * c(&b, 1) - c(&a, 1) * c(&b, 0),
+        ],
+        3,
+    )
 }
 
 /// Upstream `point_map_to_normal`: normals `[4·N, H, W, 3]` (up×left, left×down, down×right,
@@ -53,8 +67,12 @@ fn normals<B: Backend>(p: Tensor<B, 4>, mask: Tensor<B, 3, Bool>, eps: f64) -> (
     let pts = pad(p);
     let at = |dy: usize, dx: usize| pts.clone().narrow(1, dy, h).narrow(2, dx, w);
     let center = at(1, 1);
-    let (up, left, down, right) = (at(0, 1) - center.clone(), at(1, 0) - center.clone(), at(2, 1) - center.clone(), at(1, 2) - center);
-    let nrm = Tensor::cat(vec![cross(up.clone(), left.clone()), cross(left, down.clone()), cross(down, right.clone()), cross(right, up)], 0);
+    let (up, left, down, right) =
+        (at(0, 1) - center.clone(), at(1, 0) - center.clone(), at(2, 1) - center.clone(), at(1, 2) - center);
+    let nrm = Tensor::cat(
+        vec![cross(up.clone(), left.clone()), cross(left, down.clone()), cross(down, right.clone()), cross(right, up)],
+        0,
+    );
     // F.normalize: x / max(‖x‖, eps), written as sqrt(max(‖x‖², eps²)) so that the gradient
     // at ‖x‖ = 0 is 0 (as torch's) rather than NaN.
     let len = nrm.clone().powf_scalar(2.0).sum_dim(3).clamp_min(eps * eps).sqrt();
@@ -69,13 +87,28 @@ fn normals<B: Backend>(p: Tensor<B, 4>, mask: Tensor<B, 3, Bool>, eps: f64) -> (
     let mat = |dy: usize, dx: usize| mp.clone().narrow(1, dy, h).narrow(2, dx, w);
     let cm = mat(1, 1);
     let (mu, ml, md, mr) = (mat(0, 1), mat(1, 0), mat(2, 1), mat(1, 2));
-    let v = Tensor::cat(vec![mu.clone().bool_and(cm.clone()).bool_and(ml.clone()), ml.bool_and(cm.clone()).bool_and(md.clone()), md.bool_and(cm.clone()).bool_and(mr.clone()), mr.bool_and(cm).bool_and(mu)], 0);
+    let v = Tensor::cat(
+        vec![
+            mu.clone().bool_and(cm.clone()).bool_and(ml.clone()),
+            ml.bool_and(cm.clone()).bool_and(md.clone()),
+            md.bool_and(cm.clone()).bool_and(mr.clone()),
+            mr.bool_and(cm).bool_and(mu),
+        ],
+        0,
+    );
     (nrm, v.squeeze_dim::<3>(3))
 }
 
 /// Upstream `normal_loss` (cos_eps 1e-8): 1 − cos between predicted and true normals where
 /// both are valid; 0 with fewer than 10 valid normals.
-pub fn normal_loss<B: Backend>(pred: Tensor<B, 4>, gt: Tensor<B, 4>, mask: Tensor<B, 3, Bool>, conf: Option<Tensor<B, 3>>, gamma: f64, alpha: f64) -> Tensor<B, 1> {
+pub fn normal_loss<B: Backend>(
+    pred: Tensor<B, 4>,
+    gt: Tensor<B, 4>,
+    mask: Tensor<B, 3, Bool>,
+    conf: Option<Tensor<B, 3>>,
+    gamma: f64,
+    alpha: f64,
+) -> Tensor<B, 1> {
     let eps = 1e-8;
     let (pn, valid) = normals(pred.clone(), mask.clone(), eps);
     let (gn, _) = normals(gt, mask, eps);
@@ -110,7 +143,15 @@ pub enum GradKind {
 
 /// Upstream `gradient_loss_multi_scale_wrapper`: mean over 4 (grad) or 3 (normal) scales of
 /// the term on `[:, ::2^s, ::2^s]`.
-pub fn multi_scale<B: Backend>(kind: GradKind, pred: Tensor<B, 4>, gt: Tensor<B, 4>, mask: Tensor<B, 3, Bool>, conf: Tensor<B, 3>, gamma: f64, alpha: f64) -> Tensor<B, 1> {
+pub fn multi_scale<B: Backend>(
+    kind: GradKind,
+    pred: Tensor<B, 4>,
+    gt: Tensor<B, 4>,
+    mask: Tensor<B, 3, Bool>,
+    conf: Tensor<B, 3>,
+    gamma: f64,
+    alpha: f64,
+) -> Tensor<B, 1> {
     let (scales, normal, with_conf) = match kind {
         GradKind::None => return (pred * 0.0).sum(),
         GradKind::Grad => (4, false, false),
@@ -121,7 +162,8 @@ pub fn multi_scale<B: Backend>(kind: GradKind, pred: Tensor<B, 4>, gt: Tensor<B,
     let mut total: Option<Tensor<B, 1>> = None;
     for s in 0..scales {
         let step = 1 << s;
-        let (p, g, m) = (subsample(pred.clone(), step), subsample(gt.clone(), step), subsample_mask(mask.clone(), step));
+        let (p, g, m) =
+            (subsample(pred.clone(), step), subsample(gt.clone(), step), subsample_mask(mask.clone(), step));
         let c = with_conf.then(|| subsample(conf.clone(), step));
         let t = if normal { normal_loss(p, g, m, c, gamma, alpha) } else { gradient_loss(p, g, m, c, gamma, alpha) };
         total = Some(match total {

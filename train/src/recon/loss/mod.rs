@@ -39,7 +39,13 @@ pub struct Predictions<B: Backend> {
 
 impl<B: Backend> Predictions<B> {
     pub fn from_output(o: models::vggt::VggtOutput<B>) -> Option<Self> {
-        Some(Predictions { pose_enc_list: o.pose_enc_list, depth: o.depth?, depth_conf: o.depth_conf?, world_points: o.world_points?, world_points_conf: o.world_points_conf? })
+        Some(Predictions {
+            pose_enc_list: o.pose_enc_list,
+            depth: o.depth?,
+            depth_conf: o.depth_conf?,
+            world_points: o.world_points?,
+            world_points_conf: o.world_points_conf?,
+        })
     }
 }
 
@@ -65,11 +71,16 @@ impl<B: Backend> Targets<B> {
             Tensor::from_data(TensorData::new(v.to_vec(), shape), device)
         }
         let hw = h * w;
-        let frame0_valid = (0..b).map(|i| bt.point_masks[i * s * hw..][..hw].iter().filter(|&&m| m).count() > 100).collect();
+        let frame0_valid =
+            (0..b).map(|i| bt.point_masks[i * s * hw..][..hw].iter().filter(|&&m| m).count() > 100).collect();
         Targets {
             depth: f(&bt.depths, [b, s, h, w, 1], device),
             world_points: f(&bt.world_points, [b, s, h, w, 3], device),
-            mask: Tensor::<B, 1, Bool>::from_data(TensorData::new(bt.point_masks.clone(), [bt.point_masks.len()]), device).reshape([b, s, h, w]),
+            mask: Tensor::<B, 1, Bool>::from_data(
+                TensorData::new(bt.point_masks.clone(), [bt.point_masks.len()]),
+                device,
+            )
+            .reshape([b, s, h, w]),
             pose_enc: f(&bt.pose_encoding(), [b, s, 9], device),
             is_sim: bt.is_sim.clone(),
             frame0_valid,
@@ -80,7 +91,9 @@ impl<B: Backend> Targets<B> {
     pub fn sim_mask(&self) -> Tensor<B, 4, Bool> {
         let [b, s, h, w] = self.mask.dims();
         let sel: Vec<bool> = self.is_sim.clone();
-        let sel = Tensor::<B, 1, Bool>::from_data(TensorData::new(sel, [b]), &self.mask.device()).reshape([b, 1, 1, 1]).expand([b, s, h, w]);
+        let sel = Tensor::<B, 1, Bool>::from_data(TensorData::new(sel, [b]), &self.mask.device())
+            .reshape([b, 1, 1, 1])
+            .expand([b, s, h, w]);
         self.mask.clone().bool_and(sel)
     }
 }
@@ -123,7 +136,10 @@ pub struct LossTerms<B: Backend> {
 impl<B: Backend> LossTerms<B> {
     /// Host values of every term, objective first.
     pub fn values(&self) -> Vec<(&'static str, f64)> {
-        std::iter::once(("objective", &self.objective)).chain(self.terms.iter().map(|(n, t)| (*n, t))).map(|(n, t)| (n, t.clone().into_scalar().elem::<f64>())).collect()
+        std::iter::once(("objective", &self.objective))
+            .chain(self.terms.iter().map(|(n, t)| (*n, t)))
+            .map(|(n, t)| (n, t.clone().into_scalar().elem::<f64>()))
+            .collect()
     }
 }
 
@@ -136,25 +152,90 @@ pub fn objective<B: Backend>(p: &Predictions<B>, t: &Targets<B>, cfg: &LossConfi
 }
 
 fn hybrid<B: Backend>(p: &Predictions<B>, t: &Targets<B>, cfg: &LossConfig) -> LossTerms<B> {
-    let cam = released_camera(p.pose_enc_list.last().expect("camera head").clone(), t.pose_enc.clone(), &t.is_sim, &cfg.camera_frame_weights);
-    let d = released_term(p.depth.clone(), t.depth.clone(), t.mask.clone(), p.depth_conf.clone(), cfg.conf_gamma, cfg.conf_alpha, true);
-    let pt = released_term(p.world_points.clone(), t.world_points.clone(), t.sim_mask(), p.world_points_conf.clone(), cfg.conf_gamma, cfg.conf_alpha, true);
-    let objective = cam.camera.clone() * cfg.camera + pt.conf.clone() * cfg.point + d.conf.clone() * cfg.depth + (d.grad.clone() + pt.grad.clone()) * cfg.gradient;
+    let cam = released_camera(
+        p.pose_enc_list.last().expect("camera head").clone(),
+        t.pose_enc.clone(),
+        &t.is_sim,
+        &cfg.camera_frame_weights,
+    );
+    let d = released_term(
+        p.depth.clone(),
+        t.depth.clone(),
+        t.mask.clone(),
+        p.depth_conf.clone(),
+        cfg.conf_gamma,
+        cfg.conf_alpha,
+        true,
+    );
+    let pt = released_term(
+        p.world_points.clone(),
+        t.world_points.clone(),
+        t.sim_mask(),
+        p.world_points_conf.clone(),
+        cfg.conf_gamma,
+        cfg.conf_alpha,
+        true,
+    );
+    let objective = cam.camera.clone() * cfg.camera
+        + pt.conf.clone() * cfg.point
+        + d.conf.clone() * cfg.depth
+        + (d.grad.clone() + pt.grad.clone()) * cfg.gradient;
     LossTerms {
         objective,
-        terms: vec![("loss_camera", cam.camera), ("loss_T", cam.t), ("loss_R", cam.r), ("loss_FL", cam.fl), ("loss_conf_depth", d.conf), ("loss_reg_depth", d.reg), ("loss_grad_depth", d.grad), ("loss_conf_point", pt.conf), ("loss_reg_point", pt.reg), ("loss_grad_point", pt.grad)],
+        terms: vec![
+            ("loss_camera", cam.camera),
+            ("loss_T", cam.t),
+            ("loss_R", cam.r),
+            ("loss_FL", cam.fl),
+            ("loss_conf_depth", d.conf),
+            ("loss_reg_depth", d.reg),
+            ("loss_grad_depth", d.grad),
+            ("loss_conf_point", pt.conf),
+            ("loss_reg_point", pt.reg),
+            ("loss_grad_point", pt.grad),
+        ],
     }
 }
 
 fn vggt<B: Backend>(p: &Predictions<B>, t: &Targets<B>, cfg: &LossConfig) -> LossTerms<B> {
     let cc = CameraConfig { gamma: cfg.vggt_camera_gamma, weight_trans: 1.0, weight_rot: 1.0, weight_focal: 0.5 };
     let cam = upstream_camera(&p.pose_enc_list, t.pose_enc.clone(), &t.frame0_valid, &cc);
-    let rc = |g: GradKind| RegConfig { gamma: cfg.conf_gamma, alpha: cfg.conf_alpha, gradient: g, valid_range: cfg.vggt_valid_range };
-    let d = upstream_term(p.depth.clone(), t.depth.clone(), t.mask.clone(), p.depth_conf.clone(), &rc(cfg.vggt_depth_gradient));
-    let pt = upstream_term(p.world_points.clone(), t.world_points.clone(), t.mask.clone(), p.world_points_conf.clone(), &rc(cfg.vggt_point_gradient));
-    let objective = cam.camera.clone() * cfg.camera + (d.conf.clone() + d.reg.clone() + d.grad.clone() * cfg.gradient) * cfg.depth + (pt.conf.clone() + pt.reg.clone() + pt.grad.clone() * cfg.gradient) * cfg.point;
+    let rc = |g: GradKind| RegConfig {
+        gamma: cfg.conf_gamma,
+        alpha: cfg.conf_alpha,
+        gradient: g,
+        valid_range: cfg.vggt_valid_range,
+    };
+    let d = upstream_term(
+        p.depth.clone(),
+        t.depth.clone(),
+        t.mask.clone(),
+        p.depth_conf.clone(),
+        &rc(cfg.vggt_depth_gradient),
+    );
+    let pt = upstream_term(
+        p.world_points.clone(),
+        t.world_points.clone(),
+        t.mask.clone(),
+        p.world_points_conf.clone(),
+        &rc(cfg.vggt_point_gradient),
+    );
+    let objective = cam.camera.clone() * cfg.camera
+        + (d.conf.clone() + d.reg.clone() + d.grad.clone() * cfg.gradient) * cfg.depth
+        + (pt.conf.clone() + pt.reg.clone() + pt.grad.clone() * cfg.gradient) * cfg.point;
     LossTerms {
         objective,
-        terms: vec![("loss_camera", cam.camera), ("loss_T", cam.t), ("loss_R", cam.r), ("loss_FL", cam.fl), ("loss_conf_depth", d.conf), ("loss_reg_depth", d.reg), ("loss_grad_depth", d.grad), ("loss_conf_point", pt.conf), ("loss_reg_point", pt.reg), ("loss_grad_point", pt.grad)],
+        terms: vec![
+            ("loss_camera", cam.camera),
+            ("loss_T", cam.t),
+            ("loss_R", cam.r),
+            ("loss_FL", cam.fl),
+            ("loss_conf_depth", d.conf),
+            ("loss_reg_depth", d.reg),
+            ("loss_grad_depth", d.grad),
+            ("loss_conf_point", pt.conf),
+            ("loss_reg_point", pt.reg),
+            ("loss_grad_point", pt.grad),
+        ],
     }
 }

@@ -11,7 +11,11 @@ use burn::tensor::Bool;
 /// difference; otherwise `sqrt(max(Σd², 1e-24))`, whose gradient at 0 is 0 like torch's norm.
 pub fn distance<B: Backend>(pred: Tensor<B, 5>, gt: Tensor<B, 5>) -> Tensor<B, 4> {
     let d = gt - pred;
-    if d.dims()[4] == 1 { d.abs().squeeze_dim::<4>(4) } else { d.powf_scalar(2.0).sum_dim(4).clamp_min(1e-24).sqrt().squeeze_dim::<4>(4) }
+    if d.dims()[4] == 1 {
+        d.abs().squeeze_dim::<4>(4)
+    } else {
+        d.powf_scalar(2.0).sum_dim(4).clamp_min(1e-24).sqrt().squeeze_dim::<4>(4)
+    }
 }
 
 /// The three outputs of a regression term.
@@ -34,16 +38,40 @@ pub struct RegConfig {
 
 /// Upstream `regression_loss` (`compute_depth_loss` / `compute_point_loss` without the < 100
 /// guard, which the caller applies): pred/gt `[B, S, H, W, C]`, mask/conf `[B, S, H, W]`.
-pub fn regression_loss<B: Backend>(pred: Tensor<B, 5>, gt: Tensor<B, 5>, mask: Tensor<B, 4, Bool>, conf: Tensor<B, 4>, cfg: &RegConfig) -> RegTerms<B> {
+pub fn regression_loss<B: Backend>(
+    pred: Tensor<B, 5>,
+    gt: Tensor<B, 5>,
+    mask: Tensor<B, 4, Bool>,
+    conf: Tensor<B, 4>,
+    cfg: &RegConfig,
+) -> RegTerms<B> {
     let [b, s, h, w, c] = pred.dims();
     let reg = fix(distance(pred.clone(), gt.clone()));
     let conf_l = fix(reg.clone() * conf.clone() * cfg.gamma - conf.clone().log() * cfg.alpha);
-    let grad = multi_scale(cfg.gradient, pred.reshape([b * s, h, w, c]), gt.reshape([b * s, h, w, c]), mask.clone().reshape([b * s, h, w]), conf.reshape([b * s, h, w]), cfg.gamma, cfg.alpha);
-    RegTerms { conf: quantile_filtered_mean(conf_l, &mask, cfg.valid_range), reg: quantile_filtered_mean(reg, &mask, cfg.valid_range), grad }
+    let grad = multi_scale(
+        cfg.gradient,
+        pred.reshape([b * s, h, w, c]),
+        gt.reshape([b * s, h, w, c]),
+        mask.clone().reshape([b * s, h, w]),
+        conf.reshape([b * s, h, w]),
+        cfg.gamma,
+        cfg.alpha,
+    );
+    RegTerms {
+        conf: quantile_filtered_mean(conf_l, &mask, cfg.valid_range),
+        reg: quantile_filtered_mean(reg, &mask, cfg.valid_range),
+        grad,
+    }
 }
 
 /// Upstream `compute_{depth,point}_loss`: zero (with a graph) when fewer than 100 pixels are valid.
-pub fn upstream_term<B: Backend>(pred: Tensor<B, 5>, gt: Tensor<B, 5>, mask: Tensor<B, 4, Bool>, conf: Tensor<B, 4>, cfg: &RegConfig) -> RegTerms<B> {
+pub fn upstream_term<B: Backend>(
+    pred: Tensor<B, 5>,
+    gt: Tensor<B, 5>,
+    mask: Tensor<B, 4, Bool>,
+    conf: Tensor<B, 4>,
+    cfg: &RegConfig,
+) -> RegTerms<B> {
     if count(&mask) < 100 {
         let z = (pred * 0.0).mean();
         return RegTerms { conf: z.clone(), reg: z.clone(), grad: z };
@@ -55,7 +83,15 @@ pub fn upstream_term<B: Backend>(pred: Tensor<B, 5>, gt: Tensor<B, 5>, mask: Ten
 /// no normalisation, no quantile filter, the mean of the first frame's terms plus the mean of
 /// the other frames' terms, and the 4-scale gradient loss without confidence, also split by
 /// frame and summed. `mask` must already hold the sample selection (sim only for points).
-pub fn released_term<B: Backend>(pred: Tensor<B, 5>, gt: Tensor<B, 5>, mask: Tensor<B, 4, Bool>, conf: Tensor<B, 4>, gamma: f64, alpha: f64, gradient: bool) -> RegTerms<B> {
+pub fn released_term<B: Backend>(
+    pred: Tensor<B, 5>,
+    gt: Tensor<B, 5>,
+    mask: Tensor<B, 4, Bool>,
+    conf: Tensor<B, 4>,
+    gamma: f64,
+    alpha: f64,
+    gradient: bool,
+) -> RegTerms<B> {
     let [b, s, h, w, c] = pred.dims();
     let reg = fix(distance(pred.clone(), gt.clone()));
     let conf_l = fix(reg.clone() * conf.clone() * gamma - conf.log() * alpha);

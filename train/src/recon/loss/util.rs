@@ -12,7 +12,11 @@ pub fn fix<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
 
 /// Mean of `x` over `mask` (`mask` broadcast to `x`'s shape, positions outside contribute
 /// neither value nor gradient); `count` = number of true elements (computed by the caller).
-pub fn masked_mean<B: Backend, const D: usize>(x: Tensor<B, D>, mask: &Tensor<B, D, Bool>, count: usize) -> Tensor<B, 1> {
+pub fn masked_mean<B: Backend, const D: usize>(
+    x: Tensor<B, D>,
+    mask: &Tensor<B, D, Bool>,
+    count: usize,
+) -> Tensor<B, 1> {
     if count == 0 {
         return (x * 0.0).mean();
     }
@@ -35,7 +39,11 @@ pub fn round_half_even(x: f64) -> f64 {
 /// k-th smallest, k = round(q·(n−1)) + 1 (capped at 100), and the mean runs over the values
 /// below it when more than 1000 remain. Deviation: above 1e8 values upstream first draws a
 /// random 1M subsample; here the threshold is always exact.
-pub fn quantile_filtered_mean<B: Backend, const D: usize>(x: Tensor<B, D>, mask: &Tensor<B, D, Bool>, q: f64) -> Tensor<B, 1> {
+pub fn quantile_filtered_mean<B: Backend, const D: usize>(
+    x: Tensor<B, D>,
+    mask: &Tensor<B, D, Bool>,
+    q: f64,
+) -> Tensor<B, 1> {
     let n = count(mask);
     if n == 0 {
         return (x * 0.0).mean();
@@ -62,7 +70,9 @@ pub fn subsample<B: Backend, const D: usize>(x: Tensor<B, D>, step: usize) -> Te
     }
     let dims = x.dims();
     let dev = x.device();
-    let idx = |len: usize| Tensor::<B, 1, Int>::from_ints((0..len).step_by(step).map(|i| i as i32).collect::<Vec<_>>().as_slice(), &dev);
+    let idx = |len: usize| {
+        Tensor::<B, 1, Int>::from_ints((0..len).step_by(step).map(|i| i as i32).collect::<Vec<_>>().as_slice(), &dev)
+    };
     x.select(1, idx(dims[1])).select(2, idx(dims[2]))
 }
 
@@ -74,6 +84,8 @@ pub fn subsample_mask<B: Backend, const D: usize>(m: Tensor<B, D, Bool>, step: u
     }
     let dims = m.dims();
     let dev = m.device();
-    let idx = |len: usize| Tensor::<B, 1, Int>::from_ints((0..len).step_by(step).map(|i| i as i32).collect::<Vec<_>>().as_slice(), &dev);
+    let idx = |len: usize| {
+        Tensor::<B, 1, Int>::from_ints((0..len).step_by(step).map(|i| i as i32).collect::<Vec<_>>().as_slice(), &dev)
+    };
     m.int().select(1, idx(dims[1])).select(2, idx(dims[2])).equal_elem(1)
 }

@@ -1,13 +1,12 @@
 //! 3×3 (padding 1) / 1×1 stride-1 convolution with its own backward for `Autodiff<Flex>`.
 //! Flex's conv backward costs ~2.1 s for the DPT head's 32→32 conv at 3 × 294×518 against
-//! 0.25 s forward. Here both gradients reuse the per-tap GEMM scheme of `host_conv.rs`:
+//! 0.25 s forward. Here both gradients reuse the per-tap GEMM scheme of `conv.rs`:
 //! `dX` is the same convolution of `dY` with the kernel flipped and its channels swapped
 //! (stride 1, "same" padding), and `dW_t = Σ_pixels dY · X_pad(shifted by tap t)ᵀ`, one GEMM per
 //! tap and image; `db = Σ dY`.
 
-use super::host_attention::host_f32;
-use super::host_attention_grad::flex_tensor;
-use super::host_conv::conv_kernel;
+use super::buf::{flex_tensor, host_f32};
+use super::conv::conv_kernel;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -39,7 +38,6 @@ struct Saved {
 
 #[derive(Debug)]
 struct ConvBackward;
-
 
 impl Backward<Flex, 3> for ConvBackward {
     type State = Saved;
@@ -78,7 +76,9 @@ impl Backward<Flex, 3> for ConvBackward {
         }
         if let Some(node) = pb {
             let hw = h * w;
-            let db: Vec<f32> = (0..cout).map(|co| (0..n).map(|i| dy[(i * cout + co) * hw..][..hw].iter().sum::<f32>()).sum()).collect();
+            let db: Vec<f32> = (0..cout)
+                .map(|co| (0..n).map(|i| dy[(i * cout + co) * hw..][..hw].iter().sum::<f32>()).sum())
+                .collect();
             grads.register::<Flex>(node.id, flex_tensor(db, [cout]));
         }
     }
@@ -97,7 +97,8 @@ fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usiz
     for i in 0..n {
         for c in 0..cin {
             for y in 0..h {
-                xp[(i * cin + c) * plane + (y + p) * wp + p..][..w].copy_from_slice(&x[((i * cin + c) * h + y) * w..][..w]);
+                xp[(i * cin + c) * plane + (y + p) * wp + p..][..w]
+                    .copy_from_slice(&x[((i * cin + c) * h + y) * w..][..w]);
             }
         }
         for c in 0..cout {
@@ -119,9 +120,29 @@ fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usiz
                     let (dy_, dx_) = (t / kk, t % kk);
                     for i in 0..n {
                         // dW_t[Cout, Cin] (+)= dY[Cout, m] · X_pad_shifted[m, Cin]
-                        // SAFETY: the views stay inside `dyg` and `xp` (see host_conv.rs).
+                        // SAFETY: the views stay inside `dyg` and `xp` (see conv.rs).
                         unsafe {
-                            gemm::gemm(cout, cin, m, dwt.as_mut_ptr(), 1, cin as isize, i > 0, dyg.as_ptr().add(i * cout * h * wp), 1, (h * wp) as isize, xp.as_ptr().add(i * cin * plane + dy_ * wp + dx_), plane as isize, 1, 1.0, 1.0, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                cout,
+                                cin,
+                                m,
+                                dwt.as_mut_ptr(),
+                                1,
+                                cin as isize,
+                                i > 0,
+                                dyg.as_ptr().add(i * cout * h * wp),
+                                1,
+                                (h * wp) as isize,
+                                xp.as_ptr().add(i * cin * plane + dy_ * wp + dx_),
+                                plane as isize,
+                                1,
+                                1.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                         }
                     }
                 }
@@ -140,14 +161,24 @@ fn conv_autodiff(conv: &Conv2d<AD>, x: Tensor<AD, 4>) -> Tensor<AD, 4> {
     let bias = conv.bias.as_ref().map(|b| b.val()).unwrap_or_else(|| Tensor::<AD, 1>::zeros([cout], &dev));
     let has_bias = conv.bias.is_some();
     let (xa, wa, ba) = (x.into_primitive().tensor(), weight.into_primitive().tensor(), bias.into_primitive().tensor());
-    let inner = |p: &burn::tensor::ops::FloatTensor<Flex>| Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(p.clone()));
+    let inner =
+        |p: &burn::tensor::ops::FloatTensor<Flex>| Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(p.clone()));
     let xs = host_f32(inner(&xa.primitive));
     let wt = host_f32(inner(&wa.primitive).permute([2, 3, 0, 1]));
-    let bs = has_bias.then(|| host_f32(Tensor::<Flex, 1>::from_primitive(TensorPrimitive::Float(ba.primitive.clone()))));
+    let bs =
+        has_bias.then(|| host_f32(Tensor::<Flex, 1>::from_primitive(TensorPrimitive::Float(ba.primitive.clone()))));
     let dims = [n, cin, cout, h, w];
     let y = conv_kernel(&xs, &wt, bs.as_deref(), dims, kk);
     let out = flex_tensor(y, [n, cout, h, w]);
-    let out = match ConvBackward.prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([xa.node.clone(), wa.node.clone(), ba.node.clone()]).compute_bound().stateful() {
+    let out = match ConvBackward
+        .prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([
+            xa.node.clone(),
+            wa.node.clone(),
+            ba.node.clone(),
+        ])
+        .compute_bound()
+        .stateful()
+    {
         OpsKind::Tracked(prep) => prep.finish(Saved { x: Arc::new(xs), wt: Arc::new(wt), dims, kk }, out),
         OpsKind::UnTracked(prep) => prep.finish(out),
     };
@@ -164,9 +195,12 @@ mod tests {
     #[test]
     fn gradients_match_burn_conv_for_3x3_and_1x1() {
         let dev = Default::default();
-        for (k, pad, bias, (n, cin, cout, h, w)) in [(3, 1, true, (2, 5, 7, 9, 11)), (3, 1, false, (1, 3, 4, 6, 1)), (1, 0, true, (2, 6, 3, 4, 5))] {
+        for (k, pad, bias, (n, cin, cout, h, w)) in
+            [(3, 1, true, (2, 5, 7, 9, 11)), (3, 1, false, (1, 3, 4, 6, 1)), (1, 0, true, (2, 6, 3, 4, 5))]
+        {
             let padding = if pad == 1 { PaddingConfig2d::Explicit(1, 1, 1, 1) } else { PaddingConfig2d::Valid };
-            let conv: Conv2d<AD> = Conv2dConfig::new([cin, cout], [k, k]).with_padding(padding).with_bias(bias).init(&dev);
+            let conv: Conv2d<AD> =
+                Conv2dConfig::new([cin, cout], [k, k]).with_padding(padding).with_bias(bias).init(&dev);
             crate::nn::materialize(&conv);
             let x = Tensor::<AD, 4>::random([n, cin, h, w], Distribution::Normal(0.0, 1.0), &dev).require_grad();
             let r = Tensor::<AD, 4>::random([n, cout, h, w], Distribution::Normal(0.0, 1.0), &dev);
@@ -176,7 +210,11 @@ mod tests {
             let (g1, g2) = ((got * r.clone()).sum().backward(), (want * r).sum().backward());
             let tol = Tolerance::rel_abs(1e-4, 1e-4);
             x.grad(&g1).expect("dx").into_data().assert_approx_eq::<f32>(&x.grad(&g2).unwrap().into_data(), tol);
-            conv.weight.grad(&g1).expect("dw").into_data().assert_approx_eq::<f32>(&conv.weight.grad(&g2).unwrap().into_data(), tol);
+            conv.weight
+                .grad(&g1)
+                .expect("dw")
+                .into_data()
+                .assert_approx_eq::<f32>(&conv.weight.grad(&g2).unwrap().into_data(), tol);
             if let Some(b) = &conv.bias {
                 b.grad(&g1).expect("db").into_data().assert_approx_eq::<f32>(&b.grad(&g2).unwrap().into_data(), tol);
             }

@@ -6,31 +6,31 @@
 //! the same output (the two padding columns of each row are computed and dropped). Flex's own conv runs the DPT head's 32→32 3×3 conv at 294×518 at 33 GFLOP/s.
 //! Same maths as `Conv2d::forward`; the test compares them.
 
-use super::host_attention::{SendPtr, host_f32};
+use super::buf::{SendPtr, host_f32};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
-use burn::tensor::{DType, TensorData};
+use burn::tensor::TensorData;
 
-/// `conv.forward(x)`, on the host path when it applies.
-pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
+/// Whether the host kernels compute `conv`: stride 1, no dilation or groups, 3×3 with padding 1
+/// or 1×1 without.
+pub(crate) fn supported<B: Backend>(conv: &Conv2d<B>) -> bool {
     let k = conv.kernel_size;
     let pad = match conv.padding {
         PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => Some(a),
         PaddingConfig2d::Valid => Some(0),
         _ => None,
     };
-    let shape_ok = conv.stride == [1, 1] && conv.dilation == [1, 1] && conv.groups == 1 && ((k == [3, 3] && pad == Some(1)) || (k == [1, 1] && pad == Some(0)));
-    if !shape_ok || x.dtype() != DType::F32 {
-        return conv.forward(x);
-    }
-    let x = match super::host_conv_grad::try_conv2d(conv, x) {
-        Ok(y) => return y,
-        Err(x) => x,
-    };
-    if B::ad_enabled(&x.device()) || !super::fast::host_backend::<B>() {
-        return conv.forward(x);
-    }
+    conv.stride == [1, 1]
+        && conv.dilation == [1, 1]
+        && conv.groups == 1
+        && ((k == [3, 3] && pad == Some(1)) || (k == [1, 1] && pad == Some(0)))
+}
+
+/// `conv.forward(x)` on host buffers; `B` is Flex, `x` f32 and `supported(conv)` (checked by
+/// the dispatch in `super`).
+pub(crate) fn host_conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
+    let k = conv.kernel_size;
     let dev = x.device();
     let [n, cin, h, w] = x.dims();
     let kk = k[0];
@@ -45,10 +45,19 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
 
 /// The host forward on buffers: `xs` `[N, Cin, H, W]`, `wt` per tap `[k·k][Cout][Cin]`,
 /// `bias` `[Cout]`; returns `[N, Cout, H, W]` (k = 3 with padding 1, or k = 1).
-pub(crate) fn conv_kernel(xs: &[f32], wt: &[f32], bias: Option<&[f32]>, [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
+pub(crate) fn conv_kernel(
+    xs: &[f32],
+    wt: &[f32],
+    bias: Option<&[f32]>,
+    [n, cin, cout, h, w]: [usize; 5],
+    kk: usize,
+) -> Vec<f32> {
     // The raw-pointer loops below rely on these lengths.
     assert!(kk == 1 || kk == 3, "kernel size {kk} (1 or 3)");
-    assert!(xs.len() == n * cin * h * w && wt.len() == kk * kk * cout * cin, "conv buffers do not match [{n}, {cin}, {cout}, {h}, {w}] k {kk}");
+    assert!(
+        xs.len() == n * cin * h * w && wt.len() == kk * kk * cout * cin,
+        "conv buffers do not match [{n}, {cin}, {cout}, {h}, {w}] k {kk}"
+    );
     assert!(bias.is_none_or(|b| b.len() == cout), "conv bias does not match {cout} outputs");
     let p = kk / 2;
     let wp = w + 2 * p;
@@ -86,14 +95,36 @@ pub(crate) fn conv_kernel(xs: &[f32], wt: &[f32], bias: Option<&[f32]>, [n, cin,
                         // acc[Cout, m] (+)= W_t[Cout, Cin] · padded[Cin, m shifted by the tap]
                         // SAFETY: indices stay inside `padded` (see the module comment) and `acc`.
                         unsafe {
-                            gemm::gemm(cout, m, cin, acc.as_mut_ptr(), 1, (band * wp) as isize, t > 0, wt.as_ptr().add(t * cin * cout), 1, cin as isize, padded.as_ptr().add(dy * wp + dx), 1, plane as isize, 1.0, 1.0, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                cout,
+                                m,
+                                cin,
+                                acc.as_mut_ptr(),
+                                1,
+                                (band * wp) as isize,
+                                t > 0,
+                                wt.as_ptr().add(t * cin * cout),
+                                1,
+                                cin as isize,
+                                padded.as_ptr().add(dy * wp + dx),
+                                1,
+                                plane as isize,
+                                1.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                         }
                     }
                     for co in 0..cout {
                         let b = bias.map_or(0.0, |b| b[co]);
                         for yy in 0..rows {
                             // SAFETY: jobs write disjoint (image, row band) cells of `out`.
-                            let o = unsafe { std::slice::from_raw_parts_mut(dst.0.add(((img * cout + co) * h + y0 + yy) * w), w) };
+                            let o = unsafe {
+                                std::slice::from_raw_parts_mut(dst.0.add(((img * cout + co) * h + y0 + yy) * w), w)
+                            };
                             for (v, &a) in o.iter_mut().zip(&acc[co * band * wp + yy * wp..][..w]) {
                                 *v = a + b;
                             }
@@ -116,11 +147,17 @@ mod tests {
     #[test]
     fn matches_burn_conv_for_3x3_and_1x1_with_and_without_bias() {
         let dev = Default::default();
-        for (k, pad, bias, (n, cin, cout, h, w)) in [(3, 1, true, (2, 5, 7, 9, 11)), (3, 1, false, (1, 3, 4, 1, 6)), (1, 0, true, (2, 6, 3, 4, 5))] {
+        for (k, pad, bias, (n, cin, cout, h, w)) in
+            [(3, 1, true, (2, 5, 7, 9, 11)), (3, 1, false, (1, 3, 4, 1, 6)), (1, 0, true, (2, 6, 3, 4, 5))]
+        {
             let padding = if pad == 1 { PaddingConfig2d::Explicit(1, 1, 1, 1) } else { PaddingConfig2d::Valid };
-            let conv: Conv2d<Flex> = Conv2dConfig::new([cin, cout], [k, k]).with_padding(padding).with_bias(bias).init(&dev);
+            let conv: Conv2d<Flex> =
+                Conv2dConfig::new([cin, cout], [k, k]).with_padding(padding).with_bias(bias).init(&dev);
             let x = Tensor::<Flex, 4>::random([n, cin, h, w], Distribution::Normal(0.0, 1.0), &dev);
-            conv2d(&conv, x.clone()).into_data().assert_approx_eq::<f32>(&conv.forward(x).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+            super::super::conv2d(&conv, x.clone())
+                .expect("Flex takes the host path")
+                .into_data()
+                .assert_approx_eq::<f32>(&conv.forward(x).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         }
     }
 }

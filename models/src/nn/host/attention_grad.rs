@@ -12,14 +12,15 @@
 //! Other backends keep burn's path. The dispatch is a safe `Any` downcast, so the model code
 //! stays generic over `B: Backend`.
 
-use super::host_attention::{Dims, SendPtr, forward_kernel, host_f32, threads_for};
+use super::attention::{Dims, forward_kernel};
+use super::buf::{SendPtr, flex_tensor, host_f32, threads_for};
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::{Autodiff, Flex};
 use burn::prelude::*;
-use burn::tensor::{DType, TensorData, TensorPrimitive};
+use burn::tensor::{DType, TensorPrimitive};
 use std::any::Any;
 use std::sync::Arc;
 
@@ -28,8 +29,11 @@ type AD = Autodiff<Flex>;
 const ROWS: usize = 64;
 
 /// `Some(out)` when `B` is `Autodiff<Flex>` with f32 tensors; otherwise the inputs come back.
-#[allow(clippy::type_complexity)]
-pub fn try_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Result<Tensor<B, 3>, (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>)> {
+pub fn try_sdpa<B: Backend>(
+    q: Tensor<B, 4>,
+    k: Tensor<B, 4>,
+    v: Tensor<B, 4>,
+) -> Result<Tensor<B, 3>, (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>)> {
     if q.dtype() != DType::F32 || k.dtype() != DType::F32 || v.dtype() != DType::F32 {
         return Err((q, k, v));
     }
@@ -38,7 +42,8 @@ pub fn try_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -
         Ok(q) => *q,
         Err(q) => return Err((back(q), k, v)),
     };
-    let cast = |t: Tensor<B, 4>| *(Box::new(t) as Box<dyn Any>).downcast::<Tensor<AD, 4>>().expect("B is Autodiff<Flex>");
+    let cast =
+        |t: Tensor<B, 4>| *(Box::new(t) as Box<dyn Any>).downcast::<Tensor<AD, 4>>().expect("B is Autodiff<Flex>");
     let out = sdpa_autodiff(q, cast(k), cast(v));
     Ok(*(Box::new(out) as Box<dyn Any>).downcast::<Tensor<B, 3>>().expect("B is Autodiff<Flex>"))
 }
@@ -56,11 +61,6 @@ struct Saved {
 
 #[derive(Debug)]
 struct SdpaBackward;
-
-/// A Flex tensor primitive from a host buffer.
-pub(crate) fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
-    Tensor::<Flex, D>::from_data(TensorData::new(v, shape), &Default::default()).into_primitive().tensor()
-}
 
 impl Backward<Flex, 3> for SdpaBackward {
     type State = Saved;
@@ -84,14 +84,27 @@ impl Backward<Flex, 3> for SdpaBackward {
 fn sdpa_autodiff(q: Tensor<AD, 4>, k: Tensor<AD, 4>, v: Tensor<AD, 4>) -> Tensor<AD, 3> {
     let z = Dims::of(&q, &k, &v);
     let (qa, ka, va) = (q.into_primitive().tensor(), k.into_primitive().tensor(), v.into_primitive().tensor());
-    let inner = |p: &burn::tensor::ops::FloatTensor<Flex>| host_f32(Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(p.clone())));
+    let inner = |p: &burn::tensor::ops::FloatTensor<Flex>| {
+        host_f32(Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(p.clone())))
+    };
     let (qh, kh, vh) = (inner(&qa.primitive), inner(&ka.primitive), inner(&va.primitive));
-    let out = match SdpaBackward.prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([qa.node.clone(), ka.node.clone(), va.node.clone()]).compute_bound().stateful() {
+    let out = match SdpaBackward
+        .prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([
+            qa.node.clone(),
+            ka.node.clone(),
+            va.node.clone(),
+        ])
+        .compute_bound()
+        .stateful()
+    {
         OpsKind::Tracked(prep) => {
             let mut lse = vec![0f32; z.b * z.h * z.n];
             let o = forward_kernel(&qh, &kh, &vh, z, Some(&mut lse));
             let prim = flex_tensor(o.clone(), [z.b, z.n, z.h * z.dv]);
-            prep.finish(Saved { z, q: Arc::new(qh), k: Arc::new(kh), v: Arc::new(vh), o: Arc::new(o), lse: Arc::new(lse) }, prim)
+            prep.finish(
+                Saved { z, q: Arc::new(qh), k: Arc::new(kh), v: Arc::new(vh), o: Arc::new(o), lse: Arc::new(lse) },
+                prim,
+            )
         }
         OpsKind::UnTracked(prep) => {
             let o = forward_kernel(&qh, &kh, &vh, z, None);
@@ -102,11 +115,25 @@ fn sdpa_autodiff(q: Tensor<AD, 4>, k: Tensor<AD, 4>, v: Tensor<AD, 4>) -> Tensor
 }
 
 /// Gradients w.r.t. q `[B,H,N,D]`, k `[B,H,M,D]`, v `[B,H,M,Dv]` from `d_o` in token layout.
-pub(crate) fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &[f32], lse: &[f32], z: Dims) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+pub(crate) fn backward_kernel(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    o: &[f32],
+    d_o: &[f32],
+    lse: &[f32],
+    z: Dims,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let Dims { b, h, n, m, d, dv } = z;
     // The raw-pointer loops below rely on these lengths.
-    assert!(q.len() == b * h * n * d && k.len() == b * h * m * d && v.len() == b * h * m * dv, "attention buffers do not match {z:?}");
-    assert!(o.len() == b * n * h * dv && d_o.len() == o.len() && lse.len() == b * h * n, "attention output/statistics do not match {z:?}");
+    assert!(
+        q.len() == b * h * n * d && k.len() == b * h * m * d && v.len() == b * h * m * dv,
+        "attention buffers do not match {z:?}"
+    );
+    assert!(
+        o.len() == b * n * h * dv && d_o.len() == o.len() && lse.len() == b * h * n,
+        "attention output/statistics do not match {z:?}"
+    );
     let scale = z.scale();
     let (mut dq, mut dk, mut dvv) = (vec![0f32; b * h * n * d], vec![0f32; b * h * m * d], vec![0f32; b * h * m * dv]);
     let heads = b * h;
@@ -127,7 +154,8 @@ pub(crate) fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &
                     let kp = k[bh * m * d..].as_ptr();
                     let vp = v[bh * m * dv..].as_ptr();
                     // SAFETY: one job per head; it writes only that head's slices of dq, dk, dv.
-                    let (dqh, dkh, dvh) = unsafe { (pq.0.add(bh * n * d), pk.0.add(bh * m * d), pv.0.add(bh * m * dv)) };
+                    let (dqh, dkh, dvh) =
+                        unsafe { (pq.0.add(bh * n * d), pk.0.add(bh * m * d), pv.0.add(bh * m * dv)) };
                     for r0 in (0..n).step_by(ROWS) {
                         let rows = ROWS.min(n - r0);
                         let qp = q[(bh * n + r0) * d..].as_ptr();
@@ -138,7 +166,27 @@ pub(crate) fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &
                         // SAFETY: q/k rows of this head and the rows×m scratch `p` (lengths
                         // asserted on entry).
                         unsafe {
-                            gemm::gemm(rows, m, d, p.as_mut_ptr(), 1, m as isize, false, qp, 1, d as isize, kp, d as isize, 1, 0.0, scale, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                rows,
+                                m,
+                                d,
+                                p.as_mut_ptr(),
+                                1,
+                                m as isize,
+                                false,
+                                qp,
+                                1,
+                                d as isize,
+                                kp,
+                                d as isize,
+                                1,
+                                0.0,
+                                scale,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                         }
                         for (i, row) in p.chunks_mut(m).take(rows).enumerate() {
                             exp_shifted(row, lse[bh * n + r0 + i]);
@@ -147,9 +195,49 @@ pub(crate) fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &
                         // h·dv inside `d_o`, the scratch `dp`; no other job touches dvh.
                         unsafe {
                             // dV[m, dv] (+)= Pᵀ · dO
-                            gemm::gemm(m, dv, rows, dvh, 1, dv as isize, acc, p.as_ptr(), m as isize, 1, dop, 1, rs_tok, 1.0, 1.0, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                m,
+                                dv,
+                                rows,
+                                dvh,
+                                1,
+                                dv as isize,
+                                acc,
+                                p.as_ptr(),
+                                m as isize,
+                                1,
+                                dop,
+                                1,
+                                rs_tok,
+                                1.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                             // dP[rows, m] = dO · Vᵀ
-                            gemm::gemm(rows, m, dv, dp.as_mut_ptr(), 1, m as isize, false, dop, 1, rs_tok, vp, dv as isize, 1, 0.0, 1.0, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                rows,
+                                m,
+                                dv,
+                                dp.as_mut_ptr(),
+                                1,
+                                m as isize,
+                                false,
+                                dop,
+                                1,
+                                rs_tok,
+                                vp,
+                                dv as isize,
+                                1,
+                                0.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                         }
                         for i in 0..rows {
                             let off = i * h * dv;
@@ -162,9 +250,49 @@ pub(crate) fn backward_kernel(q: &[f32], k: &[f32], v: &[f32], o: &[f32], d_o: &
                         // SAFETY: rows r0… of this head's dQ and all of its dK (this job's only).
                         unsafe {
                             // dQ[rows, d] = s · dS · K
-                            gemm::gemm(rows, d, m, dqh.add(r0 * d), 1, d as isize, false, dp.as_ptr(), 1, m as isize, kp, 1, d as isize, 0.0, scale, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                rows,
+                                d,
+                                m,
+                                dqh.add(r0 * d),
+                                1,
+                                d as isize,
+                                false,
+                                dp.as_ptr(),
+                                1,
+                                m as isize,
+                                kp,
+                                1,
+                                d as isize,
+                                0.0,
+                                scale,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                             // dK[m, d] (+)= s · dSᵀ · Q
-                            gemm::gemm(m, d, rows, dkh, 1, d as isize, acc, dp.as_ptr(), m as isize, 1, qp, 1, d as isize, 1.0, scale, false, false, false, gemm::Parallelism::None);
+                            gemm::gemm(
+                                m,
+                                d,
+                                rows,
+                                dkh,
+                                1,
+                                d as isize,
+                                acc,
+                                dp.as_ptr(),
+                                m as isize,
+                                1,
+                                qp,
+                                1,
+                                d as isize,
+                                1.0,
+                                scale,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
                         }
                     }
                 }
@@ -179,7 +307,7 @@ fn exp_shifted(row: &mut [f32], shift: f32) {
     #[inline(always)]
     fn go(row: &mut [f32], shift: f32) {
         for x in row.iter_mut() {
-            *x = super::host_attention::exp_f32(*x - shift);
+            *x = super::attention::exp_f32(*x - shift);
         }
     }
     #[cfg(target_arch = "x86_64")]

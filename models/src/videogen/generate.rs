@@ -5,19 +5,19 @@
 //!   0 … n_prev − 1, the future frames 1 … chunk;
 //! - chunk k > 0: the memory is `n_prev` generated frames at ⌊linspace(0, G − 1, n_prev)⌋ of the
 //!   G generated so far; their conditions are those of the frames they show (timeline index
-//!   + n_prev). The released script takes timeline index = generated index, i.e. conditions four
+//!   plus n_prev). The released script takes timeline index = generated index, i.e. conditions four
 //!   frames earlier than the frames they accompany: `off_by_four` reproduces that. The future
 //!   conditions are timeline [n_prev + chunk·k, n_prev + chunk·(k + 1)), the last chunk padded
 //!   by repeating the last condition frame and the surplus frames dropped;
 //! - memory frames are encoded one by one (clean), N Euler steps (6), no guidance.
 
-use super::codec::Codec;
-use super::config::Prediction;
+use super::model::{CosmosMvConfig, CosmosMvDit};
+use super::spec::{Prediction, Reference, VideoModel};
+use crate::diffusion::{FlowMatch, sampler};
+use crate::vae::codec::Codec;
 use burn::prelude::*;
 use data::conditions::resize_conditions;
 use data::vgep::{COND_CHANNELS, Crop, Enabled, Episode, depth_range, views_frame, window};
-use models::diffusion::{FlowMatch, sampler};
-use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
 use rand::SeedableRng;
 use rand_distr::Distribution;
 
@@ -45,7 +45,7 @@ pub struct Generator<'a, B: Backend> {
     /// `[1, L, text_dim]`.
     pub prompt: Tensor<B, 3>,
     /// The run's model section (output head, the `residual` head's reference frame).
-    pub model: &'a super::config::VideoModel,
+    pub model: &'a VideoModel,
 }
 
 /// Memory positions among `g` generated frames: ⌊linspace(0, g − 1, n)⌋.
@@ -55,7 +55,14 @@ pub fn memory_positions(g: usize, n: usize) -> Vec<usize> {
 
 /// The latent-resolution conditions `[V, 15, n_mem + F', h, w]` of pixel-space conditions
 /// `[V, 15, n_mem + chunk, H, W]` (memory frames bilinear, future trilinear).
-pub fn latent_conditions(cond: Vec<f32>, rows: usize, (t, h, w): (usize, usize, usize), n_mem: usize, lf: usize, (lh, lw): (usize, usize)) -> Vec<f32> {
+pub fn latent_conditions(
+    cond: Vec<f32>,
+    rows: usize,
+    (t, h, w): (usize, usize, usize),
+    n_mem: usize,
+    lf: usize,
+    (lh, lw): (usize, usize),
+) -> Vec<f32> {
     if t == n_mem + lf && (h, w) == (lh, lw) {
         return cond;
     }
@@ -65,14 +72,21 @@ pub fn latent_conditions(cond: Vec<f32>, rows: usize, (t, h, w): (usize, usize, 
 impl<B: Backend> Generator<'_, B> {
     /// One chunk: `mem` pixel frames `[V, 3, n_prev, H, W]`, pixel conditions `[V, 15, n_prev +
     /// chunk, H, W]`; returns the future frames `[V, 3, chunk', H, W]` in [−1, 1].
-    pub fn chunk(&self, mem: Tensor<B, 5>, cond: Vec<f32>, chunk: usize, steps: usize, rng: &mut impl rand::Rng) -> Tensor<B, 5> {
+    pub fn chunk(
+        &self,
+        mem: Tensor<B, 5>,
+        cond: Vec<f32>,
+        chunk: usize,
+        steps: usize,
+        rng: &mut impl rand::Rng,
+    ) -> Tensor<B, 5> {
         let dev = mem.device();
         let [v, _, n_prev, h, w] = mem.dims();
         let f = self.codec.spatial_factor();
         let (lh, lw) = (h / f, w / f);
         let lf = self.codec.latent_frames(chunk);
         let mem_lat = self.codec.encode(mem, n_prev, false);
-        let reference = super::objective::reference_frame(&mem_lat, self.model, n_prev).map(|r| {
+        let reference = reference_frame(&mem_lat, self.model, n_prev).map(|r| {
             let [_, c, _, h, w] = r.dims();
             r.expand([v, c, n_prev + self.codec.latent_frames(chunk), h, w])
         });
@@ -84,7 +98,8 @@ impl<B: Backend> Generator<'_, B> {
         let eps: Vec<f32> = (0..v * c * t * lh * lw).map(|_| normal.sample(rng)).collect();
         let eps = Tensor::<B, 1>::from_floats(eps.as_slice(), &dev).reshape([v, c, t, lh, lw]);
         let mask_f: Vec<f32> = (0..t).map(|k| if k < n_prev { 1.0 } else { 0.0 }).collect();
-        let mask = Tensor::<B, 1>::from_floats(mask_f.as_slice(), &dev).reshape([1, 1, t, 1, 1]).expand([v, 1, t, lh, lw]);
+        let mask =
+            Tensor::<B, 1>::from_floats(mask_f.as_slice(), &dev).reshape([1, 1, t, 1, 1]).expand([v, 1, t, lh, lw]);
         let text = self.prompt.clone();
         let pad = Tensor::<B, 4>::zeros([1, 1, lh, lw], &dev);
         let fm = FlowMatch::cosmos();
@@ -92,7 +107,10 @@ impl<B: Backend> Generator<'_, B> {
             let tv: Vec<f32> = (0..v).flat_map(|_| tt.iter().map(|x| *x as f32)).collect();
             let tt = Tensor::<B, 1>::from_floats(tv.as_slice(), &dev).reshape([v, t]);
             let x = Tensor::cat([vec![inp.clone(), cond_t.clone()], reference.iter().cloned().collect()].concat(), 1);
-            let out = self.dit.forward(self.cfg, x, mask.clone(), tt.clone(), text.clone(), Some(pad.clone()), v, Some(30.0)).0;
+            let out = self
+                .dit
+                .forward(self.cfg, x, mask.clone(), tt.clone(), text.clone(), Some(pad.clone()), v, Some(30.0))
+                .0;
             // The velocity whose x0 = (1 − t)·x − t·v is the prediction: v = (x_t − x̂0)/t.
             let tt = || tt.clone().reshape([v, 1, t, 1, 1]);
             match (self.model.prediction, &reference) {
@@ -106,15 +124,32 @@ impl<B: Backend> Generator<'_, B> {
 
     /// Generate an episode: frames `[3 views][N]`, planar `3 × H × W` in [−1, 1] (frame 0 is the
     /// episode's first frame); `progress(done, total)` after each chunk.
-    pub fn episode(&self, ep: &Episode, o: &GenOptions, progress: &mut dyn FnMut(usize, usize)) -> data::Result<Vec<[Vec<f32>; 3]>> {
+    pub fn episode(
+        &self,
+        ep: &Episode,
+        o: &GenOptions,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> data::Result<Vec<[Vec<f32>; 3]>> {
         let (h, w) = o.size;
         let n = o.max_frames.map_or(ep.n, |m| m.min(ep.n)).max(1);
         let np = o.n_prev;
         let timeline: Vec<usize> = std::iter::repeat_n(0, np - 1).chain(0..n).collect();
         let crops: [Crop; 3] = std::array::from_fn(|v| Crop::full(&ep.intrinsics[v]));
-        let range = if o.on.depth && !o.window_depth_range { Some(depth_range(ep, &(0..n).collect::<Vec<_>>())?) } else { None };
+        let range = if o.on.depth && !o.window_depth_range {
+            Some(depth_range(ep, &(0..n).collect::<Vec<_>>())?)
+        } else {
+            None
+        };
         let dev = self.prompt.device();
-        let first = window(ep, &[0], &crops, (h, w), Enabled { traj: false, rays: false, depth: false, canny: false }, &[0], None)?;
+        let first = window(
+            ep,
+            &[0],
+            &crops,
+            (h, w),
+            Enabled { traj: false, rays: false, depth: false, canny: false },
+            &[0],
+            None,
+        )?;
         let plane = h * w;
         let frame_of = |buf: &[f32], t: usize, f: usize| views_frame(buf, t, plane, f);
         let mut frames: Vec<[Vec<f32>; 3]> = vec![frame_of(&first.video, 1, 0)];
@@ -126,23 +161,26 @@ impl<B: Backend> Generator<'_, B> {
                 (vec![frames[0].clone(); np], (0..np).collect())
             } else {
                 let pos = memory_positions(frames.len() - 1, np);
-                (pos.iter().map(|&p| frames[p + 1].clone()).collect(), pos.iter().map(|&p| if o.off_by_four { p } else { p + np }).collect())
+                (
+                    pos.iter().map(|&p| frames[p + 1].clone()).collect(),
+                    pos.iter().map(|&p| if o.off_by_four { p } else { p + np }).collect(),
+                )
             };
             let fut_tl: Vec<usize> = (0..o.chunk).map(|j| (np + o.chunk * k + j).min(timeline.len() - 1)).collect();
             let idx: Vec<usize> = mem_tl.iter().chain(&fut_tl).map(|&c| timeline[c.min(timeline.len() - 1)]).collect();
             let win = window(ep, &idx, &crops, (h, w), o.on, &[], range)?;
             let mut mv = vec![0f32; 3 * 3 * np * plane];
             for (f, m) in mem.iter().enumerate() {
-                for v in 0..3 {
+                for (v, view) in m.iter().enumerate() {
                     for c in 0..3 {
                         let dst = ((v * 3 + c) * np + f) * plane;
-                        mv[dst..dst + plane].copy_from_slice(&m[v][c * plane..(c + 1) * plane]);
+                        mv[dst..dst + plane].copy_from_slice(&view[c * plane..(c + 1) * plane]);
                     }
                 }
             }
             let mem_t = Tensor::<B, 1>::from_floats(mv.as_slice(), &dev).reshape([3, 3, np, h, w]);
             let fut = self.chunk(mem_t, win.cond, o.chunk, o.steps, &mut rng);
-            let vals: Vec<f32> = fut.into_data().convert::<f32>().into_vec().expect("f32");
+            let vals: Vec<f32> = fut.into_data().convert::<f32>().into_vec().expect("the tensor holds f32");
             for f in 0..o.chunk {
                 if frames.len() < n {
                     frames.push(frame_of(&vals, o.chunk, f));
@@ -152,6 +190,16 @@ impl<B: Backend> Generator<'_, B> {
         }
         Ok(frames)
     }
+}
+
+/// The reference of a `residual` head `[BV, C, 1, h, w]` (None for the other heads): the first
+/// or the last of the `n_prev` memory frames of `lat` (`model.reference`). With the first, copy
+/// errors cannot compound in long generation (it is always the episode's first generated frame);
+/// with the last (the frame before the chunk), `reference_jitter` teaches the model to correct
+/// them. The first of the two tried without jitter: colours drifted darker over 30 chunks.
+pub fn reference_frame<B: Backend>(lat: &Tensor<B, 5>, m: &VideoModel, n_prev: usize) -> Option<Tensor<B, 5>> {
+    (m.prediction == Prediction::Residual)
+        .then(|| lat.clone().narrow(2, if m.reference == Reference::Last { n_prev - 1 } else { 0 }, 1))
 }
 
 #[cfg(test)]

@@ -3,9 +3,11 @@
 //! `pixel`: the "latent" is the RGB frame itself (no temporal or spatial compression), for CPU
 //! runs.
 
+use super::{Tiling, WanVae, WanVaeConfig};
 use burn::prelude::*;
-use models::vae::{Tiling, WanVae, WanVaeConfig};
 
+// One codec per run: the size difference of the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Codec<B: Backend> {
     Pixel,
     Wan { cfg: WanVaeConfig, vae: WanVae<B>, tiling: Option<Tiling> },
@@ -58,7 +60,8 @@ impl<B: Backend> Codec<B> {
     /// `sample` draws from the posterior (training) instead of taking its mean.
     pub fn encode(&self, video: Tensor<B, 5>, n_mem: usize, sample: bool) -> Tensor<B, 5> {
         let t = video.dims()[2];
-        let mut parts: Vec<Tensor<B, 5>> = (0..n_mem).map(|f| self.encode_clip(video.clone().narrow(2, f, 1), sample)).collect();
+        let mut parts: Vec<Tensor<B, 5>> =
+            (0..n_mem).map(|f| self.encode_clip(video.clone().narrow(2, f, 1), sample)).collect();
         if t > n_mem {
             parts.push(self.encode_clip(video.narrow(2, n_mem, t - n_mem), sample));
         }

@@ -7,9 +7,9 @@
 
 use crate::optim::{AdamW, Moments};
 use burn::prelude::*;
+use burn::store::ModuleSnapshot;
 use burn::tensor::TensorData;
 use burn::tensor::backend::AutodiffBackend;
-use burn::store::ModuleSnapshot;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -20,7 +20,7 @@ pub enum CheckpointError {
     #[error(transparent)]
     Data(#[from] data::error::DataError),
     #[error(transparent)]
-    Import(#[from] models::vggt::import::ImportError),
+    Import(#[from] models::import::ImportError),
 }
 
 fn bad(path: &Path, msg: impl Into<String>) -> CheckpointError {
@@ -36,45 +36,49 @@ pub struct RunState {
     pub config: String,
 }
 
-pub fn step_dir(run: &Path, step: u64) -> PathBuf {
-    run.join("checkpoints").join(format!("step_{step:07}"))
-}
+/// The folder layout is the one generation reads (`models::videogen::load`).
+pub use models::videogen::load::{latest_checkpoint as latest, step_dir};
 
-/// The complete checkpoint with the highest step, if any.
-pub fn latest(run: &Path) -> Option<PathBuf> {
-    let dir = run.join("checkpoints");
-    let mut v: Vec<(u64, PathBuf)> = std::fs::read_dir(&dir)
-        .ok()?
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let n = name.strip_prefix("step_")?.parse::<u64>().ok()?;
-            e.path().join("state.json").is_file().then(|| (n, e.path()))
-        })
-        .collect();
-    v.sort();
-    v.pop().map(|(_, p)| p)
-}
-
-fn save_moments<B: Backend>(state: &std::collections::BTreeMap<String, Moments<B>>, step: u64, path: &Path) -> Result<(), CheckpointError> {
+fn save_moments<B: Backend>(
+    state: &std::collections::BTreeMap<String, Moments<B>>,
+    step: u64,
+    path: &Path,
+) -> Result<(), CheckpointError> {
     let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = vec![];
     for (name, m) in state {
         for (k, t) in [("m", &m.m), ("v", &m.v)] {
-            let v: Vec<f32> = t.clone().into_data().convert::<f32>().into_vec().map_err(|e| bad(path, format!("{name}: {e:?}")))?;
+            let v: Vec<f32> =
+                t.clone().into_data().convert::<f32>().into_vec().map_err(|e| bad(path, format!("{name}: {e:?}")))?;
             bufs.push((format!("{k}/{name}"), vec![v.len()], v.iter().flat_map(|x| x.to_le_bytes()).collect()));
         }
     }
-    let views: Vec<(String, safetensors::tensor::TensorView)> = bufs.iter().map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).expect("consistent view"))).collect();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = bufs
+        .iter()
+        .map(|(n, s, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).expect("consistent view"),
+            )
+        })
+        .collect();
     let meta: HashMap<String, String> = [("step".to_string(), step.to_string())].into();
     let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| bad(path, e.to_string()))?;
     data::atomic::write_bytes(path, &bytes)?;
     Ok(())
 }
 
-fn load_moments<B: Backend>(path: &Path, device: &B::Device) -> Result<(u64, std::collections::BTreeMap<String, Moments<B>>), CheckpointError> {
+fn load_moments<B: Backend>(
+    path: &Path,
+    device: &B::Device,
+) -> Result<(u64, std::collections::BTreeMap<String, Moments<B>>), CheckpointError> {
     let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(path, e.to_string()))?;
-    let step = meta.metadata().as_ref().and_then(|m| m.get("step")).and_then(|s| s.parse().ok()).ok_or_else(|| bad(path, "missing metadata field `step`"))?;
+    let step = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("step"))
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| bad(path, "missing metadata field `step`"))?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(path, e.to_string()))?;
     let mut out = std::collections::BTreeMap::new();
     let read = |name: &str| -> Result<Tensor<B, 1>, CheckpointError> {
@@ -95,18 +99,29 @@ fn load_moments<B: Backend>(path: &Path, device: &B::Device) -> Result<(u64, std
 
 /// Write the checkpoint of `step` atomically (any network: Metric-VGGT, the video DiT); returns
 /// its folder.
-pub fn save<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(run: &Path, model: &M, opt: &AdamW<B>, state: &RunState) -> Result<PathBuf, CheckpointError> {
+pub fn save<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(
+    run: &Path,
+    model: &M,
+    opt: &AdamW<B>,
+    state: &RunState,
+) -> Result<PathBuf, CheckpointError> {
     save_with(run, model, opt, state, |_| Ok(()))
 }
 
 /// [`save`] with more files written by `extra` into the folder before it is complete (e.g. the
 /// EMA weights).
-pub fn save_with<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(run: &Path, model: &M, opt: &AdamW<B>, state: &RunState, extra: impl FnOnce(&Path) -> Result<(), CheckpointError>) -> Result<PathBuf, CheckpointError> {
+pub fn save_with<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(
+    run: &Path,
+    model: &M,
+    opt: &AdamW<B>,
+    state: &RunState,
+    extra: impl FnOnce(&Path) -> Result<(), CheckpointError>,
+) -> Result<PathBuf, CheckpointError> {
     let dir = step_dir(run, state.step);
     data::atomic::build_dir(&dir, |tmp| {
         let io = |e: CheckpointError| data::error::DataError::Invalid { path: tmp.into(), msg: e.to_string() };
         extra(tmp).map_err(io)?;
-        models::vggt::import::save_burnpack(model, &tmp.join("model.bpk")).map_err(|e| io(e.into()))?;
+        models::import::save_burnpack(model, &tmp.join("model.bpk")).map_err(|e| io(e.into()))?;
         save_moments(&opt.state, opt.step, &tmp.join("optim.safetensors")).map_err(io)?;
         data::atomic::write_json(&tmp.join("state.json"), state)
     })?;
@@ -114,9 +129,14 @@ pub fn save_with<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(run: &Pat
 }
 
 /// Load a checkpoint folder into `model` and `opt`; returns its state.
-pub fn load<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(dir: &Path, model: &mut M, opt: &mut AdamW<B>, device: &B::Device) -> Result<RunState, CheckpointError> {
+pub fn load<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(
+    dir: &Path,
+    model: &mut M,
+    opt: &mut AdamW<B>,
+    device: &B::Device,
+) -> Result<RunState, CheckpointError> {
     let state: RunState = data::atomic::read_json(&dir.join("state.json"))?;
-    models::vggt::import::load_burnpack(model, &dir.join("model.bpk"))?;
+    models::import::load_burnpack(model, &dir.join("model.bpk"))?;
     let p = dir.join("optim.safetensors");
     let (step, moments) = load_moments::<B::InnerBackend>(&p, device)?;
     if step != state.step {

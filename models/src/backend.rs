@@ -1,7 +1,6 @@
-//! The compiled-in backend, picked by cargo feature: `cuda` > `tch` > `wgpu` > `flex` (default).
-
-#[cfg(not(any(feature = "flex", feature = "wgpu", feature = "cuda", feature = "tch")))]
-compile_error!("enable one backend feature: flex (default), wgpu, cuda or tch");
+//! The backend a binary compiled in, picked by this crate's cargo features, which the binaries'
+//! own `flex` (default) / `wgpu` / `cuda` / `tch` features turn on: `cuda` > `tch` > `wgpu` >
+//! `flex`. The library itself enables none; this module exists only when one is enabled.
 
 #[cfg(feature = "cuda")]
 pub type Inner = burn::backend::Cuda;
@@ -38,9 +37,17 @@ pub fn devices(n: usize) -> Vec<burn::tensor::Device<Train>> {
     #[cfg(feature = "cuda")]
     return (0..n).map(|index| burn::backend::cuda::CudaDevice { index }).collect();
     #[cfg(all(feature = "tch", not(feature = "cuda")))]
-    return if n == 1 { vec![Default::default()] } else { (0..n).map(burn::backend::libtorch::LibTorchDevice::Cuda).collect() };
+    return if n == 1 {
+        vec![Default::default()]
+    } else {
+        (0..n).map(burn::backend::libtorch::LibTorchDevice::Cuda).collect()
+    };
     #[cfg(all(feature = "wgpu", not(any(feature = "cuda", feature = "tch"))))]
-    return if n == 1 { vec![Default::default()] } else { (0..n).map(burn::backend::wgpu::WgpuDevice::DiscreteGpu).collect() };
+    return if n == 1 {
+        vec![Default::default()]
+    } else {
+        (0..n).map(burn::backend::wgpu::WgpuDevice::DiscreteGpu).collect()
+    };
     #[cfg(not(any(feature = "cuda", feature = "tch", feature = "wgpu")))]
     return vec![Default::default(); n];
 }

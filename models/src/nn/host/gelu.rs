@@ -1,10 +1,9 @@
 //! Exact GELU with its own backward for `Autodiff<Flex>`: Flex evaluates `gelu` and
 //! `gelu_backward` as single-threaded loops over libm's `erff` (100 ms forward+backward for
-//! [2346, 1536] on 2 cores); here both run on all cores with the rational erf of `fast.rs`.
+//! [2346, 1536] on 2 cores); here both run on all cores with a rational erf (`erf_f32`, within 4.5e-7 of libm's, see the test).
 //! `d/dx gelu(x) = Φ(x) + x·φ(x)`.
 
-use super::fast::{erf_f32, gelu_f32};
-use super::host_attention::host_f32;
+use super::buf::{host_f32, par_map};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -16,25 +15,15 @@ use std::sync::Arc;
 
 type AD = Autodiff<Flex>;
 
-/// Apply `f` to every element, on all cores.
-pub fn par_map(v: &mut [f32], f: impl Fn(usize, f32) -> f32 + Sync) {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);
-    let chunk = v.len().div_ceil(threads).max(4096);
-    let f = &f;
-    std::thread::scope(|s| {
-        for (ci, part) in v.chunks_mut(chunk).enumerate() {
-            s.spawn(move || part.iter_mut().enumerate().for_each(|(i, e)| *e = f(ci * chunk + i, *e)));
-        }
-    });
-}
-
 /// `Some(gelu(x))` when `B` is `Autodiff<Flex>` and `x` is f32; otherwise `x` comes back.
 pub fn try_gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B, D>, Tensor<B, D>> {
     if x.dtype() != DType::F32 {
         return Err(x);
     }
     match (Box::new(x) as Box<dyn Any>).downcast::<Tensor<AD, D>>() {
-        Ok(x) => Ok(*(Box::new(gelu_autodiff(*x)) as Box<dyn Any>).downcast::<Tensor<B, D>>().expect("B is Autodiff<Flex>")),
+        Ok(x) => {
+            Ok(*(Box::new(gelu_autodiff(*x)) as Box<dyn Any>).downcast::<Tensor<B, D>>().expect("B is Autodiff<Flex>"))
+        }
         Err(x) => Err(*x.downcast::<Tensor<B, D>>().expect("same type")),
     }
 }
@@ -58,7 +47,10 @@ impl Backward<Flex, 1> for GeluBackward {
             let cdf = 0.5 * (1.0 + erf_f32(xi * std::f32::consts::FRAC_1_SQRT_2));
             gi * (cdf + xi * INV_SQRT_2PI * (-0.5 * xi * xi).exp())
         });
-        let t = <Flex as burn::tensor::ops::FloatTensorOps<Flex>>::float_from_data(TensorData::new(g, shape), &Default::default());
+        let t = <Flex as burn::tensor::ops::FloatTensorOps<Flex>>::float_from_data(
+            TensorData::new(g, shape),
+            &Default::default(),
+        );
         grads.register::<Flex>(node.id, t);
     }
 }
@@ -70,16 +62,67 @@ fn gelu_autodiff<const D: usize>(x: Tensor<AD, D>) -> Tensor<AD, D> {
     let mut y = xs.clone();
     par_map(&mut y, |_, v| gelu_f32(v));
     let out = Tensor::<Flex, D>::from_data(TensorData::new(y, dims), &Default::default()).into_primitive().tensor();
-    let out = match GeluBackward.prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([xa.node.clone()]).compute_bound().stateful() {
+    let out = match GeluBackward
+        .prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([xa.node.clone()])
+        .compute_bound()
+        .stateful()
+    {
         OpsKind::Tracked(prep) => prep.finish((Arc::new(xs), dims.to_vec()), out),
         OpsKind::UnTracked(prep) => prep.finish(out),
     };
     Tensor::from_primitive(TensorPrimitive::Float(out))
 }
 
+/// GELU on host buffers (Flex without autodiff, f32; checked by the dispatch in `super`).
+pub(crate) fn host_gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    let (dims, dev) = (x.dims(), x.device());
+    let mut v = host_f32(x);
+    par_map(&mut v, |_, e| gelu_f32(e));
+    Tensor::from_data(TensorData::new(v, dims), &dev)
+}
+
+/// GELU with erf from a rational approximation x·P(x²)/Q(x²) on [-4, 4] (erf is ±1 to f32
+/// precision outside); written so the compiler vectorises it.
+#[inline]
+pub fn gelu_f32(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf_f32(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+#[inline]
+pub fn erf_f32(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10_f32;
+    p = p * x2 + 2.770_681_4e-8;
+    p = p * x2 - 2.101_024e-6;
+    p = p * x2 - 5.692_506_4e-5;
+    p = p * x2 - 7.349_906_3e-4;
+    p = p * x2 - 2.954_6e-3;
+    p = p * x2 - 1.609_603_3e-2;
+    let mut q = -1.456_607_2e-5_f32;
+    q = q * x2 - 2.133_740_6e-4;
+    q = q * x2 - 1.682_827e-3;
+    q = q * x2 - 7.373_329_2e-3;
+    q = q * x2 - 1.426_474e-2;
+    x * p / q
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn erf_matches_libm_to_f32_precision() {
+        let mut worst = 0f64;
+        for i in -800_000..=800_000 {
+            let x = i as f32 * 1e-5;
+            let e = (erf_f32(x) as f64 - libm::erf(x as f64)).abs();
+            worst = worst.max(e);
+        }
+        // 4.5e-7 measured: a few f32 ulps of 1.0 (the same rational in f64 is within 6.5e-8).
+        assert!(worst < 6e-7, "max |erf − libm| = {worst:e}");
+    }
+
     use burn::tensor::activation::gelu;
     use burn::tensor::{Distribution, Tolerance};
 
@@ -92,7 +135,10 @@ mod tests {
         let want = gelu(x.clone());
         got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-6));
         let (g1, g2) = ((got * w.clone()).sum().backward(), (want * w).sum().backward());
-        x.grad(&g1).unwrap().into_data().assert_approx_eq::<f32>(&x.grad(&g2).unwrap().into_data(), Tolerance::rel_abs(1e-5, 1e-6));
+        x.grad(&g1)
+            .unwrap()
+            .into_data()
+            .assert_approx_eq::<f32>(&x.grad(&g2).unwrap().into_data(), Tolerance::rel_abs(1e-5, 1e-6));
         assert!(try_gelu(Tensor::<Flex, 1>::zeros([3], &dev)).is_err());
     }
 }

@@ -62,7 +62,8 @@ fn load_file(path: &Path, stack: &mut Vec<PathBuf>) -> Result<Loaded, ConfigErro
     }
     stack.push(canon);
     let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { path: path.into(), source: e })?;
-    let mut t: Table = toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.into(), msg: e.to_string() })?;
+    let mut t: Table =
+        toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.into(), msg: e.to_string() })?;
     let mut out = match t.remove("extends") {
         None => Loaded { value: Table::new(), origins: BTreeMap::new(), files: vec![] },
         Some(Value::String(parent)) => {
@@ -97,7 +98,10 @@ pub fn load_str(text: &str, path: &Path) -> Result<Loaded, ConfigError> {
 
 /// Parse `--set` values: TOML literals (`1e-4`, `true`, `[1, 2]`, `"x"`), else a bare string.
 fn parse_value(s: &str) -> Value {
-    toml::from_str::<Table>(&format!("v = {s}")).ok().and_then(|mut t| t.remove("v")).unwrap_or_else(|| Value::String(s.to_string()))
+    toml::from_str::<Table>(&format!("v = {s}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| Value::String(s.to_string()))
 }
 
 /// Load `path` with its `extends` chain, then apply `sets` (`a.b.c=value`).
@@ -112,7 +116,13 @@ pub fn load(path: &Path, sets: &[String]) -> Result<Loaded, ConfigError> {
             let e = node.entry(p.to_string()).or_insert_with(|| Value::Table(Table::new()));
             node = match e {
                 Value::Table(t) => t,
-                _ => return Err(ConfigError::Invalid { origin: "--set".into(), key: k.into(), msg: format!("`{p}` is not a table") }),
+                _ => {
+                    return Err(ConfigError::Invalid {
+                        origin: "--set".into(),
+                        key: k.into(),
+                        msg: format!("`{p}` is not a table"),
+                    });
+                }
             };
         }
         node.insert(parts[parts.len() - 1].to_string(), parse_value(v.trim()));
@@ -129,7 +139,9 @@ impl Loaded {
             if let Some(o) = self.origins.get(&k) {
                 return o.clone();
             }
-            if let Some(o) = self.origins.iter().find(|(ok, _)| ok.starts_with(&format!("{k}."))).map(|(_, o)| o.clone()) {
+            if let Some(o) =
+                self.origins.iter().find(|(ok, _)| ok.starts_with(&format!("{k}."))).map(|(_, o)| o.clone())
+            {
                 return o;
             }
             match k.rfind('.') {
@@ -146,7 +158,13 @@ impl Loaded {
             let msg = e.inner().to_string();
             // serde names the unknown field in the message, not in the path.
             let key = match msg.split('`').nth(1) {
-                Some(field) if msg.starts_with("unknown field") => if path == "." || path.is_empty() { field.to_string() } else { format!("{path}.{field}") },
+                Some(field) if msg.starts_with("unknown field") => {
+                    if path == "." || path.is_empty() {
+                        field.to_string()
+                    } else {
+                        format!("{path}.{field}")
+                    }
+                }
                 _ => path,
             };
             ConfigError::Invalid { origin: self.origin_of(&key), key, msg }
@@ -156,13 +174,19 @@ impl Loaded {
     /// The resolved TOML, with a header naming the source files and the git revision.
     pub fn resolved(&self) -> String {
         let files: Vec<String> = self.files.iter().map(|f| f.display().to_string()).collect();
-        format!("# resolved from: {}\n# git revision: {}\n{}", files.join(" <- "), git_revision(), toml::to_string_pretty(&self.value).unwrap_or_default())
+        format!(
+            "# resolved from: {}\n# git revision: {}\n{}",
+            files.join(" <- "),
+            git_revision(),
+            toml::to_string_pretty(&self.value).unwrap_or_default()
+        )
     }
 
     /// Write `config.resolved.toml` into `run_dir` atomically.
     pub fn write_resolved(&self, run_dir: &Path) -> Result<PathBuf, ConfigError> {
         let p = run_dir.join("config.resolved.toml");
-        data::atomic::write_bytes(&p, self.resolved().as_bytes()).map_err(|e| ConfigError::Io { path: p.clone(), source: std::io::Error::other(e.to_string()) })?;
+        crate::atomic::write_bytes(&p, self.resolved().as_bytes())
+            .map_err(|e| ConfigError::Io { path: p.clone(), source: std::io::Error::other(e.to_string()) })?;
         Ok(p)
     }
 }
@@ -206,8 +230,16 @@ mod tests {
     fn extends_merges_set_overrides_and_unknown_keys_name_file_and_key() {
         let d = tempfile::tempdir().unwrap();
         std::fs::create_dir_all(d.path().join("abl")).unwrap();
-        std::fs::write(d.path().join("base.toml"), "[run]\nname = \"base\"\nseed = 1\n[loss]\ncamera = 10.0\ndepth = 1.0\n").unwrap();
-        std::fs::write(d.path().join("abl/no_cam.toml"), "extends = \"../base.toml\"\nrun.name = \"no_cam\"\nloss.camera = 0.0\n").unwrap();
+        std::fs::write(
+            d.path().join("base.toml"),
+            "[run]\nname = \"base\"\nseed = 1\n[loss]\ncamera = 10.0\ndepth = 1.0\n",
+        )
+        .unwrap();
+        std::fs::write(
+            d.path().join("abl/no_cam.toml"),
+            "extends = \"../base.toml\"\nrun.name = \"no_cam\"\nloss.camera = 0.0\n",
+        )
+        .unwrap();
         let l = load(&d.path().join("abl/no_cam.toml"), &["run.seed=7".into()]).unwrap();
         let c: Cfg = l.parse().unwrap();
         assert_eq!((c.run.name.as_str(), c.run.seed, c.loss.camera, c.loss.depth), ("no_cam", 7, 0.0, 1.0));
@@ -218,9 +250,17 @@ mod tests {
         std::fs::write(d.path().join("abl/typo.toml"), "extends = \"../base.toml\"\nloss.cmaera = 5.0\n").unwrap();
         let e = load(&d.path().join("abl/typo.toml"), &[]).unwrap().parse::<Cfg>().unwrap_err().to_string();
         assert!(e.contains("typo.toml") && e.contains("loss.cmaera"), "{e}");
-        let e = load(&d.path().join("abl/no_cam.toml"), &["loss.dpeth=2".into()]).unwrap().parse::<Cfg>().unwrap_err().to_string();
+        let e = load(&d.path().join("abl/no_cam.toml"), &["loss.dpeth=2".into()])
+            .unwrap()
+            .parse::<Cfg>()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--set") && e.contains("loss.dpeth"), "{e}");
-        let e = load(&d.path().join("abl/no_cam.toml"), &["loss.depth=\"x\"".into()]).unwrap().parse::<Cfg>().unwrap_err().to_string();
+        let e = load(&d.path().join("abl/no_cam.toml"), &["loss.depth=\"x\"".into()])
+            .unwrap()
+            .parse::<Cfg>()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("loss.depth"), "{e}");
 
         std::fs::write(d.path().join("a.toml"), "extends = \"b.toml\"\n").unwrap();

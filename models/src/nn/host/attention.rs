@@ -9,23 +9,12 @@
 //!
 //! Same maths as `softmax(q·kᵀ/√d)·v`; the test compares with burn's attention.
 
+use super::buf::{SendPtr, host_f32, threads_for};
 use burn::prelude::*;
-use burn::tensor::{DType, TensorData};
+use burn::tensor::TensorData;
 
 /// Query rows per job: the score block `ROWS × N` stays within a core's L2 for N ≲ 4000.
 const ROWS: usize = 64;
-
-/// Whether `host_sdpa` applies to `q` (f32, host backend, no autodiff).
-pub fn eligible<B: Backend>(q: &Tensor<B, 4>) -> bool {
-    q.dtype() == DType::F32 && !B::ad_enabled(&q.device()) && super::fast::host_backend::<B>()
-}
-
-pub(crate) struct SendPtr(pub(crate) *mut f32);
-// SAFETY: the kernels share one output buffer between scoped worker threads, each writing a
-// disjoint region; the buffer outlives the scope.
-unsafe impl Send for SendPtr {}
-// SAFETY: as above (shared by reference between the scoped workers).
-unsafe impl Sync for SendPtr {}
 
 /// Sizes of one attention call: batch, heads, query and key lengths, head widths.
 #[derive(Clone, Copy, Debug)]
@@ -48,21 +37,12 @@ impl Dims {
     }
 }
 
-/// Host buffers of a tensor (f32, logical order).
-pub fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
-    t.into_data().into_vec::<f32>().expect("f32 tensor (see `eligible`)")
-}
-
 /// q, k: `[B, H, N, D]`, v: `[B, H, M, Dv]` → `[B, N, H·Dv]`.
-pub fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
+pub(crate) fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
     let dev = q.device();
     let z = Dims::of(&q, &k, &v);
     let out = forward_kernel(&host_f32(q), &host_f32(k), &host_f32(v), z, None);
     Tensor::<B, 3>::from_data(TensorData::new(out, [z.b, z.n, z.h * z.dv]), &dev)
-}
-
-pub(crate) fn threads_for(jobs: usize) -> usize {
-    std::thread::available_parallelism().map_or(1, |t| t.get()).min(jobs.max(1))
 }
 
 /// Forward on host buffers (`q` `[B,H,N,D]`, `k` `[B,H,M,D]`, `v` `[B,H,M,Dv]`, contiguous);
@@ -71,7 +51,10 @@ pub(crate) fn threads_for(jobs: usize) -> usize {
 pub(crate) fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Option<&mut [f32]>) -> Vec<f32> {
     let Dims { b, h, n, m, d, dv } = z;
     // The raw-pointer loops below rely on these lengths.
-    assert!(q.len() == b * h * n * d && k.len() == b * h * m * d && v.len() == b * h * m * dv, "attention buffers do not match {z:?}");
+    assert!(
+        q.len() == b * h * n * d && k.len() == b * h * m * d && v.len() == b * h * m * dv,
+        "attention buffers do not match {z:?}"
+    );
     assert!(lse.as_ref().is_none_or(|l| l.len() == b * h * n), "lse buffer does not match {z:?}");
     let mut out = vec![0f32; b * n * h * dv];
     let scale = z.scale();
@@ -101,7 +84,27 @@ pub(crate) fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Opti
                     // write disjoint (batch, head, row) cells of `out` and `lse`.
                     unsafe {
                         // scores[rows, m] = scale · q[rows, d] · kᵀ[d, m]
-                        gemm::gemm(rows, m, d, scores.as_mut_ptr(), 1, m as isize, false, qp.as_ptr(), 1, d as isize, kp.as_ptr(), d as isize, 1, 0.0, scale, false, false, false, gemm::Parallelism::None);
+                        gemm::gemm(
+                            rows,
+                            m,
+                            d,
+                            scores.as_mut_ptr(),
+                            1,
+                            m as isize,
+                            false,
+                            qp.as_ptr(),
+                            1,
+                            d as isize,
+                            kp.as_ptr(),
+                            d as isize,
+                            1,
+                            0.0,
+                            scale,
+                            false,
+                            false,
+                            false,
+                            gemm::Parallelism::None,
+                        );
                     }
                     for (i, (row, sum)) in scores.chunks_mut(m).take(rows).zip(sums.iter_mut()).enumerate() {
                         let (mx, s) = softmax_unnormalised(row);
@@ -118,7 +121,27 @@ pub(crate) fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Opti
                     // and belong to this job's (batch, head, row block) only.
                     unsafe {
                         // out[rows, dv] = p[rows, m] · v[m, dv], rows strided by H·Dv
-                        gemm::gemm(rows, dv, m, o, 1, (h * dv) as isize, false, scores.as_ptr(), 1, m as isize, vp.as_ptr(), 1, dv as isize, 0.0, 1.0, false, false, false, gemm::Parallelism::None);
+                        gemm::gemm(
+                            rows,
+                            dv,
+                            m,
+                            o,
+                            1,
+                            (h * dv) as isize,
+                            false,
+                            scores.as_ptr(),
+                            1,
+                            m as isize,
+                            vp.as_ptr(),
+                            1,
+                            dv as isize,
+                            0.0,
+                            1.0,
+                            false,
+                            false,
+                            false,
+                            gemm::Parallelism::None,
+                        );
                         for (i, &sum) in sums.iter().enumerate().take(rows) {
                             let row = std::slice::from_raw_parts_mut(o.add(i * h * dv), dv);
                             let inv = 1.0 / sum;
@@ -229,9 +252,10 @@ mod tests {
             let q = Tensor::<Flex, 4>::random([b, h, n, d], Distribution::Normal(0.0, 1.0), &dev);
             let k = Tensor::<Flex, 4>::random([b, h, m, d], Distribution::Normal(0.0, 1.0), &dev);
             let v = Tensor::<Flex, 4>::random([b, h, m, d], Distribution::Normal(0.0, 1.0), &dev);
-            let want = attention(q.clone(), k.clone(), v.clone(), None, None, Default::default()).swap_dims(1, 2).reshape([b, n, h * d]);
+            let want = attention(q.clone(), k.clone(), v.clone(), None, None, Default::default())
+                .swap_dims(1, 2)
+                .reshape([b, n, h * d]);
             // strided inputs as the attention layer passes them
-            assert!(eligible(&q));
             let got = host_sdpa(q.swap_dims(1, 2).swap_dims(1, 2), k, v);
             got.into_data().assert_approx_eq::<f32>(&want.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         }
