@@ -54,7 +54,8 @@ impl EpisodeTaskInfo {
                 return Err(DataError::invalid(
                     path,
                     format!(
-                        "label_info.action_config[{k}] = [{}, {}) is not an ordered segment inside the episode's {n_frames} frames",
+                        "label_info.action_config[{k}] = [{}, {}) is not an ordered segment inside the \
+                         episode's {n_frames} frames",
                         s.start_frame, s.end_frame
                     ),
                 ));

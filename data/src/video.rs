@@ -118,7 +118,8 @@ fn codec_report(
         return Ok(());
     }
     let msg = format!(
-        "this FFmpeg lacks {}: install an FFmpeg built with it (Debian/Ubuntu: `bash scripts/deps.sh` installs libavcodec-dev, whose libavcodec links all four)",
+        "this FFmpeg lacks {}: install an FFmpeg built with it (Debian/Ubuntu: `bash scripts/deps.sh` \
+         installs libavcodec-dev, whose libavcodec links all four)",
         missing.join(", ")
     );
     Err(DataError::video(Path::new("libavcodec"), msg))

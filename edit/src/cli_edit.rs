@@ -219,7 +219,15 @@ fn report(s: &Summary, load_s: f64, secs: f64, out: &Path) -> Result<()> {
             println!("{}: {}", d.name, e);
         }
     }
-    let summary = serde_json::json!({"demos": s.demos, "rejections": s.rejections, "failed_plans": s.failed_plans, "timings": s.timings, "load_s": load_s, "parsed": s.parsed, "segmentation": s.segmentation});
+    let summary = serde_json::json!({
+        "demos": s.demos,
+        "rejections": s.rejections,
+        "failed_plans": s.failed_plans,
+        "timings": s.timings,
+        "load_s": load_s,
+        "parsed": s.parsed,
+        "segmentation": s.segmentation,
+    });
     data::atomic::write_json(&out.join("edit_summary.json"), &summary)?;
     Ok(())
 }

@@ -128,7 +128,8 @@ pub fn run(a: VideogenArgs) -> Result<()> {
     let secs = t0.elapsed().as_secs_f64();
     if made > 0 {
         tracing::info!(
-            "generated {made} frames per view in {secs:.1} s ({:.2} frames/s, 3 views each, measuring and writing included)",
+            "generated {made} frames per view in {secs:.1} s ({:.2} frames/s, 3 views each, measuring and \
+             writing included)",
             made as f64 / secs
         );
     }
@@ -184,7 +185,19 @@ fn generate_all(a: &VideogenArgs, size: (usize, usize), make: &mut Make<'_>, on:
                 pv[1],
                 pv[2]
             );
-            let m = serde_json::json!({ "frames": frames.len(), "psnr": p, "ssim": s, "psnr_per_view": pv, "depth": a.depth, "steps": a.steps, "seed": a.seed, "off_by_four": a.off_by_four, "depth_range": format!("{:?}", a.depth_range).to_lowercase(), "baseline": a.baseline.map(|b| format!("{b:?}")), "conditions": { "depth": on.depth, "canny": on.canny, "traj": on.traj, "rays": on.rays } });
+            let m = serde_json::json!({
+                "frames": frames.len(),
+                "psnr": p,
+                "ssim": s,
+                "psnr_per_view": pv,
+                "depth": a.depth,
+                "steps": a.steps,
+                "seed": a.seed,
+                "off_by_four": a.off_by_four,
+                "depth_range": format!("{:?}", a.depth_range).to_lowercase(),
+                "baseline": a.baseline.map(|b| format!("{b:?}")),
+                "conditions": { "depth": on.depth, "canny": on.canny, "traj": on.traj, "rays": on.rays },
+            });
             summary.push(m.clone());
             Some((m, contact_sheet(ep, &frames, size, 10)?))
         } else {

@@ -51,6 +51,15 @@ pub struct Composed {
     pub arm_mask: [Vec<bool>; 3],
 }
 
+/// One source frame's points, sorted for composition (`Composer::lift`).
+struct Lifted {
+    /// Per source view, points that stay where they are.
+    stat: [Vec<[f32; 3]>; 3],
+    /// Points moved with an object or a gripper, and the world size of each one's source pixel.
+    moved: Vec<[f32; 3]>,
+    sizes: Vec<f32>,
+}
+
 impl<'a> Composer<'a> {
     pub fn new(
         src: &'a SourceDemo,
@@ -98,10 +107,17 @@ impl<'a> Composer<'a> {
     }
 
     pub fn frame(&self, f: &OutFrame) -> Composed {
-        let (src, cfg) = (self.src, self.cfg);
+        let lifted = self.lift(f);
+        self.render(f, &lifted)
+    }
+
+    /// The source frame's depth of every view as world points, sorted by where they go: static
+    /// (per view), or moved with an object or a gripper (with each point's footprint); points
+    /// on the robot are dropped when it is re-rendered.
+    fn lift(&self, f: &OutFrame) -> Lifted {
+        let (src, opts) = (self.src, &self.cfg.options);
         let (w, h) = (src.width, src.height);
         let s = f.src;
-        let opts = &cfg.options;
         let q_src = self.robot.values(&src.joints[s], src.head, src.waist, src.gripper[s]);
         let grip_boxes: [PosedBox; 2] = std::array::from_fn(|a| {
             PosedBox::new(&self.planner.source_ee(s, a), self.grip_box[a].0, self.grip_box[a].1)
@@ -167,6 +183,15 @@ impl<'a> Composer<'a> {
                 }
             }
         }
+        Lifted { stat, moved, sizes }
+    }
+
+    /// Depth of the three output views from the lifted points: background (completed, filled),
+    /// the moved points as surfels over it, and the re-rendered arm.
+    fn render(&self, f: &OutFrame, Lifted { stat, moved, sizes }: &Lifted) -> Composed {
+        let (src, opts) = (self.src, &self.cfg.options);
+        let (w, h) = (src.width, src.height);
+        let s = f.src;
         let cams = self.cameras(f);
         let q_new = self.robot.values(&f.joints, src.head, src.waist, src.gripper[s]);
         let arm_tris = if opts.pose_correction { self.robot.posed_triangles(&q_new, &self.arm_links) } else { vec![] };
@@ -188,13 +213,13 @@ impl<'a> Composer<'a> {
             // background image holds the static scene); the wrist cameras take every view's.
             let complete = opts.background != BgMode::None && self.bg.is_some();
             if !(complete && c == 0) {
-                for pts in &stat {
+                for pts in stat {
                     splat(&mut bg, &cam, pts);
                 }
             }
             let mut fg = vec![f32::INFINITY; w * h];
             // Moved points land where no source camera looked from: each covers its footprint.
-            splat_sized(&mut fg, &cam, &moved, &sizes);
+            splat_sized(&mut fg, &cam, moved, sizes);
             // Background completion ends with the table plane; then the fill rule.
             if opts.background != BgMode::None {
                 plane_complete(&mut bg, k, &cams[c], &self.seg.plane, self.seg.table_xy);

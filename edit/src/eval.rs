@@ -77,7 +77,15 @@ impl Report {
         m.insert("frames".into(), self.frames.into());
         for (k, n) in REGION_NAMES.iter().enumerate() {
             let r = &self.regions[k];
-            m.insert(n.to_string(), serde_json::json!({"pixels": r.pixels, "mae_m": r.mae(), "bad_2cm": r.bad_share(), "ghost_2cm": r.ghost_share()}));
+            m.insert(
+                n.to_string(),
+                serde_json::json!({
+                    "pixels": r.pixels,
+                    "mae_m": r.mae(),
+                    "bad_2cm": r.bad_share(),
+                    "ghost_2cm": r.ghost_share(),
+                }),
+            );
         }
         serde_json::Value::Object(m)
     }

@@ -167,7 +167,8 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
             return Err(EditError::Input(
                 dest,
                 format!(
-                    "holds candidate {} of another run, this run's demo {idx} is candidate {k} (config or source changed?); remove it or use another --out",
+                    "holds candidate {} of another run, this run's demo {idx} is candidate {k} (config or \
+                     source changed?); remove it or use another --out",
                     meta["candidate"]
                 ),
             ));
@@ -220,7 +221,8 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     }
     if demos.len() < job.n_demos {
         tracing::warn!(
-            "{} of {} demos: candidates exhausted ({} checked, {} out of IK reach, {} overlapping, {} in the wrong order, {} plans failed)",
+            "{} of {} demos: candidates exhausted ({} checked, {} out of IK reach, {} overlapping, {} in the \
+             wrong order, {} plans failed)",
             demos.len(),
             job.n_demos,
             rej.checked,

@@ -148,160 +148,14 @@ fn split_touching(pts: &[[f32; 3]], rivals: &[usize], seeds: &[Vector3<f64>], o:
 
 /// Segment the first frame.
 pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &Parsed) -> Result<SceneSeg> {
-    let (w, h) = (src.width, src.height);
-    let parts = RobotParts::new(robot);
-    let q0 = robot.values(&src.joints[0], src.head, src.waist, src.gripper[0]);
-    let mut pts: Vec<[f32; 3]> = vec![];
-    let mut pix: Vec<(usize, usize)> = vec![];
-    for c in 0..3 {
-        let rob =
-            dilate(&mask_of(&render_robot(robot, &parts, &q0, &src.intrinsics[c], &src.c2w[0][c]), |_| true), w, h, 3);
-        let un = Unprojector::new(&src.intrinsics[c], &src.c2w[0][c]);
-        for (i, &z) in src.depth[0][c].iter().enumerate() {
-            if z > 0.0 && !rob[i] {
-                pts.push(un.at(i, z));
-                pix.push((c, i));
-            }
-        }
-    }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    let opt = RansacOptions { threshold: 0.005, iterations: 1000 };
-    // Only points whose height is plausible for a table top take part (robot base frame, z up).
-    let band: Vec<[f32; 3]> = pts.iter().filter(|p| p[2] > 0.3 && p[2] < 1.5).copied().collect();
-    let (plane, inl) = ransac(&band, &opt, Vector3::z(), &mut rng)
-        .ok_or_else(|| EditError::Failed("no table plane found in frame 0".into()))?;
-    if plane.normal().z < 30f64.to_radians().cos() {
-        return Err(EditError::Failed(format!(
-            "the dominant plane of frame 0 is tilted {:.0}° from up; not a table",
-            plane.normal().z.acos().to_degrees()
-        )));
-    }
-    let xs: Vec<[f32; 3]> = inl.iter().map(|&i| band[i]).collect();
-    let (tmn, tmx) = percentile_box(&xs, 0.005, 0.995);
-    let table_xy = [tmn[0], tmx[0], tmn[1], tmx[1]];
+    let (pts, pix) = scene_points(src, robot);
+    let (plane, table_xy) = table(&pts)?;
     let names = cfg.object_names();
-    let mut groups: Vec<Vec<[f32; 3]>> = vec![vec![]; names.len()];
-    match cfg.options.segmenter {
-        Segmenter::Truth | Segmenter::Files => {
-            for (o, name) in names.iter().enumerate() {
-                for (c, cam) in CAMERAS.iter().enumerate() {
-                    let mask = if cfg.options.segmenter == Segmenter::Truth {
-                        let t = src.truth_dir.as_ref().ok_or_else(|| {
-                            EditError::Config(
-                                "options.segmenter = \"truth\" needs a synthetic episode with ground_truth/".into(),
-                            )
-                        })?;
-                        let ids: serde_json::Value = data::atomic::read_json(&t.join("instances.json"))?;
-                        let id = ids
-                            .as_object()
-                            .and_then(|m| m.iter().find(|(_, v)| v.as_str() == Some(name)).map(|(k, _)| k.clone()));
-                        let id: u16 = id.and_then(|k| k.parse().ok()).ok_or_else(|| {
-                            EditError::Input(
-                                t.join("instances.json"),
-                                format!("no instance named `{name}` (mask_names)"),
-                            )
-                        })?;
-                        let (_, _, inst) =
-                            data::synth::truth::read_instance_png(&t.join(format!("instance/{cam}/000000.png")))?;
-                        inst.into_iter().map(|v| v == id).collect::<Vec<bool>>()
-                    } else {
-                        let d = cfg.options.mask_dir.as_ref().ok_or_else(|| {
-                            EditError::Config("options.segmenter = \"files\" needs options.mask_dir".into())
-                        })?;
-                        let p = ["png", "jpg"].iter().map(|e| d.join(format!("{cam}_{name}.{e}"))).find(|p| p.exists());
-                        match p {
-                            Some(p) => read_mask(&p, w, h)?,
-                            None if c == 0 => {
-                                return Err(EditError::Input(
-                                    d.join(format!("{cam}_{name}.png")),
-                                    "mask of the head view missing".into(),
-                                ));
-                            }
-                            None => continue,
-                        }
-                    };
-                    for (k, &(pc, i)) in pix.iter().enumerate() {
-                        if pc == c && mask[i] {
-                            groups[o].push(pts[k]);
-                        }
-                    }
-                }
-                // Keep the largest 2-cm-connected part (stray mask pixels at depth edges).
-                let comps = voxel_components(&groups[o], 0.02, 1);
-                if let Some(best) = comps.first() {
-                    groups[o] = best.iter().map(|&i| groups[o][i]).collect();
-                }
-            }
-        }
-        Segmenter::Auto => {
-            let above: Vec<[f32; 3]> = pts
-                .iter()
-                .filter(|p| {
-                    plane.signed_distance(p) > cfg.desktop_z_thres
-                        && (p[0] as f64) > table_xy[0]
-                        && (p[0] as f64) < table_xy[1]
-                        && (p[1] as f64) > table_xy[2]
-                        && (p[1] as f64) < table_xy[3]
-                        && plane.signed_distance(p) < 0.5
-                })
-                .copied()
-                .collect();
-            let comps = voxel_components(&above, 0.01, 50);
-            // One seed per object: where the tool is just before each skill (in order), skipping a
-            // seed within 5 cm of an earlier one (the same object worked on again).
-            let mut seeds: Vec<Vector3<f64>> = vec![];
-            for s in parsed.segments.iter().filter(|s| s.kind == Kind::Skill) {
-                let p = tcp(robot, src, s.start.saturating_sub(1), s.arm);
-                if seeds.len() < names.len() && seeds.iter().all(|q| (q - p).xy().norm() > 0.05) {
-                    seeds.push(p);
-                }
-            }
-            if seeds.len() < names.len() || comps.is_empty() {
-                return Err(EditError::Failed(format!(
-                    "automatic segmentation: {} skill positions and {} clusters above the table for {} objects; give masks (options.segmenter = \"files\")",
-                    seeds.len(),
-                    comps.len(),
-                    names.len()
-                )));
-            }
-            let xy = |p: &[f32; 3]| nalgebra::Vector2::new(p[0] as f64, p[1] as f64);
-            // Each seed takes the cluster with the point nearest to it; seeds that take the same
-            // cluster (objects touching) split it by nearest seed.
-            let pick: Vec<usize> = seeds
-                .iter()
-                .map(|q| {
-                    (0..comps.len())
-                        .min_by(|&a, &b| {
-                            let d = |c: usize| {
-                                comps[c].iter().map(|&i| (xy(&above[i]) - q.xy()).norm()).fold(f64::INFINITY, f64::min)
-                            };
-                            d(a).total_cmp(&d(b))
-                        })
-                        .expect("at least one cluster (checked above)")
-                })
-                .collect();
-            for (o, &c) in pick.iter().enumerate() {
-                let rivals: Vec<usize> = (0..seeds.len()).filter(|&k| pick[k] == c).collect();
-                let pts: Vec<[f32; 3]> = comps[c].iter().map(|&i| above[i]).collect();
-                groups[o] = if rivals.len() == 1 { pts } else { split_touching(&pts, &rivals, &seeds, o) };
-            }
-        }
-    }
-    let table_z = |x: f64, y: f64| -(plane.n[0] * x + plane.n[1] * y + plane.d) / plane.n[2];
-    let mut objects = vec![];
-    for (o, name) in names.iter().enumerate() {
-        if groups[o].len() < 10 {
-            return Err(EditError::Failed(format!("object `{name}`: only {} points in frame 0", groups[o].len())));
-        }
-        let (mut mn, mut mx) = percentile_box(&groups[o], 0.0, 1.0);
-        let r = cfg.relax_thresholds.of(o);
-        for k in 0..3 {
-            mn[k] -= r[2 * k];
-            mx[k] += r[2 * k + 1];
-        }
-        mn[2] = mn[2].min(table_z(0.5 * (mn[0] + mx[0]), 0.5 * (mn[1] + mx[1])) - 0.01);
-        objects.push(ObjectBox { name: name.clone(), min: mn, max: mx, points: groups[o].len() });
-    }
+    let groups = match cfg.options.segmenter {
+        Segmenter::Truth | Segmenter::Files => masked_groups(src, cfg, &names, &pts, &pix)?,
+        Segmenter::Auto => auto_groups(src, robot, cfg, parsed, &names, &pts, (&plane, table_xy))?,
+    };
+    let objects = object_boxes(cfg, &names, &groups, &plane)?;
     // Which object each skill works on: the one nearest the tool when the skill starts.
     let skill_object = parsed
         .segments
@@ -318,6 +172,190 @@ pub fn segment(src: &SourceDemo, robot: &RobotModel, cfg: &EditConfig, parsed: &
         })
         .collect();
     Ok(SceneSeg { plane, table_xy, objects, skill_object })
+}
+
+/// The points of frame 0 not on the robot (its rendered silhouette dilated by 3 px), with the
+/// (view, pixel) each comes from.
+fn scene_points(src: &SourceDemo, robot: &RobotModel) -> (Vec<[f32; 3]>, Vec<(usize, usize)>) {
+    let (w, h) = (src.width, src.height);
+    let parts = RobotParts::new(robot);
+    let q0 = robot.values(&src.joints[0], src.head, src.waist, src.gripper[0]);
+    let mut pts: Vec<[f32; 3]> = vec![];
+    let mut pix: Vec<(usize, usize)> = vec![];
+    for c in 0..3 {
+        let rob =
+            dilate(&mask_of(&render_robot(robot, &parts, &q0, &src.intrinsics[c], &src.c2w[0][c]), |_| true), w, h, 3);
+        let un = Unprojector::new(&src.intrinsics[c], &src.c2w[0][c]);
+        for (i, &z) in src.depth[0][c].iter().enumerate() {
+            if z > 0.0 && !rob[i] {
+                pts.push(un.at(i, z));
+                pix.push((c, i));
+            }
+        }
+    }
+    (pts, pix)
+}
+
+/// The table plane (RANSAC over points at table height, within 30° of up) and its extent
+/// `[x_min, x_max, y_min, y_max]` (0.5–99.5 % of its inliers).
+fn table(pts: &[[f32; 3]]) -> Result<(Plane, [f64; 4])> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let opt = RansacOptions { threshold: 0.005, iterations: 1000 };
+    // Only points whose height is plausible for a table top take part (robot base frame, z up).
+    let band: Vec<[f32; 3]> = pts.iter().filter(|p| p[2] > 0.3 && p[2] < 1.5).copied().collect();
+    let (plane, inl) = ransac(&band, &opt, Vector3::z(), &mut rng)
+        .ok_or_else(|| EditError::Failed("no table plane found in frame 0".into()))?;
+    if plane.normal().z < 30f64.to_radians().cos() {
+        return Err(EditError::Failed(format!(
+            "the dominant plane of frame 0 is tilted {:.0}° from up; not a table",
+            plane.normal().z.acos().to_degrees()
+        )));
+    }
+    let xs: Vec<[f32; 3]> = inl.iter().map(|&i| band[i]).collect();
+    let (tmn, tmx) = percentile_box(&xs, 0.005, 0.995);
+    Ok((plane, [tmn[0], tmx[0], tmn[1], tmx[1]]))
+}
+
+/// The mask of object `name` in view `c` (`cam`): the synthetic world's instance image
+/// (`truth`) or a mask file (`files`); `None` for a missing wrist-view mask file.
+fn object_mask(src: &SourceDemo, cfg: &EditConfig, name: &str, (c, cam): (usize, &str)) -> Result<Option<Vec<bool>>> {
+    if cfg.options.segmenter == Segmenter::Truth {
+        let t = src.truth_dir.as_ref().ok_or_else(|| {
+            EditError::Config("options.segmenter = \"truth\" needs a synthetic episode with ground_truth/".into())
+        })?;
+        let ids: serde_json::Value = data::atomic::read_json(&t.join("instances.json"))?;
+        let id = ids.as_object().and_then(|m| m.iter().find(|(_, v)| v.as_str() == Some(name)).map(|(k, _)| k.clone()));
+        let id: u16 = id.and_then(|k| k.parse().ok()).ok_or_else(|| {
+            EditError::Input(t.join("instances.json"), format!("no instance named `{name}` (mask_names)"))
+        })?;
+        let (_, _, inst) = data::synth::truth::read_instance_png(&t.join(format!("instance/{cam}/000000.png")))?;
+        return Ok(Some(inst.into_iter().map(|v| v == id).collect()));
+    }
+    let d = cfg
+        .options
+        .mask_dir
+        .as_ref()
+        .ok_or_else(|| EditError::Config("options.segmenter = \"files\" needs options.mask_dir".into()))?;
+    match ["png", "jpg"].iter().map(|e| d.join(format!("{cam}_{name}.{e}"))).find(|p| p.exists()) {
+        Some(p) => Ok(Some(read_mask(&p, src.width, src.height)?)),
+        None if c == 0 => {
+            Err(EditError::Input(d.join(format!("{cam}_{name}.png")), "mask of the head view missing".into()))
+        }
+        None => Ok(None),
+    }
+}
+
+/// Each object's points from its masks in every view, keeping the largest 2-cm-connected part
+/// (stray mask pixels at depth edges).
+fn masked_groups(
+    src: &SourceDemo,
+    cfg: &EditConfig,
+    names: &[String],
+    pts: &[[f32; 3]],
+    pix: &[(usize, usize)],
+) -> Result<Vec<Vec<[f32; 3]>>> {
+    let mut groups: Vec<Vec<[f32; 3]>> = vec![vec![]; names.len()];
+    for (o, name) in names.iter().enumerate() {
+        for (c, cam) in CAMERAS.iter().enumerate() {
+            let Some(mask) = object_mask(src, cfg, name, (c, cam))? else { continue };
+            for (k, &(pc, i)) in pix.iter().enumerate() {
+                if pc == c && mask[i] {
+                    groups[o].push(pts[k]);
+                }
+            }
+        }
+        let comps = voxel_components(&groups[o], 0.02, 1);
+        if let Some(best) = comps.first() {
+            groups[o] = best.iter().map(|&i| groups[o][i]).collect();
+        }
+    }
+    Ok(groups)
+}
+
+/// Objects without masks: 1-cm clusters above the table, one per object, each taken by the
+/// tool position just before that object's first skill (touching objects split by seed).
+fn auto_groups(
+    src: &SourceDemo,
+    robot: &RobotModel,
+    cfg: &EditConfig,
+    parsed: &Parsed,
+    names: &[String],
+    pts: &[[f32; 3]],
+    (plane, table_xy): (&Plane, [f64; 4]),
+) -> Result<Vec<Vec<[f32; 3]>>> {
+    let above: Vec<[f32; 3]> = pts
+        .iter()
+        .filter(|p| {
+            plane.signed_distance(p) > cfg.desktop_z_thres
+                && (p[0] as f64) > table_xy[0]
+                && (p[0] as f64) < table_xy[1]
+                && (p[1] as f64) > table_xy[2]
+                && (p[1] as f64) < table_xy[3]
+                && plane.signed_distance(p) < 0.5
+        })
+        .copied()
+        .collect();
+    let comps = voxel_components(&above, 0.01, 50);
+    // One seed per object: where the tool is just before each skill (in order), skipping a
+    // seed within 5 cm of an earlier one (the same object worked on again).
+    let mut seeds: Vec<Vector3<f64>> = vec![];
+    for s in parsed.segments.iter().filter(|s| s.kind == Kind::Skill) {
+        let p = tcp(robot, src, s.start.saturating_sub(1), s.arm);
+        if seeds.len() < names.len() && seeds.iter().all(|q| (q - p).xy().norm() > 0.05) {
+            seeds.push(p);
+        }
+    }
+    if seeds.len() < names.len() || comps.is_empty() {
+        return Err(EditError::Failed(format!(
+            "automatic segmentation: {} skill positions and {} clusters above the table for {} objects; \
+             give masks (options.segmenter = \"files\")",
+            seeds.len(),
+            comps.len(),
+            names.len()
+        )));
+    }
+    let xy = |p: &[f32; 3]| nalgebra::Vector2::new(p[0] as f64, p[1] as f64);
+    // Each seed takes the cluster with the point nearest to it; seeds that take the same
+    // cluster (objects touching) split it by nearest seed.
+    let dist = |c: usize, q: &Vector3<f64>| {
+        comps[c].iter().map(|&i| (xy(&above[i]) - q.xy()).norm()).fold(f64::INFINITY, f64::min)
+    };
+    let pick: Vec<usize> = seeds
+        .iter()
+        .map(|q| {
+            (0..comps.len())
+                .min_by(|&a, &b| dist(a, q).total_cmp(&dist(b, q)))
+                .expect("at least one cluster (checked above)")
+        })
+        .collect();
+    let mut groups: Vec<Vec<[f32; 3]>> = vec![vec![]; names.len()];
+    for (o, &c) in pick.iter().enumerate() {
+        let rivals: Vec<usize> = (0..seeds.len()).filter(|&k| pick[k] == c).collect();
+        let pts: Vec<[f32; 3]> = comps[c].iter().map(|&i| above[i]).collect();
+        groups[o] = if rivals.len() == 1 { pts } else { split_touching(&pts, &rivals, &seeds, o) };
+    }
+    Ok(groups)
+}
+
+/// Each object's box around its points, relaxed by `relax_thresholds` and reaching down to
+/// 1 cm below the table under its centre.
+fn object_boxes(cfg: &EditConfig, names: &[String], groups: &[Vec<[f32; 3]>], plane: &Plane) -> Result<Vec<ObjectBox>> {
+    let table_z = |x: f64, y: f64| -(plane.n[0] * x + plane.n[1] * y + plane.d) / plane.n[2];
+    let mut objects = vec![];
+    for (o, name) in names.iter().enumerate() {
+        if groups[o].len() < 10 {
+            return Err(EditError::Failed(format!("object `{name}`: only {} points in frame 0", groups[o].len())));
+        }
+        let (mut mn, mut mx) = percentile_box(&groups[o], 0.0, 1.0);
+        let r = cfg.relax_thresholds.of(o);
+        for k in 0..3 {
+            mn[k] -= r[2 * k];
+            mx[k] += r[2 * k + 1];
+        }
+        mn[2] = mn[2].min(table_z(0.5 * (mn[0] + mx[0]), 0.5 * (mn[1] + mx[1])) - 0.01);
+        objects.push(ObjectBox { name: name.clone(), min: mn, max: mx, points: groups[o].len() });
+    }
+    Ok(objects)
 }
 
 #[cfg(test)]

@@ -110,8 +110,9 @@ fn regex_escape(s: &str) -> String {
     s.chars().flat_map(|c| if "\\.+*?()|[]{}^$".contains(c) { vec!['\\', c] } else { vec![c] }).collect()
 }
 
-/// Write `module` as safetensors with upstream key names (burn → upstream table `keys`) and PyTorch layouts (Linear weights
-/// `[out, in]`, norm `weight`/`bias`), so PyTorch users can `load_state_dict` weights tuned here.
+/// Write `module` as safetensors with upstream key names (burn → upstream table `keys`) and
+/// PyTorch layouts (Linear weights `[out, in]`, norm `weight`/`bias`), so PyTorch users can
+/// `load_state_dict` weights tuned here.
 /// The file appears under its name only when complete.
 pub fn export_safetensors_mapped<B: Backend, M: Module<B> + ModuleSnapshot<B>>(
     module: &M,

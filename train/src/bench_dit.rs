@@ -103,7 +103,23 @@ fn time_case(c: &Case, reps: usize) -> (f64, f64) {
 fn torch_case(py: &str, c: &Case, reps: usize) -> Result<(f64, f64, String)> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_cosmos_mv.py");
     let e = &c.cfg;
-    let spec = serde_json::json!({"in": e.embed.in_channels, "out": e.out_channels, "hidden": e.embed.hidden, "heads": e.block.heads, "layers": e.num_layers, "text": e.block.text_dim, "lora": e.block.lora, "patch": e.embed.patch, "rows": c.rows, "views": 3, "t": c.t, "h": c.h, "w": c.w, "n_mem": c.n_mem, "text_len": 8});
+    let spec = serde_json::json!({
+        "in": e.embed.in_channels,
+        "out": e.out_channels,
+        "hidden": e.embed.hidden,
+        "heads": e.block.heads,
+        "layers": e.num_layers,
+        "text": e.block.text_dim,
+        "lora": e.block.lora,
+        "patch": e.embed.patch,
+        "rows": c.rows,
+        "views": 3,
+        "t": c.t,
+        "h": c.h,
+        "w": c.w,
+        "n_mem": c.n_mem,
+        "text_len": 8,
+    });
     let out = std::process::Command::new(py)
         .arg(&script)
         .args(["--bench", &spec.to_string(), "--threads", "2", "--reps", &reps.to_string()])

@@ -166,7 +166,8 @@ pub(crate) fn check_resume(dir: &Path, resolved: &str) -> Result<()> {
             let st: train::checkpoint::RunState = data::atomic::read_json(&ck.join("state.json"))?;
             anyhow::ensure!(
                 config_body(&st.config) == config_body(resolved),
-                "--resume {}: the config differs from the one this run was started with ({}); resume with the same --config and --set values",
+                "--resume {}: the config differs from the one this run was started with ({}); resume with the \
+                 same --config and --set values",
                 dir.display(),
                 ck.join("state.json").display()
             );

@@ -71,18 +71,56 @@ pub fn frame_values(j: &[f64; 14], g: [f64; 2]) -> JointValues {
     g1::joint_values(j, HEAD, WAIST, g)
 }
 
+/// The right arm's TCP and its home pose.
+struct Arm<'a> {
+    robot: &'a Robot,
+    tool: Pose,
+    home: [f64; 14],
+    q0: JointValues,
+}
+
+impl Arm<'_> {
+    fn tcp(&self, q: &JointValues) -> Pose {
+        self.robot.link_pose(q, g1::RIGHT_FLANGE).expect("the G1 robot has this flange link") * self.tool
+    }
+    fn solve(
+        &self,
+        target: &Pose,
+        seed: &JointValues,
+        opt: &IkOptions,
+        rng: &mut impl Rng,
+    ) -> crate::robot::ik::IkSolution {
+        solve(self.robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &self.tool, target, seed, opt, rng)
+    }
+}
+
 /// Run the script for `n` frames (n ≥ 60).
 pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Demo {
-    let tool = Pose::translation(0.0, 0.0, g1::TCP_OFFSET);
     let mut home = [0.0; 14];
     home[..7].copy_from_slice(&HOME_LEFT);
     home[7..].copy_from_slice(&HOME_RIGHT);
-    let q0 = frame_values(&home, [0.0, 0.0]);
-    let tcp0 = robot.link_pose(&q0, g1::RIGHT_FLANGE).expect("flange in chain") * tool;
+    let arm =
+        Arm { robot, tool: Pose::translation(0.0, 0.0, g1::TCP_OFFSET), home, q0: frame_values(&home, [0.0, 0.0]) };
+    let keys = keyframes(&arm, scene, rng);
+    // Fractions of the episode per transition; the rest holds still.
+    let fracs = [0.20, 0.11, 0.07, 0.10, 0.20, 0.09, 0.07, 0.10];
+    let mut bounds = vec![0usize];
+    for f in fracs {
+        let last = *bounds.last().expect("bounds starts with 0");
+        bounds.push((last + (f * n as f64).round() as usize).min(n - 1));
+    }
+    let (q_keys, max_err) = solve_keyframes(&arm, &keys, rng);
+    let mut demo = track(&arm, scene, &keys, &q_keys, &bounds, n, rng);
+    demo.max_ik_error = max_err;
+    (demo.segments, demo.phases) = labels(scene, &bounds);
+    demo
+}
 
+/// The TCP keyframes: home, four pick poses over the mug, four place poses over the basket.
+fn keyframes(arm: &Arm<'_>, scene: &Scene, rng: &mut impl Rng) -> Vec<Pose> {
     let (mug, basket) = (&scene.objects[0], &scene.objects[1]);
     let table = scene.table.height;
-    let [r, h, _] = mug.dims;
+    let h = mug.dims[1];
     let grasp_z = table + 0.6 * h;
     // The gripper points down, pitched by TILT (a vertical gripper leaves the G1's wrist a thin
     // reachable shell over a table). The pick keyframes share one yaw and the place keyframes
@@ -114,10 +152,7 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         let mut best = (0.0, f64::INFINITY);
         for i in 0..YAW_CANDIDATES {
             let y = std::f64::consts::TAU * i as f64 / YAW_CANDIDATES as f64;
-            let e = make(y)
-                .iter()
-                .map(|k| solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, k, &q0, &probe, &mut rr).pos_err)
-                .fold(0.0, f64::max);
+            let e = make(y).iter().map(|k| arm.solve(k, &arm.q0, &probe, &mut rr).pos_err).fold(0.0, f64::max);
             if e < best.1 {
                 best = (y, e);
             }
@@ -128,26 +163,18 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         best.0
     };
     let (yaw_pick, yaw_place) = (best_yaw(&pick), best_yaw(&place));
-    let mut keys = vec![tcp0];
+    let mut keys = vec![arm.tcp(&arm.q0)];
     keys.extend(pick(yaw_pick));
     keys.extend(place(yaw_place));
-    // Fractions of the episode per transition; the rest holds still.
-    let fracs = [0.20, 0.11, 0.07, 0.10, 0.20, 0.09, 0.07, 0.10];
-    let mut bounds = vec![0usize];
-    for f in fracs {
-        let last = *bounds.last().expect("non-empty");
-        bounds.push((last + (f * n as f64).round() as usize).min(n - 1));
-    }
-    let grasp_state = g1::gripper_state(r);
+    keys
+}
+
+/// Joint solutions at the keyframes, each seeded by the previous one, and the largest
+/// keyframe position error.
+fn solve_keyframes(arm: &Arm<'_>, keys: &[Pose], rng: &mut impl Rng) -> (Vec<JointValues>, f64) {
     let opt = IkOptions::default();
-    let mut joints = Vec::with_capacity(n);
-    let mut gripper = Vec::with_capacity(n);
-    let mut cmd = Vec::with_capacity(n);
-    let mut object_poses = Vec::with_capacity(n);
-    // Joint solutions at the keyframes, each seeded by the previous one.
-    let mut q_keys = vec![q0.clone()];
-    let mut max_err: f64 = 0.0;
-    let mut key_err = 0.0;
+    let mut q_keys = vec![arm.q0.clone()];
+    let mut key_err: f64 = 0.0;
     for i in 1..keys.len() {
         let prev = q_keys[i - 1].clone();
         if i > 1 && keys[i] == keys[i - 1] {
@@ -156,17 +183,33 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
             continue;
         }
         // Seeded by the previous keyframe for continuity; from home when that does not converge.
-        let mut sol = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &keys[i], &prev, &opt, rng);
+        let mut sol = arm.solve(&keys[i], &prev, &opt, rng);
         if !sol.converged {
-            let alt = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &keys[i], &q0, &opt, rng);
+            let alt = arm.solve(&keys[i], &arm.q0, &opt, rng);
             if alt.pos_err + alt.rot_err < sol.pos_err + sol.rot_err {
                 sol = alt;
             }
         }
-        key_err = f64::max(key_err, sol.pos_err);
+        key_err = key_err.max(sol.pos_err);
         q_keys.push(sol.q);
     }
-    max_err = max_err.max(key_err);
+    (q_keys, key_err)
+}
+
+/// Every frame: joints along the keyframe transitions (motion segments in joint space, skill
+/// segments tracking the straight Cartesian path), the gripper, and the mug carried by the TCP
+/// between grasp and release. Segments and phases are left empty (`labels`).
+fn track(
+    arm: &Arm<'_>,
+    scene: &Scene,
+    keys: &[Pose],
+    q_keys: &[JointValues],
+    bounds: &[usize],
+    n: usize,
+    rng: &mut impl Rng,
+) -> Demo {
+    let opt = IkOptions::default();
+    let grasp_state = g1::gripper_state(scene.objects[0].dims[0]);
     let lerp_q = |a: &JointValues, b: &JointValues, s: f64| -> JointValues {
         let mut q = a.clone();
         for name in g1::RIGHT_JOINTS {
@@ -174,13 +217,22 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         }
         q
     };
-    let mut q = q0.clone();
-    let mut ik_errors = Vec::with_capacity(n);
+    let mut d = Demo {
+        joints: Vec::with_capacity(n),
+        gripper: Vec::with_capacity(n),
+        gripper_cmd: Vec::with_capacity(n),
+        object_poses: Vec::with_capacity(n),
+        segments: vec![],
+        phases: vec![],
+        max_ik_error: 0.0,
+        ik_errors: Vec::with_capacity(n),
+    };
+    let mut q = arm.q0.clone();
     let mut attach: Option<Pose> = None;
-    let mut mug_pose = mug.pose;
+    let mut mug_pose = scene.objects[0].pose;
     for t in 0..n {
         let seg = bounds.windows(2).position(|w| t >= w[0] && t < w[1]).unwrap_or(keys.len() - 2);
-        let s = if t >= *bounds.last().expect("non-empty") {
+        let s = if t >= *bounds.last().expect("bounds starts with 0") {
             1.0
         } else {
             min_jerk((t - bounds[seg]) as f64 / (bounds[seg + 1] - bounds[seg]).max(1) as f64)
@@ -191,21 +243,19 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         let joint_path = lerp_q(&q_keys[seg], &q_keys[seg + 1], s);
         if MOTION_SEGMENTS.contains(&seg) {
             q = joint_path;
-            ik_errors.push(0.0);
+            d.ik_errors.push(0.0);
         } else {
             let target = interp(&keys[seg], &keys[seg + 1], s);
-            let sol = solve(robot, &g1::RIGHT_JOINTS, g1::RIGHT_FLANGE, &tool, &target, &q, &opt, rng);
+            let sol = arm.solve(&target, &q, &opt, rng);
             if sol.pos_err < TRACK_TOL {
-                ik_errors.push(sol.pos_err);
+                d.ik_errors.push(sol.pos_err);
                 q = sol.q;
             } else {
-                let p =
-                    robot.link_pose(&joint_path, g1::RIGHT_FLANGE).expect("the G1 robot has this flange link") * tool;
-                ik_errors.push((p.translation.vector - target.translation.vector).norm());
+                d.ik_errors.push((arm.tcp(&joint_path).translation.vector - target.translation.vector).norm());
                 q = joint_path;
             }
         }
-        let mut row = home;
+        let mut row = arm.home;
         for (k, name) in g1::RIGHT_JOINTS.iter().enumerate() {
             row[7 + k] = q[*name];
         }
@@ -218,7 +268,7 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
             _ => 0.0,
         };
         let c = if (2..6).contains(&seg) { 1.0 } else { 0.0 };
-        let tcp = robot.link_pose(&q, g1::RIGHT_FLANGE).expect("the G1 robot has this flange link") * tool;
+        let tcp = arm.tcp(&q);
         if seg == 3 && attach.is_none() {
             attach = Some(tcp.inverse() * mug_pose);
         }
@@ -230,11 +280,17 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         }
         let mut poses: Vec<Pose> = scene.objects.iter().map(|o| o.pose).collect();
         poses[0] = mug_pose;
-        joints.push(row);
-        gripper.push([0.0, g]);
-        cmd.push([0.0, c]);
-        object_poses.push(poses);
+        d.joints.push(row);
+        d.gripper.push([0.0, g]);
+        d.gripper_cmd.push([0.0, c]);
+        d.object_poses.push(poses);
     }
+    d
+}
+
+/// The released-style action segments (Pick, Place) and our motion/skill phases.
+fn labels(scene: &Scene, bounds: &[usize]) -> (Vec<ActionSegment>, Vec<Phase>) {
+    let (mug, basket) = (&scene.objects[0], &scene.objects[1]);
     let lift_end = bounds[4];
     let segments = vec![
         ActionSegment {
@@ -263,7 +319,7 @@ pub fn script(robot: &Robot, scene: &Scene, n: usize, rng: &mut impl Rng) -> Dem
         ph("motion", "carry", bounds[4], bounds[5]),
         ph("skill", "place", bounds[5], bounds[8]),
     ];
-    Demo { joints, gripper, gripper_cmd: cmd, object_poses, segments, phases, max_ik_error: max_err, ik_errors }
+    (segments, phases)
 }
 
 #[cfg(test)]

@@ -122,7 +122,10 @@ pub fn write_episode(root: &Path, cfg: &SynthConfig, k: usize, progress: &dyn Fn
         let k_ = world.intrinsics[c];
         let m = pose_matrix(&poses0[c]);
         let rows: Vec<Vec<f64>> = (0..4).map(|i| (0..4).map(|j| m[(i, j)]).collect()).collect();
-        params.insert(cam.to_string(), json!({"intrinsic": {"fx": k_.fx, "fy": k_.fy, "ppx": k_.ppx, "ppy": k_.ppy, "width": k_.width, "height": k_.height}, "extrinsic": rows}));
+        params.insert(cam.to_string(), json!({
+            "intrinsic": {"fx": k_.fx, "fy": k_.fy, "ppx": k_.ppx, "ppy": k_.ppy, "width": k_.width, "height": k_.height},
+            "extrinsic": rows,
+        }));
     }
     crate::atomic::write_json(&meta.join("parameter.json"), &params)?;
     let segs: Vec<ActionSegment> =

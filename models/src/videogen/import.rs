@@ -64,7 +64,8 @@ impl<B: Backend> CosmosMvDit<B> {
             return Err(ImportError::Store {
                 path: path.into(),
                 msg: format!(
-                    "`{PATCH}` is {theirs:?} in the file, the model's is {ours:?} (another number of input channels; load with Reinit::PatchEmbed to re-initialise it)"
+                    "`{PATCH}` is {theirs:?} in the file, the model's is {ours:?} (another number of input \
+                     channels; load with Reinit::PatchEmbed to re-initialise it)"
                 ),
             });
         }

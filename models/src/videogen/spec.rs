@@ -135,7 +135,8 @@ impl RunSpec {
     }
 }
 
-/// The DiT configuration of a `[model]` section (`n_previous` memory frames), checked against the codec's latent channels.
+/// The DiT configuration of a `[model]` section (`n_previous` memory frames), checked against the
+/// codec's latent channels.
 pub fn model_config(model: &VideoModel, n_previous: usize, latent_channels: usize) -> Result<CosmosMvConfig, GenError> {
     let m = CosmosMvConfig::preset(&model.preset, model.views).map_err(GenError::Config)?;
     let mut m = m;
@@ -152,7 +153,8 @@ pub fn model_config(model: &VideoModel, n_previous: usize, latent_channels: usiz
     let want = latent_channels + COND_CHANNELS + 1 + extra;
     if m.embed.in_channels != want || m.out_channels != latent_channels {
         return Err(GenError::Config(format!(
-            "model.preset `{}` takes {} input / {} output channels; codec `{}` needs {want} (latent {latent_channels} + 15 conditions + mask + {extra} reference) / {latent_channels}",
+            "model.preset `{}` takes {} input / {} output channels; codec `{}` needs {want} (latent \
+             {latent_channels} + 15 conditions + mask + {extra} reference) / {latent_channels}",
             model.preset, m.embed.in_channels, m.out_channels, model.codec
         )));
     }

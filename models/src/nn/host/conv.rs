@@ -3,8 +3,9 @@
 //! with the padded width `Wp = W + 2`, output pixel `p = y·Wp + x` of tap `(dy, dx)` reads
 //! padded pixel `p + dy·Wp + dx` of every channel, a constant offset, so each tap is one
 //! `[Cout × Cin] · [Cin × pixels]` GEMM on the channels-first padded input, accumulated into
-//! the same output (the two padding columns of each row are computed and dropped). Flex's own conv runs the DPT head's 32→32 3×3 conv at 294×518 at 33 GFLOP/s.
-//! Same maths as `Conv2d::forward`; the test compares them.
+//! the same output (the two padding columns of each row are computed and dropped). Flex's own conv
+//! runs the DPT head's 32→32 3×3 conv at 294×518 at 33 GFLOP/s. Same maths as `Conv2d::forward`;
+//! the test compares them.
 
 use super::buf::{SendPtr, host_f32};
 use burn::nn::PaddingConfig2d;

@@ -1,6 +1,7 @@
 //! Exact GELU with its own backward for `Autodiff<Flex>`: Flex evaluates `gelu` and
 //! `gelu_backward` as single-threaded loops over libm's `erff` (100 ms forward+backward for
-//! [2346, 1536] on 2 cores); here both run on all cores with a rational erf (`erf_f32`, within 4.5e-7 of libm's, see the test).
+//! [2346, 1536] on 2 cores); here both run on all cores with a rational erf (`erf_f32`, within
+//! 4.5e-7 of libm's, see the test).
 //! `d/dx gelu(x) = Φ(x) + x·φ(x)`.
 
 use super::buf::{host_f32, par_map};
