@@ -237,6 +237,7 @@ pub fn train<B: AutodiffBackend>(
     let sched = Schedule { total, warmup: cfg.optim.warmup_steps as u64, min_lr: cfg.optim.min_lr };
     let accum = cfg.run.accum_steps.max(1) as u64;
     let end = stop_after.map_or(total, |n| (step + n).min(total));
+    let when = cfg.run.cadence(end);
     on(&Event::Start { first_step: step, steps: total, train_samples: mix.len() });
     let c = cfg.clone();
     let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| {
@@ -278,12 +279,11 @@ pub fn train<B: AutodiffBackend>(
             samples_per_s: rate,
             terms: sums,
         };
-        if step.is_multiple_of(cfg.run.log_every.max(1) as u64) || step == end {
+        if when.logs(step) {
             log.write(&ev)?;
         }
         on(&ev);
-        let every = |n: usize| (n > 0 && step.is_multiple_of(n as u64)) || step == total;
-        if every(cfg.run.eval_every) {
+        if when.evaluates(step) {
             for (set, srcs) in [("real", &eval_real), ("sim", &eval_sim)] {
                 if let Some(metrics) = eval_set(&model, srcs, cfg, device)? {
                     let ev = Event::Eval { step, set: set.into(), metrics };
@@ -292,7 +292,7 @@ pub fn train<B: AutodiffBackend>(
                 }
             }
         }
-        if every(cfg.run.checkpoint_every) || step == end {
+        if when.checkpoints(step) {
             let dir = checkpoint::save(run_dir, &model, &opt, &state(step))?;
             on(&Event::Checkpoint { step, dir });
         }

@@ -356,6 +356,7 @@ pub fn train<B: AutodiffBackend>(
     // After the warm-up: a cosine from lr to optim.min_lr, constant (released) without one.
     let sched = Schedule { total, warmup: o.warmup_steps as u64, min_lr: o.min_lr.unwrap_or(o.lr) };
     let end = stop_after.map_or(total, |n| (step + n).min(total));
+    let when = cfg.run.cadence(end);
     on(&Event::Start {
         first_step: step,
         steps: total,
@@ -409,7 +410,7 @@ pub fn train<B: AutodiffBackend>(
             ema = Some(crate::ema::update(e, &dit.valid(), crate::ema::decay_at(o.ema_decay, step)));
         }
         step += 1;
-        let logged = step.is_multiple_of(cfg.run.log_every.max(1) as u64) || step == end;
+        let logged = when.logs(step);
         let loss_by_sigma = if logged { buckets.take() } else { vec![] };
         let ev = Event::Step {
             step,
@@ -423,8 +424,7 @@ pub fn train<B: AutodiffBackend>(
             log.write(&ev)?;
         }
         on(&ev);
-        let every = |n: usize| (n > 0 && step.is_multiple_of(n as u64)) || step == total;
-        if every(cfg.run.eval_every) && !val.is_empty() {
+        if when.evaluates(step) && !val.is_empty() {
             let inner = ema.clone().unwrap_or_else(|| dit.valid());
             let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone(), model: &cfg.model };
             let video = run_dir.join("samples").join(format!("step_{step:07}.mp4"));
@@ -433,7 +433,7 @@ pub fn train<B: AutodiffBackend>(
             log.write(&ev)?;
             on(&ev);
         }
-        if every(cfg.run.checkpoint_every) || step == end {
+        if when.checkpoints(step) {
             let dir = checkpoint::save_with(run_dir, &dit, &opt, &state(step), |tmp| match &ema {
                 Some(e) => Ok(models::import::save_burnpack(e, &tmp.join(EMA_FILE))?),
                 None => Ok(()),
