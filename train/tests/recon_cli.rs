@@ -5,14 +5,10 @@
 //! a config typo is named with its file and key.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
 mod common;
-use common::recon_frames as frames;
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{recon_frames as frames, stderr};
 
 #[test]
 fn train_recon_binary_runs_exports_resumes_and_refuses_another_config() {
@@ -46,52 +42,21 @@ fn train_recon_binary_runs_exports_resumes_and_refuses_another_config() {
     };
     let run = out.join("cli");
 
-    let o = train(&[sets(2, &[]), vec!["--dry-run".into()]].concat());
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(
-        run.join("config.resolved.toml").is_file() && !run.join("checkpoints").exists(),
-        "--dry-run only prepares the folder"
-    );
-
-    let o = train(&sets(2, &[]));
-    assert!(o.status.success(), "{}", stderr(&o));
-    for f in [
+    let files = [
         "model.safetensors",
         "model.bpk",
         "metrics.jsonl",
         "metrics.png",
         "checkpoints/step_0000001/state.json",
         "checkpoints/step_0000002/model.bpk",
-    ] {
-        assert!(run.join(f).is_file(), "{f} missing after the run");
-    }
-    let steps = std::fs::read_to_string(run.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .filter(|l| l.contains("\"event\":\"step\""))
-        .count();
-    assert_eq!(steps, 2);
+    ];
+    common::check_run_folder(&run, &train, &sets, 2, &files, "optim.lr_heads=5e-4");
     // The export is complete: both files load strictly (every key used, none missing).
     let cfg = models::vggt::VggtConfig::preset("tiny").expect("tiny preset");
     for f in ["model.safetensors", "model.bpk"] {
         let mut m = cfg.init::<burn::backend::Flex>(&Default::default());
         m.load_checkpoint(&run.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
     }
-
-    // Another config: refused, naming the checkpoint, and the record is untouched.
-    let record = std::fs::read_to_string(run.join("config.resolved.toml")).unwrap();
-    let o = train(&[sets(2, &["optim.lr_heads=5e-4"]), vec!["--resume".into(), run.display().to_string()]].concat());
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("config differs") && stderr(&o).contains("state.json"), "{}", stderr(&o));
-    assert_eq!(
-        std::fs::read_to_string(run.join("config.resolved.toml")).unwrap(),
-        record,
-        "a refused resume rewrote the record"
-    );
-
-    // The same config resumes from the last checkpoint (nothing left to do at step 2).
-    let o = train(&[sets(2, &[]), vec!["--resume".into(), run.display().to_string()]].concat());
-    assert!(o.status.success() && stderr(&o).contains("resuming from"), "{}", stderr(&o));
 
     // A typo in a key is named with its origin.
     let o = train(&[sets(2, &["optim.lr_haeds=1e-3"]), vec!["--dry-run".into()]].concat());

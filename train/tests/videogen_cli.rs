@@ -42,47 +42,14 @@ fn train_videogen_binary_runs_resumes_and_refuses_another_config() {
     };
     let run = out.join("cli");
 
-    let o = train(&[sets(4, &[]), vec!["--dry-run".into()]].concat());
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(
-        run.join("config.resolved.toml").is_file() && !run.join("checkpoints").exists(),
-        "--dry-run only prepares the folder"
-    );
-
     // 4 steps, a checkpoint every 2.
-    let o = train(&sets(4, &[]));
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for f in [
+    let files = [
         "model.bpk",
         "prompt.safetensors",
         "metrics.jsonl",
         "metrics.png",
         "checkpoints/step_0000002/state.json",
         "checkpoints/step_0000004/model.bpk",
-    ] {
-        assert!(run.join(f).is_file(), "{f} missing after the run");
-    }
-    let steps = std::fs::read_to_string(run.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .filter(|l| l.contains("\"event\":\"step\""))
-        .count();
-    assert_eq!(steps, 4);
-
-    // Another config: refused, naming the checkpoint, and the folder's record is untouched.
-    let record = std::fs::read_to_string(run.join("config.resolved.toml")).unwrap();
-    let o = train(&[sets(4, &["optim.lr=5e-4"]), vec!["--resume".into(), run.display().to_string()]].concat());
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("config differs") && err.contains("state.json"), "{err}");
-    assert_eq!(
-        std::fs::read_to_string(run.join("config.resolved.toml")).unwrap(),
-        record,
-        "a refused resume rewrote the record"
-    );
-
-    // The same config resumes from the last checkpoint (nothing left to do at step 4).
-    let o = train(&[sets(4, &[]), vec!["--resume".into(), run.display().to_string()]].concat());
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("resuming from"), "{}", String::from_utf8_lossy(&o.stderr));
+    ];
+    common::check_run_folder(&run, &train, &sets, 4, &files, "optim.lr=5e-4");
 }

@@ -76,3 +76,49 @@ pub fn tiny_dit(cfg: &VideogenConfig) -> (CosmosMvConfig, CosmosMvDit<Autodiff<F
     let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &dev).reshape([ps[0], ps[1], ps[2]]);
     (m, dit, prompt)
 }
+
+/// The stderr of a binary run, for messages.
+pub fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// What every `train <loop>` binary run must satisfy, given `train(args)` running it with the
+/// run's own `--set` list `sets(steps, extra)`: `--dry-run` prepares the folder only; a run of
+/// `steps` writes `files` and logs `steps` step events; a `--resume` with `other` (another
+/// config) is refused naming the checkpoint and leaves `config.resolved.toml` as it was; a
+/// `--resume` with the same config picks up the last checkpoint.
+pub fn check_run_folder(
+    run: &Path,
+    train: &dyn Fn(&[String]) -> std::process::Output,
+    sets: &dyn Fn(u32, &[&str]) -> Vec<String>,
+    steps: u32,
+    files: &[&str],
+    other: &str,
+) {
+    let resume = || vec!["--resume".to_string(), run.display().to_string()];
+    let o = train(&[sets(steps, &[]), vec!["--dry-run".into()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        run.join("config.resolved.toml").is_file() && !run.join("checkpoints").exists(),
+        "--dry-run only prepares the folder"
+    );
+    let o = train(&sets(steps, &[]));
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in files {
+        assert!(run.join(f).is_file(), "{f} missing after the run");
+    }
+    let logged = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .expect("metrics.jsonl")
+        .lines()
+        .filter(|l| l.contains("\"event\":\"step\""))
+        .count();
+    assert_eq!(logged, steps as usize);
+    let record = std::fs::read_to_string(run.join("config.resolved.toml")).expect("the run's record");
+    let o = train(&[sets(steps, &[other]), resume()].concat());
+    assert!(!o.status.success(), "a resume with `{other}` was accepted");
+    assert!(stderr(&o).contains("config differs") && stderr(&o).contains("state.json"), "{}", stderr(&o));
+    let now = std::fs::read_to_string(run.join("config.resolved.toml")).expect("the run's record");
+    assert_eq!(now, record, "a refused resume rewrote the record");
+    let o = train(&[sets(steps, &[]), resume()].concat());
+    assert!(o.status.success() && stderr(&o).contains("resuming from"), "{}", stderr(&o));
+}
