@@ -9,14 +9,25 @@
 #   - pkg-config, and Python's venv module,
 # then a Python venv outside the clone with h5py and NumPy (the interoperability tests).
 #
+# and, with --lerobot, the real LeRobot client (lerobot 0.4.4, the v3.0 format; ~8 GB with torch)
+# in a second venv outside the clone, for the tests that load what we write.
+#
 #   bash scripts/deps.sh            install what is missing
+#   bash scripts/deps.sh --lerobot  also the LeRobot venv (what scripts/test.sh uses)
 #   bash scripts/deps.sh --dry-run  print the packages that would be installed (one line), install nothing
 #
 # R2E_DEPS_ROOT=DIR makes every check look under DIR instead of / (library folders, pkg-config
 # folders, headers): the test suite runs --dry-run against fake roots.
 set -euo pipefail
 dry=0
-[ "${1:-}" = "--dry-run" ] && dry=1
+lerobot=0
+for a in "$@"; do
+  case "$a" in
+    --dry-run) dry=1 ;;
+    --lerobot) lerobot=1 ;;
+    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot)" >&2; exit 2 ;;
+  esac
+done
 root="${R2E_DEPS_ROOT:-}"
 
 # The folders clang-sys searches on Linux, under the root.
@@ -96,4 +107,15 @@ if ! "$py/bin/python" -c "import h5py, numpy" >/dev/null 2>&1; then
   echo "deps.sh: creating $py with h5py and numpy" >&2
   python3 -m venv "$py" >&2
   "$py/bin/pip" install -q h5py numpy >&2
+fi
+
+# LeRobot 0.4.4 (the latest for Python 3.11; v3.0 datasets). Its own video decoder (torchcodec)
+# does not load against Debian's FFmpeg; the tests read through LeRobot's PyAV backend.
+if [ "$lerobot" -eq 1 ]; then
+  lr="${R2E_LEROBOT3_VENV:-$HOME/.cache/r2e2r-lerobot3}"
+  if ! "$lr/bin/python" -c "import lerobot.datasets.lerobot_dataset, av" >/dev/null 2>&1; then
+    echo "deps.sh: creating $lr with lerobot==0.4.4 (several GB; once)" >&2
+    python3 -m venv "$lr" >&2
+    "$lr/bin/pip" install -q "lerobot==0.4.4" >&2
+  fi
 fi

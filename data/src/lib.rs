@@ -15,6 +15,7 @@ pub mod frames;
 pub mod geom;
 pub mod h5;
 pub mod index;
+pub mod lerobot;
 pub mod metrics;
 pub mod npy;
 pub mod proprio;

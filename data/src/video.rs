@@ -253,6 +253,19 @@ pub struct VideoWriter {
 
 impl VideoWriter {
     pub fn create(path: &Path, codec: VideoCodec, width: u32, height: u32, fps: u32) -> Result<VideoWriter> {
+        Self::create_with_gop(path, codec, width, height, fps, 30)
+    }
+
+    /// `create` with a keyframe every `gop` frames (LeRobot's encoder uses 2: random access by
+    /// timestamp then decodes at most one frame ahead).
+    pub fn create_with_gop(
+        path: &Path,
+        codec: VideoCodec,
+        width: u32,
+        height: u32,
+        fps: u32,
+        gop: u32,
+    ) -> Result<VideoWriter> {
         init();
         crate::atomic::ensure_parent(path)?;
         let tmp = crate::atomic::temp_path(path);
@@ -270,7 +283,7 @@ impl VideoWriter {
         enc.set_format(ff::format::Pixel::YUV420P);
         enc.set_time_base(time_base);
         enc.set_frame_rate(Some(ff::Rational::new(fps as i32, 1)));
-        enc.set_gop(30);
+        enc.set_gop(gop);
         enc.set_max_b_frames(0);
         if global {
             enc.set_flags(ff::codec::Flags::GLOBAL_HEADER);
@@ -350,7 +363,13 @@ impl VideoWriter {
 
 impl Drop for VideoWriter {
     fn drop(&mut self) {
-        // A writer dropped without `finish` leaves nothing behind.
+        // A writer dropped without `finish` leaves nothing behind; an encoder that was fed
+        // frames is flushed first (SVT-AV1 waits for its end of stream when closed).
+        if self.next_pts > 0 {
+            let _ = self.enc.send_eof();
+            let mut pkt = ff::Packet::empty();
+            while self.enc.receive_packet(&mut pkt).is_ok() {}
+        }
         let _ = std::fs::remove_file(&self.tmp);
     }
 }
