@@ -161,24 +161,10 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
     // The copy baseline: every frame is the first one, measured like a model's output and
     // worse than a perfect copy of the truth (the episode moves).
     let base = tmp.path().join("ep_copy");
-    let o = run(&[
-        "videogen",
-        "--baseline",
-        "first-frame",
-        "--size",
-        "24",
-        "32",
-        "--root",
-        root.to_str().unwrap(),
-        "--task",
-        "9001",
-        "--episode",
-        ep,
-        "--out",
-        base.to_str().unwrap(),
-        "--max-frames",
-        "10",
-    ]);
+    let o = run(&["videogen", "--baseline", "first-frame", "--size", "24", "32", "--max-frames", "10"]
+        .into_iter()
+        .chain(episode_args(root.to_str().unwrap(), ep, base.to_str().unwrap()))
+        .collect::<Vec<_>>());
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let b = base.join(format!("9001_{ep}"));
     let bm: serde_json::Value =
@@ -193,17 +179,7 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
             "frame {k}"
         );
     }
-    let o = run(&[
-        "videogen",
-        "--root",
-        root.to_str().unwrap(),
-        "--task",
-        "9001",
-        "--episode",
-        ep,
-        "--out",
-        base.to_str().unwrap(),
-    ]);
+    let o = run(&[vec!["videogen"], episode_args(root.to_str().unwrap(), ep, base.to_str().unwrap())].concat());
     assert!(
         !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--run"),
         "no model and no baseline is refused"
@@ -242,4 +218,9 @@ fn videogen_cli_generates_demos_and_measures_episodes() {
             common::assert_clean_output(d, numbered);
         }
     }
+}
+
+/// An episode of the synthetic world as `infer videogen` arguments, written under `out`.
+fn episode_args<'a>(root: &'a str, ep: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec!["--root", root, "--task", "9001", "--episode", ep, "--out", out]
 }
