@@ -10,7 +10,8 @@
 # then a Python venv outside the clone with h5py and NumPy (the interoperability tests).
 #
 # and, with --lerobot, the real LeRobot client (lerobot 0.4.4, the v3.0 format; ~8 GB with torch)
-# in a second venv outside the clone, for the tests that load what we write.
+# and the lerobot-doctor dataset checker in a second venv outside the clone, for the tests that
+# load what we write.
 #
 #   bash scripts/deps.sh            install what is missing
 #   bash scripts/deps.sh --lerobot  also the LeRobot venv (what scripts/test.sh uses)
@@ -117,5 +118,10 @@ if [ "$lerobot" -eq 1 ]; then
     echo "deps.sh: creating $lr with lerobot==0.4.4 (several GB; once)" >&2
     python3 -m venv "$lr" >&2
     "$lr/bin/pip" install -q "lerobot==0.4.4" >&2
+  fi
+  # lerobot-doctor: the dataset checker the tests run on what `infer run` writes.
+  if [ ! -x "$lr/bin/lerobot-doctor" ]; then
+    echo "deps.sh: adding lerobot-doctor==0.2.0 to $lr" >&2
+    "$lr/bin/pip" install -q "lerobot-doctor==0.2.0" >&2
   fi
 fi

@@ -5,6 +5,9 @@ use std::path::{Path, PathBuf};
 
 #[path = "support/fixtures.rs"]
 mod fixtures;
+#[path = "support/lerobot.rs"]
+mod lerobot;
+pub use lerobot::{lerobot_doctor, lerobot3_python, run_script};
 
 /// The parity fixtures: `$R2E_FIXTURES`, default `../shared/fixtures` beside the workspace.
 /// A missing folder is a test failure, never a skip.
@@ -148,28 +151,6 @@ pub fn run_py(code: &str) -> String {
         std::process::Command::new(python()).arg("-c").arg(code).output().unwrap_or_else(|e| {
             panic!("cannot run {} (set R2E_PYTHON to a Python with h5py and numpy): {e}", python())
         });
-    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// The Python with LeRobot 0.4.x (the v3.0 client): `$R2E_LEROBOT3_PYTHON`, else the venv that
-/// `scripts/deps.sh --lerobot` makes. Missing: the test fails, naming how to make it.
-pub fn lerobot3_python() -> PathBuf {
-    let p = std::env::var_os("R2E_LEROBOT3_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/r2e2r-lerobot3/bin/python")
-    });
-    assert!(p.exists(), "{} not found: run `bash scripts/deps.sh --lerobot` (or set R2E_LEROBOT3_PYTHON)", p.display());
-    p
-}
-
-/// Run a Python script with `python`, `args` after it; its stdout (a failure fails the test).
-pub fn run_script(python: &Path, code: &str, args: &[&str]) -> String {
-    let out = std::process::Command::new(python)
-        .arg("-c")
-        .arg(code)
-        .args(args)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run {}: {e}", python.display()));
     assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).into_owned()
 }

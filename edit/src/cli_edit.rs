@@ -149,7 +149,7 @@ pub fn run(a: EditArgs) -> Result<()> {
         }
     };
     let t1 = std::time::Instant::now();
-    let job = Job { cfg: &cfg, src: &src, robot: &robot, out: &a.out, n_demos, eval_every: a.eval_every };
+    let job = Job { cfg: &cfg, src: &src, robot: &robot, out: &a.out, n_demos, eval_every: a.eval_every, keep: None };
     let s = edit::pipeline::run(&job, &on)?;
     let secs = t1.elapsed().as_secs_f64();
     demos.finish_and_clear();

@@ -17,6 +17,7 @@ pub mod compose;
 /// The conditions of video generation live in `data` (shared with `train videogen`).
 pub use data::conditions;
 pub mod config;
+pub mod dataset;
 pub mod depthops;
 pub mod eval;
 pub mod layout;

@@ -6,6 +6,8 @@
 //! training code is linked.
 
 mod cli_edit;
+mod cli_run;
+mod cli_run_out;
 mod cli_videogen;
 
 use anyhow::{Context, Result};
@@ -108,6 +110,12 @@ enum Cmd {
     /// Generate the videos of edited demos with a trained video model (chunk by chunk, four
     /// memory frames); or of AgiBot-World episodes, measured against their true frames.
     Videogen(cli_videogen::VideogenArgs),
+    /// The main job: source demos → depth → N edited layouts each → generated videos → the
+    /// AgiBot-World layout and a LeRobot dataset, with a manifest, previews and a summary;
+    /// `--shard i/n` splits the work, `--resume` finishes an interrupted run.
+    Run(cli_run::RunArgs),
+    /// Join the shards of one `infer run` into one dataset (global order, checksums verified).
+    Merge(cli_run_out::MergeArgs),
     /// Annotate AgiBot-World episodes for video-model training as the authors do: Metric-VGGT
     /// depth (`{view}_depth_ori/`, mm), its Canny (`{view}_depth_canny/`) and extrinsics relative
     /// to the head (`{view}_extrinsic.npy`). Complete episodes are kept.
@@ -140,6 +148,7 @@ impl Cmd {
             Cmd::Frames { flavor, .. } => (*flavor == Flavor::Real, vec![]),
             Cmd::Edit(_) | Cmd::Videogen(_) => (true, vec![VideoCodec::Av1]),
             Cmd::Annotate { .. } => (true, vec![]),
+            Cmd::Run(_) | Cmd::Merge(_) => (true, vec![VideoCodec::H264]),
         }
     }
 }
@@ -208,6 +217,8 @@ fn main() -> Result<()> {
         }
         Cmd::Edit(a) => cli_edit::run(a)?,
         Cmd::Videogen(a) => cli_videogen::run(a)?,
+        Cmd::Run(a) => cli_run::run(a)?,
+        Cmd::Merge(a) => cli_run_out::merge(a)?,
         Cmd::Annotate { weights, preset, root, task, episodes, out, max_frames } => {
             use models::backend::{Inner, device};
             let cfg = models::vggt::VggtConfig::preset(&preset)

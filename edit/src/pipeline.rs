@@ -55,6 +55,8 @@ pub struct DemoSummary {
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
     pub demos: Vec<DemoSummary>,
+    /// Demos accepted, this process's and (with `Job::keep`) the other shards'.
+    pub accepted: usize,
     pub rejections: Rejections,
     pub failed_plans: Vec<String>,
     pub timings: Timings,
@@ -70,6 +72,9 @@ pub struct Job<'a> {
     pub n_demos: usize,
     /// Score every k-th frame against the synthetic ground truth (0: no evaluation).
     pub eval_every: usize,
+    /// Which demo indices this process writes (`infer run --shard`); the others are still
+    /// sampled and planned, so that demo k is the same candidate in every shard.
+    pub keep: Option<&'a (dyn Fn(usize) -> bool + Sync)>,
 }
 
 fn secs(t: Instant) -> f64 {
@@ -80,6 +85,16 @@ fn secs(t: Instant) -> f64 {
 pub const CHUNK: usize = 8;
 
 pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
+    run_streaming(job, on, &mut |_| Ok(()))
+}
+
+/// `run`, handing each demo to `done` as soon as it is complete (or found complete), before the
+/// next is composed: `infer run` generates its videos there.
+pub fn run_streaming(
+    job: &Job,
+    on: &(dyn Fn(Event) + Sync),
+    done: &mut dyn FnMut(&DemoSummary) -> Result<()>,
+) -> Result<Summary> {
     let (cfg, src, robot) = (job.cfg, job.src, job.robot);
     cfg.validate().map_err(EditError::Config)?;
     let mut tm = Timings::default();
@@ -138,17 +153,21 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     let mut rej = Rejections::default();
     let mut failed = vec![];
     let mut demos = vec![];
+    // Demos accepted so far, this process's and (with `keep`) the other shards'.
+    let mut made = 0usize;
+    let keep = |i: usize| job.keep.is_none_or(|f| f(i));
     for (k, l) in cands.into_iter().enumerate() {
-        if demos.len() >= job.n_demos {
+        if made >= job.n_demos {
             break;
         }
-        let idx = demos.len();
+        let idx = made;
         let name = format!("{}_trans_{idx:04}", src.name);
         let dest = job.out.join(&name);
         if dest.exists() {
             let meta: serde_json::Value = data::atomic::read_json(&dest.join("meta_info.json"))?;
             match meta["candidate"].as_u64() {
                 Some(c) if c == k as u64 => {
+                    made += 1;
                     demos.push(DemoSummary {
                         name,
                         path: dest,
@@ -158,6 +177,7 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
                         report: None,
                         step_jump: None,
                     });
+                    done(demos.last().expect("just pushed"))?;
                     continue;
                 }
                 // Candidates before the kept one were rejected by the earlier (identical) run.
@@ -202,6 +222,10 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
             }
         };
         tm.plan_s += secs(t);
+        made += 1;
+        if !keep(idx) {
+            continue;
+        }
         on(Event::Demo { index: idx, total: job.n_demos, frames: plan.frames.len() });
         let d = write_demo(
             job,
@@ -218,12 +242,13 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
             on,
         )?;
         demos.push(d);
+        done(demos.last().expect("just pushed"))?;
     }
-    if demos.len() < job.n_demos {
+    if made < job.n_demos {
         tracing::warn!(
             "{} of {} demos: candidates exhausted ({} checked, {} out of IK reach, {} overlapping, {} in the \
              wrong order, {} plans failed)",
-            demos.len(),
+            made,
             job.n_demos,
             rej.checked,
             rej.ik,
@@ -232,7 +257,7 @@ pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
             failed.len()
         );
     }
-    Ok(Summary { demos, rejections: rej, failed_plans: failed, timings: tm, parsed, segmentation: seg })
+    Ok(Summary { demos, accepted: made, rejections: rej, failed_plans: failed, timings: tm, parsed, segmentation: seg })
 }
 
 fn write_demo(

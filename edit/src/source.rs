@@ -235,6 +235,52 @@ impl SourceDemo {
         Self::assemble(&ep, n, width, height, intrinsics, c2w, depth, first_rgb, None)
     }
 
+    /// Replace the head view's depth by the episode's own head sensor depth
+    /// (`observations/…/depth/head_depth_<i>.png`), resampled onto this source's head grid
+    /// through the two intrinsics (the same camera: z is unchanged), for the paper's setting —
+    /// the sensor's head depth, Metric-VGGT for the wrist views without depth.
+    pub fn with_sensor_head_depth(mut self, root: &Path) -> Result<SourceDemo> {
+        let (task, ep_id) = self
+            .name
+            .split_once('_')
+            .ok_or_else(|| EditError::Failed(format!("source name `{}` is not <task>_<episode>", self.name)))?;
+        let ep = RawEpisode::open(root, task, ep_id)?;
+        if !ep.has_depth {
+            return Err(EditError::Input(ep.paths.depth_dir.clone(), "no head depth recorded for this episode".into()));
+        }
+        let (k0, k) = (ep.intrinsics[0], self.intrinsics[0]);
+        let (w, h) = (self.width, self.height);
+        let map: Vec<Option<usize>> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+                let sx = (x - k.ppx) / k.fx * k0.fx + k0.ppx;
+                let sy = (y - k.ppy) / k.fy * k0.fy + k0.ppy;
+                let inside = sx >= 0.0 && sy >= 0.0 && sx < k0.width as f64 && sy < k0.height as f64;
+                inside.then(|| sy as usize * k0.width as usize + sx as usize)
+            })
+            .collect();
+        let depths: Vec<Vec<f32>> = (0..self.n)
+            .into_par_iter()
+            .map(|i| -> Result<Vec<f32>> {
+                let d = ep.head_depth(i)?;
+                if (d.width, d.height) != (k0.width, k0.height) {
+                    return Err(EditError::Input(
+                        ep.paths.head_depth(i),
+                        format!("{}×{} depth for {}×{} video", d.width, d.height, k0.width, k0.height),
+                    ));
+                }
+                if let Some(j) = d.metres.iter().position(|z| !z.is_finite()) {
+                    return Err(EditError::Input(ep.paths.head_depth(i), format!("pixel {j} is not finite")));
+                }
+                Ok(map.iter().map(|m| m.map_or(0.0, |j| d.metres[j])).collect())
+            })
+            .collect::<Result<_>>()?;
+        for (views, d) in self.depth.iter_mut().zip(depths) {
+            views[0] = d;
+        }
+        Ok(self)
+    }
+
     fn assemble(
         ep: &RawEpisode,
         n: usize,

@@ -33,7 +33,7 @@ fn config(sets: &[&str]) -> EditConfig {
 
 fn edit(src: &SourceDemo, cfg: &EditConfig, out: &Path, n: usize) -> Summary {
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
-    run(&Job { cfg, src, robot: &robot, out, n_demos: n, eval_every: 6 }, &|_| {}).unwrap()
+    run(&Job { cfg, src, robot: &robot, out, n_demos: n, eval_every: 6, keep: None }, &|_| {}).unwrap()
 }
 
 fn region(s: &Summary, name: &str, field: &str) -> f64 {
@@ -239,7 +239,7 @@ fn bad_input_names_the_file_or_key() {
     cfg.options.mask_dir = Some(masks.clone());
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
     let e = run(
-        &Job { cfg: &cfg, src: &src, robot: &robot, out: &tmp.path().join("e"), n_demos: 1, eval_every: 0 },
+        &Job { cfg: &cfg, src: &src, robot: &robot, out: &tmp.path().join("e"), n_demos: 1, eval_every: 0, keep: None },
         &|_| {},
     )
     .err()

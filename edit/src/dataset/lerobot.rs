@@ -1,0 +1,143 @@
+//! LeRobot datasets from the finished demos of a run (or of several shards' runs): each demo is
+//! read back from the AgiBot-World layout with `data::agibot` — exactly as a recorded episode
+//! would be — and appended in global pair order, so a merged dataset equals a one-process one.
+//!
+//! Features: `observation.images.{head,hand_left,hand_right}` (video), `observation.state` =
+//! the 14 arm joints (rad) + the 2 gripper states (`state/effector/position`, 0 open … 120
+//! closed), `action` = the next joint command (`action/joint/position`) + the 2 gripper
+//! commands (`action/effector/position`, 0 … 1), the release's streams.
+
+use super::manifest::DemoRecord;
+use crate::{EditError, Result};
+use data::agibot::RawEpisode;
+use data::lerobot::{Spec, V3Writer};
+use data::video::{RgbFrame, VideoCodec};
+use std::path::{Path, PathBuf};
+
+fn arm_names(what: &str) -> Vec<String> {
+    let mut v: Vec<String> =
+        ["left", "right"].iter().flat_map(|a| (1..=7).map(move |j| format!("{a}_arm_joint{j}{what}"))).collect();
+    v.push(format!("left_gripper{what}"));
+    v.push(format!("right_gripper{what}"));
+    v
+}
+
+/// `observation.state` names.
+pub fn state_names() -> Vec<String> {
+    arm_names("")
+}
+
+/// `action` names.
+pub fn action_names() -> Vec<String> {
+    arm_names("_cmd")
+}
+
+/// One demo as LeRobot rows: state and action per frame.
+pub fn rows(ep: &RawEpisode) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
+    let p = &ep.proprio;
+    let path = &ep.paths.proprio;
+    let aj = p.action_joint_full(path)?;
+    let ae = p.action_effector_full(path)?;
+    let (jp, eff) = (&p.joint_position, &p.effector_position);
+    if eff.row_len() != 2 || ae.row_len() != 2 || aj.row_len() != 14 {
+        return Err(EditError::Input(path.clone(), "expected 2 grippers and 14 joint commands per frame".into()));
+    }
+    let n = ep.n_frames;
+    let f = |a: &[f64], b: &[f64]| a.iter().chain(b).map(|&x| x as f32).collect::<Vec<f32>>();
+    let state = (0..n).map(|t| f(jp.row(t), eff.row(t))).collect();
+    let action = (0..n).map(|t| f(aj.row(t), ae.row(t))).collect();
+    Ok((state, action))
+}
+
+/// Every frame of the three videos of `ep`.
+fn decode(ep: &RawEpisode) -> Result<[Vec<RgbFrame>; 3]> {
+    let mut out: [Vec<RgbFrame>; 3] = Default::default();
+    for (c, o) in out.iter_mut().enumerate() {
+        data::video::decode_each(&ep.paths.videos[c], |_, f| {
+            o.push(f);
+            true
+        })?;
+        if o.len() != ep.n_frames {
+            return Err(EditError::Input(
+                ep.paths.videos[c].clone(),
+                format!("decoded {} frames, the episode has {}", o.len(), ep.n_frames),
+            ));
+        }
+    }
+    Ok(out)
+}
+
+/// Build a v3.0 dataset at `dest` from `records` whose demos are under the AgiBot-World roots
+/// `roots[k]` (record k's root). A complete dataset already at `dest` is replaced only once the
+/// new one is complete.
+pub fn build_v3(
+    dest: &Path,
+    records: &[(&DemoRecord, &Path)],
+    fps: u32,
+    robot_type: &str,
+    codec: Option<VideoCodec>,
+    task_text: &str,
+    progress: &dyn Fn(usize, usize),
+) -> Result<PathBuf> {
+    let Some((first, root)) = records.first() else {
+        return Err(EditError::Failed("no finished demo to put into a dataset".into()));
+    };
+    let ep0 = RawEpisode::open(root, &first.task, &first.episode_id)?;
+    let size = (ep0.video[0].width, ep0.video[0].height);
+    let codec = codec.unwrap_or(if size.0 >= 64 && size.1 >= 64 { VideoCodec::Av1 } else { VideoCodec::H264 });
+    let spec = Spec {
+        fps,
+        robot_type: robot_type.into(),
+        cameras: data::camera::CAMERAS.iter().map(|s| s.to_string()).collect(),
+        size,
+        state_names: state_names(),
+        action_names: action_names(),
+        codec,
+    };
+    let next = PathBuf::from(format!("{}.next", dest.display()));
+    if next.exists() {
+        std::fs::remove_dir_all(&next).map_err(|e| data::DataError::io(&next, e))?;
+    }
+    let mut w = V3Writer::create(&next, spec)?;
+    for (k, (r, root)) in records.iter().enumerate() {
+        let ep = RawEpisode::open(root, &r.task, &r.episode_id)?;
+        let got = (ep.video[0].width, ep.video[0].height);
+        if got != size {
+            return Err(EditError::Input(
+                ep.paths.videos[0].clone(),
+                format!("{}×{} video, the dataset's first demo is {}×{}", got.0, got.1, size.0, size.1),
+            ));
+        }
+        let (state, action) = rows(&ep)?;
+        let frames = decode(&ep)?;
+        let task = if task_text.is_empty() { ep.task.task_name.clone() } else { task_text.to_string() };
+        w.add_episode(&task, &state, &action, &mut |c, t| Ok(frames[c][t].clone()))?;
+        progress(k + 1, records.len());
+    }
+    w.finish()?;
+    if dest.exists() {
+        let old = PathBuf::from(format!("{}.old", dest.display()));
+        std::fs::rename(dest, &old).map_err(|e| data::DataError::io(dest, e))?;
+        std::fs::rename(&next, dest).map_err(|e| data::DataError::io(dest, e))?;
+        std::fs::remove_dir_all(&old).map_err(|e| data::DataError::io(&old, e))?;
+    } else {
+        std::fs::rename(&next, dest).map_err(|e| data::DataError::io(dest, e))?;
+    }
+    Ok(dest.into())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn names_are_16_and_distinct() {
+        let (s, a) = (super::state_names(), super::action_names());
+        assert_eq!((s.len(), a.len()), (16, 16));
+        assert_eq!(s[0], "left_arm_joint1");
+        assert_eq!(a[15], "right_gripper_cmd");
+        let mut all = s.clone();
+        all.extend(a);
+        all.sort();
+        all.dedup();
+        assert_eq!(all.len(), 32);
+    }
+}
