@@ -9,9 +9,9 @@
 #   - pkg-config, and Python's venv module,
 # then a Python venv outside the clone with h5py and NumPy (the interoperability tests).
 #
-# and, with --lerobot, the real LeRobot client (lerobot 0.4.4, the v3.0 format; ~8 GB with torch)
-# and the lerobot-doctor dataset checker in a second venv outside the clone, for the tests that
-# load what we write.
+# and, with --lerobot, the real LeRobot clients in two more venvs outside the clone, for the
+# tests that load what we write: lerobot 0.4.4 (the v3.0 format) with the lerobot-doctor dataset
+# checker, and lerobot 0.3.3 (v2.1); ~8 GB each with torch.
 #
 #   bash scripts/deps.sh            install what is missing
 #   bash scripts/deps.sh --lerobot  also the LeRobot venv (what scripts/test.sh uses)
@@ -118,6 +118,13 @@ if [ "$lerobot" -eq 1 ]; then
     echo "deps.sh: creating $lr with lerobot==0.4.4 (several GB; once)" >&2
     python3 -m venv "$lr" >&2
     "$lr/bin/pip" install -q "lerobot==0.4.4" >&2
+  fi
+  # lerobot 0.3.3 (the v2.1 format that openpi and GR00T load) needs its own venv.
+  lr2="${R2E_LEROBOT2_VENV:-$HOME/.cache/r2e2r-lerobot2}"
+  if ! "$lr2/bin/python" -c "import lerobot.datasets.lerobot_dataset, av" >/dev/null 2>&1; then
+    echo "deps.sh: creating $lr2 with lerobot==0.3.3 (several GB; once)" >&2
+    python3 -m venv "$lr2" >&2
+    "$lr2/bin/pip" install -q "lerobot==0.3.3" >&2
   fi
   # lerobot-doctor: the dataset checker the tests run on what `infer run` writes.
   if [ ! -x "$lr/bin/lerobot-doctor" ]; then

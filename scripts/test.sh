@@ -7,6 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/deps.sh --lerobot
 export R2E_LEROBOT3_PYTHON="${R2E_LEROBOT3_PYTHON:-${R2E_LEROBOT3_VENV:-$HOME/.cache/r2e2r-lerobot3}/bin/python}"
+export R2E_LEROBOT2_PYTHON="${R2E_LEROBOT2_PYTHON:-${R2E_LEROBOT2_VENV:-$HOME/.cache/r2e2r-lerobot2}/bin/python}"
 export R2E_PYTHON="${R2E_PYTHON:-${R2E_PY_VENV:-$HOME/.cache/r2e2r-py}/bin/python}"
 export R2E_FIXTURES="${R2E_FIXTURES:-$(cd .. && pwd)/shared/fixtures}"
 # Encoder libraries print banners to stderr, outside the test harness's capture: errors only.

@@ -285,7 +285,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     let generator =
         Generator { cfg: &t.model, dit: &t.dit, codec: &t.codec, prompt: t.prompt.clone(), model: &t.spec.model };
     let bars = MultiProgress::new();
+    let t_src = Instant::now();
     let (root, task, episodes) = sources(&cfg, &a.out, &bars)?;
+    let source_s = t_src.elapsed().as_secs_f64();
     let per = cfg.edit.demos_per_source;
     let all = pairs(episodes.len(), per);
     let mine: Vec<&Pair> = all.iter().filter(|p| a.shard.owns(p.index)).collect();
@@ -312,6 +314,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         shard: a.shard,
     };
     let mut tally = Tally::default();
+    tally.add("source", source_s, 0);
     let mut vggt = None;
     let mut shortfalls = vec![];
     for (s, ep) in episodes.iter().enumerate() {

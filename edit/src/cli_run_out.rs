@@ -88,7 +88,16 @@ pub fn finish(f: &Finish, tally: &mut Tally, wall_s: f64) -> Result<()> {
         })?;
     }
     let t = std::time::Instant::now();
-    if f.cfg.output.formats.contains(&Format::LerobotV3) {
+    use edit::dataset::lerobot::{Build, Version, build};
+    let mut dests = vec![];
+    for (fmt, dir, v) in
+        [(Format::LerobotV3, "lerobot_v3", Version::V30), (Format::LerobotV21, "lerobot_v21", Version::V21)]
+    {
+        if f.cfg.output.formats.contains(&fmt) {
+            dests.push((f.out.join(dir), v));
+        }
+    }
+    if !dests.is_empty() {
         let bar = stage_bar("lerobot", "demos");
         let o = &f.cfg.output;
         let with_root: Vec<(&DemoRecord, &Path)> = records.iter().map(|r| (r, agibot.as_path())).collect();
@@ -96,18 +105,11 @@ pub fn finish(f: &Finish, tally: &mut Tally, wall_s: f64) -> Result<()> {
             edit::dataset::CodecChoice::Auto => None,
             c => Some(c.pick((64, 64))),
         };
-        edit::dataset::lerobot::build_v3(
-            &f.out.join("lerobot_v3"),
-            &with_root,
-            o.fps,
-            &o.robot_type,
-            codec,
-            &o.task_text,
-            &|k, n| {
-                bar.set_length(n as u64);
-                bar.set_position(k as u64);
-            },
-        )?;
+        let b = Build { fps: o.fps, robot_type: &o.robot_type, codec, task_text: &o.task_text };
+        build(&dests, &with_root, &b, &|k, n| {
+            bar.set_length(n as u64);
+            bar.set_position(k as u64);
+        })?;
         bar.finish_and_clear();
     }
     tally.add("dataset", t.elapsed().as_secs_f64(), 0);
@@ -119,6 +121,7 @@ fn summary(f: &Finish, tally: &Tally, records: &[DemoRecord], wall_s: f64) -> Re
     let bytes = json!({
         "agibot_mb": mb(f.out.join("agibot")),
         "lerobot_v3_mb": mb(f.out.join("lerobot_v3")),
+        "lerobot_v21_mb": mb(f.out.join("lerobot_v21")),
         "previews_mb": mb(f.out.join("previews")),
         "edited_demos_mb": mb(f.out.join("work")),
     });
@@ -142,16 +145,23 @@ fn summary(f: &Finish, tally: &Tally, records: &[DemoRecord], wall_s: f64) -> Re
         tally.failed_plans.len()
     );
     println!("\n| stage | seconds | s per new demo | frames/s |\n|---|---|---|---|");
-    for (k, (s, n)) in &tally.stages {
+    // Pipeline order first, then anything else (merge's per-shard sums).
+    const ORDER: [&str; 6] = ["source", "depth", "edit", "generate", "write", "dataset"];
+    let mut keys: Vec<&String> = ORDER.iter().filter_map(|o| tally.stages.keys().find(|k| k == o)).collect();
+    keys.extend(tally.stages.keys().filter(|k| !ORDER.contains(&k.as_str())));
+    for k in keys {
+        let (s, n) = &tally.stages[k];
         let per = if new > 0 { format!("{:.2}", s / new as f64) } else { "–".into() };
         let fps = if *n > 0 && *s > 0.0 { format!("{:.1}", *n as f64 / s) } else { "–".into() };
         println!("| {k} | {s:.1} | {per} | {fps} |");
     }
     println!("| total (wall) | {wall_s:.1} | | |");
     println!(
-        "\nwritten: AgiBot-World layout {:.1} MB, LeRobot v3.0 {:.1} MB, previews {:.1} MB (edited demos {:.1} MB)",
+        "\nwritten: AgiBot-World layout {:.1} MB, LeRobot v3.0 {:.1} MB, v2.1 {:.1} MB, previews {:.1} MB (edited \
+         demos {:.1} MB)",
         bytes["agibot_mb"].as_f64().unwrap_or(0.0),
         bytes["lerobot_v3_mb"].as_f64().unwrap_or(0.0),
+        bytes["lerobot_v21_mb"].as_f64().unwrap_or(0.0),
         bytes["previews_mb"].as_f64().unwrap_or(0.0),
         bytes["edited_demos_mb"].as_f64().unwrap_or(0.0)
     );

@@ -1,9 +1,10 @@
 //! `infer run` end to end on the embedded default (a synthetic source, the shipped video model),
 //! at a small size: the generated demos read back as AgiBot-World episodes, the manifest's
-//! checksums, the previews and contact sheet, the LeRobot v3.0 dataset loaded by the real client
-//! (every episode, state and action exactly, frames at their timestamps, an action horizon of 50)
-//! and checked by `lerobot-doctor`; resume after `kill -9` at several points, and two shards
-//! merged, each equal to the uninterrupted one-process run file for file.
+//! checksums, the previews and contact sheet, and both LeRobot datasets loaded by their real
+//! clients — v3.0 by lerobot 0.4.4, v2.1 by lerobot 0.3.3: every episode, state and action
+//! exactly, frames at their timestamps, an action horizon of 50 — and checked by
+//! `lerobot-doctor`; resume after `kill -9` at several points, and two shards merged, each equal
+//! to the uninterrupted one-process run file for file.
 
 use data::agibot::RawEpisode;
 use edit::dataset::manifest::{DemoRecord, verify};
@@ -102,9 +103,13 @@ for e, r in enumerate(rows):
     for cam in ["head", "hand_left", "hand_right"]:
         c = av.open(f"{agibot}/observations/{r['task']}/{r['episode_id']}/videos/{cam}_color.mp4")
         vids[cam] = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
-    start = ds.meta.episodes["dataset_from_index"][e]
     n = len(r["state"])
-    assert ds.meta.episodes["length"][e] == n, (e, n)
+    if hasattr(ds, "episode_data_index"):  # v2.1 (lerobot 0.3)
+        start = int(ds.episode_data_index["from"][e])
+        assert int(ds.episode_data_index["to"][e]) - start == n, (e, n)
+    else:  # v3.0
+        start = ds.meta.episodes["dataset_from_index"][e]
+        assert ds.meta.episodes["length"][e] == n, (e, n)
     for t in sorted({0, 1, n // 2, n - 2, n - 1}):
         it = ds[start + t]
         assert int(it["episode_index"]) == e and int(it["frame_index"]) == t
@@ -118,8 +123,16 @@ for e, r in enumerate(rows):
 print(json.dumps(out))
 "#;
 
-/// The LeRobot dataset read by LeRobot itself against the AgiBot-World demos it was built from.
+/// Both LeRobot datasets, each read by its LeRobot against the AgiBot-World demos.
 fn check_lerobot(out: &Path, rs: &[DemoRecord]) {
+    check_lerobot_version(out, rs, "lerobot_v3", &lerobot::lerobot3_python());
+    check_lerobot_version(out, rs, "lerobot_v21", &lerobot::lerobot2_python());
+    let info: serde_json::Value = data::atomic::read_json(&out.join("lerobot_v21/meta/info.json")).unwrap();
+    assert_eq!((info["codebase_version"].as_str(), info["total_videos"].as_u64()), (Some("v2.1"), Some(6)));
+}
+
+/// One dataset read by the real client against the AgiBot-World demos it was built from.
+fn check_lerobot_version(out: &Path, rs: &[DemoRecord], name: &str, py: &Path) {
     let agibot = out.join("agibot");
     let rows: Vec<serde_json::Value> = rs
         .iter()
@@ -131,9 +144,8 @@ fn check_lerobot(out: &Path, rs: &[DemoRecord]) {
         .collect();
     let rp = out.join("rows.json");
     std::fs::write(&rp, serde_json::to_string(&rows).unwrap()).unwrap();
-    let py = lerobot::lerobot3_python();
-    let dir = out.join("lerobot_v3");
-    let o = lerobot::run_script(&py, CHECK, &[dir.to_str().unwrap(), agibot.to_str().unwrap(), rp.to_str().unwrap()]);
+    let dir = out.join(name);
+    let o = lerobot::run_script(py, CHECK, &[dir.to_str().unwrap(), agibot.to_str().unwrap(), rp.to_str().unwrap()]);
     let v: serde_json::Value = serde_json::from_str(o.lines().last().unwrap()).unwrap();
     let n: usize = rs.iter().map(|r| r.frames).sum();
     assert_eq!((v["len"].as_u64(), v["episodes"].as_u64(), v["fps"].as_u64()), (Some(n as u64), Some(2), Some(30)));
@@ -148,7 +160,7 @@ fn check_lerobot(out: &Path, rs: &[DemoRecord]) {
     assert_eq!((pads[0], pads[4]), ([0, 0], [49, 49]), "{pads:?}");
     let doc = Command::new(lerobot::lerobot_doctor()).arg("check").arg(&dir).output().unwrap();
     let text = String::from_utf8_lossy(&doc.stdout);
-    assert!(doc.status.success() && !text.contains("[FAIL]"), "lerobot-doctor: {text}");
+    assert!(doc.status.success() && !text.contains("[FAIL]"), "lerobot-doctor on {name}: {text}");
 }
 
 fn check_demos(out: &Path, rs: &[DemoRecord]) {
@@ -237,7 +249,9 @@ fn infer_run_writes_datasets_resumes_after_kill_and_merges_shards() {
     ok(cmd(&k, &["--resume"]).output().unwrap(), "resume after kill -9");
     assert_consistent(&k);
     assert_eq!(identity(&records(&k)), identity(&rs), "resumed run differs from the uninterrupted one");
-    assert_eq!(tree(&k.join("lerobot_v3")), tree(&one.join("lerobot_v3")));
+    for d in ["lerobot_v3", "lerobot_v21"] {
+        assert_eq!(tree(&k.join(d)), tree(&one.join(d)), "{d}");
+    }
     // 4. Two shards and their merge.
     let parts: Vec<PathBuf> = (0..2).map(|i| tmp.path().join(format!("shard{i}"))).collect();
     for (i, p) in parts.iter().enumerate() {
@@ -249,7 +263,9 @@ fn infer_run_writes_datasets_resumes_after_kill_and_merges_shards() {
     m.arg("merge").arg("--out").arg(&merged).arg("--parts").args(&parts);
     ok(m.output().unwrap(), "infer merge");
     assert_eq!(identity(&records(&merged)), identity(&rs), "merged shards differ from the one-process run");
-    assert_eq!(tree(&merged.join("lerobot_v3")), tree(&one.join("lerobot_v3")));
+    for d in ["lerobot_v3", "lerobot_v21"] {
+        assert_eq!(tree(&merged.join(d)), tree(&one.join(d)), "{d}");
+    }
     assert_eq!(tree(&merged.join("agibot")), tree(&one.join("agibot")));
     // A part given twice (or one missing) is refused.
     let mut m = Command::new(BIN);

@@ -13,6 +13,17 @@ pub fn lerobot3_python() -> PathBuf {
     p
 }
 
+/// The Python with LeRobot 0.3.3 (the v2.1 client): `$R2E_LEROBOT2_PYTHON`, else the venv that
+/// `scripts/deps.sh --lerobot` makes.
+#[allow(dead_code)]
+pub fn lerobot2_python() -> PathBuf {
+    let p = std::env::var_os("R2E_LEROBOT2_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
+        PathBuf::from(std::env::var("HOME").unwrap_or_default()).join(".cache/r2e2r-lerobot2/bin/python")
+    });
+    assert!(p.exists(), "{} not found: run `bash scripts/deps.sh --lerobot` (or set R2E_LEROBOT2_PYTHON)", p.display());
+    p
+}
+
 /// `lerobot-doctor` beside that Python (installed into the same venv by `deps.sh --lerobot`).
 #[allow(dead_code)]
 pub fn lerobot_doctor() -> PathBuf {

@@ -202,9 +202,9 @@ pub fn peak_mib() -> f64 {
 
 /// A `r2e2r_2b` forward in bf16 at 3 × (4 + 7) × 48 × 64 latents (25 344 tokens in the
 /// cross-view blocks) with `layers` of its 28 blocks: parameters, peak memory, time.
-pub fn bench_2b_memory(layers: usize) -> Result<()> {
+pub fn bench_2b_memory(layers: usize, f32_only: bool) -> Result<()> {
     let dev = device::<Inner>();
-    let bf16 = <Inner as Backend>::supports_dtype(&dev, burn::tensor::DType::BF16);
+    let bf16 = !f32_only && <Inner as Backend>::supports_dtype(&dev, burn::tensor::DType::BF16);
     if bf16 {
         burn::tensor::set_default_dtypes::<Inner>(&dev, burn::tensor::FloatDType::BF16, burn::tensor::IntDType::I32)
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;

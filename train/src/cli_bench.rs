@@ -33,7 +33,12 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
         bench_dit::bench_dit(torch)?;
     }
     if let Some(l) = what.iter().find_map(|w| w.strip_prefix("dit-2b-memory")) {
-        bench_dit::bench_2b_memory(l.trim_start_matches(':').parse().unwrap_or(28))?;
+        // `dit-2b-memory:L` (bf16 where the backend has it) or `dit-2b-memory-f32:L`.
+        let (f32_only, l) = match l.strip_prefix("-f32") {
+            Some(rest) => (true, rest),
+            None => (false, l),
+        };
+        bench_dit::bench_2b_memory(l.trim_start_matches(':').parse().unwrap_or(28), f32_only)?;
     }
     if what.contains(&"vggt") {
         bench_vggt(torch)?;

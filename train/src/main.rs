@@ -83,7 +83,7 @@ enum Cmd {
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
         /// Comma-separated: backend, decode, synth, vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16,
-        /// dit (video DiT forward / training step), dit-2b-memory[:BLOCKS] (r2e2r_2b forward memory)
+        /// dit (video DiT forward / training step), dit-2b-memory[-f32][:BLOCKS] (r2e2r_2b forward memory and time)
         /// (run the two vggt-1b rows as separate invocations: the default dtype is per process).
         #[arg(long, default_value = "backend,decode,synth")]
         what: String,

@@ -10,7 +10,7 @@ const DATA_PATH: &str = "data/chunk-000/file-000.parquet";
 const EPISODES_PATH: &str = "meta/episodes/chunk-000/file-000.parquet";
 
 /// The per-frame columns every LeRobot dataset has, after the features.
-const DEFAULT_FEATURES: [(&str, &str); 5] = [
+pub(super) const DEFAULT_FEATURES: [(&str, &str); 5] = [
     ("timestamp", "float32"),
     ("frame_index", "int64"),
     ("episode_index", "int64"),
@@ -18,29 +18,81 @@ const DEFAULT_FEATURES: [(&str, &str); 5] = [
     ("task_index", "int64"),
 ];
 
+/// The frame table of `rows` (global `index` from `first_index`) and its schema metadata: the
+/// Hugging Face `datasets` features, vectors as `list_type` (`List` for datasets ≥ 4, which
+/// lerobot 0.4 uses; `Sequence` for the datasets 3 of lerobot 0.3).
+pub(super) fn data_table(
+    spec: &super::Spec,
+    r: &super::Rows,
+    first_index: i64,
+    list_type: &str,
+) -> Result<(Vec<Column>, HashMap<String, String>)> {
+    let n = r.state.len() as i64;
+    let (ns, na) = (spec.state_names.len(), spec.action_names.len());
+    let cols = vec![
+        table::f32_vectors("observation.state", &r.state, ns)?,
+        table::f32_vectors("action", &r.action, na)?,
+        table::f32s("timestamp", r.timestamp.clone()),
+        table::i64s("frame_index", r.frame_index.clone()),
+        table::i64s("episode_index", r.episode_index.clone()),
+        table::i64s("index", (first_index..first_index + n).collect()),
+        table::i64s("task_index", r.task_index.clone()),
+    ];
+    let list = |d: usize| json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": d, "_type": list_type});
+    let mut hf = serde_json::Map::new();
+    hf.insert("observation.state".into(), list(ns));
+    hf.insert("action".into(), list(na));
+    for (k, dt) in DEFAULT_FEATURES {
+        hf.insert(k.into(), json!({"dtype": dt, "_type": "Value"}));
+    }
+    Ok((cols, HashMap::from([("huggingface".to_string(), json!({"info": {"features": hf}}).to_string())])))
+}
+
+/// `info.json`'s `features`: the videos, state, action and the per-frame columns.
+pub(super) fn features(s: &super::Spec) -> Value {
+    let (w, h) = s.size;
+    let codec = match s.codec {
+        crate::video::VideoCodec::H264 => "h264",
+        crate::video::VideoCodec::Hevc => "hevc",
+        crate::video::VideoCodec::Av1 => "av1",
+    };
+    let mut features = serde_json::Map::new();
+    for c in 0..s.cameras.len() {
+        features.insert(
+            s.video_key(c),
+            json!({
+                "dtype": "video",
+                "shape": [h, w, 3],
+                "names": ["height", "width", "channels"],
+                "info": {
+                    "video.height": h,
+                    "video.width": w,
+                    "video.codec": codec,
+                    "video.pix_fmt": "yuv420p",
+                    "video.is_depth_map": false,
+                    "video.fps": s.fps,
+                    "video.channels": 3,
+                    "video.g": 2,
+                    "has_audio": false,
+                },
+            }),
+        );
+    }
+    features.insert(
+        "observation.state".into(),
+        json!({"dtype": "float32", "shape": [s.state_names.len()], "names": s.state_names}),
+    );
+    features
+        .insert("action".into(), json!({"dtype": "float32", "shape": [s.action_names.len()], "names": s.action_names}));
+    for (k, dt) in DEFAULT_FEATURES {
+        features.insert(k.into(), json!({"dtype": dt, "shape": [1], "names": null}));
+    }
+    Value::Object(features)
+}
+
 impl V3Writer {
     pub(super) fn write_data(&self) -> Result<()> {
-        let r = &self.rows;
-        let n = r.state.len();
-        let (ns, na) = (self.spec.state_names.len(), self.spec.action_names.len());
-        let cols = vec![
-            table::f32_vectors("observation.state", &r.state, ns)?,
-            table::f32_vectors("action", &r.action, na)?,
-            table::f32s("timestamp", r.timestamp.clone()),
-            table::i64s("frame_index", r.frame_index.clone()),
-            table::i64s("episode_index", r.episode_index.clone()),
-            table::i64s("index", (0..n as i64).collect()),
-            table::i64s("task_index", r.task_index.clone()),
-        ];
-        // The Hugging Face `datasets` features of these columns (LeRobot also passes its own).
-        let list = |d: usize| json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": d, "_type": "List"});
-        let mut hf = serde_json::Map::new();
-        hf.insert("observation.state".into(), list(ns));
-        hf.insert("action".into(), list(na));
-        for (k, dt) in DEFAULT_FEATURES {
-            hf.insert(k.into(), json!({"dtype": dt, "_type": "Value"}));
-        }
-        let md = HashMap::from([("huggingface".to_string(), json!({"info": {"features": hf}}).to_string())]);
+        let (cols, md) = data_table(&self.spec, &self.rows, 0, "List")?;
         table::write(&self.part.join(DATA_PATH), cols, md)
     }
 
@@ -115,45 +167,7 @@ impl V3Writer {
 
     pub(super) fn info(&self) -> Value {
         let s = &self.spec;
-        let (w, h) = s.size;
-        let codec = match s.codec {
-            crate::video::VideoCodec::H264 => "h264",
-            crate::video::VideoCodec::Hevc => "hevc",
-            crate::video::VideoCodec::Av1 => "av1",
-        };
-        let mut features = serde_json::Map::new();
-        for c in 0..s.cameras.len() {
-            features.insert(
-                s.video_key(c),
-                json!({
-                    "dtype": "video",
-                    "shape": [h, w, 3],
-                    "names": ["height", "width", "channels"],
-                    "info": {
-                        "video.height": h,
-                        "video.width": w,
-                        "video.codec": codec,
-                        "video.pix_fmt": "yuv420p",
-                        "video.is_depth_map": false,
-                        "video.fps": s.fps,
-                        "video.channels": 3,
-                        "video.g": 2,
-                        "has_audio": false,
-                    },
-                }),
-            );
-        }
-        features.insert(
-            "observation.state".into(),
-            json!({"dtype": "float32", "shape": [s.state_names.len()], "names": s.state_names}),
-        );
-        features.insert(
-            "action".into(),
-            json!({"dtype": "float32", "shape": [s.action_names.len()], "names": s.action_names}),
-        );
-        for (k, dt) in DEFAULT_FEATURES {
-            features.insert(k.into(), json!({"dtype": dt, "shape": [1], "names": null}));
-        }
+        let features = features(s);
         let (eps, frames) = (self.episodes.len(), self.rows.state.len());
         json!({
             "codebase_version": "v3.0",

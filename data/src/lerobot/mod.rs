@@ -1,5 +1,9 @@
 //! LeRobot datasets, the format policy trainers load (LeRobot itself, openpi, GR00T).
 //!
+//! `V2Writer` writes **v2.1** (lerobot 0.3, what openpi and GR00T load): one parquet file and
+//! one video per camera for each episode, `meta/{info.json, episodes.jsonl, tasks.jsonl,
+//! episodes_stats.jsonl, stats.json}`.
+//!
 //! `V3Writer` writes **v3.0** (LeRobot ≥ 0.4): `meta/info.json`, `meta/stats.json`,
 //! `meta/tasks.parquet`, `meta/episodes/chunk-000/file-000.parquet`,
 //! `data/chunk-000/file-000.parquet` (frames of every episode) and per camera
@@ -18,6 +22,8 @@
 
 pub mod stats;
 mod table;
+mod v2;
+pub use v2::V2Writer;
 
 use crate::error::{DataError, Result};
 use crate::video::{RgbFrame, VideoCodec, VideoWriter};
@@ -133,28 +139,7 @@ impl V3Writer {
         action: &[Vec<f32>],
         frame: &mut dyn FnMut(usize, usize) -> Result<RgbFrame>,
     ) -> Result<()> {
-        let n = state.len();
-        let label = Path::new(task);
-        if n == 0 || action.len() != n {
-            return Err(DataError::invalid(
-                label,
-                format!("an episode needs as many actions as states (≥ 1): {n} states, {} actions", action.len()),
-            ));
-        }
-        let bad_len =
-            |v: &[Vec<f32>], d: usize| v.iter().position(|r| r.len() != d || r.iter().any(|x| !x.is_finite()));
-        if let Some(t) = bad_len(state, self.spec.state_names.len()) {
-            return Err(DataError::invalid(
-                label,
-                format!("frame {t}: observation.state must hold {} finite values", self.spec.state_names.len()),
-            ));
-        }
-        if let Some(t) = bad_len(action, self.spec.action_names.len()) {
-            return Err(DataError::invalid(
-                label,
-                format!("frame {t}: action must hold {} finite values", self.spec.action_names.len()),
-            ));
-        }
+        let n = check_rows(&self.spec, task, state, action)?;
         if self.videos.is_empty() {
             // Opened with the first frames: an encoder that never gets a frame is never made.
             let (s, (w, h)) = (&self.spec, self.spec.size);
@@ -234,6 +219,28 @@ impl Drop for V3Writer {
         self.videos.clear();
         let _ = std::fs::remove_dir_all(&self.part);
     }
+}
+
+/// Check one episode's rows against the spec: as many actions as states (≥ 1), each row of the
+/// named width and finite. Returns the frame count.
+fn check_rows(spec: &Spec, task: &str, state: &[Vec<f32>], action: &[Vec<f32>]) -> Result<usize> {
+    let n = state.len();
+    let label = Path::new(task);
+    if n == 0 || action.len() != n {
+        return Err(DataError::invalid(
+            label,
+            format!("an episode needs as many actions as states (≥ 1): {n} states, {} actions", action.len()),
+        ));
+    }
+    let bad = |v: &[Vec<f32>], d: usize| v.iter().position(|r| r.len() != d || r.iter().any(|x| !x.is_finite()));
+    for (what, rows, d) in
+        [("observation.state", state, spec.state_names.len()), ("action", action, spec.action_names.len())]
+    {
+        if let Some(t) = bad(rows, d) {
+            return Err(DataError::invalid(label, format!("frame {t}: {what} must hold {d} finite values")));
+        }
+    }
+    Ok(n)
 }
 
 /// Per channel of an RGB frame in [0, 1]: sum, sum of squares, min, max.

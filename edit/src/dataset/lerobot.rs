@@ -1,4 +1,4 @@
-//! LeRobot datasets from the finished demos of a run (or of several shards' runs): each demo is
+//! LeRobot datasets (v2.1 and v3.0) from the finished demos of a run (or of several shards' runs): each demo is
 //! read back from the AgiBot-World layout with `data::agibot` — exactly as a recorded episode
 //! would be — and appended in global pair order, so a merged dataset equals a one-process one.
 //!
@@ -10,7 +10,7 @@
 use super::manifest::DemoRecord;
 use crate::{EditError, Result};
 use data::agibot::RawEpisode;
-use data::lerobot::{Spec, V3Writer};
+use data::lerobot::{Spec, V2Writer, V3Writer};
 use data::video::{RgbFrame, VideoCodec};
 use std::path::{Path, PathBuf};
 
@@ -67,38 +67,87 @@ fn decode(ep: &RawEpisode) -> Result<[Vec<RgbFrame>; 3]> {
     Ok(out)
 }
 
-/// Build a v3.0 dataset at `dest` from `records` whose demos are under the AgiBot-World roots
-/// `roots[k]` (record k's root). A complete dataset already at `dest` is replaced only once the
+/// The LeRobot versions written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Version {
+    /// v2.1 (lerobot 0.3; openpi, GR00T).
+    V21,
+    /// v3.0 (lerobot ≥ 0.4).
+    V30,
+}
+
+enum Writer {
+    V21(V2Writer),
+    V30(V3Writer),
+}
+
+impl Writer {
+    fn add(
+        &mut self,
+        task: &str,
+        s: &[Vec<f32>],
+        a: &[Vec<f32>],
+        f: &mut dyn FnMut(usize, usize) -> data::Result<RgbFrame>,
+    ) -> data::Result<()> {
+        match self {
+            Writer::V21(w) => w.add_episode(task, s, a, f),
+            Writer::V30(w) => w.add_episode(task, s, a, f),
+        }
+    }
+    fn finish(self) -> data::Result<PathBuf> {
+        match self {
+            Writer::V21(w) => w.finish(),
+            Writer::V30(w) => w.finish(),
+        }
+    }
+}
+
+/// What every dataset of a run shares.
+pub struct Build<'a> {
+    pub fps: u32,
+    pub robot_type: &'a str,
+    /// `None`: AV1 from 64×64 up, H.264 below.
+    pub codec: Option<VideoCodec>,
+    /// The task string; empty: each episode's `task_name`.
+    pub task_text: &'a str,
+}
+
+/// Build one dataset per `(dest, version)` from `records` (each with its AgiBot-World root),
+/// decoding each demo once. A complete dataset already at a `dest` is replaced only once the
 /// new one is complete.
-pub fn build_v3(
-    dest: &Path,
+pub fn build(
+    dests: &[(PathBuf, Version)],
     records: &[(&DemoRecord, &Path)],
-    fps: u32,
-    robot_type: &str,
-    codec: Option<VideoCodec>,
-    task_text: &str,
+    b: &Build,
     progress: &dyn Fn(usize, usize),
-) -> Result<PathBuf> {
+) -> Result<()> {
     let Some((first, root)) = records.first() else {
         return Err(EditError::Failed("no finished demo to put into a dataset".into()));
     };
     let ep0 = RawEpisode::open(root, &first.task, &first.episode_id)?;
     let size = (ep0.video[0].width, ep0.video[0].height);
-    let codec = codec.unwrap_or(if size.0 >= 64 && size.1 >= 64 { VideoCodec::Av1 } else { VideoCodec::H264 });
+    let codec = b.codec.unwrap_or(if size.0 >= 64 && size.1 >= 64 { VideoCodec::Av1 } else { VideoCodec::H264 });
     let spec = Spec {
-        fps,
-        robot_type: robot_type.into(),
+        fps: b.fps,
+        robot_type: b.robot_type.into(),
         cameras: data::camera::CAMERAS.iter().map(|s| s.to_string()).collect(),
         size,
         state_names: state_names(),
         action_names: action_names(),
         codec,
     };
-    let next = PathBuf::from(format!("{}.next", dest.display()));
-    if next.exists() {
-        std::fs::remove_dir_all(&next).map_err(|e| data::DataError::io(&next, e))?;
+    let next = |d: &Path| PathBuf::from(format!("{}.next", d.display()));
+    let mut writers = vec![];
+    for (d, v) in dests {
+        let n = next(d);
+        if n.exists() {
+            std::fs::remove_dir_all(&n).map_err(|e| data::DataError::io(&n, e))?;
+        }
+        writers.push(match v {
+            Version::V21 => Writer::V21(V2Writer::create(&n, spec.clone())?),
+            Version::V30 => Writer::V30(V3Writer::create(&n, spec.clone())?),
+        });
     }
-    let mut w = V3Writer::create(&next, spec)?;
     for (k, (r, root)) in records.iter().enumerate() {
         let ep = RawEpisode::open(root, &r.task, &r.episode_id)?;
         let got = (ep.video[0].width, ep.video[0].height);
@@ -110,20 +159,24 @@ pub fn build_v3(
         }
         let (state, action) = rows(&ep)?;
         let frames = decode(&ep)?;
-        let task = if task_text.is_empty() { ep.task.task_name.clone() } else { task_text.to_string() };
-        w.add_episode(&task, &state, &action, &mut |c, t| Ok(frames[c][t].clone()))?;
+        let task = if b.task_text.is_empty() { ep.task.task_name.clone() } else { b.task_text.to_string() };
+        for w in writers.iter_mut() {
+            w.add(&task, &state, &action, &mut |c, t| Ok(frames[c][t].clone()))?;
+        }
         progress(k + 1, records.len());
     }
-    w.finish()?;
-    if dest.exists() {
-        let old = PathBuf::from(format!("{}.old", dest.display()));
-        std::fs::rename(dest, &old).map_err(|e| data::DataError::io(dest, e))?;
-        std::fs::rename(&next, dest).map_err(|e| data::DataError::io(dest, e))?;
-        std::fs::remove_dir_all(&old).map_err(|e| data::DataError::io(&old, e))?;
-    } else {
-        std::fs::rename(&next, dest).map_err(|e| data::DataError::io(dest, e))?;
+    for (w, (dest, _)) in writers.into_iter().zip(dests) {
+        let n = w.finish()?;
+        if dest.exists() {
+            let old = PathBuf::from(format!("{}.old", dest.display()));
+            std::fs::rename(dest, &old).map_err(|e| data::DataError::io(dest, e))?;
+            std::fs::rename(&n, dest).map_err(|e| data::DataError::io(dest, e))?;
+            std::fs::remove_dir_all(&old).map_err(|e| data::DataError::io(&old, e))?;
+        } else {
+            std::fs::rename(&n, dest).map_err(|e| data::DataError::io(dest, e))?;
+        }
     }
-    Ok(dest.into())
+    Ok(())
 }
 
 #[cfg(test)]

@@ -128,7 +128,10 @@ fn one() -> u64 {
 pub enum Format {
     /// The AgiBot-World raw layout (always written: the other formats are built from it).
     Agibot,
+    /// LeRobot v3.0 (`<out>/lerobot_v3/`).
     LerobotV3,
+    /// LeRobot v2.1 (`<out>/lerobot_v21/`).
+    LerobotV21,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
