@@ -331,6 +331,11 @@ impl VideoWriter {
         Ok(())
     }
 
+    /// Bytes written to the file so far (the muxer writes packets as they come).
+    pub fn bytes(&self) -> u64 {
+        std::fs::metadata(&self.tmp).map(|m| m.len()).unwrap_or(0)
+    }
+
     pub fn push(&mut self, f: &RgbFrame) -> Result<()> {
         if f.width != self.width || f.height != self.height {
             return Err(DataError::video(

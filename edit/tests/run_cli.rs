@@ -316,8 +316,20 @@ fn infer_run_stops_with_clear_errors_and_keeps_finished_demos() {
     assert_consistent(&out);
     let rs = edit::dataset::manifest::read_records(&out.join("demos")).unwrap();
     assert_eq!(rs.len(), 1, "the first source's demo is kept");
-    // A missing camera, named.
+    // A write that fails (`ulimit -f`: EFBIG, the error path of a full disk) while the second
+    // source's demo is edited: named, the finished demo kept; the next resume completes the run.
     std::fs::write(&head, &bytes).unwrap();
+    let mut c = Command::new("bash");
+    c.args(["-c", "trap '' XFSZ; ulimit -f 1024; exec \"$@\"", "limited", BIN]);
+    let full = cmd(&out, &["--resume", "--source", root.to_str().unwrap(), "--task", "9001", "--num", "1"]);
+    c.args(full.get_args());
+    fails(c.output().unwrap(), &["depthmap.npz", "too large"]);
+    assert_consistent(&out);
+    assert_eq!(edit::dataset::manifest::read_records(&out.join("demos")).unwrap().len(), 1);
+    ok(src(&out, &["--resume"]), "resume after the failed write");
+    assert_consistent(&out);
+    assert_eq!(records(&out).len(), 2);
+    // A missing camera, named.
     std::fs::remove_file(root.join(format!("observations/9001/{}/videos/hand_left_color.mp4", eps[1]))).unwrap();
     fails(src(&tmp.path().join("cam"), &["--episodes", &eps[1]]), &["hand_left_color.mp4"]);
     // No feasible layout: the reasons are counted and the run ends with the fix to make.

@@ -40,8 +40,12 @@ fn spec() -> Spec {
     }
 }
 
-fn write(root: &std::path::Path) {
+/// Write the two episodes; `limits` (data MB, video MB) roll files over.
+fn write(root: &std::path::Path, limits: Option<(f64, f64)>) {
     let mut w = V3Writer::create(root, spec()).unwrap();
+    if let Some((d, v)) = limits {
+        w = w.with_file_limits(d, v);
+    }
     for (e, &n) in LENS.iter().enumerate() {
         let s: Vec<Vec<f32>> = (0..n).map(|t| state(e, t)).collect();
         let a: Vec<Vec<f32>> = (0..n).map(|t| state(e, (t + 1).min(n - 1))).collect();
@@ -77,8 +81,32 @@ print(json.dumps(out))
 fn lerobot_loads_what_the_v3_writer_wrote() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    write(&root);
+    write(&root, None);
     assert!(!tmp.path().join("ds.partial").exists(), "the staging folder is renamed");
+    check(&root);
+}
+
+/// Files rolled over at every episode (limits far below one episode): each episode in its own
+/// data file and video files, its timestamps counted from its file's start.
+#[test]
+fn lerobot_loads_a_v3_dataset_split_over_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("ds");
+    write(&root, Some((1e-6, 1e-6)));
+    for f in ["data/chunk-000/file-000.parquet", "data/chunk-000/file-001.parquet"] {
+        assert!(root.join(f).is_file(), "{f}");
+    }
+    for c in CAMS {
+        for k in 0..2 {
+            let f = root.join(format!("videos/observation.images.{c}/chunk-000/file-{k:03}.mp4"));
+            assert_eq!(data::video::probe(&f).unwrap().frames, LENS[k], "{}", f.display());
+        }
+    }
+    check(&root);
+}
+
+/// What LeRobot reads back from the two episodes of `write`.
+fn check(root: &std::path::Path) {
     let py = r2e2r_tests::lerobot3_python();
     let out = r2e2r_tests::run_script(&py, CHECK, &[root.to_str().unwrap()]);
     let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();

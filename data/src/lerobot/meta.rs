@@ -6,7 +6,6 @@ use super::{V3Writer, Value, json};
 use crate::error::Result;
 use std::collections::HashMap;
 
-const DATA_PATH: &str = "data/chunk-000/file-000.parquet";
 const EPISODES_PATH: &str = "meta/episodes/chunk-000/file-000.parquet";
 
 /// The per-frame columns every LeRobot dataset has, after the features.
@@ -91,37 +90,83 @@ pub(super) fn features(s: &super::Spec) -> Value {
 }
 
 impl V3Writer {
+    /// Bytes of one frame's row before compression (the roll-over estimate).
+    fn row_bytes(&self) -> u64 {
+        (4 * (self.spec.state_names.len() + self.spec.action_names.len()) + 4 + 4 * 8) as u64
+    }
+
+    /// The data file of each episode: a new file once the current one would pass the limit.
+    pub(super) fn data_files(&self) -> Vec<usize> {
+        let (mut file, mut bytes) = (0usize, 0u64);
+        self.episodes
+            .iter()
+            .map(|e| {
+                let b = e.length * self.row_bytes();
+                if bytes > 0 && bytes + b > self.limits.0 {
+                    file += 1;
+                    bytes = 0;
+                }
+                bytes += b;
+                file
+            })
+            .collect()
+    }
+
     pub(super) fn write_data(&self) -> Result<()> {
-        let (cols, md) = data_table(&self.spec, &self.rows, 0, "List")?;
-        table::write(&self.part.join(DATA_PATH), cols, md)
+        let files = self.data_files();
+        let r = &self.rows;
+        for k in 0..files.last().map_or(0, |f| f + 1) {
+            let eps: Vec<&super::EpisodeRow> =
+                self.episodes.iter().zip(&files).filter(|(_, f)| **f == k).map(|(e, _)| e).collect();
+            let (a, b) = (eps[0].from as usize, (eps[eps.len() - 1].from + eps[eps.len() - 1].length) as usize);
+            let part = super::Rows {
+                state: r.state[a..b].to_vec(),
+                action: r.action[a..b].to_vec(),
+                timestamp: r.timestamp[a..b].to_vec(),
+                frame_index: r.frame_index[a..b].to_vec(),
+                episode_index: r.episode_index[a..b].to_vec(),
+                task_index: r.task_index[a..b].to_vec(),
+            };
+            let (cols, md) = data_table(&self.spec, &part, a as i64, "List")?;
+            let path = format!("data/chunk-{:03}/file-{:03}.parquet", k / super::CHUNK_FILES, k % super::CHUNK_FILES);
+            table::write(&self.part.join(path), cols, md)?;
+        }
+        Ok(())
     }
 
     pub(super) fn write_episodes(&self) -> Result<()> {
         let eps = &self.episodes;
+        let files = self.data_files();
         let fps = self.spec.fps as f64;
         let col = |f: &dyn Fn(&super::EpisodeRow) -> i64| eps.iter().map(f).collect::<Vec<i64>>();
         let mut cols: Vec<Column> = vec![
             table::i64s("episode_index", (0..eps.len() as i64).collect()),
             table::string_lists("tasks", eps.iter().map(|e| vec![e.task.clone()]).collect()),
             table::i64s("length", col(&|e| e.length as i64)),
-            table::i64s("data/chunk_index", vec![0; eps.len()]),
-            table::i64s("data/file_index", vec![0; eps.len()]),
+            table::i64s("data/chunk_index", files.iter().map(|f| (f / super::CHUNK_FILES) as i64).collect()),
+            table::i64s("data/file_index", files.iter().map(|f| (f % super::CHUNK_FILES) as i64).collect()),
             table::i64s("dataset_from_index", col(&|e| e.from as i64)),
             table::i64s("dataset_to_index", col(&|e| (e.from + e.length) as i64)),
         ];
         for c in 0..self.spec.cameras.len() {
             let key = self.spec.video_key(c);
-            cols.push(table::i64s(&format!("videos/{key}/chunk_index"), vec![0; eps.len()]));
-            cols.push(table::i64s(&format!("videos/{key}/file_index"), vec![0; eps.len()]));
+            cols.push(table::i64s(
+                &format!("videos/{key}/chunk_index"),
+                col(&|e| (e.video_file / super::CHUNK_FILES) as i64),
+            ));
+            cols.push(table::i64s(
+                &format!("videos/{key}/file_index"),
+                col(&|e| (e.video_file % super::CHUNK_FILES) as i64),
+            ));
             // Every camera's file holds the same frames: an episode starts where the frames
-            // before it end, as an exact count divided once.
+            // before it in its file end, as an exact count divided once.
             cols.push(table::f64s(
                 &format!("videos/{key}/from_timestamp"),
-                eps.iter().map(|e| e.from as f64 / fps).collect(),
+                eps.iter().map(|e| e.video_from as f64 / fps).collect(),
             ));
             cols.push(table::f64s(
                 &format!("videos/{key}/to_timestamp"),
-                eps.iter().map(|e| (e.from + e.length) as f64 / fps).collect(),
+                eps.iter().map(|e| (e.video_from + e.length) as f64 / fps).collect(),
             ));
         }
         for (name, pick) in [("observation.state", 0), ("action", 1)] {
@@ -176,8 +221,8 @@ impl V3Writer {
             "total_frames": frames,
             "total_tasks": self.tasks.len(),
             "chunks_size": 1000,
-            "data_files_size_in_mb": 100,
-            "video_files_size_in_mb": 200,
+            "data_files_size_in_mb": self.limits.0 as f64 / 1e6,
+            "video_files_size_in_mb": self.limits.1 as f64 / 1e6,
             "fps": s.fps,
             "splits": {"train": format!("0:{eps}")},
             "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",

@@ -17,8 +17,9 @@
 //! Statistics: min/max/mean/std/count from sums (`stats::Moments`, exactly mergeable),
 //! quantiles q01…q99 of the vector features from all their values; images per channel in
 //! [0, 1]. The dataset is assembled under `<root>.partial/` and renamed to `root` when complete.
-//! One data file and one video file per camera (LeRobot's 100 MB / 200 MB roll-over is not
-//! done yet: a dataset is one file of each kind).
+//! Files roll over at episode boundaries as LeRobot's do: a new data file once one would pass
+//! 100 MB (estimated from the uncompressed rows), a new video file per camera once one holds
+//! 200 MB (`with_file_limits` changes both); `chunk-{k/1000}/file-{k%1000}`.
 
 pub mod stats;
 mod table;
@@ -65,6 +66,10 @@ struct EpisodeRow {
     task: String,
     length: u64,
     from: u64,
+    /// The video file (global number: chunk = k / 1000, file = k % 1000) and the frame of that
+    /// file where the episode starts.
+    video_file: usize,
+    video_from: u64,
     state: Moments,
     action: Moments,
 }
@@ -81,10 +86,17 @@ pub struct V3Writer {
     state: (Moments, Vec<Vec<f64>>),
     action: (Moments, Vec<Vec<f64>>),
     images: Vec<Moments>,
+    /// Roll-over sizes of data and video files, bytes.
+    limits: (u64, u64),
+    video_file: usize,
+    video_start: u64,
 }
 
-fn video_path(part: &Path, key: &str) -> PathBuf {
-    part.join(format!("videos/{key}/chunk-000/file-000.mp4"))
+/// Files per chunk folder.
+pub const CHUNK_FILES: usize = 1000;
+
+fn video_path(part: &Path, key: &str, k: usize) -> PathBuf {
+    part.join(format!("videos/{key}/chunk-{:03}/file-{:03}.mp4", k / CHUNK_FILES, k % CHUNK_FILES))
 }
 
 impl V3Writer {
@@ -128,7 +140,17 @@ impl V3Writer {
             action: (Moments::new(na), vec![vec![]; na]),
             images: vec![Moments::new(3); spec.cameras.len()],
             spec,
+            limits: (100_000_000, 200_000_000),
+            video_file: 0,
+            video_start: 0,
         })
+    }
+
+    /// Start a new data file once one holds `data_mb` MB (estimated from the rows) and a new
+    /// video file once one holds `video_mb` MB, at episode boundaries (LeRobot: 100 and 200).
+    pub fn with_file_limits(mut self, data_mb: f64, video_mb: f64) -> Self {
+        self.limits = ((data_mb * 1e6) as u64, (video_mb * 1e6) as u64);
+        self
     }
 
     /// Append one episode: `state` and `action` per frame, `frame(camera, t)` the camera images.
@@ -140,12 +162,19 @@ impl V3Writer {
         frame: &mut dyn FnMut(usize, usize) -> Result<RgbFrame>,
     ) -> Result<()> {
         let n = check_rows(&self.spec, task, state, action)?;
+        if self.videos.iter().any(|v| v.bytes() >= self.limits.1) {
+            for v in std::mem::take(&mut self.videos) {
+                v.finish()?;
+            }
+            self.video_file += 1;
+            self.video_start = self.rows.state.len() as u64;
+        }
         if self.videos.is_empty() {
             // Opened with the first frames: an encoder that never gets a frame is never made.
-            let (s, (w, h)) = (&self.spec, self.spec.size);
+            let (s, (w, h), k) = (&self.spec, self.spec.size, self.video_file);
             self.videos = (0..s.cameras.len())
                 .map(|c| {
-                    VideoWriter::create_with_gop(&video_path(&self.part, &s.video_key(c)), s.codec, w, h, s.fps, 2)
+                    VideoWriter::create_with_gop(&video_path(&self.part, &s.video_key(c), k), s.codec, w, h, s.fps, 2)
                 })
                 .collect::<Result<Vec<_>>>()?;
         }
@@ -168,6 +197,8 @@ impl V3Writer {
             task: task.into(),
             length: n as u64,
             from,
+            video_file: self.video_file,
+            video_from: from - self.video_start,
             state: Moments::new(state[0].len()),
             action: Moments::new(action[0].len()),
         };
