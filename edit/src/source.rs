@@ -3,8 +3,8 @@
 //! - `truth`: the synthetic world's exact depth and camera poses (`ground_truth/`),
 //! - `noisy`: the same with the real sensor's kind of corruption (Gaussian noise growing with
 //!   depth, dropped pixels), seeded, for measuring robustness,
-//! - a folder `<dir>/<view>/<i:06>.png` of 16-bit depth in mm (any reconstruction), with the
-//!   episode's aligned extrinsics,
+//! - a folder `<dir>/<view>/<i:06>.png` of 16-bit depth in mm, or `<i:06>.npy` float32 metres
+//!   (any reconstruction; non-finite values are refused), with the episode's aligned extrinsics,
 //! - Metric-VGGT run on every frame (`SourceDemo::reconstruct`).
 //!
 //! World = the robot base frame of AgiBot's "aligned" extrinsics (the frame of `state/end`).
@@ -80,6 +80,41 @@ fn nearest_resize(f: &RgbFrame, w: usize, h: usize) -> RgbFrame {
     out
 }
 
+/// One view-frame of depth in metres: the PNG at `png` (16-bit, `unit`), or beside it the same
+/// name with `.npy` (float32 (H, W) metres, as depth networks write it), which must be finite.
+fn read_depth(png: &Path, unit: DepthUnit) -> Result<Vec<f32>> {
+    let npy = png.with_extension("npy");
+    if !png.exists() && npy.exists() {
+        let (shape, v) = data::npy::read_f32(&npy)?;
+        if shape.len() != 2 {
+            return Err(EditError::Input(npy, format!("expected an (H, W) float32 array, found shape {shape:?}")));
+        }
+        if let Some(k) = v.iter().position(|z| !z.is_finite()) {
+            return Err(EditError::Input(
+                npy,
+                format!(
+                    "depth is not finite at row {}, column {} (NaN or inf; write 0 for no depth)",
+                    k / shape[1],
+                    k % shape[1]
+                ),
+            ));
+        }
+        return Ok(v);
+    }
+    Ok(read_depth_png(png, unit)?.metres)
+}
+
+/// Width and height of the depth at `png` (or its `.npy`).
+fn depth_size(png: &Path, unit: DepthUnit) -> Result<(usize, usize)> {
+    let npy = png.with_extension("npy");
+    if !png.exists() && npy.exists() {
+        let (shape, _) = data::npy::read_f32(&npy)?;
+        return Ok((shape.get(1).copied().unwrap_or(0), shape.first().copied().unwrap_or(0)));
+    }
+    let d = read_depth_png(png, unit)?;
+    Ok((d.width as usize, d.height as usize))
+}
+
 fn read_c2w(path: &Path, cam: &str, n: usize) -> Result<Vec<Pose>> {
     let v: serde_json::Value = data::atomic::read_json(path)?;
     let list = v[cam]["c2w"].as_array().ok_or_else(|| EditError::Input(path.into(), format!("missing `{cam}.c2w`")))?;
@@ -135,19 +170,18 @@ impl SourceDemo {
                 let mut out: Vec<Vec<f32>> = vec![];
                 for cam in CAMERAS {
                     let p = depth_path(i, cam);
-                    let d = read_depth_png(&p, unit)?;
+                    let metres = read_depth(&p, unit)?;
                     if let Some(first) = out.first()
-                        && first.len() != d.metres.len()
+                        && first.len() != metres.len()
                     {
                         return Err(EditError::Input(p, "depth size differs from the head view's".into()));
                     }
-                    out.push(d.metres);
+                    out.push(metres);
                 }
                 Ok(out.try_into().expect("three views"))
             })
             .collect::<Result<_>>()?;
-        let first = read_depth_png(&depth_path(0, CAMERAS[0]), unit)?;
-        let (width, height) = (first.width as usize, first.height as usize);
+        let (width, height) = depth_size(&depth_path(0, CAMERAS[0]), unit)?;
         let mut depth = depth;
         if let DepthSource::Noisy { seed } = src {
             depth.par_iter_mut().enumerate().for_each(|(i, views)| {

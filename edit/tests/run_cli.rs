@@ -307,6 +307,24 @@ fn infer_run_stops_with_clear_errors_and_keeps_finished_demos() {
     // Config mistakes are named before any work: an unknown key, a model trained otherwise.
     fails(src(&tmp.path().join("a"), &["--set", "videogen.stepz=3"]), &["videogen.stepz"]);
     fails(src(&tmp.path().join("b"), &["--set", "videogen.chunk=25"]), &["chunk 4", "videogen.size, chunk"]);
+    // Given depth (`depth.mode = "folder"`, float32 metres as depth networks write it) with a NaN.
+    let depth = tmp.path().join("depth");
+    for cam in data::camera::CAMERAS {
+        for i in 0..60 {
+            let gt = root.join(format!("ground_truth/9001/{}/depth/{cam}/{i:06}.png", eps[0]));
+            let mut d = data::depth::read_depth_png(&gt, data::depth::DepthUnit::TenthMillimetre).unwrap();
+            if cam == "head" && i == 3 {
+                d.metres[7 * d.width as usize + 5] = f32::NAN;
+            }
+            let p = depth.join(format!("9001/{}/{cam}/{i:06}.npy", eps[0]));
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            data::npy::write_f32(&p, &[d.height as usize, d.width as usize], &d.metres).unwrap();
+        }
+    }
+    let sets = ["--set", "depth.mode=\"folder\"", "--set"];
+    let folder = format!("depth.folder={:?}", depth.display().to_string());
+    let args: Vec<&str> = sets.iter().copied().chain([folder.as_str(), "--episodes", &eps[0]]).collect();
+    fails(src(&tmp.path().join("nan"), &args), &["head/000003.npy", "not finite at row 7, column 5"]);
     // A truncated video of the second source: the first source's demo is finished and kept.
     let head = root.join(format!("observations/9001/{}/videos/head_color.mp4", eps[1]));
     let bytes = std::fs::read(&head).unwrap();
