@@ -1,7 +1,7 @@
 //! The end of `infer run` and all of `infer merge`: the manifest, the contact sheet, the LeRobot
 //! dataset and the run summary, from the finished demos' records.
 
-use crate::cli_run::stage_bar;
+use crate::cli_run_stages::stage_bar;
 use anyhow::{Context, Result};
 use edit::dataset::manifest::{DemoRecord, read_records, verify};
 use edit::dataset::{Format, RunConfig, Shard};

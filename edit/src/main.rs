@@ -8,6 +8,7 @@
 mod cli_edit;
 mod cli_run;
 mod cli_run_out;
+mod cli_run_stages;
 mod cli_videogen;
 
 use anyhow::{Context, Result};
