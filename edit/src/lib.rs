@@ -7,7 +7,8 @@
 //! → `layout` (sampling with feasibility checks) → `plan` (motion and skill segments, IK) →
 //! `compose` (edited clouds and depth per output frame, with `background`, `depthops`, `raster`)
 //! → `conditions` (Canny, rays, action maps) → `output` (the authors' demo folder). `eval`
-//! scores edited synthetic demos against re-rendered ground truth.
+//! scores edited synthetic demos against re-rendered ground truth. `dataset` is what `infer run`
+//! writes of each generated demo: the AgiBot-World layout, the manifest, the LeRobot datasets.
 
 pub mod annotate;
 pub mod background;

@@ -39,3 +39,36 @@ fn shipped_edit_configs_parse_with_the_released_values() {
     let segs = edit::segments::parse_manual(s.parsing_frames.as_ref().unwrap(), &s.moving_arms(), 710).unwrap();
     assert_eq!(segs.segments.len(), 7);
 }
+
+/// Every `infer run` config loads (`extends` base.toml), its editing config exists and parses,
+/// the four released tasks carry the authors' generation defaults, and the embedded default
+/// names the shipped model.
+#[test]
+fn shipped_infer_configs_extend_the_base_with_the_authors_defaults() {
+    use edit::dataset::{DepthMode, Format, RunConfig};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/infer");
+    let load = |name: &str| {
+        let p = dir.join(name);
+        let (c, l) = RunConfig::load(&p, &[]).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(l.files.iter().any(|f| f.ends_with("base.toml")), "{name} extends base.toml");
+        let e = Path::new(&c.edit.config);
+        let ec: EditConfig = data::config::load(e, &[]).unwrap().parse().unwrap();
+        ec.validate().unwrap();
+        c
+    };
+    for task in ["mug_to_basket", "pour_water", "lift_box", "scan_barcode"] {
+        let c = load(&format!("{task}.toml"));
+        let v = &c.videogen;
+        assert_eq!((v.size, v.chunk, v.memory_frames, v.steps), ([384, 512], 25, 4, 6), "{task}");
+        assert_eq!((c.edit.demos_per_source, c.depth.mode), (60, DepthMode::SensorRecon), "{task}");
+        assert!(c.edit.config.ends_with(&format!("edit/{task}.toml")), "{task}: {}", c.edit.config);
+        assert!(c.output.formats.contains(&Format::LerobotV3) && c.output.formats.contains(&Format::LerobotV21));
+    }
+    let s = load("synth_world.toml");
+    assert!(s.source.root.is_empty() && s.depth.mode == DepthMode::Noisy);
+    let run = Path::new(&s.videogen.run);
+    assert!(run.join("model.bpk").is_file() && run.join("config.resolved.toml").is_file(), "{}", run.display());
+    // A task config without its Metric-VGGT weights is refused by name.
+    let e = RunConfig::load(&dir.join("lift_box.toml"), &["depth.weights=\"\"".into()]).err().unwrap().to_string();
+    assert!(e.contains("depth.weights"), "{e}");
+}
