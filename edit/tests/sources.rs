@@ -56,6 +56,23 @@ fn metric_vggt_source_lifts_every_view_into_the_robot_world() {
         }
     }
     assert_eq!(s.first_rgb[0].width, 518);
+    // The paper's setting: the head's recorded depth replaces Metric-VGGT's head view, the wrist
+    // views keep theirs. The grid's principal point sees the sensor's principal point.
+    let wrist = [s.depth[0][1].clone(), s.depth[1][2].clone()];
+    let (k, k0, w) = (s.intrinsics[0], raw.intrinsics[0], s.width);
+    let h = s.with_sensor_head_depth(tmp.path()).unwrap();
+    assert_eq!([h.depth[0][1].clone(), h.depth[1][2].clone()], wrist);
+    for f in 0..2 {
+        let sensor = raw.head_depth(f).unwrap();
+        let (cx, cy) = (k.ppx.floor() as usize, k.ppy.floor() as usize);
+        let (sx, sy) = (
+            ((cx as f64 + 0.5 - k.ppx) / k.fx * k0.fx + k0.ppx) as usize,
+            ((cy as f64 + 0.5 - k.ppy) / k.fy * k0.fy + k0.ppy) as usize,
+        );
+        assert_eq!(h.depth[f][0][cy * w + cx], sensor.metres[sy * sensor.width as usize + sx], "frame {f}");
+        let valid = h.depth[f][0].iter().filter(|z| **z > 0.0).count() as f64 / h.depth[f][0].len() as f64;
+        assert!(valid > 0.8, "frame {f}: {valid} of the head grid has sensor depth");
+    }
 }
 
 #[test]
