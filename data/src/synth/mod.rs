@@ -12,6 +12,7 @@ pub mod preview;
 pub mod raster;
 pub mod scene;
 pub mod script;
+pub mod sim;
 pub mod stage;
 pub mod truth;
 pub mod write_real;
