@@ -167,3 +167,44 @@ fn bad_episodes_are_refused_and_nothing_is_left_behind() {
     let e = V3Writer::create(&root, small).err().expect("AV1 below 64×64 is refused").to_string();
     assert!(e.contains("64×48") && e.contains("h264"), "{e}");
 }
+
+/// Our reader (`data::lerobot::read`) on what both writers wrote, files rolled over or not:
+/// episodes, tasks, state and action exactly, every frame within the codec's error.
+#[test]
+fn our_reader_reads_both_versions_back() {
+    use data::lerobot::V2Writer;
+    use data::lerobot::read::{Dataset, Version};
+    let tmp = tempfile::tempdir().unwrap();
+    let (one, split, v2) = (tmp.path().join("one"), tmp.path().join("split"), tmp.path().join("v2"));
+    write(&one, None);
+    write(&split, Some((1e-6, 1e-6)));
+    let mut w = V2Writer::create(&v2, spec()).unwrap();
+    for (e, &n) in LENS.iter().enumerate() {
+        let s: Vec<Vec<f32>> = (0..n).map(|t| state(e, t)).collect();
+        let a: Vec<Vec<f32>> = (0..n).map(|t| state(e, (t + 1).min(n - 1))).collect();
+        w.add_episode(["pick the mug", "place the mug"][e], &s, &a, &mut |c, t| Ok(frame(e, c, t))).unwrap();
+    }
+    w.finish().unwrap();
+    for (root, version) in [(&one, Version::V30), (&split, Version::V30), (&v2, Version::V21)] {
+        let d = Dataset::open(root).unwrap();
+        assert_eq!((d.version, d.fps, d.episodes.len()), (version, 30, 2));
+        assert_eq!(d.state_names[0], "joint_0");
+        assert_eq!(d.video_keys, vec!["observation.images.hand_left", "observation.images.hand_right", "observation.images.head"]);
+        for (e, &n) in LENS.iter().enumerate() {
+            assert_eq!((d.episodes[e].length, d.episodes[e].task.as_str()), (n, ["pick the mug", "place the mug"][e]));
+            let (s, a) = d.rows(e).unwrap();
+            assert_eq!(s, (0..n).map(|t| state(e, t)).collect::<Vec<_>>(), "{}: episode {e}", root.display());
+            assert_eq!(a[n - 1], state(e, n - 1));
+            for (c, cam) in CAMS.iter().enumerate() {
+                let f = d.frames(e, &format!("observation.images.{cam}")).unwrap();
+                assert_eq!(f.len(), n);
+                for t in [0, n / 2, n - 1] {
+                    let want = colour(e, c, t);
+                    let got = f[t].pixel(32, 32);
+                    let err = (0..3).map(|k| (got[k] as i32 - want[k] as i32).abs()).max().unwrap();
+                    assert!(err <= 8, "{}: episode {e} {cam} frame {t}: {got:?} vs {want:?}", root.display());
+                }
+            }
+        }
+    }
+}

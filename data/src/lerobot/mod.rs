@@ -21,6 +21,7 @@
 //! 100 MB (estimated from the uncompressed rows), a new video file per camera once one holds
 //! 200 MB (`with_file_limits` changes both); `chunk-{k/1000}/file-{k%1000}`.
 
+pub mod read;
 pub mod stats;
 mod table;
 mod v2;
