@@ -10,6 +10,7 @@ pub mod backend;
 pub mod diffusion;
 pub mod import;
 pub mod nn;
+pub mod policy;
 pub mod vae;
 pub mod vggt;
 pub mod videogen;

@@ -1,0 +1,117 @@
+//! A small visuomotor policy (ACT-style action chunking without the transformer), sized to train
+//! on two CPU cores in minutes: each camera view goes through one shared CNN (three 3×3
+//! convolutions with ReLU, each followed by 2×2 average pooling, then a linear projection), the
+//! views' features and the normalised proprioception are concatenated, and an MLP predicts the
+//! next `horizon` actions (normalised), trained with an L1 loss as ACT is.
+
+use crate::nn::fast;
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::module::avg_pool2d;
+
+#[derive(Config, Debug)]
+pub struct PolicyConfig {
+    /// Views per observation (head, hand_left, hand_right).
+    #[config(default = 3)]
+    pub views: usize,
+    /// Image rows and columns (each divisible by 8).
+    pub height: usize,
+    pub width: usize,
+    /// `observation.state` and `action` widths.
+    pub state_dim: usize,
+    pub action_dim: usize,
+    /// Actions predicted per observation.
+    #[config(default = 10)]
+    pub horizon: usize,
+    #[config(default = 16)]
+    pub channels: usize,
+    /// Features per view.
+    #[config(default = 64)]
+    pub features: usize,
+    #[config(default = 256)]
+    pub hidden: usize,
+}
+
+#[derive(Module, Debug)]
+pub struct Policy<B: Backend> {
+    pub conv1: Conv2d<B>,
+    pub conv2: Conv2d<B>,
+    pub conv3: Conv2d<B>,
+    pub proj: Linear<B>,
+    pub fc1: Linear<B>,
+    pub fc2: Linear<B>,
+    pub head: Linear<B>,
+}
+
+impl PolicyConfig {
+    pub fn init<B: Backend>(&self, device: &B::Device) -> Policy<B> {
+        let c = self.channels;
+        let conv = |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device);
+        let flat = 2 * c * (self.height / 8) * (self.width / 8);
+        Policy {
+            conv1: conv(3, c),
+            conv2: conv(c, 2 * c),
+            conv3: conv(2 * c, 2 * c),
+            proj: LinearConfig::new(flat, self.features).init(device),
+            fc1: LinearConfig::new(self.views * self.features + self.state_dim, self.hidden).init(device),
+            fc2: LinearConfig::new(self.hidden, self.hidden).init(device),
+            head: LinearConfig::new(self.hidden, self.horizon * self.action_dim).init(device),
+        }
+    }
+
+    /// The smallest useful size: 48×64 views, 16 state and action values.
+    pub fn synth(height: usize, width: usize) -> PolicyConfig {
+        PolicyConfig::new(height, width, 16, 16)
+    }
+}
+
+impl<B: Backend> Policy<B> {
+    /// `images` `[N, views, 3, H, W]` in [0, 1], `state` `[N, state_dim]` (normalised) →
+    /// `[N, horizon, action_dim]` (normalised actions).
+    pub fn forward(&self, cfg: &PolicyConfig, images: Tensor<B, 5>, state: Tensor<B, 2>) -> Tensor<B, 3> {
+        let [n, v, _, h, w] = images.dims();
+        let x = images.reshape([n * v, 3, h, w]) * 2.0 - 1.0;
+        let block = |conv: &Conv2d<B>, x: Tensor<B, 4>| {
+            let y = burn::tensor::activation::relu(fast::conv2d(conv, x));
+            avg_pool2d(y, [2, 2], [2, 2], [0, 0], true, false)
+        };
+        let x = block(&self.conv3, block(&self.conv2, block(&self.conv1, x)));
+        let [_, c, hh, ww] = x.dims();
+        let f = burn::tensor::activation::relu(fast::linear(&self.proj, x.reshape([n * v, c * hh * ww])));
+        let f = f.reshape([n, v * cfg.features]);
+        let z = Tensor::cat(vec![f, state], 1);
+        let z = burn::tensor::activation::relu(fast::linear(&self.fc1, z));
+        let z = burn::tensor::activation::relu(fast::linear(&self.fc2, z));
+        fast::linear(&self.head, z).reshape([n, cfg.horizon, cfg.action_dim])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::backend::{Autodiff, Flex};
+
+    #[test]
+    fn shapes_and_a_gradient_step_lowers_the_loss() {
+        type B = Autodiff<Flex>;
+        let dev = Default::default();
+        let cfg = PolicyConfig::synth(16, 24).with_horizon(4);
+        let mut m = cfg.init::<B>(&dev);
+        let img = Tensor::<B, 5>::random([2, 3, 3, 16, 24], burn::tensor::Distribution::Uniform(0.0, 1.0), &dev);
+        let s = Tensor::<B, 2>::random([2, 16], burn::tensor::Distribution::Normal(0.0, 1.0), &dev);
+        let target = Tensor::<B, 3>::random([2, 4, 16], burn::tensor::Distribution::Normal(0.0, 1.0), &dev);
+        let loss = |m: &Policy<B>| (m.forward(&cfg, img.clone(), s.clone()) - target.clone()).abs().mean();
+        assert_eq!(m.forward(&cfg, img.clone(), s.clone()).dims(), [2, 4, 16]);
+        let l0: f32 = loss(&m).into_scalar();
+        use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+        let mut opt = AdamConfig::new().init();
+        for _ in 0..40 {
+            let g = GradientsParams::from_grads(loss(&m).backward(), &m);
+            m = opt.step(3e-3, m, g);
+        }
+        let l1: f32 = loss(&m).into_scalar();
+        assert!(l1 < 0.5 * l0, "two samples are memorised: loss {l0} → {l1}");
+    }
+}
