@@ -100,12 +100,15 @@ pub fn finish(f: &Finish, tally: &mut Tally, wall_s: f64) -> Result<()> {
     if !dests.is_empty() {
         let bar = stage_bar("lerobot", "demos");
         let o = &f.cfg.output;
-        let with_root: Vec<(&DemoRecord, &Path)> = records.iter().map(|r| (r, agibot.as_path())).collect();
+        let with_root: Vec<edit::dataset::lerobot::Episode> = records
+            .iter()
+            .map(|r| edit::dataset::lerobot::Episode { root: &agibot, task: &r.task, episode: &r.episode_id })
+            .collect();
         let codec = match o.codec {
             edit::dataset::CodecChoice::Auto => None,
             c => Some(c.pick((64, 64))),
         };
-        let b = Build { fps: o.fps, robot_type: &o.robot_type, codec, task_text: &o.task_text };
+        let b = Build { fps: o.fps, robot_type: &o.robot_type, codec, task_text: &o.task_text, resize: None };
         build(&dests, &with_root, &b, &|k, n| {
             bar.set_length(n as u64);
             bar.set_position(k as u64);

@@ -6,6 +6,8 @@
 //! training code is linked.
 
 mod cli_edit;
+mod cli_lerobot;
+mod cli_policy;
 mod cli_run;
 mod cli_run_out;
 mod cli_run_stages;
@@ -115,6 +117,11 @@ enum Cmd {
     /// AgiBot-World layout and a LeRobot dataset, with a manifest, previews and a summary;
     /// `--shard i/n` splits the work, `--resume` finishes an interrupted run.
     Run(cli_run::RunArgs),
+    /// AgiBot-World episodes → a LeRobot dataset (v3.0 or v2.1), optionally resized.
+    ToLerobot(cli_lerobot::ToLerobotArgs),
+    /// A trained policy (`train policy`) in closed loop in the synthetic world: success rate
+    /// over fixed evaluation layouts with its 95 % interval, and videos.
+    PolicyEval(cli_policy::PolicyEvalArgs),
     /// Join the shards of one `infer run` into one dataset (global order, checksums verified).
     Merge(cli_run_out::MergeArgs),
     /// Annotate AgiBot-World episodes for video-model training as the authors do: Metric-VGGT
@@ -149,7 +156,7 @@ impl Cmd {
             Cmd::Frames { flavor, .. } => (*flavor == Flavor::Real, vec![]),
             Cmd::Edit(_) | Cmd::Videogen(_) => (true, vec![VideoCodec::Av1]),
             Cmd::Annotate { .. } => (true, vec![]),
-            Cmd::Run(_) | Cmd::Merge(_) => (true, vec![VideoCodec::H264]),
+            Cmd::Run(_) | Cmd::Merge(_) | Cmd::PolicyEval(_) | Cmd::ToLerobot(_) => (true, vec![VideoCodec::H264]),
         }
     }
 }
@@ -220,6 +227,8 @@ fn main() -> Result<()> {
         Cmd::Videogen(a) => cli_videogen::run(a)?,
         Cmd::Run(a) => cli_run::run(a)?,
         Cmd::Merge(a) => cli_run_out::merge(a)?,
+        Cmd::PolicyEval(a) => cli_policy::run(a)?,
+        Cmd::ToLerobot(a) => cli_lerobot::run(a)?,
         Cmd::Annotate { weights, preset, root, task, episodes, out, max_frames } => {
             use models::backend::{Inner, device};
             let cfg = models::vggt::VggtConfig::preset(&preset)

@@ -189,7 +189,10 @@ fn our_reader_reads_both_versions_back() {
         let d = Dataset::open(root).unwrap();
         assert_eq!((d.version, d.fps, d.episodes.len()), (version, 30, 2));
         assert_eq!(d.state_names[0], "joint_0");
-        assert_eq!(d.video_keys, vec!["observation.images.hand_left", "observation.images.hand_right", "observation.images.head"]);
+        assert_eq!(
+            d.video_keys,
+            vec!["observation.images.hand_left", "observation.images.hand_right", "observation.images.head"]
+        );
         for (e, &n) in LENS.iter().enumerate() {
             assert_eq!((d.episodes[e].length, d.episodes[e].task.as_str()), (n, ["pick the mug", "place the mug"][e]));
             let (s, a) = d.rows(e).unwrap();

@@ -11,6 +11,7 @@ pub mod ema;
 pub mod error;
 pub mod optim;
 pub mod plot;
+pub mod policy;
 pub mod recon;
 pub mod run;
 pub mod videogen;

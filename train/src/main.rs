@@ -60,6 +60,8 @@ enum Cmd {
     },
     /// Multi-view Cosmos DiT training.
     Videogen(RunArgs),
+    /// The small visuomotor policy on LeRobot datasets (`configs/policy/*.toml`).
+    Policy(RunArgs),
     /// Convert network weights: any supported checkpoint (`.safetensors`, `.pt`, `.pth`, `.bpk`)
     /// into burn's native `.bpk` (fast to load) or into `.safetensors` with upstream key names
     /// (for PyTorch users).
@@ -131,6 +133,34 @@ fn main() -> Result<()> {
                 prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
             if !a.dry_run {
                 run_recon(&cfg, &loaded, &dir, a.resume.is_some())?;
+            }
+        }
+        Cmd::Policy(a) => {
+            let (cfg, loaded, dir) =
+                prepare_run::<train::policy::PolicyTrainConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            if !a.dry_run {
+                use models::backend::{NAME, Train, device};
+                tracing::info!("backend `{NAME}`, run folder {}", dir.display());
+                let bar = indicatif::ProgressBar::new(cfg.run.steps as u64);
+                bar.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]",
+                    )
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                );
+                let loss = train::policy::train::<Train>(
+                    &cfg,
+                    &loaded.resolved(),
+                    &dir,
+                    &device::<Train>(),
+                    None,
+                    &mut |s, l| {
+                        bar.set_position(s);
+                        bar.set_message(format!("L1 {l:.4}"));
+                    },
+                )?;
+                bar.finish_and_clear();
+                tracing::info!("final L1 loss {loss:.4}; wrote {}", dir.join("model.bpk").display());
             }
         }
         Cmd::Videogen(a) => {

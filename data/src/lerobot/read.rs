@@ -39,7 +39,10 @@ fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>> {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     let f = std::fs::File::open(path).map_err(|e| DataError::io(path, e))?;
     let bad = |e: String| DataError::invalid(path, format!("not a readable Parquet file: {e}"));
-    let r = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| bad(e.to_string()))?.build().map_err(|e| bad(e.to_string()))?;
+    let r = ParquetRecordBatchReaderBuilder::try_new(f)
+        .map_err(|e| bad(e.to_string()))?
+        .build()
+        .map_err(|e| bad(e.to_string()))?;
     r.collect::<std::result::Result<Vec<_>, _>>().map_err(|e| bad(e.to_string()))
 }
 
@@ -49,13 +52,19 @@ fn column<'a>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a dyn Arr
 
 fn i64s(b: &RecordBatch, name: &str, path: &Path) -> Result<Vec<i64>> {
     let c = column(b, name, path)?;
-    let a = c.as_any().downcast_ref::<Int64Array>().ok_or_else(|| DataError::invalid(path, format!("`{name}` is not int64")))?;
+    let a = c
+        .as_any()
+        .downcast_ref::<Int64Array>()
+        .ok_or_else(|| DataError::invalid(path, format!("`{name}` is not int64")))?;
     Ok(a.values().to_vec())
 }
 
 fn f64s(b: &RecordBatch, name: &str, path: &Path) -> Result<Vec<f64>> {
     let c = column(b, name, path)?;
-    let a = c.as_any().downcast_ref::<Float64Array>().ok_or_else(|| DataError::invalid(path, format!("`{name}` is not float64")))?;
+    let a = c
+        .as_any()
+        .downcast_ref::<Float64Array>()
+        .ok_or_else(|| DataError::invalid(path, format!("`{name}` is not float64")))?;
     Ok(a.values().to_vec())
 }
 
@@ -144,7 +153,8 @@ impl Dataset {
             }
         }
         files.sort();
-        let (dp, vp) = (info["data_path"].as_str().unwrap_or_default(), info["video_path"].as_str().unwrap_or_default());
+        let (dp, vp) =
+            (info["data_path"].as_str().unwrap_or_default(), info["video_path"].as_str().unwrap_or_default());
         let mut out = vec![];
         for p in files {
             for b in read_parquet(&p)? {
@@ -157,23 +167,35 @@ impl Dataset {
                             v.as_any()
                                 .downcast_ref::<arrow_array::StringArray>()
                                 .map(|s| s.value(0).to_string())
-                                .or_else(|| v.as_any().downcast_ref::<arrow_array::LargeStringArray>().map(|s| s.value(0).to_string()))
+                                .or_else(|| {
+                                    v.as_any()
+                                        .downcast_ref::<arrow_array::LargeStringArray>()
+                                        .map(|s| s.value(0).to_string())
+                                })
                                 .unwrap_or_default()
                         })
                         .collect::<Vec<_>>()
                 });
                 let mut vids = vec![];
                 for k in keys {
-                    let (c, f) = (i64s(&b, &format!("videos/{k}/chunk_index"), &p)?, i64s(&b, &format!("videos/{k}/file_index"), &p)?);
+                    let (c, f) = (
+                        i64s(&b, &format!("videos/{k}/chunk_index"), &p)?,
+                        i64s(&b, &format!("videos/{k}/file_index"), &p)?,
+                    );
                     let from = f64s(&b, &format!("videos/{k}/from_timestamp"), &p)?;
                     vids.push((k.clone(), c, f, from));
                 }
                 for r in 0..b.num_rows() {
-                    let data = root.join(fill(dp, &[("chunk_index", dc[r].to_string()), ("file_index", df[r].to_string())]));
+                    let data =
+                        root.join(fill(dp, &[("chunk_index", dc[r].to_string()), ("file_index", df[r].to_string())]));
                     let videos = vids
                         .iter()
                         .map(|(k, c, f, from)| {
-                            let vars = [("video_key", k.clone()), ("chunk_index", c[r].to_string()), ("file_index", f[r].to_string())];
+                            let vars = [
+                                ("video_key", k.clone()),
+                                ("chunk_index", c[r].to_string()),
+                                ("file_index", f[r].to_string()),
+                            ];
                             (k.clone(), root.join(fill(vp, &vars)), (from[r] * fps as f64).round() as usize)
                         })
                         .collect();
@@ -190,14 +212,19 @@ impl Dataset {
         let p = root.join("meta/episodes.jsonl");
         let text = std::fs::read_to_string(&p).map_err(|e| DataError::io(&p, e))?;
         let chunk = info["chunks_size"].as_u64().unwrap_or(1000) as usize;
-        let (dp, vp) = (info["data_path"].as_str().unwrap_or_default(), info["video_path"].as_str().unwrap_or_default());
+        let (dp, vp) =
+            (info["data_path"].as_str().unwrap_or_default(), info["video_path"].as_str().unwrap_or_default());
         let mut out = vec![];
         for (n, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
-            let v: Value = serde_json::from_str(line)
-                .map_err(|e| DataError::invalid(&p, format!("line {}: {e}", n + 1)))?;
+            let v: Value =
+                serde_json::from_str(line).map_err(|e| DataError::invalid(&p, format!("line {}: {e}", n + 1)))?;
             let e = v["episode_index"].as_u64().ok_or_else(|| DataError::missing(&p, "episode_index"))? as usize;
             let vars = |k: &str| {
-                vec![("episode_chunk", (e / chunk).to_string()), ("episode_index", e.to_string()), ("video_key", k.to_string())]
+                vec![
+                    ("episode_chunk", (e / chunk).to_string()),
+                    ("episode_index", e.to_string()),
+                    ("video_key", k.to_string()),
+                ]
             };
             out.push(EpisodeMeta {
                 index: e,

@@ -7,7 +7,6 @@
 //! closed), `action` = the next joint command (`action/joint/position`) + the 2 gripper
 //! commands (`action/effector/position`, 0 … 1), the release's streams.
 
-use super::manifest::DemoRecord;
 use crate::{EditError, Result};
 use data::agibot::RawEpisode;
 use data::lerobot::{Spec, V2Writer, V3Writer};
@@ -110,6 +109,26 @@ pub struct Build<'a> {
     pub codec: Option<VideoCodec>,
     /// The task string; empty: each episode's `task_name`.
     pub task_text: &'a str,
+    /// Frames resized to (width, height) (area-averaged); `None`: as recorded.
+    pub resize: Option<(u32, u32)>,
+}
+
+/// One AgiBot-World episode to put into a dataset.
+pub struct Episode<'a> {
+    pub root: &'a Path,
+    pub task: &'a str,
+    pub episode: &'a str,
+}
+
+fn resized(f: &RgbFrame, size: Option<(u32, u32)>) -> RgbFrame {
+    match size {
+        Some((w, h)) if (w, h) != (f.width, f.height) => {
+            let img = image::RgbImage::from_raw(f.width, f.height, f.data.clone()).expect("a frame holds w·h·3 bytes");
+            let r = image::imageops::resize(&img, w, h, image::imageops::FilterType::Triangle);
+            RgbFrame { width: w, height: h, data: r.into_raw() }
+        }
+        _ => f.clone(),
+    }
 }
 
 /// Build one dataset per `(dest, version)` from `records` (each with its AgiBot-World root),
@@ -117,15 +136,15 @@ pub struct Build<'a> {
 /// new one is complete.
 pub fn build(
     dests: &[(PathBuf, Version)],
-    records: &[(&DemoRecord, &Path)],
+    records: &[Episode],
     b: &Build,
     progress: &dyn Fn(usize, usize),
 ) -> Result<()> {
-    let Some((first, root)) = records.first() else {
+    let Some(first) = records.first() else {
         return Err(EditError::Failed("no finished demo to put into a dataset".into()));
     };
-    let ep0 = RawEpisode::open(root, &first.task, &first.episode_id)?;
-    let size = (ep0.video[0].width, ep0.video[0].height);
+    let ep0 = RawEpisode::open(first.root, first.task, first.episode)?;
+    let size = b.resize.unwrap_or((ep0.video[0].width, ep0.video[0].height));
     let codec = b.codec.unwrap_or(if size.0 >= 64 && size.1 >= 64 { VideoCodec::Av1 } else { VideoCodec::H264 });
     let spec = Spec {
         fps: b.fps,
@@ -148,10 +167,10 @@ pub fn build(
             Version::V30 => Writer::V30(V3Writer::create(&n, spec.clone())?),
         });
     }
-    for (k, (r, root)) in records.iter().enumerate() {
-        let ep = RawEpisode::open(root, &r.task, &r.episode_id)?;
+    for (k, r) in records.iter().enumerate() {
+        let ep = RawEpisode::open(r.root, r.task, r.episode)?;
         let got = (ep.video[0].width, ep.video[0].height);
-        if got != size {
+        if b.resize.is_none() && got != size {
             return Err(EditError::Input(
                 ep.paths.videos[0].clone(),
                 format!("{}×{} video, the dataset's first demo is {}×{}", got.0, got.1, size.0, size.1),
@@ -161,7 +180,7 @@ pub fn build(
         let frames = decode(&ep)?;
         let task = if b.task_text.is_empty() { ep.task.task_name.clone() } else { b.task_text.to_string() };
         for w in writers.iter_mut() {
-            w.add(&task, &state, &action, &mut |c, t| Ok(frames[c][t].clone()))?;
+            w.add(&task, &state, &action, &mut |c, t| Ok(resized(&frames[c][t], b.resize)))?;
         }
         progress(k + 1, records.len());
     }

@@ -48,7 +48,8 @@ pub struct Policy<B: Backend> {
 impl PolicyConfig {
     pub fn init<B: Backend>(&self, device: &B::Device) -> Policy<B> {
         let c = self.channels;
-        let conv = |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device);
+        let conv =
+            |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device);
         let flat = 2 * c * (self.height / 8) * (self.width / 8);
         Policy {
             conv1: conv(3, c),
@@ -114,4 +115,67 @@ mod tests {
         let l1: f32 = loss(&m).into_scalar();
         assert!(l1 < 0.5 * l0, "two samples are memorised: loss {l0} → {l1}");
     }
+}
+
+/// Per-component normalisation of state and action (`(x − mean) / std`), from the training
+/// data; `std` is floored so that constant components (a fixed arm) stay finite.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Norm {
+    pub state_mean: Vec<f32>,
+    pub state_std: Vec<f32>,
+    pub action_mean: Vec<f32>,
+    pub action_std: Vec<f32>,
+}
+
+/// The smallest `std` used: components that vary less are treated as constant.
+pub const MIN_STD: f32 = 1e-2;
+
+impl Norm {
+    /// Mean and std (floored at `MIN_STD`) of every component of `rows`.
+    pub fn moments(rows: &[Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+        let d = rows.first().map_or(0, |r| r.len());
+        let n = rows.len().max(1) as f64;
+        let mean: Vec<f64> = (0..d).map(|k| rows.iter().map(|r| r[k] as f64).sum::<f64>() / n).collect();
+        let std = (0..d)
+            .map(|k| {
+                ((rows.iter().map(|r| (r[k] as f64 - mean[k]).powi(2)).sum::<f64>() / n).sqrt() as f32).max(MIN_STD)
+            })
+            .collect();
+        (mean.into_iter().map(|x| x as f32).collect(), std)
+    }
+    pub fn state(&self, s: &[f32]) -> Vec<f32> {
+        s.iter().enumerate().map(|(k, x)| (x - self.state_mean[k]) / self.state_std[k]).collect()
+    }
+    pub fn action(&self, a: &[f32]) -> Vec<f32> {
+        a.iter().enumerate().map(|(k, x)| (x - self.action_mean[k]) / self.action_std[k]).collect()
+    }
+    pub fn unaction(&self, a: &[f32]) -> Vec<f32> {
+        a.iter().enumerate().map(|(k, x)| x * self.action_std[k] + self.action_mean[k]).collect()
+    }
+}
+
+/// Files of a trained policy's run folder: `policy.json` (the config), `norm.json`, `model.bpk`.
+pub const CONFIG_FILE: &str = "policy.json";
+pub const NORM_FILE: &str = "norm.json";
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error(transparent)]
+    Data(#[from] data::DataError),
+    #[error(transparent)]
+    Import(#[from] crate::import::ImportError),
+}
+
+/// A trained policy loaded from its run folder.
+pub fn load_run<B: Backend>(
+    dir: &std::path::Path,
+    device: &B::Device,
+) -> Result<(PolicyConfig, Norm, Policy<B>), PolicyError> {
+    let cp = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&cp).map_err(|e| data::DataError::io(&cp, e))?;
+    let cfg: PolicyConfig = serde_json::from_str(&text).map_err(|e| data::DataError::invalid(&cp, e.to_string()))?;
+    let norm: Norm = data::atomic::read_json(&dir.join(NORM_FILE))?;
+    let mut m = cfg.init::<B>(device);
+    crate::import::load_burnpack(&mut m, &dir.join("model.bpk"))?;
+    Ok((cfg, norm, m))
 }
