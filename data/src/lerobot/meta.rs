@@ -259,7 +259,8 @@ impl V3Writer {
     }
 }
 
-fn sorted(v: &[Vec<f64>]) -> Vec<Vec<f64>> {
+/// Each component's values, sorted (for the quantiles).
+pub(super) fn sorted(v: &[Vec<f64>]) -> Vec<Vec<f64>> {
     v.iter()
         .map(|c| {
             let mut c = c.clone();

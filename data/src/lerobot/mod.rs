@@ -100,28 +100,35 @@ fn video_path(part: &Path, key: &str, k: usize) -> PathBuf {
     part.join(format!("videos/{key}/chunk-{:03}/file-{:03}.mp4", k / CHUNK_FILES, k % CHUNK_FILES))
 }
 
+/// Check a new dataset's root and spec; empty its staging folder `<root>.partial/` (a leftover
+/// of an interrupted write) and return it.
+fn start(root: &Path, spec: &Spec) -> Result<PathBuf> {
+    if root.exists() {
+        return Err(DataError::invalid(root, "already exists: a LeRobot dataset is written into a new folder"));
+    }
+    if spec.cameras.is_empty() || spec.state_names.is_empty() || spec.action_names.is_empty() {
+        return Err(DataError::invalid(root, "a dataset needs at least one camera, state and action name"));
+    }
+    let (w, h) = spec.size;
+    if spec.codec == VideoCodec::Av1 && (w < 64 || h < 64) {
+        // Debian's libsvtav1 refuses such frames ("Invalid argument" at 64×48).
+        return Err(DataError::invalid(
+            root,
+            format!("libsvtav1 here encodes frames of at least 64×64, not {w}×{h}: write h264 instead"),
+        ));
+    }
+    let part = PathBuf::from(format!("{}.partial", root.display()));
+    if part.exists() {
+        std::fs::remove_dir_all(&part).map_err(|e| DataError::io(&part, e))?;
+    }
+    Ok(part)
+}
+
 impl V3Writer {
     /// Start a dataset at `root`, which must not exist yet; a leftover `<root>.partial/` of an
     /// interrupted write is removed.
     pub fn create(root: &Path, spec: Spec) -> Result<Self> {
-        if root.exists() {
-            return Err(DataError::invalid(root, "already exists: a LeRobot dataset is written into a new folder"));
-        }
-        if spec.cameras.is_empty() || spec.state_names.is_empty() || spec.action_names.is_empty() {
-            return Err(DataError::invalid(root, "a dataset needs at least one camera, state and action name"));
-        }
-        let (w, h) = spec.size;
-        if spec.codec == VideoCodec::Av1 && (w < 64 || h < 64) {
-            // Debian's libsvtav1 refuses such frames ("Invalid argument" at 64×48).
-            return Err(DataError::invalid(
-                root,
-                format!("libsvtav1 here encodes frames of at least 64×64, not {w}×{h}: write h264 instead"),
-            ));
-        }
-        let part = PathBuf::from(format!("{}.partial", root.display()));
-        if part.exists() {
-            std::fs::remove_dir_all(&part).map_err(|e| DataError::io(&part, e))?;
-        }
+        let part = start(root, &spec)?;
         let (ns, na) = (spec.state_names.len(), spec.action_names.len());
         Ok(V3Writer {
             root: root.into(),

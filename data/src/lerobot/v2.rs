@@ -7,11 +7,11 @@
 //! aggregate, exact from sums, with quantiles). Assembled under `<root>.partial/`, renamed when
 //! complete.
 
-use super::meta::{data_table, features};
+use super::meta::{data_table, features, sorted};
 use super::stats::{Moments, image_json, vector_json};
 use super::{Rows, Spec, channel_sums, check_rows, table};
 use crate::error::{DataError, Result};
-use crate::video::{RgbFrame, VideoCodec, VideoWriter};
+use crate::video::{RgbFrame, VideoWriter};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
@@ -35,23 +35,7 @@ pub struct V2Writer {
 impl V2Writer {
     /// Start a dataset at `root` (must not exist; a leftover `<root>.partial/` is removed).
     pub fn create(root: &Path, spec: Spec) -> Result<Self> {
-        if root.exists() {
-            return Err(DataError::invalid(root, "already exists: a LeRobot dataset is written into a new folder"));
-        }
-        if spec.cameras.is_empty() || spec.state_names.is_empty() || spec.action_names.is_empty() {
-            return Err(DataError::invalid(root, "a dataset needs at least one camera, state and action name"));
-        }
-        let (w, h) = spec.size;
-        if spec.codec == VideoCodec::Av1 && (w < 64 || h < 64) {
-            return Err(DataError::invalid(
-                root,
-                format!("libsvtav1 here encodes frames of at least 64×64, not {w}×{h}: write h264 instead"),
-            ));
-        }
-        let part = PathBuf::from(format!("{}.partial", root.display()));
-        if part.exists() {
-            std::fs::remove_dir_all(&part).map_err(|e| DataError::io(&part, e))?;
-        }
+        let part = super::start(root, &spec)?;
         let (ns, na) = (spec.state_names.len(), spec.action_names.len());
         Ok(V2Writer {
             root: root.into(),
@@ -200,15 +184,6 @@ impl V2Writer {
 
     /// The dataset's statistics, merged exactly from the episodes' sums.
     fn stats(&self) -> Value {
-        let sorted = |v: &[Vec<f64>]| -> Vec<Vec<f64>> {
-            v.iter()
-                .map(|c| {
-                    let mut c = c.clone();
-                    c.sort_by(f64::total_cmp);
-                    c
-                })
-                .collect()
-        };
         let mut o = serde_json::Map::new();
         o.insert("observation.state".into(), vector_json(&self.state.0, Some(&sorted(&self.state.1))));
         o.insert("action".into(), vector_json(&self.action.0, Some(&sorted(&self.action.1))));
