@@ -232,13 +232,7 @@ impl V3Writer {
     }
 
     pub(super) fn stats(&self) -> Value {
-        let mut o = serde_json::Map::new();
-        o.insert("observation.state".into(), vector_json(&self.state.0, Some(&sorted(&self.state.1))));
-        o.insert("action".into(), vector_json(&self.action.0, Some(&sorted(&self.action.1))));
-        let (w, h) = self.spec.size;
-        for (c, m) in self.images.iter().enumerate() {
-            o.insert(self.spec.video_key(c), image_json(m, w as u64 * h as u64));
-        }
+        let mut o = feature_stats(&self.spec, &self.state, &self.action, &self.images);
         let r = &self.rows;
         let n = r.state.len();
         let scalars: [(&str, Vec<f64>); 5] = [
@@ -257,6 +251,24 @@ impl V3Writer {
         }
         Value::Object(o)
     }
+}
+
+/// `stats.json` of state and action (moments and quantiles from every value) and of each
+/// camera (per channel).
+pub(super) fn feature_stats(
+    spec: &super::Spec,
+    state: &(super::Moments, Vec<Vec<f64>>),
+    action: &(super::Moments, Vec<Vec<f64>>),
+    images: &[super::Moments],
+) -> serde_json::Map<String, Value> {
+    let mut o = serde_json::Map::new();
+    o.insert("observation.state".into(), vector_json(&state.0, Some(&sorted(&state.1))));
+    o.insert("action".into(), vector_json(&action.0, Some(&sorted(&action.1))));
+    let (w, h) = spec.size;
+    for (c, m) in images.iter().enumerate() {
+        o.insert(spec.video_key(c), image_json(m, w as u64 * h as u64));
+    }
+    o
 }
 
 /// Each component's values, sorted (for the quantiles).

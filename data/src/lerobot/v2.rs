@@ -7,7 +7,7 @@
 //! aggregate, exact from sums, with quantiles). Assembled under `<root>.partial/`, renamed when
 //! complete.
 
-use super::meta::{data_table, features, sorted};
+use super::meta::{data_table, feature_stats, features};
 use super::stats::{Moments, image_json, vector_json};
 use super::{Rows, Spec, channel_sums, check_rows, table};
 use crate::error::{DataError, Result};
@@ -184,14 +184,7 @@ impl V2Writer {
 
     /// The dataset's statistics, merged exactly from the episodes' sums.
     fn stats(&self) -> Value {
-        let mut o = serde_json::Map::new();
-        o.insert("observation.state".into(), vector_json(&self.state.0, Some(&sorted(&self.state.1))));
-        o.insert("action".into(), vector_json(&self.action.0, Some(&sorted(&self.action.1))));
-        let (w, h) = self.spec.size;
-        for (c, m) in self.images.iter().enumerate() {
-            o.insert(self.spec.video_key(c), image_json(m, w as u64 * h as u64));
-        }
-        Value::Object(o)
+        Value::Object(feature_stats(&self.spec, &self.state, &self.action, &self.images))
     }
 }
 
