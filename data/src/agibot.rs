@@ -51,6 +51,23 @@ impl EpisodePaths {
     }
 }
 
+/// The episode ids of `task` under an AgiBot-World `root` (the folders of
+/// `observations/<task>/`), sorted; none is an error naming the folder.
+pub fn episode_ids(root: &Path, task: &str) -> Result<Vec<String>> {
+    let dir = root.join("observations").join(task);
+    let mut v: Vec<String> = std::fs::read_dir(&dir)
+        .map_err(|e| DataError::io(&dir, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(DataError::invalid(&dir, "no episode folder here"));
+    }
+    Ok(v)
+}
+
 /// One validated episode. Videos and depth are read on demand.
 #[derive(Clone, Debug)]
 pub struct RawEpisode {

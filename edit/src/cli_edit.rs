@@ -49,15 +49,7 @@ pub struct EditArgs {
 }
 
 fn first_episode(root: &Path, task: &str) -> Result<String> {
-    let dir = root.join("observations").join(task);
-    let mut eps: Vec<String> = std::fs::read_dir(&dir)
-        .with_context(|| format!("listing {}", dir.display()))?
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().is_dir())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    eps.sort();
-    eps.into_iter().next().with_context(|| format!("no episode in {}", dir.display()))
+    Ok(data::agibot::episode_ids(root, task)?.remove(0))
 }
 
 pub fn run(a: EditArgs) -> Result<()> {

@@ -1,7 +1,7 @@
 //! `infer to-lerobot`: AgiBot-World episodes (recorded, synthetic or generated) → a LeRobot
 //! dataset, with the mapping `infer run` uses (`edit::dataset::lerobot`).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use edit::dataset::lerobot::{Build, Episode, Version, build};
 use std::path::PathBuf;
 
@@ -36,19 +36,7 @@ pub fn run(a: ToLerobotArgs) -> Result<()> {
         "v21" => Version::V21,
         o => anyhow::bail!("--version must be v3 or v21, not `{o}`"),
     };
-    let eps = if a.episodes.is_empty() {
-        let dir = a.root.join("observations").join(&a.task);
-        let mut v: Vec<String> = std::fs::read_dir(&dir)
-            .with_context(|| format!("listing {}", dir.display()))?
-            .flatten()
-            .filter(|e| e.path().is_dir())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    } else {
-        a.episodes.clone()
-    };
+    let eps = if a.episodes.is_empty() { data::agibot::episode_ids(&a.root, &a.task)? } else { a.episodes.clone() };
     let list: Vec<Episode> = eps.iter().map(|e| Episode { root: &a.root, task: &a.task, episode: e }).collect();
     let resize = match a.size.as_slice() {
         [w, h] => Some((*w, *h)),

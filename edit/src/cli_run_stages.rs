@@ -98,16 +98,7 @@ pub fn sources(cfg: &RunConfig, out: &Path, bars: &MultiProgress) -> Result<(Pat
         (PathBuf::from(&cfg.source.root), cfg.source.task.clone())
     };
     let episodes = if cfg.source.episodes.is_empty() {
-        let dir = root.join("observations").join(&task);
-        let mut v: Vec<String> = std::fs::read_dir(&dir)
-            .with_context(|| format!("listing the source episodes in {}", dir.display()))?
-            .filter_map(|e| e.ok())
-            .filter(|e| e.path().is_dir())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        anyhow::ensure!(!v.is_empty(), "no source episode in {}", dir.display());
-        v
+        data::agibot::episode_ids(&root, &task).context("listing the source episodes")?
     } else {
         cfg.source.episodes.clone()
     };

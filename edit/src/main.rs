@@ -236,19 +236,7 @@ fn main() -> Result<()> {
             let dev = device::<Inner>();
             let mut model = cfg.init::<Inner>(&dev);
             model.load_checkpoint(&weights).with_context(|| format!("loading {}", weights.display()))?;
-            let eps = if episodes.is_empty() {
-                let dir = root.join("observations").join(&task);
-                let mut v: Vec<String> = std::fs::read_dir(&dir)
-                    .with_context(|| format!("listing {}", dir.display()))?
-                    .filter_map(|e| e.ok())
-                    .filter(|e| e.path().is_dir())
-                    .map(|e| e.file_name().to_string_lossy().into_owned())
-                    .collect();
-                v.sort();
-                v
-            } else {
-                episodes
-            };
+            let eps = if episodes.is_empty() { data::agibot::episode_ids(&root, &task)? } else { episodes };
             let bar = ProgressBar::new(0);
             bar.set_style(
                 ProgressStyle::with_template(

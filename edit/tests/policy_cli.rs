@@ -52,12 +52,7 @@ fn synthetic_demos_train_a_policy_that_runs_in_closed_loop() {
     // The dataset holds the episodes' proprio streams, frames at the policy's size.
     let d = Dataset::open(&ds).unwrap();
     assert_eq!(d.episodes.len(), 3);
-    let mut ids: Vec<String> = std::fs::read_dir(src.join("observations/9001"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    ids.sort();
+    let ids = data::agibot::episode_ids(&src, "9001").unwrap();
     let raw = data::agibot::RawEpisode::open(&src, "9001", &ids[0]).unwrap();
     let (s, a) = d.rows(0).unwrap();
     assert_eq!((s.len(), s[0].len(), a[0].len()), (60, 16, 16));

@@ -293,12 +293,7 @@ fn infer_run_stops_with_clear_errors_and_keeps_finished_demos() {
         .output()
         .unwrap();
     ok(o, "infer synth");
-    let mut eps: Vec<String> = std::fs::read_dir(root.join("observations/9001"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    eps.sort();
+    let eps = data::agibot::episode_ids(&root, "9001").unwrap();
     let src = |out: &Path, extra: &[&str]| {
         let mut c = cmd(out, &["--source", root.to_str().unwrap(), "--task", "9001", "--num", "1"]);
         c.args(extra);
