@@ -45,6 +45,7 @@ pub fn small(flavor: Flavor, seed: u64) -> SynthConfig {
         task_id: 9001,
         with_cup: false,
         param_layout: ParamLayout::Beta,
+        scene_seed: None,
     }
 }
 

@@ -18,6 +18,7 @@ pub mod index;
 pub mod lerobot;
 pub mod metrics;
 pub mod npy;
+pub mod plot;
 pub mod proprio;
 pub mod robot;
 pub mod synth;

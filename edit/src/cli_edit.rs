@@ -141,7 +141,16 @@ pub fn run(a: EditArgs) -> Result<()> {
         }
     };
     let t1 = std::time::Instant::now();
-    let job = Job { cfg: &cfg, src: &src, robot: &robot, out: &a.out, n_demos, eval_every: a.eval_every, keep: None };
+    let job = Job {
+        cfg: &cfg,
+        src: &src,
+        robot: &robot,
+        out: &a.out,
+        n_demos,
+        eval_every: a.eval_every,
+        keep: None,
+        truth_views: false,
+    };
     let s = edit::pipeline::run(&job, &on)?;
     let secs = t1.elapsed().as_secs_f64();
     demos.finish_and_clear();

@@ -19,6 +19,10 @@ pub struct PolicyEvalArgs {
     pub layouts: usize,
     #[arg(long, default_value_t = 100_000)]
     pub seed: u64,
+    /// Evaluate in one fixed workspace (the `--scene-seed` of the demos): only the layouts vary.
+    /// Without it every layout draws a whole scene.
+    #[arg(long)]
+    pub scene_seed: Option<u64>,
     /// Time limit per episode, steps at 30 fps.
     #[arg(long, default_value_t = 240)]
     pub max_steps: usize,
@@ -66,7 +70,10 @@ pub fn run(a: PolicyEvalArgs) -> Result<()> {
     let mut results = vec![];
     for k in 0..a.layouts {
         let seed = a.seed + k as u64;
-        let mut sim = Sim::random(seed, sc.clone());
+        let mut sim = match a.scene_seed {
+            Some(s) => Sim::in_workspace(s, seed, sc.clone()),
+            None => Sim::random(seed, sc.clone()),
+        };
         let mut video = if k < a.videos {
             let p = a.out.join(format!("episode_{k:03}.mp4"));
             Some(VideoWriter::create(&p, VideoCodec::H264, 3 * 2 * sc.width, 2 * sc.height, 30)?)
@@ -123,6 +130,7 @@ pub fn run(a: PolicyEvalArgs) -> Result<()> {
         "success_rate": n_ok as f64 / a.layouts.max(1) as f64,
         "wilson95": [lo, hi],
         "seed": a.seed,
+        "scene_seed": a.scene_seed,
         "max_steps": a.max_steps,
         "execute": a.execute,
         "results": results,

@@ -16,9 +16,11 @@
 //! the two share the cores, so they alternate instead of overlapping).
 
 use crate::cli_run_out::{Finish, Tally, finish};
-use crate::cli_run_stages::{gen_options, generate_one, load_model, open_source, sources, stage_bar, top_bar};
+use crate::cli_run_stages::{
+    check_codecs, gen_options, generate_one, load_model, open_source, sources, stage_bar, top_bar,
+};
 use anyhow::{Context, Result};
-use edit::dataset::{Pair, RunConfig, Shard, pairs};
+use edit::dataset::{Pair, RunConfig, Shard, VideoMode, pairs};
 use edit::pipeline::{DemoSummary, Event, Job};
 use edit::source::SourceDemo;
 use indicatif::{MultiProgress, ProgressBar};
@@ -130,7 +132,8 @@ pub struct Ctx<'a> {
     pub out: &'a Path,
     pub task: &'a str,
     pub task_name: &'a str,
-    pub generator: Generator<'a, Inner>,
+    /// The video model; `None` in `videogen.mode = "render"`.
+    pub generator: Option<Generator<'a, Inner>>,
     pub opts: GenOptions,
     pub done: &'a BTreeSet<usize>,
     pub shard: Shard,
@@ -145,10 +148,19 @@ pub fn run(a: RunArgs) -> Result<()> {
     ecfg.validate().map_err(|e| anyhow::anyhow!("{}: {e}", edit_path.display()))?;
     prepare_out(&a, &[("config.resolved.toml", loaded.resolved()), ("edit.resolved.toml", edit_loaded.resolved())])?;
     let robot = edit::robot::RobotModel::load(&ecfg.robot, edit_path.parent().unwrap_or(Path::new(".")))?;
-    let t = load_model(&cfg)?;
-    let opts = gen_options(&cfg, &t);
-    let generator =
-        Generator { cfg: &t.model, dit: &t.dit, codec: &t.codec, prompt: t.prompt.clone(), model: &t.spec.model };
+    check_codecs(&cfg)?;
+    let t = match cfg.videogen.mode {
+        VideoMode::Model => Some(load_model(&cfg)?),
+        VideoMode::Render => None,
+    };
+    let opts = gen_options(&cfg, t.as_ref());
+    let generator = t.as_ref().map(|t| Generator {
+        cfg: &t.model,
+        dit: &t.dit,
+        codec: &t.codec,
+        prompt: t.prompt.clone(),
+        model: &t.spec.model,
+    });
     let bars = MultiProgress::new();
     let t_src = Instant::now();
     let (root, task, episodes) = sources(&cfg, &a.out, &bars)?;
@@ -232,7 +244,16 @@ fn edit_and_generate(
         Event::Frames { done, .. } => frames_bar.set_position(done as u64),
         Event::Stage(_) => {}
     };
-    let job = Job { cfg: ecfg, src, robot, out: &work, n_demos: per, eval_every: 0, keep: Some(&keep) };
+    let job = Job {
+        cfg: ecfg,
+        src,
+        robot,
+        out: &work,
+        n_demos: per,
+        eval_every: 0,
+        keep: Some(&keep),
+        truth_views: ctx.generator.is_none(),
+    };
     let t0 = Instant::now();
     let mut inside = 0.0;
     let mut edited_frames = 0usize;

@@ -38,20 +38,32 @@ pub fn load_model(cfg: &RunConfig) -> Result<Trained<Inner>> {
         v.chunk,
         v.memory_frames
     );
-    let size = (v.size[1] as u32, v.size[0] as u32);
-    data::video::check_codecs(true, &[cfg.output.codec.pick(size), data::video::VideoCodec::H264])?;
     Ok(t)
 }
 
-/// Sampling as configured, every condition the model was trained with.
-pub fn gen_options(cfg: &RunConfig, t: &Trained<Inner>) -> GenOptions {
-    let (v, d, c) = (&cfg.videogen, &t.spec.data, &t.spec.conditions);
+/// The encoders the run's outputs need, before any work.
+pub fn check_codecs(cfg: &RunConfig) -> Result<()> {
+    let size = (cfg.videogen.size[1] as u32, cfg.videogen.size[0] as u32);
+    Ok(data::video::check_codecs(true, &[cfg.output.codec.pick(size), data::video::VideoCodec::H264])?)
+}
+
+/// Sampling as configured, every condition the model was trained with (without a model, in
+/// `videogen.mode = "render"`: the configured size, chunk and memory).
+pub fn gen_options(cfg: &RunConfig, t: Option<&Trained<Inner>>) -> GenOptions {
+    let v = &cfg.videogen;
+    let (chunk, n_prev, on) = match t {
+        Some(t) => {
+            let (d, c) = (&t.spec.data, &t.spec.conditions);
+            (d.chunk, d.n_previous, data::vgep::Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny })
+        }
+        None => (v.chunk, v.memory_frames, data::vgep::Enabled { traj: true, rays: true, depth: true, canny: true }),
+    };
     GenOptions {
         size: (v.size[0], v.size[1]),
-        chunk: d.chunk,
-        n_prev: d.n_previous,
+        chunk,
+        n_prev,
         steps: v.steps,
-        on: data::vgep::Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny },
+        on,
         off_by_four: false,
         max_frames: None,
         window_depth_range: false,
@@ -85,6 +97,7 @@ pub fn sources(cfg: &RunConfig, out: &Path, bars: &MultiProgress) -> Result<(Pat
             width: s.width,
             height: s.height,
             task_id: s.task_id,
+            scene_seed: s.scene_seed,
             ..Default::default()
         };
         let bar = bars.add(stage_bar("source", "frames"));
@@ -165,6 +178,30 @@ pub fn open_source(
     Ok(src)
 }
 
+/// `videogen.mode = "render"`: the edited demo's true views (`rgb_truth.npz`, written by the
+/// editing with `Job::truth_views`), resized to `size` (rows, columns).
+fn truth_views(demo: &Path, size: (usize, usize)) -> Result<Vec<[data::video::RgbFrame; 3]>> {
+    let p = demo.join(edit::output::TRUTH_VIEWS);
+    let (descr, shape, bytes) = edit::npz::read(&p)?;
+    anyhow::ensure!(
+        descr == "|u1" && shape.len() == 5 && shape[1] == 3 && shape[4] == 3,
+        "{}: arr_0 is {descr} {shape:?}, expected |u1 (T, 3, H, W, 3)",
+        p.display()
+    );
+    let (h, w) = (shape[2], shape[3]);
+    let frames = bytes
+        .chunks_exact(3 * h * w * 3)
+        .map(|t| {
+            std::array::from_fn(|c| {
+                let mut f = data::video::RgbFrame::new(w as u32, h as u32);
+                f.data.copy_from_slice(&t[c * h * w * 3..(c + 1) * h * w * 3]);
+                data::transform::resize_rgb(&f, size.1 as u32, size.0 as u32)
+            })
+        })
+        .collect();
+    Ok(frames)
+}
+
 /// Generate one edited demo's videos and write it (AgiBot-World layout, preview, record).
 pub fn generate_one(
     ctx: &Ctx,
@@ -176,14 +213,18 @@ pub fn generate_one(
 ) -> Result<()> {
     let t0 = Instant::now();
     let episode = edit::videogen::open_demo(&d.path)?;
-    let bar = bars.add(stage_bar("generate", "chunks"));
-    let planar = ctx.generator.episode(&episode, &ctx.opts, &mut |k, n| {
-        bar.set_length(n as u64);
-        bar.set_position(k as u64);
-    })?;
-    bar.finish_and_clear();
-    let frames: Vec<[data::video::RgbFrame; 3]> =
-        planar.iter().map(|v| std::array::from_fn(|c| data::vgep::to_rgb(&v[c], ctx.opts.size))).collect();
+    let frames = match &ctx.generator {
+        Some(g) => {
+            let bar = bars.add(stage_bar("generate", "chunks"));
+            let planar = g.episode(&episode, &ctx.opts, &mut |k, n| {
+                bar.set_length(n as u64);
+                bar.set_position(k as u64);
+            })?;
+            bar.finish_and_clear();
+            planar.iter().map(|v| std::array::from_fn(|c| data::vgep::to_rgb(&v[c], ctx.opts.size))).collect()
+        }
+        None => truth_views(&d.path, ctx.opts.size)?,
+    };
     let gen_s = t0.elapsed().as_secs_f64();
     tally.add("generate", gen_s, frames.len());
     let t1 = Instant::now();

@@ -147,6 +147,27 @@ impl Truth {
         self.renderer.scene.objects.iter().position(|o| o.name == name)
     }
 
+    /// The true views of one output frame's edited state: objects moved by the frame's
+    /// `object_t`, the robot at its edited joints (the source frame's gripper), cameras `c2w`.
+    pub fn render_edited(
+        &self,
+        src: &SourceDemo,
+        robot: &RobotModel,
+        f: &OutFrame,
+        c2w: &[Pose; 3],
+        object_map: &[usize],
+    ) -> [data::synth::raster::Render; 3] {
+        let s = f.src;
+        let mut edited: Vec<Pose> = self.object_poses.iter().map(|p| p[s]).collect();
+        for (i, &k) in object_map.iter().enumerate() {
+            if let Some(t) = f.object_t.get(i) {
+                edited[k] = t * self.object_poses[k][s];
+            }
+        }
+        let q_new = robot.values(&f.joints, src.head, src.waist, src.gripper[s]);
+        self.renderer.render(&edited, &q_new, c2w)
+    }
+
     /// Score one output frame. `object_map[i]` is the scene index of edit object i. Also returns
     /// the true depth of the three views.
     pub fn score(
@@ -158,16 +179,9 @@ impl Truth {
         object_map: &[usize],
     ) -> (Report, [Vec<f32>; 3]) {
         let s = f.src;
-        let mut edited: Vec<Pose> = self.object_poses.iter().map(|p| p[s]).collect();
-        for (i, &k) in object_map.iter().enumerate() {
-            if let Some(t) = f.object_t.get(i) {
-                edited[k] = t * self.object_poses[k][s];
-            }
-        }
         let source: Vec<Pose> = self.object_poses.iter().map(|p| p[s]).collect();
-        let q_new = robot.values(&f.joints, src.head, src.waist, src.gripper[s]);
         let q_src = robot.values(&src.joints[s], src.head, src.waist, src.gripper[s]);
-        let gt = self.renderer.render(&edited, &q_new, &out.c2w);
+        let gt = self.render_edited(src, robot, f, &out.c2w, object_map);
         let before = self.renderer.render(&source, &q_src, &out.c2w);
         let mut rep = Report { frames: 1, ..Report::default() };
         let busy = |id: u16| self.robot_ids.contains(&id) || self.object_ids.contains(&id);

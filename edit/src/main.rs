@@ -8,6 +8,7 @@
 mod cli_edit;
 mod cli_lerobot;
 mod cli_policy;
+mod cli_reproduce;
 mod cli_run;
 mod cli_run_out;
 mod cli_run_stages;
@@ -58,6 +59,10 @@ enum Cmd {
         /// `parameters/<t>/<e>/parameters/camera` (beta).
         #[arg(long, default_value = "beta")]
         param_layout: String,
+        /// One fixed workspace: every episode in the scene of this seed (table, light, objects),
+        /// only the mug and basket placed per episode. Without it every episode draws a scene.
+        #[arg(long)]
+        scene_seed: Option<u64>,
     },
     /// Metric-VGGT reconstruction: depth (PNG mm + .npy), confidence, cameras (JSON) and a
     /// confidence-filtered coloured point cloud (PLY) per multi-view frame.
@@ -122,6 +127,10 @@ enum Cmd {
     /// A trained policy (`train policy`) in closed loop in the synthetic world: success rate
     /// over fixed evaluation layouts with its 95 % interval, and videos.
     PolicyEval(cli_policy::PolicyEvalArgs),
+    /// One command per results table: runs (or resumes) the study's commands with fixed seeds
+    /// into a cache outside the clone and writes its table as Markdown + CSV + PNG under
+    /// docs/results/. Needs the `train` binary built next to this one.
+    Reproduce(cli_reproduce::ReproduceArgs),
     /// Join the shards of one `infer run` into one dataset (global order, checksums verified).
     Merge(cli_run_out::MergeArgs),
     /// Annotate AgiBot-World episodes for video-model training as the authors do: Metric-VGGT
@@ -156,6 +165,7 @@ impl Cmd {
             Cmd::Frames { flavor, .. } => (*flavor == Flavor::Real, vec![]),
             Cmd::Edit(_) | Cmd::Videogen(_) => (true, vec![VideoCodec::Av1]),
             Cmd::Annotate { .. } => (true, vec![]),
+            Cmd::Reproduce(_) => (false, vec![]),
             Cmd::Run(_) | Cmd::Merge(_) | Cmd::PolicyEval(_) | Cmd::ToLerobot(_) => (true, vec![VideoCodec::H264]),
         }
     }
@@ -172,7 +182,19 @@ fn main() -> Result<()> {
     let (decode_av1, encode) = cmd.codecs();
     data::video::check_codecs(decode_av1, &encode)?;
     match cmd {
-        Cmd::Synth { out, episodes, flavor, seed, frames, width, height, task_id, with_cup, param_layout } => {
+        Cmd::Synth {
+            out,
+            episodes,
+            flavor,
+            seed,
+            frames,
+            width,
+            height,
+            task_id,
+            with_cup,
+            param_layout,
+            scene_seed,
+        } => {
             let param_layout = match param_layout.as_str() {
                 "alpha" => ParamLayout::Alpha,
                 "beta" => ParamLayout::Beta,
@@ -183,7 +205,18 @@ fn main() -> Result<()> {
                 width >= 64 && height >= 64 && width % 2 == 0 && height % 2 == 0,
                 "--width/--height must be even and at least 64 (AV1 encoder limits)"
             );
-            let cfg = SynthConfig { flavor, episodes, frames, seed, width, height, task_id, with_cup, param_layout };
+            let cfg = SynthConfig {
+                flavor,
+                episodes,
+                frames,
+                seed,
+                width,
+                height,
+                task_id,
+                with_cup,
+                param_layout,
+                scene_seed,
+            };
             let bar = ProgressBar::new((episodes * frames) as u64);
             bar.set_style(
                 ProgressStyle::with_template("{spinner} synth [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")
@@ -228,6 +261,7 @@ fn main() -> Result<()> {
         Cmd::Run(a) => cli_run::run(a)?,
         Cmd::Merge(a) => cli_run_out::merge(a)?,
         Cmd::PolicyEval(a) => cli_policy::run(a)?,
+        Cmd::Reproduce(a) => cli_reproduce::run(a)?,
         Cmd::ToLerobot(a) => cli_lerobot::run(a)?,
         Cmd::Annotate { weights, preset, root, task, episodes, out, max_frames } => {
             use models::backend::{Inner, device};

@@ -11,6 +11,7 @@
 //! | `meta_info.json` | stage starts in the output timeline, object centres, translations, rotation angles, plan statistics |
 //! | `depthmap.npz` | `arr_0` (T, 3, H, W) uint16 mm (deflated unless `options.npz = "stored"`) |
 //! | `depthmap_canny.npz` | `arr_0` (T, 3, H, W) uint8 (editing Canny) |
+//! | `rgb_truth.npz` | only for `Job::truth_views`: `arr_0` (T, 3, H, W, 3) uint8, each frame's edited state rendered by the synthetic world |
 //! | `depth_preview.mp4`, `canny_preview.mp4` | three views side by side, AV1, half size above 256 rows (optional) |
 //! | `first_frame.ply` | the edited first frame's points, coloured by height (optional) |
 //!
@@ -29,12 +30,16 @@ use data::proprio::{ActionStream, ProprioStats};
 use data::video::{RgbFrame, VideoCodec, VideoWriter};
 use std::path::{Path, PathBuf};
 
+/// The edited demo's true views (`Job::truth_views`).
+pub const TRUTH_VIEWS: &str = "rgb_truth.npz";
+
 pub struct DemoWriter {
     pub name: String,
     staged: data::atomic::Staged,
     dest: PathBuf,
     depth: NpzWriter,
     canny: NpzWriter,
+    truth: Option<NpzWriter>,
     videos: Option<[VideoWriter; 2]>,
     w: usize,
     h: usize,
@@ -70,11 +75,17 @@ impl DemoWriter {
         n: usize,
         (w, h): (usize, usize),
         opt: &crate::config::Options,
+        truth_views: bool,
     ) -> Result<DemoWriter> {
         let staged = data::atomic::Staged::new(out, name)?;
         let stage = staged.path();
         let depth = NpzWriter::create(&stage.join("depthmap.npz"), "<u2", &[n, 3, h, w], opt.npz)?;
         let canny = NpzWriter::create(&stage.join("depthmap_canny.npz"), "|u1", &[n, 3, h, w], opt.npz)?;
+        let truth = if truth_views {
+            Some(NpzWriter::create(&stage.join(TRUTH_VIEWS), "|u1", &[n, 3, h, w, 3], opt.npz)?)
+        } else {
+            None
+        };
         let videos = if opt.previews {
             let st = preview_step(h);
             let (vw, vh) = (3 * (w / st / 2 * 2), h / st / 2 * 2);
@@ -91,6 +102,7 @@ impl DemoWriter {
             dest: out.join(name),
             depth,
             canny,
+            truth,
             videos,
             w,
             h,
@@ -132,6 +144,18 @@ impl DemoWriter {
         Ok(())
     }
 
+    /// Append the true views of the frame just pushed.
+    pub fn push_truth(&mut self, views: &[RgbFrame; 3]) -> Result<()> {
+        let t = self.truth.as_mut().ok_or_else(|| EditError::Failed("no truth views requested".into()))?;
+        for v in views {
+            if (v.width as usize, v.height as usize) != (self.w, self.h) {
+                return Err(EditError::Failed(format!("{}: true view of {}×{}", self.name, v.width, v.height)));
+            }
+            t.write_u8(&v.data)?;
+        }
+        Ok(())
+    }
+
     /// Write everything else and move the demo into place.
     pub fn finish(
         self,
@@ -154,6 +178,9 @@ impl DemoWriter {
         }
         self.depth.finish()?;
         self.canny.finish()?;
+        if let Some(t) = self.truth {
+            t.finish()?;
+        }
         if let Some([a, b]) = self.videos {
             a.finish()?;
             b.finish()?;

@@ -75,6 +75,9 @@ pub struct Job<'a> {
     /// Which demo indices this process writes (`infer run --shard`); the others are still
     /// sampled and planned, so that demo k is the same candidate in every shard.
     pub keep: Option<&'a (dyn Fn(usize) -> bool + Sync)>,
+    /// Also render every output frame's edited state from the synthetic ground truth
+    /// (`rgb_truth.npz`): the views `infer run` uses with `videogen.mode = "render"`.
+    pub truth_views: bool,
 }
 
 fn secs(t: Instant) -> f64 {
@@ -126,7 +129,7 @@ pub fn run_streaming(
         BgMode::None => None,
     };
     tm.background_s = secs(t);
-    let truth = if job.eval_every > 0 { Some(Truth::load(src, robot)?) } else { None };
+    let truth = if job.eval_every > 0 || job.truth_views { Some(Truth::load(src, robot)?) } else { None };
     let object_map: Vec<usize> = match &truth {
         Some(t) => seg
             .objects
@@ -277,14 +280,15 @@ fn write_demo(
     let (cfg, src) = (job.cfg, job.src);
     let (w, h) = (src.width, src.height);
     let n = plan.frames.len();
-    let mut writer = DemoWriter::create(job.out, name, n, (w, h), &cfg.options)?;
+    let mut writer = DemoWriter::create(job.out, name, n, (w, h), &cfg.options, job.truth_views)?;
     let mut first: Option<Composed> = None;
     let mut report = truth.map(|_| Report::default());
     let mut prev_head: Option<Vec<f32>> = None;
     let mut max_step = 0f64;
     let mut first_jump = 0f64;
     let mut sheet: Vec<(usize, [Vec<f32>; 3], [Vec<f32>; 3])> = vec![];
-    type Done = (Composed, [Vec<u8>; 3], [f64; 3], Option<(Report, [Vec<f32>; 3])>);
+    type Views = Option<[data::video::RgbFrame; 3]>;
+    type Done = (Composed, [Vec<u8>; 3], [f64; 3], Option<(Report, [Vec<f32>; 3])>, Views);
     let compose = |c0: usize| -> (Vec<Done>, f64) {
         let t = Instant::now();
         let c1 = (c0 + CHUNK).min(n);
@@ -305,7 +309,13 @@ fn write_demo(
                     }
                     _ => None,
                 };
-                (c, e, [tc, te, t2.elapsed().as_secs_f64()], r)
+                let views = match truth {
+                    Some(tr) if job.truth_views => {
+                        Some(tr.render_edited(src, job.robot, &plan.frames[i], &c.c2w, object_map).map(|r| r.rgb))
+                    }
+                    _ => None,
+                };
+                (c, e, [tc, te, t2.elapsed().as_secs_f64()], r, views)
             })
             .collect();
         (out, secs(t))
@@ -319,8 +329,11 @@ fn write_demo(
          -> Result<(Option<(usize, Vec<Done>)>, f64)> {
             let t = Instant::now();
             if let Some((_, out)) = &pending {
-                for (c, e, _, _) in out {
+                for (c, e, _, _, views) in out {
                     writer.push(c, e)?;
+                    if let Some(v) = views {
+                        writer.push_truth(v)?;
+                    }
                 }
             }
             Ok((pending, secs(t)))
@@ -335,7 +348,7 @@ fn write_demo(
         };
         tm.write_s += written.1;
         if let Some((c0, out)) = written.0 {
-            for (i, (c, _, _, r)) in out.into_iter().enumerate() {
+            for (i, (c, _, _, r, _)) in out.into_iter().enumerate() {
                 if let (Some(rep), Some((r, gt))) = (report.as_mut(), r) {
                     rep.merge(&r);
                     let fi = c0 + i;

@@ -21,6 +21,7 @@ fn source(dir: &Path) -> SourceDemo {
         task_id: 9001,
         with_cup: false,
         param_layout: ParamLayout::Beta,
+        scene_seed: None,
     };
     let ids = data::synth::generate(dir, &cfg, &|_, _| {}).unwrap();
     SourceDemo::open(dir, "9001", &ids[0], &DepthSource::Truth, None).unwrap()
@@ -32,8 +33,12 @@ fn config(sets: &[&str]) -> EditConfig {
 }
 
 fn edit(src: &SourceDemo, cfg: &EditConfig, out: &Path, n: usize) -> Summary {
+    edit_with(src, cfg, out, n, false)
+}
+
+fn edit_with(src: &SourceDemo, cfg: &EditConfig, out: &Path, n: usize, truth_views: bool) -> Summary {
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
-    run(&Job { cfg, src, robot: &robot, out, n_demos: n, eval_every: 6, keep: None }, &|_| {}).unwrap()
+    run(&Job { cfg, src, robot: &robot, out, n_demos: n, eval_every: 6, keep: None, truth_views }, &|_| {}).unwrap()
 }
 
 fn region(s: &Summary, name: &str, field: &str) -> f64 {
@@ -175,7 +180,7 @@ fn an_identity_edit_reproduces_the_source() {
         "generation.rot_range.target=[0.0,0.0]",
         "options.smooth_relocation=false",
     ]);
-    let s = edit(&src, &cfg, &tmp.path().join("edit"), 1);
+    let s = edit_with(&src, &cfg, &tmp.path().join("edit"), 1, true);
     let d = &s.demos[0];
     let meta: serde_json::Value = data::atomic::read_json(&d.path.join("meta_info.json")).unwrap();
     let frames: Vec<usize> =
@@ -202,6 +207,23 @@ fn an_identity_edit_reproduces_the_source() {
         }
     }
     assert!((bad as f64) < 0.03 * n as f64, "{bad} of {n} pixels off by > 2 cm");
+    // The true views of the identity edit's state are the source's own frames (up to the
+    // source videos' encoding): every 30th frame of every view.
+    let (descr, shape, rgb) = edit::npz::read(&d.path.join(edit::output::TRUTH_VIEWS)).unwrap();
+    assert_eq!((descr.as_str(), shape.as_slice()), ("|u1", [src.n, 3, src.height, src.width, 3].as_slice()));
+    let ep = src.name.split_once('_').unwrap().1;
+    let videos = tmp.path().join("synth/observations/9001").join(ep).join("videos");
+    let picks: Vec<usize> = (0..src.n).step_by(30).collect();
+    for (v, cam) in ["head", "hand_left", "hand_right"].iter().enumerate() {
+        let got = data::video::read_frames(&videos.join(format!("{cam}_color.mp4")), &picks).unwrap();
+        for (f, frame) in picks.iter().zip(&got) {
+            let o = (f * 3 + v) * px * 3;
+            let mae =
+                rgb[o..o + px * 3].iter().zip(&frame.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+                    / (px * 3) as f64;
+            assert!(mae < 6.0, "{cam} frame {f}: true view {mae:.2}/255 from the source video");
+        }
+    }
 }
 
 #[test]
@@ -239,7 +261,16 @@ fn bad_input_names_the_file_or_key() {
     cfg.options.mask_dir = Some(masks.clone());
     let robot = RobotModel::load(&cfg.robot, Path::new(".")).unwrap();
     let e = run(
-        &Job { cfg: &cfg, src: &src, robot: &robot, out: &tmp.path().join("e"), n_demos: 1, eval_every: 0, keep: None },
+        &Job {
+            cfg: &cfg,
+            src: &src,
+            robot: &robot,
+            out: &tmp.path().join("e"),
+            n_demos: 1,
+            eval_every: 0,
+            keep: None,
+            truth_views: false,
+        },
         &|_| {},
     )
     .err()

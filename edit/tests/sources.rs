@@ -22,6 +22,7 @@ fn synth(dir: &Path, w: u32, h: u32) -> String {
         task_id: 9001,
         with_cup: false,
         param_layout: ParamLayout::Beta,
+        scene_seed: None,
     };
     data::synth::generate(dir, &cfg, &|_, _| {}).unwrap().remove(0)
 }

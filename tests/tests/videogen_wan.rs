@@ -22,6 +22,7 @@ fn the_wan_codec_trains_and_generates() {
             task_id: 9001,
             with_cup: false,
             param_layout: data::synth::ParamLayout::Beta,
+            scene_seed: None,
         };
         data::synth::generate(&root, &sc, &|_, _| {}).unwrap();
         let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/videogen/synth_tiny.toml");

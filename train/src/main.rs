@@ -298,7 +298,7 @@ fn recon_figure(config: &Path, sets: &[String], runs: &[PathBuf], sample: usize,
         let name = r.file_name().map(|n| n.to_string_lossy().to_uppercase().replace('_', " ")).unwrap_or_default();
         panels.push((name, figure::points(&b, &depth, &figure::extrinsics_from_pose(&pose, s))));
     }
-    let img = figure::render(&panels, 320, &|img, x, y, t| train::plot::text(img, x, y, t, image::Rgb([0, 0, 0])));
+    let img = figure::render(&panels, 320, &|img, x, y, t| ::data::plot::text(img, x, y, t, image::Rgb([0, 0, 0])));
     ::data::atomic::write_with(out, |tmp| {
         img.save_with_format(tmp, image::ImageFormat::Png)
             .map_err(|e| ::data::error::DataError::Image { path: tmp.into(), msg: e.to_string() })

@@ -35,6 +35,10 @@ pub struct PolicyData {
     pub datasets: Vec<String>,
     /// Video features, in the policy's view order.
     pub cameras: Vec<String>,
+    /// Random-shift augmentation (DrQ, Diffusion Policy's crops): each view of each sample is
+    /// moved by up to this many pixels in each direction, edges replicated. 0 = off.
+    #[serde(default)]
+    pub shift: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -44,6 +48,13 @@ pub struct PolicyModel {
     pub channels: usize,
     pub features: usize,
     pub hidden: usize,
+    /// `"keypoints"` (spatial softmax, the default) or `"flatten"` (the first measurement's).
+    #[serde(default = "keypoints")]
+    pub encoder: String,
+}
+
+fn keypoints() -> String {
+    "keypoints".into()
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -94,12 +105,22 @@ fn load_data(cfg: &PolicyTrainConfig) -> Result<Episodes, crate::error::TrainErr
     Ok(e)
 }
 
+/// A planar `[3, h, w]` image moved by (`dx`, `dy`) pixels, edges replicated.
+fn shifted(v: &[f32], h: usize, w: usize, dx: i64, dy: i64) -> impl Iterator<Item = f32> + '_ {
+    let clamp = |x: i64, m: usize| x.clamp(0, m as i64 - 1) as usize;
+    (0..3 * h * w).map(move |i| {
+        let (c, y, x) = (i / (h * w), (i / w) % h, i % w);
+        v[c * h * w + clamp(y as i64 - dy, h) * w + clamp(x as i64 - dx, w)]
+    })
+}
+
 /// A batch: images `[N, V, 3, H, W]`, normalised state `[N, S]`, normalised targets `[N, H, A]`.
 fn batch<B: Backend>(
     e: &Episodes,
     norm: &Norm,
     cfg: &PolicyConfig,
     n: usize,
+    shift: usize,
     rng: &mut impl Rng,
     dev: &B::Device,
 ) -> (Tensor<B, 5>, Tensor<B, 2>, Tensor<B, 3>) {
@@ -107,7 +128,12 @@ fn batch<B: Backend>(
     for _ in 0..n {
         let k = rng.gen_range(0..e.state.len());
         let t = rng.gen_range(0..e.state[k].len());
-        im.extend_from_slice(&e.images[k][t]);
+        let (h, w) = e.size;
+        for view in e.images[k][t].chunks_exact(3 * h * w) {
+            let s = shift as i64;
+            let (dx, dy) = if s > 0 { (rng.gen_range(-s..=s), rng.gen_range(-s..=s)) } else { (0, 0) };
+            im.extend(shifted(view, h, w, dx, dy));
+        }
         st.extend(norm.state(&e.state[k][t]));
         for h in 0..cfg.horizon {
             ac.extend(norm.action(&e.action[k][(t + h).min(e.action[k].len() - 1)]));
@@ -143,7 +169,14 @@ pub fn train<B: AutodiffBackend>(
         .with_horizon(m.horizon)
         .with_channels(m.channels)
         .with_features(m.features)
-        .with_hidden(m.hidden);
+        .with_hidden(m.hidden)
+        .with_encoder(m.encoder.clone());
+    if !["keypoints", "flatten"].contains(&m.encoder.as_str()) {
+        return Err(crate::error::TrainError::Config(format!(
+            "model.encoder = {:?}: expected \"keypoints\" or \"flatten\"",
+            m.encoder
+        )));
+    }
     data::atomic::write_json(&dir.join(NORM_FILE), &norm)?;
     data::atomic::write_bytes(
         &dir.join(CONFIG_FILE),
@@ -170,7 +203,7 @@ pub fn train<B: AutodiffBackend>(
     let mut loss_v = f64::NAN;
     while step < end {
         let mut rng = rng_for(cfg.run.seed, step);
-        let (im, st, target) = batch::<B>(&e, &norm, &pcfg, cfg.optim.batch_size, &mut rng, dev);
+        let (im, st, target) = batch::<B>(&e, &norm, &pcfg, cfg.optim.batch_size, cfg.data.shift, &mut rng, dev);
         let loss = (model.forward(&pcfg, im, st) - target).abs().mean();
         loss_v = loss.clone().into_scalar().elem::<f64>();
         if !loss_v.is_finite() {
@@ -197,4 +230,18 @@ pub fn train<B: AutodiffBackend>(
         models::import::save_burnpack(&model.valid(), &dir.join("model.bpk"))?;
     }
     Ok(loss_v)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_shift_moves_the_image_and_replicates_the_edge() {
+        // 1 × 2 × 3 per channel: rows [0 1 2] [3 4 5]; shifted right by one, down by zero.
+        let v: Vec<f32> = (0..18).map(|i| i as f32).collect();
+        let s: Vec<f32> = super::shifted(&v, 2, 3, 1, 0).collect();
+        assert_eq!(&s[..6], &[0.0, 0.0, 1.0, 3.0, 3.0, 4.0]);
+        assert_eq!(&s[6..12], &[6.0, 6.0, 7.0, 9.0, 9.0, 10.0]);
+        let s: Vec<f32> = super::shifted(&v, 2, 3, 0, -1).collect();
+        assert_eq!(&s[..6], &[3.0, 4.0, 5.0, 3.0, 4.0, 5.0]);
+    }
 }

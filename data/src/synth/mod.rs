@@ -67,6 +67,10 @@ pub struct SynthConfig {
     pub task_id: u64,
     pub with_cup: bool,
     pub param_layout: ParamLayout,
+    /// One fixed workspace: every episode's scene is the one sampled from this seed (table,
+    /// light, object sizes and colours) with its own layout (`Scene::relayout`); `None`: every
+    /// episode samples a whole scene.
+    pub scene_seed: Option<u64>,
 }
 
 impl Default for SynthConfig {
@@ -81,6 +85,7 @@ impl Default for SynthConfig {
             task_id: 9001,
             with_cup: false,
             param_layout: ParamLayout::Beta,
+            scene_seed: None,
         }
     }
 }
@@ -112,8 +117,12 @@ impl EpisodeWorld {
         // Layouts whose keyframes the arm cannot reach within KEY_TOL are redrawn (the script
         // would otherwise grasp thin air); the best of MAX_LAYOUTS is kept if none succeeds.
         let mut best: Option<(scene::Scene, script::Demo)> = None;
+        let base = cfg.scene_seed.map(|s| scene::Scene::sample(&mut ChaCha8Rng::seed_from_u64(s), cfg.with_cup));
         for _ in 0..MAX_LAYOUTS {
-            let scene = scene::Scene::sample(&mut rng, cfg.with_cup);
+            let scene = match &base {
+                Some(b) => b.relayout(&mut rng),
+                None => scene::Scene::sample(&mut rng, cfg.with_cup),
+            };
             let demo = script::script(&robot, &scene, cfg.frames.max(60), &mut rng);
             let ok = demo.max_ik_error < KEY_TOL;
             if best.as_ref().is_none_or(|(_, d)| demo.max_ik_error < d.max_ik_error) {

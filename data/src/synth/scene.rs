@@ -66,7 +66,33 @@ fn yaw_pose(x: f64, y: f64, z: f64, yaw: f64) -> Pose {
     Pose::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw))
 }
 
+/// Where `Scene::sample` puts the mug: the right-arm side of the reachable band.
+fn mug_pose(rng: &mut impl Rng, height: f64) -> Pose {
+    yaw_pose(rng.gen_range(0.62..0.72), rng.gen_range(-0.24..-0.14), height, rng.gen_range(-0.6..0.6))
+}
+
+/// Where `Scene::sample` puts the basket: further left.
+fn basket_pose(rng: &mut impl Rng, height: f64) -> Pose {
+    yaw_pose(rng.gen_range(0.64..0.72), rng.gen_range(0.02..0.10), height, rng.gen_range(-0.3..0.3))
+}
+
 impl Scene {
+    /// This scene (table, light, objects' sizes and colours: one fixed workspace) with the mug
+    /// and the basket placed anew, uniformly over the ranges `sample` draws them from; other
+    /// objects stay.
+    pub fn relayout(&self, rng: &mut impl Rng) -> Scene {
+        let mut s = self.clone();
+        let h = s.table.height;
+        for o in &mut s.objects {
+            match o.name.as_str() {
+                "mug" => o.pose = mug_pose(rng, h),
+                "basket" => o.pose = basket_pose(rng, h),
+                _ => {}
+            }
+        }
+        s
+    }
+
     /// Draw a scene. The mug goes on the right-arm side, the basket further left, both in the
     /// reachable band in front of the robot.
     pub fn sample(rng: &mut impl Rng, with_cup: bool) -> Scene {
@@ -85,7 +111,7 @@ impl Scene {
             instance: ID_MUG,
             dims: [mug_r, rng.gen_range(0.08..0.11), 0.0],
             colour: colour(rng),
-            pose: yaw_pose(rng.gen_range(0.62..0.72), rng.gen_range(-0.24..-0.14), height, rng.gen_range(-0.6..0.6)),
+            pose: mug_pose(rng, height),
         };
         let basket = Object {
             name: "basket".into(),
@@ -93,7 +119,7 @@ impl Scene {
             instance: ID_BASKET,
             dims: [rng.gen_range(0.16..0.2), rng.gen_range(0.18..0.24), rng.gen_range(0.06..0.09)],
             colour: colour(rng),
-            pose: yaw_pose(rng.gen_range(0.64..0.72), rng.gen_range(0.02..0.10), height, rng.gen_range(-0.3..0.3)),
+            pose: basket_pose(rng, height),
         };
         let mut objects = vec![mug, basket];
         if with_cup {

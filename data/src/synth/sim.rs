@@ -102,6 +102,13 @@ impl Sim {
         Sim::new(Scene::sample(&mut rng, false), cfg)
     }
 
+    /// An evaluation layout in one fixed workspace: the scene of `scene_seed` (as
+    /// `SynthConfig::scene_seed` makes the demos) with the mug and basket placed by `seed`.
+    pub fn in_workspace(scene_seed: u64, seed: u64, cfg: SimConfig) -> Sim {
+        let base = Scene::sample(&mut rand_chacha::ChaCha8Rng::seed_from_u64(scene_seed), false);
+        Sim::new(base.relayout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed)), cfg)
+    }
+
     /// The TCP of arm `a` (0 left, 1 right) at the current joints.
     pub fn tcp(&self, a: usize) -> Pose {
         let q = frame_values(&self.joints, self.gripper);

@@ -52,11 +52,14 @@ pub struct SynthSection {
     pub height: u32,
     pub seed: u64,
     pub task_id: u64,
+    /// One fixed workspace (`infer synth --scene-seed`): the episodes differ only in layout.
+    #[serde(default)]
+    pub scene_seed: Option<u64>,
 }
 
 impl Default for SynthSection {
     fn default() -> Self {
-        SynthSection { episodes: 1, frames: 120, width: 128, height: 96, seed: 0, task_id: 9001 }
+        SynthSection { episodes: 1, frames: 120, width: 128, height: 96, seed: 0, task_id: 9001, scene_seed: None }
     }
 }
 
@@ -105,7 +108,13 @@ pub struct EditSection {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct VideogenSection {
-    /// A `train videogen` run folder (or a shipped model folder), relative to the file that sets it.
+    /// `model` (the video model generates the views) or `render` (the synthetic world renders
+    /// each edited frame's true state: only for synthetic sources; it separates the editing's
+    /// quality from the video model's in the policy table).
+    #[serde(default)]
+    pub mode: VideoMode,
+    /// A `train videogen` run folder (or a shipped model folder), relative to the file that
+    /// sets it (unused by `render`).
     pub run: String,
     /// What the model must have been trained with (checked when it is loaded): rows, columns.
     pub size: [usize; 2],
@@ -121,6 +130,14 @@ pub struct VideogenSection {
 
 fn one() -> u64 {
     1
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VideoMode {
+    #[default]
+    Model,
+    Render,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]

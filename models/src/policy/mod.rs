@@ -1,8 +1,11 @@
 //! A small visuomotor policy (ACT-style action chunking without the transformer), sized to train
 //! on two CPU cores in minutes: each camera view goes through one shared CNN (three 3×3
-//! convolutions with ReLU, each followed by 2×2 average pooling, then a linear projection), the
-//! views' features and the normalised proprioception are concatenated, and an MLP predicts the
-//! next `horizon` actions (normalised), trained with an L1 loss as ACT is.
+//! convolutions with ReLU, 2×2 average pooling after the first two), then either a spatial
+//! softmax (`encoder = "keypoints"`: per channel the expected image position of its activation,
+//! as robomimic's and Diffusion Policy's visual encoders) or a third pooling and a flattening
+//! (`"flatten"`), and a linear projection; the views' features and the normalised
+//! proprioception are concatenated, and an MLP predicts the next `horizon` actions
+//! (normalised), trained with an L1 loss as ACT is.
 
 use crate::nn::fast;
 use burn::module::Module;
@@ -32,6 +35,9 @@ pub struct PolicyConfig {
     pub features: usize,
     #[config(default = 256)]
     pub hidden: usize,
+    /// `"keypoints"` (spatial softmax) or `"flatten"`.
+    #[config(default = "String::from(\"keypoints\")")]
+    pub encoder: String,
 }
 
 #[derive(Module, Debug)]
@@ -50,7 +56,10 @@ impl PolicyConfig {
         let c = self.channels;
         let conv =
             |i, o| Conv2dConfig::new([i, o], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device);
-        let flat = 2 * c * (self.height / 8) * (self.width / 8);
+        let flat = match self.encoder.as_str() {
+            "flatten" => 2 * c * (self.height / 8) * (self.width / 8),
+            _ => 2 * 2 * c,
+        };
         Policy {
             conv1: conv(3, c),
             conv2: conv(c, 2 * c),
@@ -78,15 +87,37 @@ impl<B: Backend> Policy<B> {
             let y = burn::tensor::activation::relu(fast::conv2d(conv, x));
             avg_pool2d(y, [2, 2], [2, 2], [0, 0], true, false)
         };
-        let x = block(&self.conv3, block(&self.conv2, block(&self.conv1, x)));
-        let [_, c, hh, ww] = x.dims();
-        let f = burn::tensor::activation::relu(fast::linear(&self.proj, x.reshape([n * v, c * hh * ww])));
+        let x = block(&self.conv2, block(&self.conv1, x));
+        let x = match cfg.encoder.as_str() {
+            "flatten" => {
+                let x = block(&self.conv3, x);
+                let [_, c, hh, ww] = x.dims();
+                x.reshape([n * v, c * hh * ww])
+            }
+            _ => keypoints(fast::conv2d(&self.conv3, x)),
+        };
+        let f = burn::tensor::activation::relu(fast::linear(&self.proj, x));
         let f = f.reshape([n, v * cfg.features]);
         let z = Tensor::cat(vec![f, state], 1);
         let z = burn::tensor::activation::relu(fast::linear(&self.fc1, z));
         let z = burn::tensor::activation::relu(fast::linear(&self.fc2, z));
         fast::linear(&self.head, z).reshape([n, cfg.horizon, cfg.action_dim])
     }
+}
+
+/// Spatial softmax: `[N, C, H, W]` → `[N, 2C]`, per channel the softmax-weighted mean column
+/// and row position, both in [−1, 1].
+fn keypoints<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 2> {
+    let [n, c, h, w] = x.dims();
+    let dev = x.device();
+    let p = burn::tensor::activation::softmax(x.reshape([n, c, h * w]), 2);
+    let lin = |k: usize, m: usize| if m > 1 { 2.0 * k as f32 / (m - 1) as f32 - 1.0 } else { 0.0 };
+    let xs: Vec<f32> = (0..h * w).map(|i| lin(i % w, w)).collect();
+    let ys: Vec<f32> = (0..h * w).map(|i| lin(i / w, h)).collect();
+    let grid = |g: Vec<f32>| Tensor::<B, 1>::from_floats(g.as_slice(), &dev).reshape([1, 1, h * w]);
+    let ex = (p.clone() * grid(xs)).sum_dim(2).reshape([n, c]);
+    let ey = (p * grid(ys)).sum_dim(2).reshape([n, c]);
+    Tensor::cat(vec![ex, ey], 1)
 }
 
 #[cfg(test)]
@@ -114,6 +145,21 @@ mod tests {
         }
         let l1: f32 = loss(&m).into_scalar();
         assert!(l1 < 0.5 * l0, "two samples are memorised: loss {l0} → {l1}");
+    }
+
+    #[test]
+    fn keypoints_find_a_peak() {
+        type B = Flex;
+        let dev = Default::default();
+        // One channel peaked at column 6 of 9, row 1 of 5; the other flat.
+        let mut v = vec![0f32; 2 * 5 * 9];
+        v[9 + 6] = 40.0;
+        let x = Tensor::<B, 1>::from_floats(v.as_slice(), &dev).reshape([1, 2, 5, 9]);
+        let k: Vec<f32> = super::keypoints(x).into_data().to_vec().unwrap();
+        let want = [6.0 / 8.0 * 2.0 - 1.0, 0.0, 1.0 / 4.0 * 2.0 - 1.0, 0.0];
+        for (a, b) in k.iter().zip(want) {
+            assert!((a - b).abs() < 1e-4, "{k:?} vs {want:?}");
+        }
     }
 }
 

@@ -23,6 +23,7 @@ pub fn recon_frames(dir: &Path) {
             task_id: 9001,
             with_cup: false,
             param_layout: data::synth::ParamLayout::Beta,
+            scene_seed: None,
         };
         let root = dir.join(format!("{name}_raw"));
         data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episode");
@@ -43,6 +44,7 @@ pub fn world(dir: &Path, episodes: usize) -> PathBuf {
         task_id: 9001,
         with_cup: false,
         param_layout: data::synth::ParamLayout::Beta,
+        scene_seed: None,
     };
     data::synth::generate(&root, &cfg, &|_, _| {}).expect("synthetic episodes");
     root

@@ -1,0 +1,185 @@
+//! The policy table's outputs: `policy.md` (the table, the paper's Table 1 beside it, what
+//! holds and what does not), `policy.csv` and `policy.png` (success rates with their 95 %
+//! intervals), from each row's `eval.json`.
+
+use super::policy::{EVAL_SEED, Kind, Row, SCENE_SEED, SEED};
+use super::write_doc;
+use anyhow::{Context, Result};
+use data::plot::{line, rect, text};
+use image::{Rgb, RgbImage};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// One row's evaluation.
+struct Result1 {
+    successes: usize,
+    layouts: usize,
+    grasps: usize,
+    lo: f64,
+    hi: f64,
+}
+
+impl Result1 {
+    fn rate(&self) -> f64 {
+        self.successes as f64 / self.layouts.max(1) as f64
+    }
+}
+
+fn read_eval(path: &Path) -> Result<Result1> {
+    let v: serde_json::Value = data::atomic::read_json(path)?;
+    let n = |k: &str| v[k].as_u64().map(|x| x as usize).with_context(|| format!("{}: no `{k}`", path.display()));
+    let w = v["wilson95"].as_array().with_context(|| format!("{}: no `wilson95`", path.display()))?;
+    Ok(Result1 {
+        successes: n("successes")?,
+        layouts: n("layouts")?,
+        grasps: n("grasps")?,
+        lo: w[0].as_f64().unwrap_or(0.0),
+        hi: w[1].as_f64().unwrap_or(1.0),
+    })
+}
+
+/// The paper's Table 1 (Mug to Basket, Diffusion Policy, real robot, 20 trials) for the rows
+/// that have a counterpart there.
+fn paper(r: &Row) -> &'static str {
+    match (r.kind, r.scripted, r.generated) {
+        (Kind::Scripted, 10, 0) => "0/20",
+        (Kind::Scripted, 20, 0) => "9/20",
+        (Kind::Scripted, 50, 0) => "11/20",
+        (Kind::Model, 1, 200) => "13/20",
+        (Kind::Model, 2, 200) => "14/20",
+        (Kind::Model, 5, 200) => "17/20",
+        _ => "–",
+    }
+}
+
+pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTreeMap<String, f64>) -> Result<()> {
+    let res: Vec<Result1> =
+        rows.iter().map(|r| read_eval(&dir.join("eval").join(&r.name).join("eval.json"))).collect::<Result<_>>()?;
+    let pct = |x: f64| format!("{:.0} %", 100.0 * x);
+    let mut md = String::from("# The policy table (`infer reproduce --what policy`)\n\n");
+    md += &format!(
+        "Written by `infer reproduce --what policy` (git {}). One policy recipe \
+         (`configs/policy/synth.toml`) per row, trained on that row's demonstrations; each row evaluated \
+         in closed loop (`infer policy-eval`) on the same {} layouts (seeds {EVAL_SEED}…) of one workspace \
+         (scene seed {SCENE_SEED}); scripted demos `infer synth --seed {SEED} --scene-seed {SCENE_SEED}`, \
+         120 frames at 96×72, policy views 64×48; generated rows from `configs/infer/policy_synth.toml`. \
+         Intervals: Wilson 95 %. The paper's column is its Table 1 (real robot, 20 trials), where a row \
+         has a counterpart. See docs/policy.md for the protocol and the reading.\n\n",
+        data::config::git_revision(),
+        res.first().map_or(0, |r| r.layouts)
+    );
+    md += "| row | training demonstrations | successes | rate | 95 % interval | grasps | paper |\n|---|---|---|---|---|---|---|\n";
+    let mut csv = String::from("row,kind,scripted,generated,successes,layouts,rate,wilson_lo,wilson_hi,grasps,paper\n");
+    for (r, x) in rows.iter().zip(&res) {
+        md += &format!(
+            "| `{}` | {} | {}/{} | {} | {}–{} | {} | {} |\n",
+            r.name,
+            r.label(),
+            x.successes,
+            x.layouts,
+            pct(x.rate()),
+            pct(x.lo),
+            pct(x.hi),
+            x.grasps,
+            paper(r)
+        );
+        csv += &format!(
+            "{},{:?},{},{},{},{},{:.4},{:.4},{:.4},{},{}\n",
+            r.name,
+            r.kind,
+            r.scripted,
+            r.generated,
+            x.successes,
+            x.layouts,
+            x.rate(),
+            x.lo,
+            x.hi,
+            x.grasps,
+            paper(r)
+        );
+    }
+    md += "\n![success rates with 95 % intervals](policy.png)\n\n## Comparisons\n\n";
+    md += &comparisons(rows, &res);
+    md += "\n## Time per step (wall seconds on the machine that made it)\n\n| step | seconds |\n|---|---|\n";
+    for (k, v) in seconds {
+        md += &format!("| `{k}` | {v:.0} |\n");
+    }
+    write_doc(&docs.join("policy.md"), md.as_bytes())?;
+    write_doc(&docs.join("policy.csv"), csv.as_bytes())?;
+    let png = docs.join("policy.png");
+    let img = chart(rows, &res);
+    let mut bytes = vec![];
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .with_context(|| format!("encoding {}", png.display()))?;
+    write_doc(&png, &bytes)?;
+    println!("{}", md.lines().take(8 + rows.len()).collect::<Vec<_>>().join("\n"));
+    Ok(())
+}
+
+/// Pairs the paper's claims are about, where both rows were run: which is higher, and whether
+/// the intervals separate them.
+fn comparisons(rows: &[Row], res: &[Result1]) -> String {
+    let find = |n: &str| rows.iter().position(|r| r.name == n);
+    let pairs = [
+        ("scripted_10", "scripted_50", "more scripted demos"),
+        ("scripted_10", "model_1x200", "1 source + 200 generated vs 10 scripted (paper: 13/20 vs 0/20)"),
+        ("scripted_50", "model_5x200", "5 sources + 200 generated vs 50 scripted (paper: 17/20 vs 11/20)"),
+        ("model_1x200", "model_5x200", "more sources under generation (paper: 13 → 17/20)"),
+        ("scripted_10", "render_1x200", "1 source + 200 edited (true views) vs 10 scripted"),
+        ("model_1x200", "render_1x200", "true views vs the video model's, same edits"),
+        ("render_1x50", "render_1x400", "the generation-count curve's ends"),
+    ];
+    let mut out = String::new();
+    for (a, b, what) in pairs {
+        let (Some(i), Some(j)) = (find(a), find(b)) else { continue };
+        let (x, y) = (&res[i], &res[j]);
+        let verdict = if y.lo > x.hi {
+            "higher, intervals separate"
+        } else if y.hi < x.lo {
+            "lower, intervals separate"
+        } else if y.rate() > x.rate() {
+            "higher, intervals overlap (not resolved)"
+        } else if y.rate() < x.rate() {
+            "lower, intervals overlap (not resolved)"
+        } else {
+            "equal"
+        };
+        out += &format!(
+            "- {what}: `{b}` {}/{} against `{a}` {}/{} — {verdict}.\n",
+            y.successes, y.layouts, x.successes, x.layouts
+        );
+    }
+    out
+}
+
+/// Horizontal bars (success rate) with 95 % interval whiskers, one row per table row.
+fn chart(rows: &[Row], res: &[Result1]) -> RgbImage {
+    let (label_w, bar_w, row_h, top) = (300u32, 320u32, 18u32, 24u32);
+    let h = top + row_h * rows.len() as u32 + 24;
+    let mut img = RgbImage::from_pixel(label_w + bar_w + 20, h, Rgb([255, 255, 255]));
+    let (black, grey) = (Rgb([0, 0, 0]), Rgb([150, 150, 150]));
+    text(&mut img, 6, 6, "SUCCESS RATE, 95% INTERVAL", black);
+    let x_of = |p: f64| label_w as f64 + p.clamp(0.0, 1.0) * bar_w as f64;
+    for k in 0..=4 {
+        let x = x_of(k as f64 / 4.0);
+        line(&mut img, (x, top as f64 - 4.0), (x, (h - 20) as f64), Rgb([225, 225, 225]));
+        text(&mut img, (x as u32).saturating_sub(9), h - 14, &format!("{}%", 25 * k), grey);
+    }
+    for (i, (r, x)) in rows.iter().zip(res).enumerate() {
+        let y = top + row_h * i as u32;
+        let colour = match r.kind {
+            Kind::Scripted => Rgb([90, 90, 90]),
+            Kind::Model => Rgb([220, 110, 30]),
+            Kind::Render => Rgb([40, 110, 200]),
+        };
+        let label: String = r.label().chars().take(48).collect();
+        text(&mut img, 6, y + 5, &label, black);
+        rect(&mut img, (label_w, y + 3), (x_of(x.rate()) as u32 + 1, y + row_h - 3), colour);
+        let ym = (y + row_h / 2) as f64;
+        line(&mut img, (x_of(x.lo), ym), (x_of(x.hi), ym), black);
+        for e in [x.lo, x.hi] {
+            line(&mut img, (x_of(e), ym - 3.0), (x_of(e), ym + 3.0), black);
+        }
+    }
+    img
+}

@@ -1,0 +1,210 @@
+//! `infer reproduce --what …`: one command per results table of the docs. Each study is a list
+//! of steps — the same commands the docs show (`infer synth`, `infer run`, `train policy`, …),
+//! run as child processes with fixed seeds — whose outputs are kept in a cache outside the
+//! clone (`--cache`, default `$R2E_CACHE` or `~/.cache/r2e2r/reproduce`). A step whose output
+//! exists is skipped and an interrupted one resumes, so the same command rebuilds whatever is
+//! missing; then the table is written as Markdown + CSV + PNG under `--docs`
+//! (`docs/results/`).
+
+mod chart;
+mod policy;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum What {
+    /// The policy table (docs/policy.md): scripted vs generated demonstrations in closed loop.
+    Policy,
+    /// Every study this command knows.
+    All,
+}
+
+#[derive(clap::Args)]
+pub struct ReproduceArgs {
+    #[arg(long, value_enum)]
+    pub what: What,
+    /// The study's data, runs and logs (reused and resumed; keep it outside the clone).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Where the tables and figures are written.
+    #[arg(long, default_value = "docs/results")]
+    pub docs: PathBuf,
+    /// The repository's `configs/` folder.
+    #[arg(long, default_value = "configs")]
+    pub configs: PathBuf,
+    /// Only these rows (`scripted_<N>`, `model_<k>x<N>`, `render_<k>x<N>`); default: the table's.
+    #[arg(long, value_delimiter = ',')]
+    pub rows: Vec<String>,
+    /// Evaluation layouts per row.
+    #[arg(long, default_value_t = 50)]
+    pub layouts: usize,
+    /// Policy training steps (default: the policy config's).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Episode length limit in closed loop (30 fps steps).
+    #[arg(long, default_value_t = 240)]
+    pub max_steps: usize,
+}
+
+pub fn run(a: ReproduceArgs) -> Result<()> {
+    let cache = match &a.cache {
+        Some(c) => c.clone(),
+        None => default_cache()?,
+    };
+    anyhow::ensure!(
+        a.configs.join("policy").is_dir() && a.configs.join("infer").is_dir(),
+        "{}: not the repository's configs/ folder (run from the repository root, or give --configs)",
+        a.configs.display()
+    );
+    let tools = Tools::find()?;
+    match a.what {
+        What::Policy | What::All => policy::run(&a, &cache, &tools),
+    }
+}
+
+fn default_cache() -> Result<PathBuf> {
+    if let Some(c) = std::env::var_os("R2E_CACHE") {
+        return Ok(PathBuf::from(c).join("reproduce"));
+    }
+    let home = std::env::var_os("HOME").context("neither --cache, R2E_CACHE nor HOME is set")?;
+    Ok(PathBuf::from(home).join(".cache/r2e2r/reproduce"))
+}
+
+/// The binaries the steps run: this `infer` and the `train` built next to it.
+pub struct Tools {
+    pub infer: PathBuf,
+    pub train: PathBuf,
+}
+
+impl Tools {
+    fn find() -> Result<Tools> {
+        let infer = std::env::current_exe().context("locating the infer binary")?;
+        let train = infer.with_file_name(format!("train{}", std::env::consts::EXE_SUFFIX));
+        anyhow::ensure!(
+            train.is_file(),
+            "{}: the `train` binary is not built next to infer; build both with \
+             `cargo build --release -p r2e2r-edit -p r2e2r-train`",
+            train.display()
+        );
+        Ok(Tools { infer, train })
+    }
+}
+
+/// One step: a command and the file whose existence says it is done.
+pub struct Step {
+    pub name: String,
+    pub done: PathBuf,
+    /// `done` is a marker this runner writes after the command succeeds (for commands that
+    /// write no final file of their own).
+    pub touch: bool,
+    pub program: PathBuf,
+    pub args: Vec<String>,
+}
+
+/// Run `step` unless its output exists; its output goes to `<logs>/<name>.log`. Returns the
+/// wall seconds spent now (0 when skipped).
+pub fn run_step(step: &Step, logs: &Path, bar: &ProgressBar) -> Result<f64> {
+    if step.done.exists() {
+        return Ok(0.0);
+    }
+    std::fs::create_dir_all(logs).with_context(|| format!("creating {}", logs.display()))?;
+    let log_path = logs.join(format!("{}.log", step.name));
+    let mut log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+    use std::io::Write;
+    writeln!(log, "$ {} {}", step.program.display(), step.args.join(" "))?;
+    bar.set_message(format!("{} …", step.name));
+    let t = Instant::now();
+    let mut child = Command::new(&step.program)
+        .args(&step.args)
+        .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {}", step.program.display()))?;
+    let out = child.stdout.take().context("child stdout")?;
+    let err = child.stderr.take().context("child stderr")?;
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let tx2 = tx.clone();
+    let a =
+        std::thread::spawn(move || BufReader::new(out).lines().map_while(|l| l.ok()).for_each(|l| drop(tx.send(l))));
+    let b =
+        std::thread::spawn(move || BufReader::new(err).lines().map_while(|l| l.ok()).for_each(|l| drop(tx2.send(l))));
+    let mut tail = std::collections::VecDeque::new();
+    for line in rx {
+        writeln!(log, "{line}")?;
+        let plain = strip_ansi(&line);
+        bar.set_message(format!("{}: {}", step.name, plain.chars().take(90).collect::<String>()));
+        tail.push_back(plain);
+        if tail.len() > 12 {
+            tail.pop_front();
+        }
+    }
+    let _ = (a.join(), b.join());
+    let status = child.wait().context("waiting for the step")?;
+    if !status.success() {
+        anyhow::bail!(
+            "step `{}` failed ({status}); its log is {}:\n{}",
+            step.name,
+            log_path.display(),
+            tail.into_iter().collect::<Vec<_>>().join("\n")
+        );
+    }
+    if step.touch {
+        write_doc(&step.done, b"done\n")?;
+    }
+    anyhow::ensure!(
+        step.done.exists(),
+        "step `{}` finished without writing {} (log {})",
+        step.name,
+        step.done.display(),
+        log_path.display()
+    );
+    Ok(t.elapsed().as_secs_f64())
+}
+
+fn strip_ansi(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut esc = false;
+    for c in s.chars() {
+        match (esc, c) {
+            (false, '\u{1b}') => esc = true,
+            (true, c) if c.is_ascii_alphabetic() => esc = false,
+            (true, _) => {}
+            (false, c) => out.push(c),
+        }
+    }
+    out
+}
+
+/// The steps' bar: one tick per step, the running step and its last output line as message.
+pub fn steps_bar(n: usize) -> ProgressBar {
+    let b = ProgressBar::new(n as u64);
+    b.set_style(
+        ProgressStyle::with_template("{spinner} reproduce [{bar:30}] {pos}/{len} steps [{elapsed_precise}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    b.enable_steady_tick(std::time::Duration::from_millis(200));
+    b
+}
+
+/// Write `bytes` to `path` via a temporary name.
+pub fn write_doc(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    Ok(data::atomic::write_bytes(path, bytes)?)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn ansi_codes_are_stripped() {
+        assert_eq!(super::strip_ansi("\u{1b}[2m2026\u{1b}[0m \u{1b}[32m INFO\u{1b}[0m x"), "2026  INFO x");
+    }
+}

@@ -1,0 +1,78 @@
+//! `infer reproduce --what policy` at a toy size: every step of the table (scripted demos,
+//! their LeRobot subsets, an `infer run` rendering edited demos from their true state, nested
+//! subsets of it, `train policy`, `infer policy-eval`) and the Markdown + CSV + PNG it writes;
+//! a second invocation finds everything done; a bad row is refused.
+
+use std::path::Path;
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_infer");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn reproduce(cache: &Path, rows: &str) -> std::process::Output {
+    let train = Path::new(BIN).with_file_name(format!("train{}", std::env::consts::EXE_SUFFIX));
+    assert!(train.is_file(), "{}: `cargo test --workspace` builds the train binary next to infer", train.display());
+    Command::new(BIN)
+        .current_dir(Path::new(ROOT).join(".."))
+        .args(["reproduce", "--what", "policy", "--cache"])
+        .arg(cache)
+        .arg("--docs")
+        .arg(cache.join("docs"))
+        .args(["--rows", rows, "--steps", "8", "--layouts", "2", "--max-steps", "15"])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_policy_table_runs_resumes_and_writes_its_outputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let o = reproduce(&cache, "scripted_2,render_1x3,render_1x2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let p = cache.join("policy");
+    // The nested subset: render_1x2 holds the first two of the run's three generated demos.
+    let run = p.join("gen/render_1x3");
+    let recs = edit::dataset::manifest::read_records(&run.join("demos")).unwrap();
+    assert_eq!(recs.len(), 3);
+    let ds = |n: &str| data::lerobot::read::Dataset::open(&p.join("lerobot").join(n)).unwrap();
+    let (two, three) = (ds("render_1x2"), ds("render_1x3"));
+    assert_eq!((two.episodes.len(), three.episodes.len(), ds("scripted_2").episodes.len()), (2, 3, 2));
+    for k in 0..2 {
+        assert_eq!(two.rows(k).unwrap(), three.rows(k).unwrap(), "episode {k} of the nested subsets");
+    }
+    // Rendered from state: the generated views are the synthetic world's, not noise — the
+    // first frame of the first generated demo matches its source's first frame where nothing
+    // moved yet (smooth relocation starts from the source layout).
+    let f = two.frames(0, "observation.images.head").unwrap();
+    let s = ds("scripted_1").frames(0, "observation.images.head").unwrap();
+    let mae = f[0].data.iter().zip(&s[0].data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+        / f[0].data.len() as f64;
+    assert!(mae < 8.0, "first rendered frame vs the source's: {mae:.1}/255");
+    // The outputs: one CSV line per row, in order, and the picture.
+    let docs = cache.join("docs");
+    let csv = std::fs::read_to_string(docs.join("policy.csv")).unwrap();
+    let names: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(names, ["scripted_2", "render_1x3", "render_1x2"]);
+    for l in csv.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        let (k, n): (usize, usize) = (f[4].parse().unwrap(), f[5].parse().unwrap());
+        assert!(n == 2 && k <= n, "{l}");
+    }
+    let md = std::fs::read_to_string(docs.join("policy.md")).unwrap();
+    assert!(md.contains("| `render_1x3` | 1 scripted + 3 edited, rendered from state |"), "{md}");
+    let png = image::open(docs.join("policy.png")).unwrap();
+    assert!(png.width() > 300 && png.height() > 60);
+    let eval: serde_json::Value = data::atomic::read_json(&p.join("eval/scripted_2/eval.json")).unwrap();
+    assert_eq!(eval["scene_seed"], 7);
+    // Everything is cached: a second run does no step again.
+    let before = std::fs::read_to_string(p.join("seconds.json")).unwrap();
+    let mtime = std::fs::metadata(p.join("runs/scripted_2/model.bpk")).unwrap().modified().unwrap();
+    let o = reproduce(&cache, "scripted_2,render_1x3,render_1x2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read_to_string(p.join("seconds.json")).unwrap(), before);
+    assert_eq!(std::fs::metadata(p.join("runs/scripted_2/model.bpk")).unwrap().modified().unwrap(), mtime);
+    // A row the study does not know.
+    let o = reproduce(&cache, "scripted_2,video_1x2");
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("row `video_1x2`"), "{}", String::from_utf8_lossy(&o.stderr));
+}
