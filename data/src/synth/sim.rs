@@ -222,8 +222,33 @@ mod tests {
     #[test]
     fn replaying_scripted_demonstrations_succeeds() {
         let cfg = SynthConfig { frames: 120, width: 64, height: 48, ..Default::default() };
+        replay_succeeds(&cfg);
+        // One fixed workspace (the policy study's): the demos differ only in layout, and so do
+        // the evaluation layouts of that workspace.
+        let ws = SynthConfig { scene_seed: Some(7), ..cfg };
+        replay_succeeds(&ws);
+        let scenes: Vec<Scene> = (0..3).map(|k| EpisodeWorld::new(&ws, episode_seed(&ws, k)).scene).collect();
+        let evals: Vec<Scene> = (0..3).map(|k| Sim::in_workspace(7, 100 + k, SimConfig::default()).scene).collect();
+        let look = |s: &Scene| (s.table.colour, s.light_dir, s.wall_colour, s.objects[0].dims, s.objects[1].colour);
+        let poses = |s: &Scene| (s.objects[0].pose.translation.vector, s.objects[1].pose.translation.vector);
+        for s in scenes.iter().chain(&evals) {
+            assert_eq!(look(s), look(&scenes[0]), "one workspace's appearance");
+            let m = s.objects[0].pose.translation.vector;
+            assert!(
+                (0.62..0.72).contains(&m.x) && (-0.24..-0.14).contains(&m.y),
+                "mug within the sampler's box: {m:?}"
+            );
+        }
+        for (i, a) in scenes.iter().chain(&evals).enumerate() {
+            for b in scenes.iter().chain(&evals).skip(i + 1) {
+                assert_ne!(poses(a), poses(b), "layouts differ");
+            }
+        }
+    }
+
+    fn replay_succeeds(cfg: &SynthConfig) {
         for k in 0..4 {
-            let w = EpisodeWorld::new(&cfg, episode_seed(&cfg, k));
+            let w = EpisodeWorld::new(cfg, episode_seed(cfg, k));
             let mut sim = Sim::new(w.scene.clone(), SimConfig::default());
             let d = &w.demo;
             let (mut grasped, mut released) = (None, false);
