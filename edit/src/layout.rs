@@ -59,12 +59,14 @@ pub fn moved_aabb(b: &ObjectBox, t: &[f64; 3], yaw_deg: f64) -> ([f64; 3], [f64;
     (mn, mx)
 }
 
-/// All candidates, in the order they are to be checked.
-pub fn candidates(cfg: &EditConfig, n_objects: usize, rng: &mut impl Rng) -> Vec<Layout> {
+/// All candidates, in the order they are to be checked: `check_multiply` per demo wanted,
+/// for `n_demos` or the config's `n_gen_per_source`, whichever is more (`infer run` and
+/// `infer edit --demos` may ask for more demos than the config's count).
+pub fn candidates(cfg: &EditConfig, n_objects: usize, n_demos: usize, rng: &mut impl Rng) -> Vec<Layout> {
     let g = &cfg.generation;
     match g.mode {
         Mode::FullRandom => {
-            let n = g.n_gen_per_source * g.check_multiply.max(1);
+            let n = g.n_gen_per_source.max(n_demos) * g.check_multiply.max(1);
             (0..n)
                 .map(|_| {
                     let mut trans = vec![];
@@ -206,7 +208,8 @@ mod tests {
         let cfg: EditConfig = toml::from_str(include_str!("../../configs/edit/mug_to_basket.toml")).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         use rand::SeedableRng;
-        let c = candidates(&cfg, 2, &mut rng);
+        assert_eq!(candidates(&cfg, 2, 100, &mut rng.clone()).len(), 1000, "10 per demo asked for");
+        let c = candidates(&cfg, 2, 0, &mut rng);
         assert_eq!(c.len(), 600);
         let yaws: Vec<f64> = c.iter().map(|l| l.yaw_deg[0]).collect();
         let mean = yaws.iter().sum::<f64>() / 600.0;

@@ -152,7 +152,7 @@ pub fn run_streaming(
         None => src.first_rgb.clone(),
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.generation.seed);
-    let cands = layout::candidates(cfg, seg.objects.len(), &mut rng);
+    let cands = layout::candidates(cfg, seg.objects.len(), job.n_demos, &mut rng);
     let mut rej = Rejections::default();
     let mut failed = vec![];
     let mut demos = vec![];

@@ -326,7 +326,7 @@ fn dual_arm_segments_and_unreachable_layouts() {
     let planner = edit::plan::Planner::new(&robot, &src, &seg, &parsed, &cfg);
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let (l, plan) = edit::layout::candidates(&cfg, 2, &mut rng)
+    let (l, plan) = edit::layout::candidates(&cfg, 2, 0, &mut rng)
         .into_iter()
         .filter(|l| edit::layout::geometric_reject(&cfg, &seg, l).is_none() && planner.reachable(l, 1))
         .find_map(|l| planner.plan(&l, 1).ok().map(|p| (l, p)))

@@ -76,3 +76,39 @@ fn the_policy_table_runs_resumes_and_writes_its_outputs() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("row `video_1x2`"), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+#[test]
+fn the_editing_ablations_run_and_write_their_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let train = Path::new(BIN).with_file_name(format!("train{}", std::env::consts::EXE_SUFFIX));
+    assert!(train.is_file(), "{}: `cargo test --workspace` builds the train binary next to infer", train.display());
+    let o = Command::new(BIN)
+        .current_dir(Path::new(ROOT).join(".."))
+        .args(["reproduce", "--what", "edit", "--cache"])
+        .arg(&cache)
+        .arg("--docs")
+        .arg(cache.join("docs"))
+        .args(["--edit-frames", "90", "--edit-size", "128", "96"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(cache.join("docs/edit.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        csv.lines().skip(1).map(|l| l.split(',').skip(1).map(|x| x.parse().unwrap()).collect()).collect();
+    let names: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(names.len(), 9);
+    let row = |n: &str| &rows[names.iter().position(|x| *x == n).unwrap()];
+    // The directions the docs' table shows: the re-rendered arm is exact with pose correction
+    // and not without it; without background completion the uncovered pixels are far off;
+    // without smooth relocation the first frame jumps.
+    assert!(
+        row("full")[0] < 1.0 && row("no_pose_correction")[0] > 5.0,
+        "arm MAE {:?}",
+        (row("full"), row("no_pose_correction"))
+    );
+    assert!(row("no_background")[4] > 5.0 * row("full")[4], "uncovered MAE");
+    assert!(row("no_smooth_relocation")[9] > 3.0 * row("full")[9], "first-frame change");
+    assert!(image::open(cache.join("docs/edit.png")).unwrap().height() > 200);
+    assert!(std::fs::read_to_string(cache.join("docs/edit.md")).unwrap().contains("(Fig. 7)"));
+}

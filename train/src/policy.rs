@@ -66,9 +66,10 @@ pub struct PolicyOptim {
     pub batch_size: usize,
 }
 
-/// Every frame of every episode in memory: views `[t][view]` as planar f32 in [0, 1].
+/// Every frame of every episode in memory: views `[t][view]` as planar bytes (a 400-demo
+/// dataset at 64×48 is 1.4 GB so, 4× that as f32).
 struct Episodes {
-    images: Vec<Vec<Vec<f32>>>,
+    images: Vec<Vec<Vec<u8>>>,
     state: Vec<Vec<Vec<f32>>>,
     action: Vec<Vec<Vec<f32>>>,
     size: (usize, usize),
@@ -91,8 +92,8 @@ fn load_data(cfg: &PolicyTrainConfig) -> Result<Episodes, crate::error::TrainErr
                     e.size.1, e.size.0
                 )));
             }
-            let planar = |f: &data::video::RgbFrame| -> Vec<f32> {
-                (0..3).flat_map(|c| f.data.chunks_exact(3).map(move |p| p[c] as f32 / 255.0)).collect()
+            let planar = |f: &data::video::RgbFrame| -> Vec<u8> {
+                (0..3).flat_map(|c| f.data.chunks_exact(3).map(move |p| p[c])).collect()
             };
             e.images.push((0..s.len()).map(|t| views.iter().flat_map(|v| planar(&v[t])).collect()).collect());
             e.state.push(s);
@@ -105,12 +106,12 @@ fn load_data(cfg: &PolicyTrainConfig) -> Result<Episodes, crate::error::TrainErr
     Ok(e)
 }
 
-/// A planar `[3, h, w]` image moved by (`dx`, `dy`) pixels, edges replicated.
-fn shifted(v: &[f32], h: usize, w: usize, dx: i64, dy: i64) -> impl Iterator<Item = f32> + '_ {
+/// A planar `[3, h, w]` image moved by (`dx`, `dy`) pixels, edges replicated, in [0, 1].
+fn shifted(v: &[u8], h: usize, w: usize, dx: i64, dy: i64) -> impl Iterator<Item = f32> + '_ {
     let clamp = |x: i64, m: usize| x.clamp(0, m as i64 - 1) as usize;
     (0..3 * h * w).map(move |i| {
         let (c, y, x) = (i / (h * w), (i / w) % h, i % w);
-        v[c * h * w + clamp(y as i64 - dy, h) * w + clamp(x as i64 - dx, w)]
+        v[c * h * w + clamp(y as i64 - dy, h) * w + clamp(x as i64 - dx, w)] as f32 / 255.0
     })
 }
 
@@ -237,11 +238,12 @@ mod tests {
     #[test]
     fn a_shift_moves_the_image_and_replicates_the_edge() {
         // 1 × 2 × 3 per channel: rows [0 1 2] [3 4 5]; shifted right by one, down by zero.
-        let v: Vec<f32> = (0..18).map(|i| i as f32).collect();
-        let s: Vec<f32> = super::shifted(&v, 2, 3, 1, 0).collect();
-        assert_eq!(&s[..6], &[0.0, 0.0, 1.0, 3.0, 3.0, 4.0]);
-        assert_eq!(&s[6..12], &[6.0, 6.0, 7.0, 9.0, 9.0, 10.0]);
-        let s: Vec<f32> = super::shifted(&v, 2, 3, 0, -1).collect();
-        assert_eq!(&s[..6], &[3.0, 4.0, 5.0, 3.0, 4.0, 5.0]);
+        let v: Vec<u8> = (0..18).map(|i| i * 15).collect();
+        let s: Vec<f32> = super::shifted(&v, 2, 3, 1, 0).map(|x| x * 255.0 / 15.0).collect();
+        let near = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
+        assert!(near(&s[..6], &[0.0, 0.0, 1.0, 3.0, 3.0, 4.0]), "{s:?}");
+        assert!(near(&s[6..12], &[6.0, 6.0, 7.0, 9.0, 9.0, 10.0]), "{s:?}");
+        let s: Vec<f32> = super::shifted(&v, 2, 3, 0, -1).map(|x| x * 255.0 / 15.0).collect();
+        assert!(near(&s[..6], &[3.0, 4.0, 5.0, 3.0, 4.0, 5.0]), "{s:?}");
     }
 }

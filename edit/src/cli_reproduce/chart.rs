@@ -106,14 +106,47 @@ pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTree
     }
     write_doc(&docs.join("policy.md"), md.as_bytes())?;
     write_doc(&docs.join("policy.csv"), csv.as_bytes())?;
-    let png = docs.join("policy.png");
-    let img = chart(rows, &res);
-    let mut bytes = vec![];
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .with_context(|| format!("encoding {}", png.display()))?;
-    write_doc(&png, &bytes)?;
+    write_png(&docs.join("policy.png"), &chart(rows, &res))?;
     println!("{}", md.lines().take(8 + rows.len()).collect::<Vec<_>>().join("\n"));
     Ok(())
+}
+
+/// Encode `img` as PNG into `path` (via a temporary name).
+pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
+    let mut bytes = vec![];
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .with_context(|| format!("encoding {}", path.display()))?;
+    write_doc(path, &bytes)
+}
+
+/// Per row, four bars (arm, objects, uncovered, rest depth MAE) on a log scale 0.1 mm … 3 m.
+pub fn region_bars(rows: &[(String, [f64; 4])]) -> RgbImage {
+    let (label_w, bar_w, group_h, top) = (150u32, 360u32, 30u32, 34u32);
+    let h = top + group_h * rows.len() as u32 + 22;
+    let mut img = RgbImage::from_pixel(label_w + bar_w + 20, h, Rgb([255, 255, 255]));
+    let colours = [Rgb([90, 90, 90]), Rgb([220, 110, 30]), Rgb([40, 110, 200]), Rgb([80, 170, 80])];
+    text(&mut img, 6, 6, "DEPTH MAE PER REGION (LOG)", Rgb([0, 0, 0]));
+    for (k, n) in ["ARM", "OBJECTS", "UNCOVERED", "REST"].iter().enumerate() {
+        let x = label_w + 90 * k as u32;
+        rect(&mut img, (x, 18), (x + 8, 26), colours[k]);
+        text(&mut img, x + 11, 19, n, Rgb([0, 0, 0]));
+    }
+    let (lo, hi) = (1e-4f64.log10(), 3.0f64.log10());
+    let x_of = |m: f64| label_w as f64 + ((m.max(1e-4).log10() - lo) / (hi - lo)).clamp(0.0, 1.0) * bar_w as f64;
+    for (m, l) in [(1e-3, "1MM"), (1e-2, "1CM"), (1e-1, "10CM"), (1.0, "1M")] {
+        let x = x_of(m);
+        line(&mut img, (x, top as f64 - 2.0), (x, (h - 18) as f64), Rgb([225, 225, 225]));
+        text(&mut img, x as u32 - 6, h - 13, l, Rgb([150, 150, 150]));
+    }
+    for (i, (name, v)) in rows.iter().enumerate() {
+        let y = top + group_h * i as u32;
+        text(&mut img, 6, y + 11, &name.replace('_', " "), Rgb([0, 0, 0]));
+        for (k, &m) in v.iter().enumerate() {
+            let yk = y + 2 + 6 * k as u32;
+            rect(&mut img, (label_w, yk), (x_of(m) as u32 + 1, yk + 5), colours[k]);
+        }
+    }
+    img
 }
 
 /// Pairs the paper's claims are about, where both rows were run: which is higher, and whether

@@ -7,6 +7,7 @@
 //! (`docs/results/`).
 
 mod chart;
+mod edit_study;
 mod policy;
 
 use anyhow::{Context, Result};
@@ -20,6 +21,8 @@ use std::time::Instant;
 pub enum What {
     /// The policy table (docs/policy.md): scripted vs generated demonstrations in closed loop.
     Policy,
+    /// The editing ablations (docs/edit.md): edited depth against the re-rendered truth.
+    Edit,
     /// Every study this command knows.
     All,
 }
@@ -49,6 +52,12 @@ pub struct ReproduceArgs {
     /// Episode length limit in closed loop (30 fps steps).
     #[arg(long, default_value_t = 240)]
     pub max_steps: usize,
+    /// The editing study's source: frames (the docs' table: 480) …
+    #[arg(long, default_value_t = 480)]
+    pub edit_frames: usize,
+    /// … and width, height (the docs' table: 518 294, the authors' size).
+    #[arg(long, num_args = 2, default_values_t = [518, 294])]
+    pub edit_size: Vec<u32>,
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
@@ -62,9 +71,13 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         a.configs.display()
     );
     let tools = Tools::find()?;
-    match a.what {
-        What::Policy | What::All => policy::run(&a, &cache, &tools),
+    if matches!(a.what, What::Edit | What::All) {
+        edit_study::run(&a, &cache, &tools)?;
     }
+    if matches!(a.what, What::Policy | What::All) {
+        policy::run(&a, &cache, &tools)?;
+    }
+    Ok(())
 }
 
 fn default_cache() -> Result<PathBuf> {
