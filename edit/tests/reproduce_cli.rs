@@ -63,7 +63,7 @@ fn the_policy_table_runs_resumes_and_writes_its_outputs() {
     let png = image::open(docs.join("policy.png")).unwrap();
     assert!(png.width() > 300 && png.height() > 60);
     let eval: serde_json::Value = data::atomic::read_json(&p.join("eval/scripted_2/eval.json")).unwrap();
-    assert_eq!(eval["scene_seed"], 7);
+    assert_eq!(eval["scene_seed"], policy_scene_seed());
     // Everything is cached: a second run does no step again.
     let before = std::fs::read_to_string(p.join("seconds.json")).unwrap();
     let mtime = std::fs::metadata(p.join("runs/scripted_2/model.bpk")).unwrap().modified().unwrap();
@@ -111,4 +111,89 @@ fn the_editing_ablations_run_and_write_their_table() {
     assert!(row("no_smooth_relocation")[9] > 3.0 * row("full")[9], "first-frame change");
     assert!(image::open(cache.join("docs/edit.png")).unwrap().height() > 200);
     assert!(std::fs::read_to_string(cache.join("docs/edit.md")).unwrap().contains("(Fig. 7)"));
+}
+
+/// The study's workspace, as `configs/infer/policy_synth.toml` names it.
+fn policy_scene_seed() -> u64 {
+    let t: toml::Value =
+        toml::from_str(&std::fs::read_to_string(Path::new(ROOT).join("../configs/infer/policy_synth.toml")).unwrap())
+            .unwrap();
+    t["source"]["synth"]["scene_seed"].as_integer().unwrap() as u64
+}
+
+fn reproduce_what(cache: &Path, what: &str, args: &[&str]) -> std::process::Output {
+    Command::new(BIN)
+        .current_dir(Path::new(ROOT).join(".."))
+        .args(["reproduce", "--what", what, "--cache"])
+        .arg(cache)
+        .arg("--docs")
+        .arg(cache.join("docs"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// The CSV's data rows, split.
+fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+}
+
+#[test]
+fn the_video_study_and_the_geometry_ablation_run_at_a_toy_size_and_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let video = [
+        "--video-steps",
+        "2",
+        "--video-seeds",
+        "42",
+        "--video-runs",
+        "full,no_rays",
+        "--video-train-episodes",
+        "2",
+        "--video-heldout",
+        "1",
+        "--video-frames",
+        "60",
+        "--video-max-frames",
+        "8",
+    ];
+    let o = reproduce_what(&cache, "video", &video);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = csv_rows(&cache.join("docs/video.csv"));
+    let keys: Vec<(String, String)> = rows.iter().map(|r| (r[0].clone(), r[1].clone())).collect();
+    let want = [("full", "truth"), ("full", "noisy"), ("no_rays", "truth"), ("no_rays", "noisy")];
+    assert_eq!(keys, want.map(|(a, b)| (a.to_string(), b.to_string())));
+    for r in &rows {
+        let (psnr, ssim): (f64, f64) = (r[4].parse().unwrap(), r[5].parse().unwrap());
+        assert!(psnr.is_finite() && psnr > 5.0 && (0.0..=1.0).contains(&ssim), "{r:?}");
+    }
+    assert!(image::open(cache.join("docs/video.png")).is_ok());
+    let geometry = ["--geometry-steps", "3"];
+    let o = reproduce_what(&cache, "geometry", &geometry);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = csv_rows(&cache.join("docs/geometry.csv"));
+    assert_eq!(rows.len(), 6);
+    let recipes: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(recipes, ["hybrid", "sim_only", "real_only", "hybrid", "sim_only", "real_only"]);
+    for r in &rows {
+        assert!(r[2..].iter().all(|x| x.parse::<f64>().unwrap().is_finite()), "{r:?}");
+    }
+    let fig = image::open(cache.join("docs/geometry.png")).unwrap();
+    assert!(fig.width() > 3 * fig.height(), "truth + three runs side by side");
+    // A second pass finds every step done (only the picture is redrawn).
+    let secs = |d: &str| std::fs::read_to_string(cache.join(d).join("seconds.json")).unwrap();
+    let (v0, g0) = (secs("video_2x60f_gen8"), secs("geometry_60f_3"));
+    assert!(reproduce_what(&cache, "video", &video).status.success());
+    let o = reproduce_what(&cache, "geometry", &geometry);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(secs("video_2x60f_gen8"), v0);
+    let g1: serde_json::Value = serde_json::from_str(&secs("geometry_60f_3")).unwrap();
+    let g0: serde_json::Value = serde_json::from_str(&g0).unwrap();
+    for (k, v) in g0.as_object().unwrap() {
+        if k != "figure" {
+            assert_eq!(&g1[k], v, "{k} was run again");
+        }
+    }
 }

@@ -38,7 +38,7 @@ pub struct SimConfig {
     pub width: u32,
     pub height: u32,
     pub fps: u32,
-    /// rad/s per joint.
+    /// rad/s per joint (default 3, the `velocity` limit of our G1 URDF).
     pub max_joint_speed: f64,
     /// Gripper state units (0 … 120) per second.
     pub gripper_speed: f64,
@@ -46,7 +46,7 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        SimConfig { width: 64, height: 48, fps: 30, max_joint_speed: 2.0, gripper_speed: 600.0 }
+        SimConfig { width: 64, height: 48, fps: 30, max_joint_speed: 3.0, gripper_speed: 600.0 }
     }
 }
 

@@ -149,6 +149,26 @@ pub fn region_bars(rows: &[(String, [f64; 4])]) -> RgbImage {
     img
 }
 
+/// One horizontal bar per row, scaled from 1 below the smallest value to 1 above the largest.
+pub fn value_bars(title: &str, rows: &[(String, f64)]) -> RgbImage {
+    let (label_w, bar_w, row_h, top) = (130u32, 360u32, 18u32, 24u32);
+    let h = top + row_h * rows.len() as u32 + 22;
+    let mut img = RgbImage::from_pixel(label_w + bar_w + 60, h, Rgb([255, 255, 255]));
+    text(&mut img, 6, 6, title, Rgb([0, 0, 0]));
+    let lo = rows.iter().map(|r| r.1).fold(f64::INFINITY, f64::min) - 1.0;
+    let hi = rows.iter().map(|r| r.1).fold(f64::NEG_INFINITY, f64::max) + 1.0;
+    let x_of = |v: f64| label_w as f64 + ((v - lo) / (hi - lo).max(1e-9)).clamp(0.0, 1.0) * bar_w as f64;
+    text(&mut img, label_w, h - 13, &format!("{lo:.1}"), Rgb([150, 150, 150]));
+    text(&mut img, label_w + bar_w - 24, h - 13, &format!("{hi:.1}"), Rgb([150, 150, 150]));
+    for (i, (name, v)) in rows.iter().enumerate() {
+        let y = top + row_h * i as u32;
+        text(&mut img, 6, y + 5, &name.replace('_', " "), Rgb([0, 0, 0]));
+        rect(&mut img, (label_w, y + 3), (x_of(*v) as u32 + 1, y + row_h - 3), Rgb([40, 110, 200]));
+        text(&mut img, x_of(*v) as u32 + 4, y + 5, &format!("{v:.2}"), Rgb([0, 0, 0]));
+    }
+    img
+}
+
 /// Pairs the paper's claims are about, where both rows were run: which is higher, and whether
 /// the intervals separate them.
 fn comparisons(rows: &[Row], res: &[Result1]) -> String {

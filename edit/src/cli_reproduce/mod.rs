@@ -8,7 +8,9 @@
 
 mod chart;
 mod edit_study;
+mod geometry_study;
 mod policy;
+mod video_study;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -21,8 +23,12 @@ use std::time::Instant;
 pub enum What {
     /// The policy table (docs/policy.md): scripted vs generated demonstrations in closed loop.
     Policy,
+    /// The geometry ablation (docs/recon.md): hybrid vs sim-only vs real-only Metric-VGGT.
+    Geometry,
     /// The editing ablations (docs/edit.md): edited depth against the re-rendered truth.
     Edit,
+    /// The video condition study (docs/videogen.md): each condition ablated, held-out PSNR/SSIM.
+    Video,
     /// Every study this command knows.
     All,
 }
@@ -58,6 +64,39 @@ pub struct ReproduceArgs {
     /// … and width, height (the docs' table: 518 294, the authors' size).
     #[arg(long, num_args = 2, default_values_t = [518, 294])]
     pub edit_size: Vec<u32>,
+    #[command(flatten)]
+    pub video: VideoStudyArgs,
+    /// The geometry study's training steps per recipe (the docs' table: 600) …
+    #[arg(long, default_value_t = 600)]
+    pub geometry_steps: usize,
+    /// … and frames per synthetic episode (≥ 60).
+    #[arg(long, default_value_t = 60)]
+    pub geometry_frames: usize,
+}
+
+/// The video study's size (defaults: the docs' study, ~65 min per run on 2 cores).
+#[derive(clap::Args)]
+pub struct VideoStudyArgs {
+    /// Training steps per run.
+    #[arg(long, default_value_t = 1600)]
+    pub video_steps: usize,
+    /// Training seeds (each run is repeated per seed).
+    #[arg(long, value_delimiter = ',', default_values_t = [42, 43, 44])]
+    pub video_seeds: Vec<u64>,
+    /// Only these runs (full, no_depth, no_canny, no_action, no_rays, no_dropout).
+    #[arg(long, value_delimiter = ',')]
+    pub video_runs: Vec<String>,
+    /// Training episodes (seed 21) and held-out episodes (seed 977) …
+    #[arg(long, default_value_t = 32)]
+    pub video_train_episodes: usize,
+    #[arg(long, default_value_t = 4)]
+    pub video_heldout: usize,
+    /// … of this many frames (96×72).
+    #[arg(long, default_value_t = 120)]
+    pub video_frames: usize,
+    /// Generate (and score) only the first frames of each held-out episode (default: all).
+    #[arg(long)]
+    pub video_max_frames: Option<usize>,
 }
 
 pub fn run(a: ReproduceArgs) -> Result<()> {
@@ -71,8 +110,14 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         a.configs.display()
     );
     let tools = Tools::find()?;
+    if matches!(a.what, What::Geometry | What::All) {
+        geometry_study::run(&a, &cache, &tools)?;
+    }
     if matches!(a.what, What::Edit | What::All) {
         edit_study::run(&a, &cache, &tools)?;
+    }
+    if matches!(a.what, What::Video | What::All) {
+        video_study::run(&a, &cache, &tools)?;
     }
     if matches!(a.what, What::Policy | What::All) {
         policy::run(&a, &cache, &tools)?;

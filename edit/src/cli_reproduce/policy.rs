@@ -16,7 +16,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 pub const SEED: u64 = 21;
-pub const SCENE_SEED: u64 = 7;
+pub const SCENE_SEED: u64 = 5;
 pub const EVAL_SEED: u64 = 100_000;
 const FRAMES: usize = 120;
 const TASK: &str = "9001";
