@@ -309,10 +309,12 @@ mod tests {
         let start = sim.joints;
         let far = [10.0; 14];
         sim.step(&Action { joints: far, gripper: [0.0; 2] });
-        let dq = 2.0 / 30.0;
+        let dq = SimConfig::default().max_joint_speed / 30.0;
         for k in 0..14 {
             assert!((sim.joints[k] - start[k]).abs() <= dq + 1e-12, "joint {k} moved more than its speed allows");
         }
+        let full = (0..14).filter(|&k| ((sim.joints[k] - start[k]).abs() - dq).abs() < 1e-12).count();
+        assert!(full > 0, "joints far from their targets move at the full speed");
         for _ in 0..300 {
             sim.step(&Action { joints: far, gripper: [0.0; 2] });
         }
