@@ -4,7 +4,7 @@
 //! scored against the synthetic world's render of the edited state; rows switch one option
 //! (the paper's Fig. 7 and 8 among them) or the source depth.
 
-use super::{ReproduceArgs, Step, Tools, run_step, steps_bar, write_doc};
+use super::{ReproduceArgs, Runner, Step, Tools, write_doc};
 use anyhow::{Context, Result};
 use std::path::Path;
 
@@ -46,30 +46,15 @@ const COMMON: &[&str] = &[
 pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
     // Another source size is another study: its own folder.
     let dir = cache.join(format!("edit_{}f_{}x{}", a.edit_frames, a.edit_size[0], a.edit_size[1]));
-    let bar = steps_bar(1 + ROWS.len());
+    let mut r = Runner::new(dir.clone(), 1 + ROWS.len())?;
     let src = dir.join("source");
-    let done = src.with_extension("done");
-    if !done.exists() && src.exists() {
-        std::fs::remove_dir_all(&src).with_context(|| format!("removing {}", src.display()))?;
-    }
     anyhow::ensure!(a.edit_size.len() == 2, "--edit-size takes a width and a height");
     let mut args: Vec<String> = ["synth", "--episodes", "1", "--seed", "5"].map(String::from).into();
     args.extend(["--frames".into(), a.edit_frames.to_string()]);
     args.extend(["--width".into(), a.edit_size[0].to_string(), "--height".into(), a.edit_size[1].to_string()]);
     args.extend(["--out".into(), src.display().to_string()]);
-    let logs = dir.join("logs");
-    let mut seconds: std::collections::BTreeMap<String, f64> =
-        data::atomic::read_json(&dir.join("seconds.json")).unwrap_or_default();
-    let mut timed = |s: Step, bar: &indicatif::ProgressBar| -> Result<()> {
-        let t = run_step(&s, &logs, bar)?;
-        if t > 0.0 {
-            seconds.insert(s.name.clone(), t);
-            data::atomic::write_json(&dir.join("seconds.json"), &seconds)?;
-        }
-        bar.inc(1);
-        Ok(())
-    };
-    timed(Step { name: "source".into(), done, touch: true, program: tools.infer.clone(), args }, &bar)?;
+    let (done, fresh) = (src.with_extension("done"), Some(src.clone()));
+    r.run(Step { name: "source".into(), done, touch: true, fresh, program: tools.infer.clone(), args })?;
     let cfg = a.configs.join("edit/synth_world.toml");
     for (name, _, sets, depth) in ROWS {
         let out = dir.join("runs").join(name);
@@ -80,16 +65,10 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         for s in COMMON.iter().chain(sets.iter()) {
             args.extend(["--set".into(), s.to_string()]);
         }
-        let step = Step {
-            name: name.to_string(),
-            done: out.join("edit_summary.json"),
-            touch: false,
-            program: tools.infer.clone(),
-            args,
-        };
-        timed(step, &bar)?;
+        let done = out.join("edit_summary.json");
+        r.run(Step { name: name.to_string(), done, touch: false, fresh: None, program: tools.infer.clone(), args })?;
     }
-    bar.finish_and_clear();
+    r.finish();
     table(&dir, &a.docs)
 }
 

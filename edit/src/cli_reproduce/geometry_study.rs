@@ -3,9 +3,8 @@
 //! `data.real_ratio` differs), evaluated on a held-out real-flavour episode against its true
 //! depth and poses and on a held-out sim episode; plus the point-cloud picture.
 
-use super::{ReproduceArgs, Step, Tools, run_step, steps_bar, write_doc};
+use super::{ReproduceArgs, Runner, Step, Tools, write_doc};
 use anyhow::{Context, Result};
-use std::collections::BTreeMap;
 use std::path::Path;
 
 /// (run, label, `data.real_ratio`).
@@ -32,41 +31,24 @@ const METRICS: &[(&str, &str, usize)] = &[
 pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
     let steps = a.geometry_steps;
     let dir = cache.join(format!("geometry_{}f_{steps}", a.geometry_frames));
-    let bar = steps_bar(2 * DATA.len() + RUNS.len() + 1);
-    let logs = dir.join("logs");
-    let mut seconds: BTreeMap<String, f64> = data::atomic::read_json(&dir.join("seconds.json")).unwrap_or_default();
-    let mut timed = |s: Step| -> Result<()> {
-        let t = run_step(&s, &logs, &bar)?;
-        if t > 0.0 {
-            seconds.insert(s.name.clone(), t);
-            data::atomic::write_json(&dir.join("seconds.json"), &seconds)?;
-        }
-        bar.inc(1);
-        Ok(())
-    };
-    let fresh = |p: &Path, done: &Path| -> Result<()> {
-        if !done.exists() && p.exists() {
-            std::fs::remove_dir_all(p).with_context(|| format!("removing {}", p.display()))?;
-        }
-        Ok(())
-    };
+    let mut r = Runner::new(dir.clone(), 2 * DATA.len() + RUNS.len() + 1)?;
     for (name, flavor, n, seed, truth) in DATA {
         let (ep, fr) = (dir.join("synth").join(name), dir.join("frames").join(name));
         let done = ep.with_extension("done");
-        fresh(&ep, &done)?;
         let mut args: Vec<String> =
             ["synth", "--flavor", flavor, "--width", "320", "--height", "240"].map(String::from).into();
         args.extend(["--out".into(), ep.display().to_string(), "--episodes".into(), n.to_string()]);
         args.extend(["--seed".into(), seed.to_string(), "--frames".into(), a.geometry_frames.to_string()]);
-        timed(Step { name: format!("synth_{name}"), done, touch: true, program: tools.infer.clone(), args })?;
+        let fresh = Some(ep.clone());
+        r.run(Step { name: format!("synth_{name}"), done, touch: true, fresh, program: tools.infer.clone(), args })?;
         let done = fr.with_extension("done");
-        fresh(&fr, &done)?;
         let mut args: Vec<String> = ["frames", "--flavor", flavor].map(String::from).into();
         args.extend(["--from".into(), ep.display().to_string(), "--out".into(), fr.display().to_string()]);
         if *truth {
             args.push("--truth".into());
         }
-        timed(Step { name: format!("frames_{name}"), done, touch: true, program: tools.infer.clone(), args })?;
+        let fresh = Some(fr.clone());
+        r.run(Step { name: format!("frames_{name}"), done, touch: true, fresh, program: tools.infer.clone(), args })?;
     }
     let root = |n: &str| format!("[{:?}]", dir.join("frames").join(n).display().to_string());
     let sets: Vec<String> = vec![
@@ -89,7 +71,8 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         if d.join("checkpoints").exists() {
             args.extend(["--resume".into(), d.display().to_string()]);
         }
-        timed(Step {
+        r.run(Step {
+            fresh: None,
             name: format!("train_{name}"),
             done: d.join("model.bpk"),
             touch: false,
@@ -108,8 +91,8 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
     std::fs::create_dir_all(&a.docs).with_context(|| format!("creating {}", a.docs.display()))?;
     // The picture is redrawn every time (the runs may have changed since).
     let _ = std::fs::remove_file(&fig);
-    timed(Step { name: "figure".into(), done: fig, touch: false, program: tools.train.clone(), args })?;
-    bar.finish_and_clear();
+    r.run(Step { name: "figure".into(), done: fig, touch: false, fresh: None, program: tools.train.clone(), args })?;
+    r.finish();
     table(&dir, &a.docs, steps)
 }
 

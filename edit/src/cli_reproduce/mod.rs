@@ -160,6 +160,9 @@ pub struct Step {
     /// `done` is a marker this runner writes after the command succeeds (for commands that
     /// write no final file of their own).
     pub touch: bool,
+    /// An output folder the command cannot continue: removed first when the step is not done
+    /// (what an interrupted run left).
+    pub fresh: Option<PathBuf>,
     pub program: PathBuf,
     pub args: Vec<String>,
 }
@@ -169,6 +172,10 @@ pub struct Step {
 pub fn run_step(step: &Step, logs: &Path, bar: &ProgressBar) -> Result<f64> {
     if step.done.exists() {
         return Ok(0.0);
+    }
+    if let Some(f) = step.fresh.as_ref().filter(|f| f.exists()) {
+        std::fs::remove_dir_all(f)
+            .with_context(|| format!("removing {} (left by an interrupted step)", f.display()))?;
     }
     std::fs::create_dir_all(logs).with_context(|| format!("creating {}", logs.display()))?;
     let log_path = logs.join(format!("{}.log", step.name));
@@ -237,6 +244,36 @@ fn strip_ansi(s: &str) -> String {
         }
     }
     out
+}
+
+/// A study's steps: its cache folder, the steps bar and the wall seconds of each step made
+/// (`seconds.json`, kept across invocations).
+pub struct Runner {
+    pub dir: PathBuf,
+    pub bar: ProgressBar,
+    pub seconds: std::collections::BTreeMap<String, f64>,
+}
+
+impl Runner {
+    pub fn new(dir: PathBuf, steps: usize) -> Result<Runner> {
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let seconds = data::atomic::read_json(&dir.join("seconds.json")).unwrap_or_default();
+        Ok(Runner { dir, bar: steps_bar(steps), seconds })
+    }
+
+    pub fn run(&mut self, s: Step) -> Result<()> {
+        let t = run_step(&s, &self.dir.join("logs"), &self.bar)?;
+        if t > 0.0 {
+            self.seconds.insert(s.name.clone(), t);
+            data::atomic::write_json(&self.dir.join("seconds.json"), &self.seconds)?;
+        }
+        self.bar.inc(1);
+        Ok(())
+    }
+
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
 }
 
 /// The steps' bar: one tick per step, the running step and its last output line as message.

@@ -10,9 +10,9 @@
 //! count share one `infer run`; smaller N are its first N demos (layouts interleaved over the
 //! sources), so the generation-count curve is nested.
 
-use super::{ReproduceArgs, Step, Tools, run_step, steps_bar};
+use super::{ReproduceArgs, Runner, Step, Tools};
 use anyhow::{Context, Result};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 pub const SEED: u64 = 21;
@@ -95,29 +95,16 @@ fn gen_run(rows: &[Row], kind: Kind, k: usize) -> (String, usize) {
     (format!("{}_{k}x{per}", kind.mode()), per)
 }
 
-struct Ctx {
-    dir: PathBuf,
-    bar: indicatif::ProgressBar,
-    seconds: BTreeMap<String, f64>,
-}
+/// `Runner` with the policy study's shorthands.
+struct Ctx(Runner);
 
 impl Ctx {
     fn step(&mut self, name: &str, done: PathBuf, program: &Path, args: Vec<String>) -> Result<()> {
-        self.run(Step { name: name.into(), done, touch: false, program: program.into(), args })
-    }
-
-    fn run(&mut self, s: Step) -> Result<()> {
-        let t = run_step(&s, &self.dir.join("logs"), &self.bar)?;
-        if t > 0.0 {
-            self.seconds.insert(s.name.clone(), t);
-            data::atomic::write_json(&self.dir.join("seconds.json"), &self.seconds)?;
-        }
-        self.bar.inc(1);
-        Ok(())
+        self.0.run(Step { name: name.into(), done, touch: false, fresh: None, program: program.into(), args })
     }
 
     fn p(&self, rel: &str) -> PathBuf {
-        self.dir.join(rel)
+        self.0.dir.join(rel)
     }
 }
 
@@ -129,14 +116,11 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
     let names: Vec<String> =
         if a.rows.is_empty() { TABLE.iter().map(|s| s.to_string()).collect() } else { a.rows.clone() };
     let rows: Vec<Row> = names.iter().map(|n| Row::parse(n)).collect::<Result<_>>()?;
-    let dir = cache.join("policy");
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let seconds = data::atomic::read_json(&dir.join("seconds.json")).unwrap_or_default();
     let groups: BTreeSet<(Kind, usize)> =
         rows.iter().filter(|r| r.kind != Kind::Scripted).map(|r| (r.kind, r.scripted)).collect();
     let counts: BTreeSet<usize> = rows.iter().map(|r| r.scripted).collect();
     let n_steps = 1 + counts.len() + groups.len() + 3 * rows.len() - rows.iter().filter(|r| r.generated == 0).count();
-    let mut c = Ctx { dir, bar: steps_bar(n_steps), seconds };
+    let mut c = Ctx(Runner::new(cache.join("policy"), n_steps)?);
     // 1. The scripted demos (all rows' scripted sets are their first N).
     let n_max = *counts.iter().max().context("no rows")?;
     let synth = c.p(&format!("scripted/synth_{n_max}"));
@@ -158,12 +142,10 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         SCENE_SEED.to_string(),
     ]
     .into();
+    // An interrupted `infer synth` is written again from the start (it takes a minute).
     let done = synth.with_extension("done");
-    if !done.exists() && synth.exists() {
-        // An interrupted `infer synth`: written again from the start (it takes a minute).
-        std::fs::remove_dir_all(&synth).with_context(|| format!("removing {}", synth.display()))?;
-    }
-    c.run(Step { name: "scripted_synth".into(), done, touch: true, program: tools.infer.clone(), args })?;
+    let fresh = Some(synth.clone());
+    c.0.run(Step { name: "scripted_synth".into(), done, touch: true, fresh, program: tools.infer.clone(), args })?;
     let ids = data::agibot::episode_ids(&synth, TASK)?;
     for &n in &counts {
         let out = c.p(&format!("lerobot/scripted_{n}"));
@@ -253,8 +235,8 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         ];
         c.step(&format!("eval_{}", r.name), ev.join("eval.json"), &tools.infer, args)?;
     }
-    c.bar.finish_and_clear();
-    super::chart::write_policy_table(&rows, &c.dir, &a.docs, &c.seconds)
+    c.0.finish();
+    super::chart::write_policy_table(&rows, &c.0.dir, &a.docs, &c.0.seconds)
 }
 
 fn to_lerobot(root: &Path, episodes: &str, out: &Path) -> Vec<String> {

@@ -5,9 +5,8 @@
 //! whole with true and with noisy depth; mean PSNR / SSIM with 95 % t-intervals over
 //! (seed, episode).
 
-use super::{ReproduceArgs, Step, Tools, run_step, steps_bar, write_doc};
+use super::{ReproduceArgs, Runner, Step, Tools, write_doc};
 use anyhow::{Context, Result};
-use std::collections::BTreeMap;
 use std::path::Path;
 
 /// (run, `--set`s of `train videogen`).
@@ -46,28 +45,14 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         v.video_frames,
         v.video_max_frames.map(|n| format!("_gen{n}")).unwrap_or_default()
     ));
-    let bar = steps_bar(2 + 3 * runs.len() * v.video_seeds.len());
-    let logs = dir.join("logs");
-    let mut seconds: BTreeMap<String, f64> = data::atomic::read_json(&dir.join("seconds.json")).unwrap_or_default();
-    let mut timed = |s: Step| -> Result<()> {
-        let t = run_step(&s, &logs, &bar)?;
-        if t > 0.0 {
-            seconds.insert(s.name.clone(), t);
-            data::atomic::write_json(&dir.join("seconds.json"), &seconds)?;
-        }
-        bar.inc(1);
-        Ok(())
-    };
+    let mut r = Runner::new(dir.clone(), 2 + 3 * runs.len() * v.video_seeds.len())?;
     let (train, held) = (dir.join("train"), dir.join("heldout"));
     for (name, root, n, seed) in
         [("train_data", &train, v.video_train_episodes, 21), ("heldout_data", &held, v.video_heldout, 977)]
     {
-        let done = root.with_extension("done");
-        if !done.exists() && root.exists() {
-            std::fs::remove_dir_all(root).with_context(|| format!("removing {}", root.display()))?;
-        }
+        let (done, fresh) = (root.with_extension("done"), Some(root.to_path_buf()));
         let args = synth(root, n, v.video_frames, seed);
-        timed(Step { name: name.into(), done, touch: true, program: tools.infer.clone(), args })?;
+        r.run(Step { name: name.into(), done, touch: true, fresh, program: tools.infer.clone(), args })?;
     }
     let eps = data::agibot::episode_ids(&held, "9001")?;
     let roots = format!("data.roots=[{:?},{:?}]", train.display().to_string(), held.display().to_string());
@@ -94,14 +79,8 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
             if d.join("checkpoints").exists() {
                 args.extend(["--resume".into(), d.display().to_string()]);
             }
-            let step = Step {
-                name: format!("train_{name}"),
-                done: d.join("model.bpk"),
-                touch: false,
-                program: tools.train.clone(),
-                args,
-            };
-            timed(step)?;
+            let (done, program) = (d.join("model.bpk"), tools.train.clone());
+            r.run(Step { name: format!("train_{name}"), done, touch: false, fresh: None, program, args })?;
             for depth in ["truth", "noisy"] {
                 let out = d.join("heldout").join(depth);
                 let mut args: Vec<String> = ["videogen", "--run"].map(String::from).into();
@@ -114,11 +93,9 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
                     args.extend(["--max-frames".into(), n.to_string()]);
                 }
                 args.extend(["--out".into(), out.display().to_string()]);
-                let done = out.join("done");
-                if !done.exists() && out.exists() {
-                    std::fs::remove_dir_all(&out).with_context(|| format!("removing {}", out.display()))?;
-                }
-                timed(Step {
+                let (done, fresh) = (out.join("done"), Some(out.clone()));
+                r.run(Step {
+                    fresh,
                     name: format!("generate_{name}_{depth}"),
                     done,
                     touch: true,
@@ -128,7 +105,7 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
             }
         }
     }
-    bar.finish_and_clear();
+    r.finish();
     table(&dir, &a.docs, &runs, &v.video_seeds, &eps)
 }
 
