@@ -109,7 +109,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         "{}: not the repository's configs/ folder (run from the repository root, or give --configs)",
         a.configs.display()
     );
-    let tools = Tools::find()?;
+    let tools = Tools::find(a.what != What::Edit)?;
     if matches!(a.what, What::Geometry | What::All) {
         geometry_study::run(&a, &cache, &tools)?;
     }
@@ -140,11 +140,12 @@ pub struct Tools {
 }
 
 impl Tools {
-    fn find() -> Result<Tools> {
+    /// `needs_train`: the study trains a network (all but the editing ablations).
+    fn find(needs_train: bool) -> Result<Tools> {
         let infer = std::env::current_exe().context("locating the infer binary")?;
         let train = infer.with_file_name(format!("train{}", std::env::consts::EXE_SUFFIX));
         anyhow::ensure!(
-            train.is_file(),
+            train.is_file() || !needs_train,
             "{}: the `train` binary is not built next to infer; build both with \
              `cargo build --release -p r2e2r-edit -p r2e2r-train`",
             train.display()
