@@ -6,8 +6,9 @@
 
 use crate::error::{DataError, Result};
 use ffmpeg_next as ff;
+use std::mem::ManuallyDrop;
 use std::path::Path;
-use std::sync::Once;
+use std::sync::{Mutex, MutexGuard, Once};
 
 /// An RGB24 frame, row-major, 3 bytes a pixel.
 #[derive(Clone, Debug, PartialEq)]
@@ -239,11 +240,23 @@ pub fn read_frames(path: &Path, indices: &[usize]) -> Result<Vec<RgbFrame>> {
 }
 
 /// Streaming encoder into an MP4 file; the file appears under its name only after `finish`.
+/// SVT-AV1 (1.4 on Debian 12, and up to 2.x) keeps process-global state that each encoder's
+/// start writes and each encoder's end frees (its CPU-topology pointer, the tables it fills at
+/// start) without a lock: encoders started and closed on several threads at once crashed the
+/// process (SIGSEGV; `data/tests/av1_threads.rs`). Their start (`avcodec_open2`) and their close
+/// (`avcodec_free_context`) hold this lock; frames are encoded concurrently as before.
+fn svt_lock(codec: VideoCodec) -> Option<MutexGuard<'static, ()>> {
+    static SVT: Mutex<()> = Mutex::new(());
+    (codec == VideoCodec::Av1).then(|| SVT.lock().unwrap_or_else(|e| e.into_inner()))
+}
+
 pub struct VideoWriter {
     path: std::path::PathBuf,
     tmp: std::path::PathBuf,
     octx: ff::format::context::Output,
-    enc: ff::encoder::Video,
+    /// Closed by `Drop` under `svt_lock` when it is an SVT-AV1 encoder.
+    enc: ManuallyDrop<ff::encoder::Video>,
+    codec: VideoCodec,
     scaler: ff::software::scaling::Context,
     width: u32,
     height: u32,
@@ -304,7 +317,11 @@ impl VideoWriter {
                 opts.set("x265-params", "log-level=none");
             }
         }
-        let enc = enc.open_as_with(c, opts).map_err(err)?;
+        let enc = {
+            let _svt = svt_lock(codec);
+            // A failed open frees its context inside the lock too.
+            enc.open_as_with(c, opts).map_err(err)?
+        };
         ost.set_parameters(&enc);
         octx.write_header().map_err(err)?;
         let scaler = ff::software::scaling::Context::get(
@@ -317,7 +334,8 @@ impl VideoWriter {
             ff::software::scaling::Flags::BILINEAR,
         )
         .map_err(err)?;
-        Ok(VideoWriter { path: path.into(), tmp, octx, enc, scaler, width, height, next_pts: 0, time_base })
+        let enc = ManuallyDrop::new(enc);
+        Ok(VideoWriter { path: path.into(), tmp, octx, enc, codec, scaler, width, height, next_pts: 0, time_base })
     }
 
     fn drain(&mut self) -> Result<()> {
@@ -368,12 +386,22 @@ impl VideoWriter {
 
 impl Drop for VideoWriter {
     fn drop(&mut self) {
-        // A writer dropped without `finish` leaves nothing behind; an encoder that was fed
-        // frames is flushed first (SVT-AV1 waits for its end of stream when closed).
-        if self.next_pts > 0 {
-            let _ = self.enc.send_eof();
+        // A writer dropped without `finish` leaves nothing behind. Its encoder is flushed first:
+        // SVT-AV1 closed before its end of stream hangs in its deinit ("deinit called without
+        // sending EOS!"), and an end of stream sent before any frame hangs waiting for a packet
+        // that never comes; so a writer that got no frame gets one black frame first (its file
+        // is removed below). After `finish`, `send_eof` fails at once and nothing is drained.
+        if self.next_pts == 0 {
+            let _ = self.push(&RgbFrame::new(self.width, self.height));
+        }
+        if self.enc.send_eof().is_ok() {
             let mut pkt = ff::Packet::empty();
             while self.enc.receive_packet(&mut pkt).is_ok() {}
+        }
+        {
+            let _svt = svt_lock(self.codec);
+            // SAFETY: `enc` is dropped here once and never used again.
+            unsafe { ManuallyDrop::drop(&mut self.enc) };
         }
         let _ = std::fs::remove_file(&self.tmp);
     }
