@@ -1,7 +1,8 @@
 //! `infer reproduce --what policy` at a toy size: every step of the table (scripted demos,
 //! their LeRobot subsets, an `infer run` rendering edited demos from their true state, nested
 //! subsets of it, `train policy`, `infer policy-eval`) and the Markdown + CSV + PNG it writes;
-//! a second invocation finds everything done; a bad row is refused.
+//! a second invocation finds everything done; a bad row is refused. A `_seed<S>` row trains the
+//! same data with another training seed.
 
 use std::path::Path;
 use std::process::Command;
@@ -27,7 +28,7 @@ fn reproduce(cache: &Path, rows: &str) -> std::process::Output {
 fn the_policy_table_runs_resumes_and_writes_its_outputs() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
-    let o = reproduce(&cache, "scripted_2,render_1x3,render_1x2");
+    let o = reproduce(&cache, "scripted_2,render_1x3,render_1x2,render_1x2_seed1");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let p = cache.join("policy");
     // The nested subset: render_1x2 holds the first two of the run's three generated demos.
@@ -52,12 +53,22 @@ fn the_policy_table_runs_resumes_and_writes_its_outputs() {
     let docs = cache.join("docs");
     let csv = std::fs::read_to_string(docs.join("policy.csv")).unwrap();
     let names: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
-    assert_eq!(names, ["scripted_2", "render_1x3", "render_1x2"]);
+    assert_eq!(names, ["scripted_2", "render_1x3", "render_1x2", "render_1x2_seed1"]);
     for l in csv.lines().skip(1) {
         let f: Vec<&str> = l.split(',').collect();
-        let (k, n): (usize, usize) = (f[4].parse().unwrap(), f[5].parse().unwrap());
+        let (k, n): (usize, usize) = (f[5].parse().unwrap(), f[6].parse().unwrap());
         assert!(n == 2 && k <= n, "{l}");
+        assert_eq!(f[4], if f[0].ends_with("_seed1") { "1" } else { "0" }, "{l}");
     }
+    // The seed repeat: the same data (no LeRobot folder of its own), training seed 1, another
+    // policy.
+    assert!(!p.join("lerobot/render_1x2_seed1").exists());
+    let cfg = |n: &str| std::fs::read_to_string(p.join("runs").join(n).join("config.resolved.toml")).unwrap();
+    let (c0, c1) = (cfg("render_1x2"), cfg("render_1x2_seed1"));
+    assert!(c0.contains("seed = 0") && c1.contains("seed = 1"), "{c1}");
+    assert_eq!(c0.replace("seed = 0", "seed = 1").replace("\"render_1x2\"", "\"render_1x2_seed1\""), c1);
+    let bytes = |n: &str| std::fs::read(p.join("runs").join(n).join("model.bpk")).unwrap();
+    assert_ne!(bytes("render_1x2"), bytes("render_1x2_seed1"), "another seed trains another policy");
     let md = std::fs::read_to_string(docs.join("policy.md")).unwrap();
     assert!(md.contains("| `render_1x3` | 1 scripted + 3 edited, rendered from state |"), "{md}");
     let png = image::open(docs.join("policy.png")).unwrap();
@@ -67,7 +78,7 @@ fn the_policy_table_runs_resumes_and_writes_its_outputs() {
     // Everything is cached: a second run does no step again.
     let before = std::fs::read_to_string(p.join("seconds.json")).unwrap();
     let mtime = std::fs::metadata(p.join("runs/scripted_2/model.bpk")).unwrap().modified().unwrap();
-    let o = reproduce(&cache, "scripted_2,render_1x3,render_1x2");
+    let o = reproduce(&cache, "scripted_2,render_1x3,render_1x2,render_1x2_seed1");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(std::fs::read_to_string(p.join("seconds.json")).unwrap(), before);
     assert_eq!(std::fs::metadata(p.join("runs/scripted_2/model.bpk")).unwrap().modified().unwrap(), mtime);

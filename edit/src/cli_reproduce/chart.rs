@@ -69,7 +69,8 @@ pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTree
         res.first().map_or(0, |r| r.layouts)
     );
     md += "| row | training demonstrations | successes | rate | 95 % interval | grasps | paper |\n|---|---|---|---|---|---|---|\n";
-    let mut csv = String::from("row,kind,scripted,generated,successes,layouts,rate,wilson_lo,wilson_hi,grasps,paper\n");
+    let mut csv =
+        String::from("row,kind,scripted,generated,seed,successes,layouts,rate,wilson_lo,wilson_hi,grasps,paper\n");
     for (r, x) in rows.iter().zip(&res) {
         md += &format!(
             "| `{}` | {} | {}/{} | {} | {}–{} | {} | {} |\n",
@@ -84,11 +85,12 @@ pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTree
             paper(r)
         );
         csv += &format!(
-            "{},{:?},{},{},{},{},{:.4},{:.4},{:.4},{},{}\n",
+            "{},{:?},{},{},{},{},{},{:.4},{:.4},{:.4},{},{}\n",
             r.name,
             r.kind,
             r.scripted,
             r.generated,
+            r.seed,
             x.successes,
             x.layouts,
             x.rate(),

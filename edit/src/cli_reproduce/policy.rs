@@ -8,7 +8,8 @@
 //! `render_<k>x<N>` — the same with each edited frame rendered by the synthetic world from its
 //! true state (editing quality without video quality). Generated rows of one kind and source
 //! count share one `infer run`; smaller N are its first N demos (layouts interleaved over the
-//! sources), so the generation-count curve is nested.
+//! sources), so the generation-count curve is nested. A suffix `_seed<S>` trains the same row's
+//! data with training seed S (`run.seed`; 0 without the suffix): training-seed repeats.
 
 use super::{ReproduceArgs, Runner, Step, Tools};
 use anyhow::{Context, Result};
@@ -60,12 +61,20 @@ pub struct Row {
     /// Scripted demos in the training set (the sources of a generated row).
     pub scripted: usize,
     pub generated: usize,
+    /// The policy's training seed (`run.seed`).
+    pub seed: u64,
 }
 
 impl Row {
     pub fn parse(s: &str) -> Result<Row> {
-        let bad = || anyhow::anyhow!("row `{s}`: expected scripted_<N>, model_<k>x<N> or render_<k>x<N>");
-        let (kind, rest) = s.split_once('_').ok_or_else(bad)?;
+        let bad = || {
+            anyhow::anyhow!("row `{s}`: expected scripted_<N>, model_<k>x<N> or render_<k>x<N>, optionally _seed<S>")
+        };
+        let (base, seed) = match s.rsplit_once("_seed") {
+            Some((b, k)) => (b, k.parse::<u64>().ok().filter(|&k| k > 0).ok_or_else(bad)?),
+            None => (s, 0),
+        };
+        let (kind, rest) = base.split_once('_').ok_or_else(bad)?;
         let num = |x: &str| x.parse::<usize>().ok().filter(|&n| n > 0).ok_or_else(bad);
         let (kind, scripted, generated) = match kind {
             "scripted" => (Kind::Scripted, num(rest)?, 0),
@@ -75,15 +84,21 @@ impl Row {
             }
             _ => return Err(bad()),
         };
-        Ok(Row { name: s.to_string(), kind, scripted, generated })
+        Ok(Row { name: s.to_string(), kind, scripted, generated, seed })
+    }
+
+    /// The name of the row's data (shared by its training-seed repeats).
+    pub fn data_name(&self) -> &str {
+        self.name.rsplit_once("_seed").map_or(&self.name, |(b, _)| b)
     }
 
     pub fn label(&self) -> String {
-        match self.kind {
+        let data = match self.kind {
             Kind::Scripted => format!("{} scripted", self.scripted),
             Kind::Model => format!("{} scripted + {} generated (video model)", self.scripted, self.generated),
             Kind::Render => format!("{} scripted + {} edited, rendered from state", self.scripted, self.generated),
-        }
+        };
+        if self.seed == 0 { data } else { format!("{data}; training seed {}", self.seed) }
     }
 }
 
@@ -188,9 +203,9 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
             let (name, _) = gen_run(&rows, r.kind, r.scripted);
             let run = c.p(&format!("gen/{name}"));
             let eps = first_generated(&run, r.generated)?.join(",");
-            let out = c.p(&format!("lerobot/{}", r.name));
+            let out = c.p(&format!("lerobot/{}", r.data_name()));
             c.step(
-                &format!("lerobot_{}", r.name),
+                &format!("lerobot_{}", r.data_name()),
                 out.join("meta/info.json"),
                 &tools.infer,
                 to_lerobot(&run.join("agibot"), &eps, &out),
@@ -210,6 +225,9 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
             "--set".into(),
             format!("run.name={:?}", r.name),
         ];
+        if r.seed != 0 {
+            args.extend(["--set".into(), format!("run.seed={}", r.seed)]);
+        }
         args.extend(steps.iter().cloned());
         if run_dir.join("checkpoints").exists() {
             args.extend(["--resume".into(), s(&run_dir)]);
@@ -262,10 +280,18 @@ mod tests {
     #[test]
     fn rows_parse_and_share_their_generation_runs() {
         let rows: Vec<Row> = TABLE.iter().map(|n| Row::parse(n).unwrap()).collect();
-        assert_eq!(rows[4], Row { name: "model_2x200".into(), kind: Kind::Model, scripted: 2, generated: 200 });
+        assert_eq!(
+            rows[4],
+            Row { name: "model_2x200".into(), kind: Kind::Model, scripted: 2, generated: 200, seed: 0 }
+        );
+        let r = Row::parse("render_1x50_seed3").unwrap();
+        assert_eq!((r.kind, r.scripted, r.generated, r.seed, r.data_name()), (Kind::Render, 1, 50, 3, "render_1x50"));
+        assert!(r.label().ends_with("training seed 3"));
         assert_eq!(gen_run(&rows, Kind::Render, 1), ("render_1x400".into(), 400));
         assert_eq!(gen_run(&rows, Kind::Model, 5), ("model_5x40".into(), 40));
-        for bad in ["scripted", "scripted_0", "model_2", "render_ax3", "video_1x2"] {
+        for bad in
+            ["scripted", "scripted_0", "model_2", "render_ax3", "video_1x2", "scripted_5_seed0", "scripted_5_seedx"]
+        {
             assert!(Row::parse(bad).is_err(), "{bad}");
         }
     }
