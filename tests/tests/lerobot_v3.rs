@@ -169,7 +169,8 @@ fn bad_episodes_are_refused_and_nothing_is_left_behind() {
 }
 
 /// Our reader (`data::lerobot::read`) on what both writers wrote, files rolled over or not:
-/// episodes, tasks, state and action exactly, every frame within the codec's error.
+/// episodes, tasks, state and action exactly, every frame within the codec's error; the bulk
+/// reads (`rows_all`, `frames_all`) equal the per-episode ones.
 #[test]
 fn our_reader_reads_both_versions_back() {
     use data::lerobot::V2Writer;
@@ -208,6 +209,14 @@ fn our_reader_reads_both_versions_back() {
                     assert!(err <= 8, "{}: episode {e} {cam} frame {t}: {got:?} vs {want:?}", root.display());
                 }
             }
+        }
+        // The bulk reads (each file once) equal the per-episode ones.
+        let rows: Vec<_> = (0..2).map(|e| d.rows(e).unwrap()).collect();
+        assert_eq!(d.rows_all().unwrap(), rows, "{}", root.display());
+        for cam in CAMS {
+            let key = format!("observation.images.{cam}");
+            let each: Vec<_> = (0..2).map(|e| d.frames(e, &key).unwrap()).collect();
+            assert!(d.frames_all(&key).unwrap() == each, "{}: {key}", root.display());
         }
     }
 }

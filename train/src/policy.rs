@@ -79,10 +79,11 @@ fn load_data(cfg: &PolicyTrainConfig) -> Result<Episodes, crate::error::TrainErr
     let mut e = Episodes { images: vec![], state: vec![], action: vec![], size: (0, 0) };
     for root in &cfg.data.datasets {
         let d = Dataset::open(Path::new(root))?;
-        for k in 0..d.episodes.len() {
-            let (s, a) = d.rows(k)?;
-            let views: Vec<Vec<data::video::RgbFrame>> =
-                cfg.data.cameras.iter().map(|c| d.frames(k, c)).collect::<data::Result<_>>()?;
+        // Each file read once for all its episodes.
+        let mut cams: Vec<Vec<Vec<data::video::RgbFrame>>> =
+            cfg.data.cameras.iter().map(|c| d.frames_all(c)).collect::<data::Result<_>>()?;
+        for (k, (s, a)) in d.rows_all()?.into_iter().enumerate() {
+            let views: Vec<Vec<data::video::RgbFrame>> = cams.iter_mut().map(|c| std::mem::take(&mut c[k])).collect();
             let (w, h) = (views[0][0].width as usize, views[0][0].height as usize);
             if e.size == (0, 0) {
                 e.size = (h, w);

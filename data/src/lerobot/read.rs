@@ -240,53 +240,94 @@ impl Dataset {
 
     /// `observation.state` and `action` of episode `e` (its position in `episodes`).
     pub fn rows(&self, e: usize) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
-        let ep = &self.episodes[e];
-        let (mut s, mut a) = (vec![], vec![]);
-        for b in read_parquet(&ep.data)? {
-            let idx = i64s(&b, "episode_index", &ep.data)?;
-            let (bs, ba) = (vectors(&b, "observation.state", &ep.data)?, vectors(&b, "action", &ep.data)?);
-            for (r, &i) in idx.iter().enumerate() {
-                if i as usize == ep.index {
-                    s.push(bs[r].clone());
-                    a.push(ba[r].clone());
+        Ok(self.rows_of(&[e])?.remove(0))
+    }
+
+    /// `rows` of every episode, each data file read once (`rows` per episode reads a file
+    /// holding n episodes n times).
+    pub fn rows_all(&self) -> Result<Vec<(Vec<Vec<f32>>, Vec<Vec<f32>>)>> {
+        self.rows_of(&(0..self.episodes.len()).collect::<Vec<_>>())
+    }
+
+    fn rows_of(&self, eps: &[usize]) -> Result<Vec<(Vec<Vec<f32>>, Vec<Vec<f32>>)>> {
+        let mut out = vec![(vec![], vec![]); eps.len()];
+        let mut files: Vec<&Path> = eps.iter().map(|&e| self.episodes[e].data.as_path()).collect();
+        files.sort();
+        files.dedup();
+        for file in files {
+            for b in read_parquet(file)? {
+                let idx = i64s(&b, "episode_index", file)?;
+                let (bs, ba) = (vectors(&b, "observation.state", file)?, vectors(&b, "action", file)?);
+                for (r, &i) in idx.iter().enumerate() {
+                    let hit =
+                        eps.iter().position(|&e| self.episodes[e].index == i as usize && self.episodes[e].data == file);
+                    if let Some(k) = hit {
+                        out[k].0.push(bs[r].clone());
+                        out[k].1.push(ba[r].clone());
+                    }
                 }
             }
         }
-        if s.len() != ep.length {
-            return Err(DataError::LengthMismatch {
-                path: ep.data.clone(),
-                field: format!("rows of episode {}", ep.index),
-                got: s.len(),
-                reference: "the episode table's length".into(),
-                expected: ep.length,
-            });
+        for (k, &e) in eps.iter().enumerate() {
+            let ep = &self.episodes[e];
+            if out[k].0.len() != ep.length {
+                return Err(DataError::LengthMismatch {
+                    path: ep.data.clone(),
+                    field: format!("rows of episode {}", ep.index),
+                    got: out[k].0.len(),
+                    reference: "the episode table's length".into(),
+                    expected: ep.length,
+                });
+            }
         }
-        Ok((s, a))
+        Ok(out)
     }
 
     /// Every frame of episode `e` from video `key`.
     pub fn frames(&self, e: usize, key: &str) -> Result<Vec<RgbFrame>> {
-        let ep = &self.episodes[e];
-        let (_, path, from) = ep
-            .videos
-            .iter()
-            .find(|v| v.0 == key)
-            .ok_or_else(|| DataError::invalid(&self.root, format!("no video feature `{key}`")))?;
-        let mut out = Vec::with_capacity(ep.length);
-        crate::video::decode_each(path, |i, f| {
-            if i >= *from {
-                out.push(f);
+        Ok(self.frames_of(&[e], key)?.remove(0))
+    }
+
+    /// `frames` of every episode, each video file decoded once (`frames` per episode decodes a
+    /// file holding n episodes from its start n times: 400 generated demos took 12 min to load).
+    pub fn frames_all(&self, key: &str) -> Result<Vec<Vec<RgbFrame>>> {
+        self.frames_of(&(0..self.episodes.len()).collect::<Vec<_>>(), key)
+    }
+
+    fn frames_of(&self, eps: &[usize], key: &str) -> Result<Vec<Vec<RgbFrame>>> {
+        let mut spans = vec![];
+        for &e in eps {
+            let ep = &self.episodes[e];
+            let (_, path, from) = ep
+                .videos
+                .iter()
+                .find(|v| v.0 == key)
+                .ok_or_else(|| DataError::invalid(&self.root, format!("no video feature `{key}`")))?;
+            spans.push((path.as_path(), *from, ep.length));
+        }
+        let mut out: Vec<Vec<RgbFrame>> = spans.iter().map(|s| Vec::with_capacity(s.2)).collect();
+        let mut files: Vec<&Path> = spans.iter().map(|s| s.0).collect();
+        files.sort();
+        files.dedup();
+        for file in files {
+            let end = spans.iter().filter(|s| s.0 == file).map(|s| s.1 + s.2).max().unwrap_or(0);
+            crate::video::decode_each(file, |i, f| {
+                if let Some(k) = spans.iter().position(|s| s.0 == file && (s.1..s.1 + s.2).contains(&i)) {
+                    out[k].push(f);
+                }
+                i + 1 < end
+            })?;
+        }
+        for (k, &e) in eps.iter().enumerate() {
+            if out[k].len() != spans[k].2 {
+                return Err(DataError::LengthMismatch {
+                    path: spans[k].0.to_path_buf(),
+                    field: format!("frames of episode {}", self.episodes[e].index),
+                    got: out[k].len(),
+                    reference: "the episode table's length".into(),
+                    expected: spans[k].2,
+                });
             }
-            out.len() < ep.length
-        })?;
-        if out.len() != ep.length {
-            return Err(DataError::LengthMismatch {
-                path: path.clone(),
-                field: format!("frames of episode {}", ep.index),
-                got: out.len(),
-                reference: "the episode table's length".into(),
-                expected: ep.length,
-            });
         }
         Ok(out)
     }
