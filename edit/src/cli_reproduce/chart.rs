@@ -209,7 +209,7 @@ fn comparisons(rows: &[Row], res: &[Result1]) -> String {
 
 /// Horizontal bars (success rate) with 95 % interval whiskers, one row per table row.
 fn chart(rows: &[Row], res: &[Result1]) -> RgbImage {
-    let (label_w, bar_w, row_h, top) = (300u32, 320u32, 18u32, 24u32);
+    let (label_w, bar_w, row_h, top) = (230u32, 320u32, 18u32, 24u32);
     let h = top + row_h * rows.len() as u32 + 24;
     let mut img = RgbImage::from_pixel(label_w + bar_w + 20, h, Rgb([255, 255, 255]));
     let (black, grey) = (Rgb([0, 0, 0]), Rgb([150, 150, 150]));
@@ -227,7 +227,7 @@ fn chart(rows: &[Row], res: &[Result1]) -> RgbImage {
             Kind::Model => Rgb([220, 110, 30]),
             Kind::Render => Rgb([40, 110, 200]),
         };
-        let label: String = r.label().chars().take(48).collect();
+        let label = r.short_label();
         text(&mut img, 6, y + 5, &label, black);
         rect(&mut img, (label_w, y + 3), (x_of(x.rate()) as u32 + 1, y + row_h - 3), colour);
         let ym = (y + row_h / 2) as f64;

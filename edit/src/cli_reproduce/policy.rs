@@ -24,7 +24,7 @@ const TASK: &str = "9001";
 const POLICY_SIZE: [u32; 2] = [64, 48];
 
 /// The table's rows, in order: Table 1's (scripted 10/20/50; 1/2/5 sources + 200), the
-/// rendered row, and the generation-count curve.
+/// rendered row, the generation-count curve, and training-seed repeats of the curve.
 pub const TABLE: &[&str] = &[
     "scripted_10",
     "scripted_20",
@@ -36,6 +36,9 @@ pub const TABLE: &[&str] = &[
     "render_1x50",
     "render_1x100",
     "render_1x400",
+    "render_1x50_seed1",
+    "render_1x200_seed1",
+    "render_1x400_seed1",
 ];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -85,6 +88,16 @@ impl Row {
             _ => return Err(bad()),
         };
         Ok(Row { name: s.to_string(), kind, scripted, generated, seed })
+    }
+
+    /// A label short enough for the chart (`label` cut at 48 characters lost the seed).
+    pub fn short_label(&self) -> String {
+        let data = match self.kind {
+            Kind::Scripted => format!("{} scripted", self.scripted),
+            Kind::Model => format!("{} + {} generated, video model", self.scripted, self.generated),
+            Kind::Render => format!("{} + {} edited, rendered", self.scripted, self.generated),
+        };
+        if self.seed == 0 { data } else { format!("{data}, seed {}", self.seed) }
     }
 
     /// The name of the row's data (shared by its training-seed repeats).
@@ -287,6 +300,7 @@ mod tests {
         let r = Row::parse("render_1x50_seed3").unwrap();
         assert_eq!((r.kind, r.scripted, r.generated, r.seed, r.data_name()), (Kind::Render, 1, 50, 3, "render_1x50"));
         assert!(r.label().ends_with("training seed 3"));
+        assert_eq!(r.short_label(), "1 + 50 edited, rendered, seed 3");
         assert_eq!(gen_run(&rows, Kind::Render, 1), ("render_1x400".into(), 400));
         assert_eq!(gen_run(&rows, Kind::Model, 5), ("model_5x40".into(), 40));
         for bad in
