@@ -239,7 +239,6 @@ pub fn read_frames(path: &Path, indices: &[usize]) -> Result<Vec<RgbFrame>> {
         .collect()
 }
 
-/// Streaming encoder into an MP4 file; the file appears under its name only after `finish`.
 /// SVT-AV1 (1.4 on Debian 12, and up to 2.x) keeps process-global state that each encoder's
 /// start writes and each encoder's end frees (its CPU-topology pointer, the tables it fills at
 /// start) without a lock: encoders started and closed on several threads at once crashed the
@@ -250,6 +249,7 @@ fn svt_lock(codec: VideoCodec) -> Option<MutexGuard<'static, ()>> {
     (codec == VideoCodec::Av1).then(|| SVT.lock().unwrap_or_else(|e| e.into_inner()))
 }
 
+/// Streaming encoder into an MP4 file; the file appears under its name only after `finish`.
 pub struct VideoWriter {
     path: std::path::PathBuf,
     tmp: std::path::PathBuf,
@@ -377,6 +377,10 @@ impl VideoWriter {
 
     /// Flush the encoder, write the trailer and move the file into place.
     pub fn finish(mut self) -> Result<()> {
+        if self.next_pts == 0 {
+            // An empty stream is no video (and SVT-AV1 would wait forever for its packet).
+            return Err(DataError::video(&self.path, "no frames were written"));
+        }
         self.enc.send_eof().map_err(|e| DataError::video(&self.path, e))?;
         self.drain()?;
         self.octx.write_trailer().map_err(|e| DataError::video(&self.path, e))?;

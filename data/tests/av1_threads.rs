@@ -9,8 +9,8 @@ use data::video::{RgbFrame, VideoCodec, VideoWriter, probe, write_video};
 const THREADS: usize = 8;
 
 /// Many encoders started and closed at once on every thread: the racy part, many times over.
-/// Each writer is dropped unfinished and without a frame, which also once hung SVT-AV1's close
-/// forever (no end of stream sent); it must leave no file.
+/// Each writer gets no frame and is dropped or finished (refused), which once hung SVT-AV1's
+/// close forever; it must leave no file.
 #[test]
 fn av1_encoders_start_and_close_on_many_threads_at_once() {
     let tmp = tempfile::tempdir().unwrap();
@@ -20,8 +20,14 @@ fn av1_encoders_start_and_close_on_many_threads_at_once() {
             s.spawn(move || {
                 for k in 0..60 {
                     let p = dir.join(format!("open_{t}_{k}.mp4"));
-                    drop(VideoWriter::create(&p, VideoCodec::Av1, 64, 64, 30).unwrap());
-                    assert!(!p.exists(), "a writer dropped unfinished leaves nothing");
+                    let w = VideoWriter::create(&p, VideoCodec::Av1, 64, 64, 30).unwrap();
+                    if k % 2 == 0 {
+                        drop(w);
+                    } else {
+                        let e = w.finish().unwrap_err().to_string();
+                        assert!(e.contains("no frames"), "{e}");
+                    }
+                    assert!(!p.exists(), "a writer without frames leaves nothing");
                 }
             });
         }
