@@ -8,6 +8,8 @@ pub mod host;
 pub mod mlp;
 pub mod resize;
 pub mod rope2d;
+#[cfg(feature = "tch")]
+mod tch_sdpa;
 
 pub use attention::{Attention, AttentionConfig};
 pub use block::{Block, BlockConfig, LayerScale};

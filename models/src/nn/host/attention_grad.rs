@@ -21,7 +21,6 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::{Autodiff, Flex};
 use burn::prelude::*;
 use burn::tensor::{DType, TensorPrimitive};
-use std::any::Any;
 use std::sync::Arc;
 
 type AD = Autodiff<Flex>;
@@ -37,15 +36,8 @@ pub fn try_sdpa<B: Backend>(
     if q.dtype() != DType::F32 || k.dtype() != DType::F32 || v.dtype() != DType::F32 {
         return Err((q, k, v));
     }
-    let back = |t: Box<dyn Any>| *t.downcast::<Tensor<B, 4>>().expect("same type");
-    let q = match (Box::new(q) as Box<dyn Any>).downcast::<Tensor<AD, 4>>() {
-        Ok(q) => *q,
-        Err(q) => return Err((back(q), k, v)),
-    };
-    let cast =
-        |t: Tensor<B, 4>| *(Box::new(t) as Box<dyn Any>).downcast::<Tensor<AD, 4>>().expect("B is Autodiff<Flex>");
-    let out = sdpa_autodiff(q, cast(k), cast(v));
-    Ok(*(Box::new(out) as Box<dyn Any>).downcast::<Tensor<B, 3>>().expect("B is Autodiff<Flex>"))
+    let (q, k, v) = super::downcast_qkv::<B, AD>(q, k, v)?;
+    Ok(super::upcast::<AD, B, 3>(sdpa_autodiff(q, k, v)))
 }
 
 /// What the backward needs: the inputs (host buffers), the output and the row statistics.

@@ -39,7 +39,30 @@ fn all_f32<B: Backend>(t: &[&Tensor<B, 4>]) -> bool {
     t.iter().all(|t| t.dtype() == burn::tensor::DType::F32)
 }
 
-type Qkv<B> = (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>);
+pub(crate) type Qkv<B> = (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>);
+
+/// `(q, k, v)` as tensors of backend `T` when `B` is `T` (a safe `Any` downcast); otherwise
+/// handed back unchanged.
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) fn downcast_qkv<B: Backend, T: Backend>(
+    q: Tensor<B, 4>,
+    k: Tensor<B, 4>,
+    v: Tensor<B, 4>,
+) -> Result<Qkv<T>, Qkv<B>> {
+    use std::any::Any;
+    let q = match (Box::new(q) as Box<dyn Any>).downcast::<Tensor<T, 4>>() {
+        Ok(q) => *q,
+        Err(q) => return Err((*q.downcast::<Tensor<B, 4>>().expect("a Tensor<B, 4>"), k, v)),
+    };
+    let cast = |t: Tensor<B, 4>| *(Box::new(t) as Box<dyn Any>).downcast::<Tensor<T, 4>>().expect("B is T");
+    Ok((q, cast(k), cast(v)))
+}
+
+/// The inverse of `downcast_qkv` for a result: `T` is `B`.
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) fn upcast<T: Backend, B: Backend, const D: usize>(t: Tensor<T, D>) -> Tensor<B, D> {
+    *(Box::new(t) as Box<dyn std::any::Any>).downcast::<Tensor<B, D>>().expect("T is B")
+}
 
 /// Attention without autodiff on Flex: q, k `[B, H, N, D]`, v `[B, H, M, Dv]` → `[B, N, H·Dv]`
 /// (token layout, ready for the output projection).
@@ -51,12 +74,22 @@ pub fn sdpa_forward<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4
     Err((q, k, v))
 }
 
-/// Attention on `Autodiff<Flex>` with its own block-wise backward; same layout as `sdpa_forward`.
+/// Attention on `Autodiff<Flex>` with its own block-wise backward, or on `Autodiff<LibTorch>`
+/// with libtorch's (`nn::tch_sdpa`); same layout as `sdpa_forward`.
 pub fn sdpa_autodiff<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Result<Tensor<B, 3>, Qkv<B>> {
     #[cfg(feature = "flex")]
-    if all_f32(&[&q, &k, &v]) {
-        return attention_grad::try_sdpa(q, k, v);
-    }
+    let (q, k, v) = match all_f32(&[&q, &k, &v]) {
+        true => match attention_grad::try_sdpa(q, k, v) {
+            Ok(o) => return Ok(o),
+            Err(t) => t,
+        },
+        false => (q, k, v),
+    };
+    #[cfg(feature = "tch")]
+    let (q, k, v) = match super::tch_sdpa::try_sdpa(q, k, v) {
+        Ok(o) => return Ok(o),
+        Err(t) => t,
+    };
     Err((q, k, v))
 }
 
