@@ -52,9 +52,62 @@ fn paper(r: &Row) -> &'static str {
     }
 }
 
-pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTreeMap<String, f64>) -> Result<()> {
-    let res: Vec<Result1> =
-        rows.iter().map(|r| read_eval(&dir.join("eval").join(&r.name).join("eval.json"))).collect::<Result<_>>()?;
+const CSV_HEADER: &str = "row,kind,scripted,generated,seed,successes,layouts,rate,wilson_lo,wilson_hi,grasps,paper";
+
+/// The rows of an earlier `policy.csv` (what `--merge` keeps).
+fn read_csv(path: &Path) -> Result<Vec<(Row, Result1)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {} (--merge)", path.display()))?;
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or("");
+    anyhow::ensure!(header == CSV_HEADER, "{}: header `{header}`, expected `{CSV_HEADER}`", path.display());
+    let parse = |(i, l): (usize, &str)| -> Result<(Row, Result1)> {
+        let at = format!("{} line {}", path.display(), i + 2);
+        let f: Vec<&str> = l.split(',').collect();
+        anyhow::ensure!(f.len() == 12, "{at}: {} fields, expected 12", f.len());
+        let int = |k: usize, name: &str| f[k].parse::<usize>().with_context(|| format!("{at}: `{name}` = {:?}", f[k]));
+        let float = |k: usize, name: &str| f[k].parse::<f64>().with_context(|| format!("{at}: `{name}` = {:?}", f[k]));
+        let res = Result1 {
+            successes: int(5, "successes")?,
+            layouts: int(6, "layouts")?,
+            grasps: int(10, "grasps")?,
+            lo: float(8, "wilson_lo")?,
+            hi: float(9, "wilson_hi")?,
+        };
+        anyhow::ensure!(res.successes <= res.layouts, "{at}: {} successes of {} layouts", res.successes, res.layouts);
+        Ok((Row::parse(f[0]).with_context(|| at.clone())?, res))
+    };
+    lines.enumerate().filter(|(_, l)| !l.trim().is_empty()).map(parse).collect()
+}
+
+/// This run's rows, and with `merge` the earlier table's other rows, in the study's row order.
+fn table_rows(rows: &[Row], dir: &Path, docs: &Path, merge: bool) -> Result<(Vec<(Row, Result1)>, Vec<String>)> {
+    let mut all: Vec<(Row, Result1)> = rows
+        .iter()
+        .map(|r| Ok((r.clone(), read_eval(&dir.join("eval").join(&r.name).join("eval.json"))?)))
+        .collect::<Result<_>>()?;
+    let mut kept = vec![];
+    if merge {
+        for (r, x) in read_csv(&docs.join("policy.csv"))? {
+            if !rows.iter().any(|q| q.name == r.name) {
+                kept.push(r.name.clone());
+                all.push((r, x));
+            }
+        }
+    }
+    let order = |r: &Row| super::policy::TABLE.iter().position(|t| *t == r.name).unwrap_or(usize::MAX);
+    all.sort_by_key(|(r, _)| order(r));
+    Ok((all, kept))
+}
+
+pub fn write_policy_table(
+    rows: &[Row],
+    dir: &Path,
+    docs: &Path,
+    seconds: &BTreeMap<String, f64>,
+    merge: bool,
+) -> Result<()> {
+    let (table, kept) = table_rows(rows, dir, docs, merge)?;
+    let (rows, res): (Vec<Row>, Vec<Result1>) = table.into_iter().unzip();
     let pct = |x: f64| format!("{:.0} %", 100.0 * x);
     let mut md = String::from("# The policy table (`infer reproduce --what policy`)\n\n");
     md += &format!(
@@ -68,9 +121,14 @@ pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTree
         data::config::git_revision(),
         res.first().map_or(0, |r| r.layouts)
     );
+    if !kept.is_empty() {
+        md += &format!(
+            "Merged (`--merge`): {} kept from the earlier `policy.csv`; the other rows made by this run.\n\n",
+            kept.iter().map(|k| format!("`{k}`")).collect::<Vec<_>>().join(", ")
+        );
+    }
     md += "| row | training demonstrations | successes | rate | 95 % interval | grasps | paper |\n|---|---|---|---|---|---|---|\n";
-    let mut csv =
-        String::from("row,kind,scripted,generated,seed,successes,layouts,rate,wilson_lo,wilson_hi,grasps,paper\n");
+    let mut csv = format!("{CSV_HEADER}\n");
     for (r, x) in rows.iter().zip(&res) {
         md += &format!(
             "| `{}` | {} | {}/{} | {} | {}–{} | {} | {} |\n",
@@ -101,14 +159,15 @@ pub fn write_policy_table(rows: &[Row], dir: &Path, docs: &Path, seconds: &BTree
         );
     }
     md += "\n![success rates with 95 % intervals](policy.png)\n\n## Comparisons\n\n";
-    md += &comparisons(rows, &res);
-    md += "\n## Time per step (wall seconds on the machine that made it)\n\n| step | seconds |\n|---|---|\n";
+    md += &comparisons(&rows, &res);
+    md +=
+        "\n## Time per step of this run (wall seconds on the machine that made it)\n\n| step | seconds |\n|---|---|\n";
     for (k, v) in seconds {
         md += &format!("| `{k}` | {v:.0} |\n");
     }
     write_doc(&docs.join("policy.md"), md.as_bytes())?;
     write_doc(&docs.join("policy.csv"), csv.as_bytes())?;
-    write_png(&docs.join("policy.png"), &chart(rows, &res))?;
+    write_png(&docs.join("policy.png"), &chart(&rows, &res))?;
     println!("{}", md.lines().take(8 + rows.len()).collect::<Vec<_>>().join("\n"));
     Ok(())
 }
@@ -237,4 +296,67 @@ fn chart(rows: &[Row], res: &[Result1]) -> RgbImage {
         }
     }
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn eval(dir: &Path, row: &str, successes: usize, grasps: usize) {
+        let p = dir.join("eval").join(row);
+        std::fs::create_dir_all(&p).unwrap();
+        let v = serde_json::json!({"successes": successes, "layouts": 50, "grasps": grasps, "wilson95": [0.01, 0.5]});
+        std::fs::write(p.join("eval.json"), v.to_string()).unwrap();
+    }
+
+    #[test]
+    fn merge_keeps_the_earlier_rows_and_replaces_this_runs() {
+        let t = tempfile::tempdir().unwrap();
+        let (dir, docs) = (t.path().join("cache"), t.path().join("docs"));
+        let row = |n: &str| Row::parse(n).unwrap();
+        eval(&dir, "scripted_10", 3, 5);
+        eval(&dir, "render_1x50", 30, 34);
+        let none = BTreeMap::new();
+        write_policy_table(&[row("render_1x50"), row("scripted_10")], &dir, &docs, &none, false).unwrap();
+        let first = std::fs::read_to_string(docs.join("policy.csv")).unwrap();
+        // Remade in a later run with a new result, merged: the other row comes from the CSV.
+        std::fs::remove_dir_all(dir.join("eval/scripted_10")).unwrap();
+        eval(&dir, "render_1x50", 29, 33);
+        eval(&dir, "model_1x200", 7, 12);
+        write_policy_table(&[row("model_1x200"), row("render_1x50")], &dir, &docs, &none, true).unwrap();
+        let csv = std::fs::read_to_string(docs.join("policy.csv")).unwrap();
+        let names: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+        assert_eq!(names, ["scripted_10", "model_1x200", "render_1x50"], "the study's row order");
+        assert_eq!(csv.lines().nth(1), first.lines().nth(1), "the kept row, unchanged");
+        assert!(csv.lines().nth(3).unwrap().starts_with("render_1x50,Render,1,50,0,29,50,"));
+        let md = std::fs::read_to_string(docs.join("policy.md")).unwrap();
+        assert!(md.contains("Merged (`--merge`): `scripted_10` kept"), "{md}");
+        // Without --merge the table is this run's rows only.
+        write_policy_table(&[row("model_1x200")], &dir, &docs, &none, false).unwrap();
+        assert_eq!(std::fs::read_to_string(docs.join("policy.csv")).unwrap().lines().count(), 2);
+    }
+
+    #[test]
+    fn a_bad_earlier_table_is_named_with_its_line_and_field() {
+        let t = tempfile::tempdir().unwrap();
+        let (dir, docs) = (t.path().join("cache"), t.path().join("docs"));
+        eval(&dir, "scripted_10", 3, 5);
+        std::fs::create_dir_all(&docs).unwrap();
+        let good = "render_1x50,Render,1,50,0,30,50,0.6,0.46,0.72,34,–";
+        for (body, want) in [
+            (format!("{CSV_HEADER}\n{good}\nscripted_20,Scripted,20,0,0,x,50,0,0,0,7,9/20\n"), "line 3: `successes`"),
+            (format!("{CSV_HEADER}\nscripted_20,Scripted,20\n"), "line 2: 3 fields"),
+            (format!("{CSV_HEADER}\nscripted_20,Scripted,20,0,0,60,50,1,0,1,7,9/20\n"), "60 successes of 50"),
+            (format!("row,kind\n{good}\n"), "header"),
+        ] {
+            std::fs::write(docs.join("policy.csv"), body).unwrap();
+            let rows = [Row::parse("scripted_10").unwrap()];
+            let e = format!("{:#}", write_policy_table(&rows, &dir, &docs, &BTreeMap::new(), true).unwrap_err());
+            assert!(e.contains("policy.csv") && e.contains(want), "{e}");
+        }
+        std::fs::remove_file(docs.join("policy.csv")).unwrap();
+        let rows = [Row::parse("scripted_10").unwrap()];
+        let e = format!("{:#}", write_policy_table(&rows, &dir, &docs, &BTreeMap::new(), true).unwrap_err());
+        assert!(e.contains("policy.csv") && e.contains("--merge"), "{e}");
+    }
 }

@@ -49,6 +49,10 @@ pub struct ReproduceArgs {
     /// Only these rows (`scripted_<N>`, `model_<k>x<N>`, `render_<k>x<N>`); default: the table's.
     #[arg(long, value_delimiter = ',')]
     pub rows: Vec<String>,
+    /// Policy table: keep the rows of the existing `<docs>/policy.csv` that this run does not
+    /// make (this run's rows replace theirs; the table keeps the study's row order).
+    #[arg(long)]
+    pub merge: bool,
     /// Evaluation layouts per row.
     #[arg(long, default_value_t = 50)]
     pub layouts: usize,

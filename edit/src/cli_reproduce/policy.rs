@@ -267,7 +267,7 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         c.step(&format!("eval_{}", r.name), ev.join("eval.json"), &tools.infer, args)?;
     }
     c.0.finish();
-    super::chart::write_policy_table(&rows, &c.0.dir, &a.docs, &c.0.seconds)
+    super::chart::write_policy_table(&rows, &c.0.dir, &a.docs, &c.0.seconds, a.merge)
 }
 
 fn to_lerobot(root: &Path, episodes: &str, out: &Path) -> Vec<String> {
