@@ -74,6 +74,13 @@ fn read_csv(path: &Path) -> Result<Vec<(Row, Result1)>> {
             hi: float(9, "wilson_hi")?,
         };
         anyhow::ensure!(res.successes <= res.layouts, "{at}: {} successes of {} layouts", res.successes, res.layouts);
+        let rate = |x: f64| (0.0..=1.0).contains(&x);
+        anyhow::ensure!(
+            rate(res.lo) && rate(res.hi),
+            "{at}: `wilson_lo`, `wilson_hi` = {}, {} (not in 0…1)",
+            res.lo,
+            res.hi
+        );
         Ok((Row::parse(f[0]).with_context(|| at.clone())?, res))
     };
     lines.enumerate().filter(|(_, l)| !l.trim().is_empty()).map(parse).collect()
@@ -347,6 +354,10 @@ mod tests {
             (format!("{CSV_HEADER}\n{good}\nscripted_20,Scripted,20,0,0,x,50,0,0,0,7,9/20\n"), "line 3: `successes`"),
             (format!("{CSV_HEADER}\nscripted_20,Scripted,20\n"), "line 2: 3 fields"),
             (format!("{CSV_HEADER}\nscripted_20,Scripted,20,0,0,60,50,1,0,1,7,9/20\n"), "60 successes of 50"),
+            (
+                format!("{CSV_HEADER}\nscripted_20,Scripted,20,0,0,3,50,0,NaN,0.2,7,9/20\n"),
+                "`wilson_lo`, `wilson_hi` = NaN",
+            ),
             (format!("row,kind\n{good}\n"), "header"),
         ] {
             std::fs::write(docs.join("policy.csv"), body).unwrap();
