@@ -14,6 +14,24 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+# `--device cuda` (or R2E_TORCH_DEVICE=cuda, as scripts/gpu_check.sh sets it): every tensor and
+# parameter is made on that device (torch's default device), and each timestamp waits for the
+# device's queued work, so a GPU time is the work's and not its launch's.
+DEVICE = os.environ.get("R2E_TORCH_DEVICE", "cpu")
+
+
+def now():
+    if DEVICE.startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter()
+
+
+def use_device(dev):
+    global DEVICE
+    DEVICE = dev
+    torch.set_default_device(dev)
+
+
 
 def rms(x, w, eps):
     return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + eps) * w
@@ -162,7 +180,7 @@ class Dit(nn.Module):
 
 def load_st(path):
     from safetensors.torch import load_file
-    return load_file(path)
+    return load_file(path, device=DEVICE)
 
 
 def check(fx):
@@ -209,9 +227,9 @@ def bench(c, threads, reps):
         f()
         ts = []
         for _ in range(reps):
-            t0 = time.perf_counter()
+            t0 = now()
             f()
-            ts.append((time.perf_counter() - t0) * 1e3)
+            ts.append((now() - t0) * 1e3)
         out[name] = sorted(ts)[len(ts) // 2]
     out["torch"] = torch.__version__
     print(json.dumps(out))
@@ -222,8 +240,10 @@ if __name__ == "__main__":
     ap.add_argument("--check")
     ap.add_argument("--bench")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default=DEVICE, help="cpu (default), cuda, cuda:N")
     ap.add_argument("--reps", type=int, default=5)
     a = ap.parse_args()
+    use_device(a.device)
     if a.check:
         check(a.check)
     if a.bench:

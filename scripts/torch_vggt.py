@@ -14,6 +14,24 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+# `--device cuda` (or R2E_TORCH_DEVICE=cuda, as scripts/gpu_check.sh sets it): every tensor and
+# parameter is made on that device (torch's default device), and each timestamp waits for the
+# device's queued work, so a GPU time is the work's and not its launch's.
+DEVICE = os.environ.get("R2E_TORCH_DEVICE", "cpu")
+
+
+def now():
+    if DEVICE.startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter()
+
+
+def use_device(dev):
+    global DEVICE
+    DEVICE = dev
+    torch.set_default_device(dev)
+
+
 
 def presets(name):
     """A preset name, or a fixture directory (its config.json)."""
@@ -317,13 +335,13 @@ def check(fx):
     cfg = json.load(open(os.path.join(fx, "config.json")))
     m = VGGT(from_fixture(cfg)).eval()
     load(m, os.path.join(fx, "weights.safetensors"))
-    img = load_file(os.path.join(fx, "inputs.safetensors"))["images"][None]
+    img = load_file(os.path.join(fx, "inputs.safetensors"))["images"][None].to(DEVICE)
     ref = load_file(os.path.join(fx, "outputs.safetensors"))
     with torch.no_grad():
         o = m(img)
     worst = 0.0
     for k, got in [("pose_enc", o["pose_enc_list"][-1]), ("depth", o["depth"]), ("depth_conf", o["depth_conf"]), ("world_points", o["world_points"]), ("world_points_conf", o["world_points_conf"])]:
-        r = ref[k]
+        r = ref[k].to(got.device)
         e = ((got - r).abs().max() / r.abs().max()).item()
         worst = max(worst, e)
         print(f"{k}: max abs err / max |ref| = {e:.2e}")
@@ -332,6 +350,9 @@ def check(fx):
 
 
 def peak_mib():
+    """Peak memory: the process's resident set on a CPU, the allocator's peak on a GPU."""
+    if DEVICE.startswith("cuda"):
+        return torch.cuda.max_memory_allocated() / 2**20
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -345,16 +366,16 @@ def bench(name, views, h, w, reps, backward):
         m(x)
         t = []
         for _ in range(reps):
-            t0 = time.perf_counter(); m(x); t.append(time.perf_counter() - t0)
+            t0 = now(); m(x); t.append(now() - t0)
         rows["fwd_ms"] = 1e3 * sorted(t)[len(t) // 2]
     if backward:
         m.train()
         t = []
         for _ in range(max(1, reps - 1) + 1):
-            t0 = time.perf_counter()
+            t0 = now()
             o = m(x)
             (o["depth"].mean() + o["pose_enc_list"][-1].mean()).backward()
-            t.append(time.perf_counter() - t0)
+            t.append(now() - t0)
             m.zero_grad(set_to_none=True)
         t = t[1:]
         rows["fwd_bwd_ms"] = 1e3 * sorted(t)[len(t) // 2]
@@ -383,7 +404,7 @@ def train_step(name, views, h, w, reps):
     step()
     t = []
     for _ in range(reps):
-        t0 = time.perf_counter(); step(); t.append(time.perf_counter() - t0)
+        t0 = now(); step(); t.append(now() - t0)
     ms = 1e3 * sorted(t)[len(t) // 2]
     print(json.dumps(dict(config=name, views=views, h=h, w=w, threads=torch.get_num_threads(), step_ms=ms, samples_per_s=1e3 / ms, peak_mib=peak_mib())), flush=True)
 
@@ -398,7 +419,7 @@ def parts(name, views, h, w, reps):
         f()
         t = []
         for _ in range(reps):
-            t0 = time.perf_counter(); f(); t.append(time.perf_counter() - t0)
+            t0 = now(); f(); t.append(now() - t0)
         return 1e3 * sorted(t)[len(t) // 2]
 
     with torch.no_grad():
@@ -424,8 +445,10 @@ if __name__ == "__main__":
     ap.add_argument("--w", type=int, default=518)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default=DEVICE, help="cpu (default), cuda, cuda:N")
     ap.add_argument("--no-backward", action="store_true")
     a = ap.parse_args()
+    use_device(a.device)
     torch.set_num_threads(a.threads)
     if a.check:
         check(a.check)
