@@ -24,9 +24,49 @@ pub const NAME: &str = "flex";
 
 pub type Train = burn::backend::Autodiff<Inner>;
 
-/// The default device of backend `B`.
-pub fn device<B: burn::prelude::Backend>() -> B::Device {
-    Default::default()
+/// The device of the compiled-in backend (`Inner` or `Train`, which share it): its default —
+/// flex: the CPU; wgpu: the best adapter (lavapipe on a CPU-only machine); cuda: GPU 0 — except
+/// that `tch` takes GPU 0 when libtorch sees one (burn-tch's default is the CPU, which left a
+/// GPU idle), and `R2E_DEVICE` (`cpu`, `cuda` or `cuda:N`) picks one on `tch` and `cuda`.
+pub fn device<B>() -> B::Device
+where
+    B: burn::tensor::backend::BackendTypes<Device = burn::tensor::Device<Inner>>,
+{
+    let want = std::env::var("R2E_DEVICE").ok();
+    #[cfg(feature = "cuda")]
+    if let Some(w) = want.as_deref() {
+        return burn::backend::cuda::CudaDevice { index: cuda_index(w).unwrap_or_else(|| bad_device(w)) };
+    }
+    #[cfg(all(feature = "tch", not(feature = "cuda")))]
+    {
+        use burn::backend::libtorch::LibTorchDevice;
+        return match want.as_deref() {
+            Some("cpu") => LibTorchDevice::Cpu,
+            Some(w) => LibTorchDevice::Cuda(cuda_index(w).unwrap_or_else(|| bad_device(w))),
+            None if tch::Cuda::is_available() => LibTorchDevice::Cuda(0),
+            None => LibTorchDevice::Cpu,
+        };
+    }
+    #[allow(unreachable_code)]
+    {
+        let _ = want;
+        Default::default()
+    }
+}
+
+/// `cuda` → 0, `cuda:N` → N.
+#[cfg_attr(not(any(feature = "cuda", feature = "tch")), allow(dead_code))]
+fn cuda_index(s: &str) -> Option<usize> {
+    match s.strip_prefix("cuda") {
+        Some("") => Some(0),
+        Some(n) => n.strip_prefix(':').and_then(|n| n.parse().ok()),
+        None => None,
+    }
+}
+
+#[cfg(any(feature = "cuda", feature = "tch"))]
+fn bad_device(w: &str) -> ! {
+    panic!("R2E_DEVICE={w:?}: expected cpu (tch only), cuda or cuda:N")
 }
 
 /// `n` devices of backend `B` for data parallelism: GPUs 0..n on CUDA / WGPU / LibTorch-CUDA;
@@ -38,7 +78,7 @@ pub fn devices(n: usize) -> Vec<burn::tensor::Device<Train>> {
     return (0..n).map(|index| burn::backend::cuda::CudaDevice { index }).collect();
     #[cfg(all(feature = "tch", not(feature = "cuda")))]
     return if n == 1 {
-        vec![Default::default()]
+        vec![device::<Train>()]
     } else {
         (0..n).map(burn::backend::libtorch::LibTorchDevice::Cuda).collect()
     };
@@ -50,4 +90,16 @@ pub fn devices(n: usize) -> Vec<burn::tensor::Device<Train>> {
     };
     #[cfg(not(any(feature = "cuda", feature = "tch", feature = "wgpu")))]
     return vec![Default::default(); n];
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn r2e_device_names_parse() {
+        assert_eq!(super::cuda_index("cuda"), Some(0));
+        assert_eq!(super::cuda_index("cuda:3"), Some(3));
+        for bad in ["cuda:", "cuda:x", "gpu", "cpu", "cuda3"] {
+            assert_eq!(super::cuda_index(bad), None, "{bad}");
+        }
+    }
 }
