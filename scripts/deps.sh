@@ -15,6 +15,8 @@
 #
 #   bash scripts/deps.sh            install what is missing
 #   bash scripts/deps.sh --lerobot  also the LeRobot venv (what scripts/test.sh uses)
+#   bash scripts/deps.sh --vulkan   also Mesa's lavapipe (a Vulkan driver on the CPU) and the Vulkan
+#                                   loader, for the wgpu parity tests (scripts/wgpu_parity.sh)
 #   bash scripts/deps.sh --dry-run  print the packages that would be installed (one line), install nothing
 #
 # R2E_DEPS_ROOT=DIR makes every check look under DIR instead of / (library folders, pkg-config
@@ -22,11 +24,13 @@
 set -euo pipefail
 dry=0
 lerobot=0
+vulkan=0
 for a in "$@"; do
   case "$a" in
     --dry-run) dry=1 ;;
     --lerobot) lerobot=1 ;;
-    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot)" >&2; exit 2 ;;
+    --vulkan) vulkan=1 ;;
+    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot, --vulkan)" >&2; exit 2 ;;
   esac
 done
 root="${R2E_DEPS_ROOT:-}"
@@ -82,6 +86,12 @@ else
 fi
 have_pkgconfig_modules || need+=(libavcodec-dev libavformat-dev libavutil-dev libswscale-dev)
 { have_libclang && have_clang_headers; } || need+=(libclang-dev)
+if [ "$vulkan" -eq 1 ]; then
+  # lavapipe's ICD manifest (mesa-vulkan-drivers) and the loader wgpu opens (libvulkan1).
+  compgen -G "$root/usr/share/vulkan/icd.d/lvp_icd*.json" >/dev/null || need+=(mesa-vulkan-drivers)
+  compgen -G "$root/usr/lib/*/libvulkan.so.1" >/dev/null || compgen -G "$root/usr/lib/libvulkan.so.1" >/dev/null ||
+    need+=(libvulkan1)
+fi
 if [ -z "$root" ]; then
   python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need+=(python3-venv)
 fi

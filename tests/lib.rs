@@ -9,6 +9,24 @@ mod fixtures;
 mod lerobot;
 pub use lerobot::{lerobot_doctor, lerobot3_python, run_script};
 
+/// The backend of the fixture parity tests: the one `models::backend` picks from this crate's
+/// features (flex by default; `--features wgpu|cuda|tch` run the same tests there).
+pub type B = models::backend::Inner;
+
+/// The device of the parity tests: `models::backend::device` (wgpu: the best adapter, lavapipe
+/// on a CPU; cuda: GPU 0; tch: GPU 0 if libtorch sees one; `R2E_DEVICE` overrides).
+/// `R2E_EXPECT_BACKEND` (set by `scripts/wgpu_parity.sh` and `scripts/gpu_check.sh`) must name
+/// the backend these tests were built for, so a feature mix-up cannot pass on flex unseen.
+pub fn device() -> burn::tensor::Device<B> {
+    if let Ok(want) = std::env::var("R2E_EXPECT_BACKEND") {
+        assert_eq!(BACKEND, want, "R2E_EXPECT_BACKEND={want}, but these tests were built for {BACKEND}");
+    }
+    models::backend::device::<B>()
+}
+
+/// The name of [`B`], for messages.
+pub const BACKEND: &str = models::backend::NAME;
+
 /// The parity fixtures: `$R2E_FIXTURES`, default `../shared/fixtures` beside the workspace.
 /// A missing folder is a test failure, never a skip.
 pub fn fixtures_dir() -> PathBuf {

@@ -6,9 +6,18 @@ use std::path::Path;
 use std::process::Command;
 
 fn dry_run(root: &Path) -> Vec<String> {
+    dry_run_with(root, &[])
+}
+
+fn dry_run_with(root: &Path, extra: &[&str]) -> Vec<String> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/deps.sh");
-    let out =
-        Command::new("bash").arg(&script).arg("--dry-run").env("R2E_DEPS_ROOT", root).output().expect("bash runs");
+    let out = Command::new("bash")
+        .arg(&script)
+        .arg("--dry-run")
+        .args(extra)
+        .env("R2E_DEPS_ROOT", root)
+        .output()
+        .expect("bash runs");
     assert!(out.status.success(), "deps.sh --dry-run failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).split_whitespace().map(String::from).collect()
 }
@@ -64,4 +73,19 @@ fn a_complete_root_needs_nothing_and_each_missing_piece_is_named() {
     std::fs::remove_file(r.join("usr/lib/llvm-14/lib/libclang.so.1")).unwrap();
     touch(r, "usr/lib/x86_64-linux-gnu/libclang-14.so.1", "");
     assert!(dry_run(r).is_empty(), "libclang-N.so.N is one of bindgen's names");
+}
+
+#[test]
+fn vulkan_asks_for_lavapipe_and_the_loader_until_both_are_there() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let vk = |r: &Path| -> Vec<String> {
+        dry_run_with(r, &["--vulkan"]).into_iter().filter(|p| p.contains("vulkan")).collect()
+    };
+    assert_eq!(vk(r), vec!["mesa-vulkan-drivers", "libvulkan1"]);
+    assert!(dry_run(r).iter().all(|p| !p.contains("vulkan")), "asked for Vulkan without --vulkan");
+    touch(r, "usr/share/vulkan/icd.d/lvp_icd.x86_64.json", "{}");
+    assert_eq!(vk(r), vec!["libvulkan1"]);
+    touch(r, "usr/lib/x86_64-linux-gnu/libvulkan.so.1", "");
+    assert!(vk(r).is_empty(), "{:?}", vk(r));
 }

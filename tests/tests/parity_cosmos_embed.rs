@@ -5,18 +5,17 @@
 //! blocks and the output head, not built here yet, may be unused). Sizes from config.json and the
 //! tensors. Tolerance 1e-5 of each tensor's scale.
 
-use burn::backend::Flex;
 use burn::prelude::*;
 use models::videogen::embed::{EmbedConfig, KEYS};
-use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+use r2e2r_tests::{B, device, fixture_dirs, read_tensor, rel_max_err};
 
-fn tensor<const D: usize>(path: &std::path::Path, name: &str) -> Tensor<Flex, D> {
+fn tensor<const D: usize>(path: &std::path::Path, name: &str) -> Tensor<B, D> {
     let (s, v) = read_tensor(path, name);
     let dims: [usize; D] = s.try_into().unwrap_or_else(|s: Vec<usize>| panic!("{name}: rank {}", s.len()));
-    Tensor::<Flex, 1>::from_floats(v.as_slice(), &Default::default()).reshape(dims)
+    Tensor::<B, 1>::from_floats(v.as_slice(), &device()).reshape(dims)
 }
 
-fn host<const D: usize>(t: Tensor<Flex, D>) -> (Vec<usize>, Vec<f32>) {
+fn host<const D: usize>(t: Tensor<B, D>) -> (Vec<usize>, Vec<f32>) {
     (t.dims().to_vec(), t.into_data().to_vec::<f32>().unwrap())
 }
 
@@ -36,8 +35,8 @@ fn patch_time_and_view_embeddings_match_the_reference() {
             concat_padding_mask: cfg["concat_padding_mask"].as_bool().unwrap(),
             views: cfg["use_view_embed"].as_bool().unwrap().then_some(views),
         };
-        let dev = Default::default();
-        let mut emb = ec.init::<Flex>(&dev);
+        let dev = device();
+        let mut emb = ec.init::<B>(&dev);
         models::import::load_safetensors_mapped(
             &mut emb,
             &dir.join("weights.safetensors"),
@@ -58,7 +57,7 @@ fn patch_time_and_view_embeddings_match_the_reference() {
         let (ws, w) = read_tensor(&out, "patch_embed_out");
         let e = rel_max_err("patch_embed_out", &gs, &g, &ws, &w);
         assert!(e < 1e-5, "{}: patch_embed_out {e:.2e}", dir.display());
-        let t: Tensor<Flex, 5> = tensor(&inp, "timestep");
+        let t: Tensor<B, 5> = tensor(&inp, "timestep");
         let n: usize = t.dims().iter().product();
         let (temb, et) = emb.time(t.reshape([n]), ec.hidden);
         for (name, got) in [("temb_no_view", host(temb)), ("embedded_timestep", host(et))] {

@@ -5,20 +5,19 @@
 //! Sizes from config.json (heads, head dim, layers, text dim, LoRA dim, MLP ratio, patch,
 //! rope_scale, views) and the tensors. Tolerance 1e-4 of each tensor's scale (f32, four blocks).
 
-use burn::backend::Flex;
 use burn::prelude::*;
 use models::videogen::dit::BlockConfig;
 use models::videogen::embed::EmbedConfig;
 use models::videogen::model::{CosmosMvConfig, keys};
-use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+use r2e2r_tests::{B, device, fixture_dirs, read_tensor, rel_max_err};
 
-fn tensor<const D: usize>(path: &std::path::Path, name: &str) -> Tensor<Flex, D> {
+fn tensor<const D: usize>(path: &std::path::Path, name: &str) -> Tensor<B, D> {
     let (s, v) = read_tensor(path, name);
     let dims: [usize; D] = s.try_into().unwrap_or_else(|s: Vec<usize>| panic!("{name}: rank {}", s.len()));
-    Tensor::<Flex, 1>::from_floats(v.as_slice(), &Default::default()).reshape(dims)
+    Tensor::<B, 1>::from_floats(v.as_slice(), &device()).reshape(dims)
 }
 
-fn check<const D: usize>(dir: &std::path::Path, name: &str, t: Tensor<Flex, D>, tol: f64) -> f64 {
+fn check<const D: usize>(dir: &std::path::Path, name: &str, t: Tensor<B, D>, tol: f64) -> f64 {
     let (gs, g) = (t.dims().to_vec(), t.into_data().to_vec::<f32>().unwrap());
     let (ws, w) = read_tensor(&dir.join("outputs.safetensors"), name);
     let e = rel_max_err(name, &gs, &g, &ws, &w);
@@ -64,11 +63,11 @@ fn multiview_dit_forward_matches_the_reference_stage_by_stage() {
             out_channels: u("out_channels"),
             rope_scale: [rs[0], rs[1], rs[2]],
         };
-        let dev = Default::default();
-        let mut m = mc.init::<Flex>(&dev);
+        let dev = device();
+        let mut m = mc.init::<B>(&dev);
         models::import::load_safetensors_mapped(&mut m, &dir.join("weights.safetensors"), "", &keys(), &[]).unwrap();
         let inp = dir.join("inputs.safetensors");
-        let t: Tensor<Flex, 5> = tensor(&inp, "timestep");
+        let t: Tensor<B, 5> = tensor(&inp, "timestep");
         let [bv, _, nt, _, _] = t.dims();
         let (_, fps) = read_tensor(&inp, "fps");
         let (out, tr) = m.forward(
@@ -93,7 +92,7 @@ fn multiview_dit_forward_matches_the_reference_stage_by_stage() {
         // The view grouping is tested: attending across views in block 1 too (every block)
         // misses the reference's intra-view block 1.
         let within = CosmosMvConfig { block: BlockConfig { cross_view_every: 1, ..mc.block.clone() }, ..mc.clone() };
-        let t: Tensor<Flex, 5> = tensor(&inp, "timestep");
+        let t: Tensor<B, 5> = tensor(&inp, "timestep");
         let (_, tr) = m.forward(
             &within,
             tensor(&inp, "hidden_states"),

@@ -5,10 +5,9 @@
 //! timesteps and t 1e-6 relative (f64 here against f32 records); x0, x_next 1e-5 of scale; d
 //! 1e-5 · max(1, 0.02/σ) (cancellation at small σ).
 
-use burn::backend::Flex;
 use burn::prelude::*;
 use models::diffusion::FlowMatch;
-use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+use r2e2r_tests::{B, device, fixture_dirs, read_tensor, rel_max_err};
 
 fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs().max(1e-12)
@@ -46,7 +45,7 @@ fn sigma_schedules_and_euler_steps_match_the_reference() {
         assert!(!schedules.is_empty(), "{}: no sigmas_<N>", path.display());
         let steps: Vec<String> = names.iter().filter_map(|k| k.strip_suffix("_x_next")).map(str::to_string).collect();
         assert!(!steps.is_empty(), "{}: no recorded steps", path.display());
-        let dev = Default::default();
+        let dev = device();
         for st in steps {
             let g = |n: &str| read_tensor(&path, &format!("{st}_{n}"));
             let (shape, x) = g("x");
@@ -57,13 +56,13 @@ fn sigma_schedules_and_euler_steps_match_the_reference() {
                 .iter()
                 .find_map(|s| s.windows(2).position(|w| rel(w[0], sigma) < 1e-6 && rel(w[1], sigma_next) < 1e-6))
                 .unwrap_or_else(|| panic!("{st}: σ {sigma} → {sigma_next} in no schedule"));
-            let t = |d: Vec<f32>| Tensor::<Flex, 1>::from_floats(d.as_slice(), &dev);
+            let t = |d: Vec<f32>| Tensor::<B, 1>::from_floats(d.as_slice(), &dev);
             let (sig, sig_n) =
                 (schedules.iter().find(|s| s.len() > k + 1 && rel(s[k], sigma) < 1e-6).unwrap()[k], sigma_next);
             let x0 = FlowMatch::x0(t(x.clone()), t(v.clone()), FlowMatch::model_t(sig));
             let d = FlowMatch::direction(t(x.clone()), x0.clone(), sig);
             let (next, x0b) = FlowMatch::step(t(x.clone()), t(v), sig, sig_n);
-            let host = |t: Tensor<Flex, 1>| t.into_data().to_vec::<f32>().unwrap();
+            let host = |t: Tensor<B, 1>| t.into_data().to_vec::<f32>().unwrap();
             for (name, got) in [("x0", host(x0)), ("d", host(d)), ("x_next", host(next)), ("x0", host(x0b))] {
                 let (ws, want) = g(name);
                 let e = rel_max_err(&format!("{st}_{name}"), &shape, &got, &ws, &want);

@@ -3,10 +3,9 @@
 //! `weights.safetensors` through the same import path as real checkpoints, and compared stage by
 //! stage. Tolerance: max abs error ≤ 1e-4 of the reference tensor's max abs (f32).
 
-use burn::backend::Flex;
 use burn::prelude::*;
 use models::vggt::{AggregatorConfig, import::load_safetensors};
-use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+use r2e2r_tests::{B, device, fixture_dirs, read_tensor, rel_max_err};
 
 const TOL: f64 = 1e-4;
 
@@ -20,17 +19,17 @@ fn config(dir: &std::path::Path) -> AggregatorConfig {
 
 /// The fixture's input images as `[B, S, 3, H, W]`: upstream writes `[S, 3, H, W]` (one scene)
 /// or batched `[B, S, 3, H, W]`.
-fn images(dir: &std::path::Path, dev: &burn::tensor::Device<Flex>) -> Tensor<Flex, 5> {
+fn images(dir: &std::path::Path, dev: &burn::tensor::Device<B>) -> Tensor<B, 5> {
     let (shape, img) = read_tensor(&dir.join("inputs.safetensors"), "images");
     let b5: [usize; 5] = match shape.len() {
         4 => [1, shape[0], shape[1], shape[2], shape[3]],
         5 => [shape[0], shape[1], shape[2], shape[3], shape[4]],
         n => panic!("{}: `images` has rank {n} (want [S,3,H,W] or [B,S,3,H,W])", dir.display()),
     };
-    Tensor::<Flex, 1>::from_floats(img.as_slice(), dev).reshape(b5)
+    Tensor::<B, 1>::from_floats(img.as_slice(), dev).reshape(b5)
 }
 
-fn check<const D: usize>(stage: &str, got: Tensor<Flex, D>, file: &std::path::Path, name: &str) {
+fn check<const D: usize>(stage: &str, got: Tensor<B, D>, file: &std::path::Path, name: &str) {
     let (ws, wv) = read_tensor(file, name);
     let gs = got.dims().to_vec();
     let gv: Vec<f32> = got.into_data().to_vec().unwrap();
@@ -43,8 +42,8 @@ fn check<const D: usize>(stage: &str, got: Tensor<Flex, D>, file: &std::path::Pa
 fn aggregator_matches_every_vggt_fixture() {
     for dir in fixture_dirs("vggt_") {
         let cfg = config(&dir);
-        let dev = Default::default();
-        let mut agg = cfg.init::<Flex>(&dev);
+        let dev = device();
+        let mut agg = cfg.init::<B>(&dev);
         load_safetensors(
             &mut agg,
             &dir.join("weights.safetensors"),
@@ -69,8 +68,8 @@ fn aggregator_matches_every_vggt_fixture() {
 fn batches_are_independent_and_wrong_checkpoints_are_refused() {
     for dir in &fixture_dirs("vggt_") {
         let cfg = config(dir);
-        let dev = Default::default();
-        let mut agg = cfg.init::<Flex>(&dev);
+        let dev = device();
+        let mut agg = cfg.init::<B>(&dev);
         let w = dir.join("weights.safetensors");
         load_safetensors(&mut agg, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head.", "track_head."])
             .unwrap();
@@ -85,13 +84,13 @@ fn batches_are_independent_and_wrong_checkpoints_are_refused() {
         assert!(d0 < 1e-5 && d1 < 1e-5, "batch rows must not mix: {d0} {d1}");
 
         // A deeper model than the file: the missing parameters are listed.
-        let mut deeper = AggregatorConfig { depth: cfg.depth + 1, ..config(dir) }.init::<Flex>(&dev);
+        let mut deeper = AggregatorConfig { depth: cfg.depth + 1, ..config(dir) }.init::<B>(&dev);
         let e = load_safetensors(&mut deeper, &w, "aggregator.", &["camera_head.", "depth_head.", "point_head."])
             .unwrap_err()
             .to_string();
         assert!(e.contains("weights.safetensors") && e.contains(&format!("frame_blocks.{}", cfg.depth)), "{e}");
         // Keys outside the allow-list are unused: an error naming them.
-        let mut agg2 = cfg.init::<Flex>(&dev);
+        let mut agg2 = cfg.init::<B>(&dev);
         let e =
             load_safetensors(&mut agg2, &w, "aggregator.", &["camera_head.", "point_head."]).unwrap_err().to_string();
         assert!(e.contains("depth_head."), "{e}");
@@ -104,15 +103,15 @@ fn camera_head_iterations_match_every_vggt_fixture() {
     for dir in fixture_dirs("vggt_") {
         let cfg = config(&dir);
         let hc: CameraHeadConfig = full_config(&dir).camera_head.expect("config.json: camera_head");
-        let dev = Default::default();
+        let dev = device();
         let w = dir.join("weights.safetensors");
-        let mut head = hc.init::<Flex>(&dev);
+        let mut head = hc.init::<B>(&dev);
         load_safetensors(&mut head, &w, "camera_head.", &["aggregator.", "depth_head.", "point_head.", "track_head."])
             .expect("camera head loads");
         // Feed the reference aggregator output so the head is tested on its own.
         let o = dir.join("outputs.safetensors");
         let (ts, tv) = read_tensor(&o, &format!("aggregated_tokens.{}", cfg.depth - 1));
-        let tokens = Tensor::<Flex, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]]);
+        let tokens = Tensor::<B, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]]);
         let iters = head.forward(tokens);
         assert_eq!(iters.len(), hc.num_iterations);
         for (i, p) in iters.into_iter().enumerate() {
@@ -127,12 +126,12 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
     for dir in fixture_dirs("vggt_") {
         let cfg = config(&dir);
         let full = full_config(&dir);
-        let dev = Default::default();
+        let dev = device();
         let o = dir.join("outputs.safetensors");
-        let tokens: Vec<Tensor<Flex, 4>> = (0..cfg.depth)
+        let tokens: Vec<Tensor<B, 4>> = (0..cfg.depth)
             .map(|i| {
                 let (ts, tv) = read_tensor(&o, &format!("aggregated_tokens.{i}"));
-                Tensor::<Flex, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]])
+                Tensor::<B, 1>::from_floats(tv.as_slice(), &dev).reshape([ts[0], ts[1], ts[2], ts[3]])
             })
             .collect();
         let is = images(&dir, &dev).dims();
@@ -141,7 +140,7 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
         {
             let hc: DptHeadConfig = if key == "depth_head" { full.depth_head.clone() } else { full.point_head.clone() }
                 .unwrap_or_else(|| panic!("config.json: {key}"));
-            let mut head = hc.init::<Flex>(&dev);
+            let mut head = hc.init::<B>(&dev);
             let others: Vec<String> = ["aggregator.", "camera_head.", "depth_head.", "point_head.", "track_head."]
                 .iter()
                 .filter(|p| !p.starts_with(key))
@@ -161,15 +160,15 @@ fn depth_and_point_heads_match_every_vggt_fixture() {
 fn pose_decoding_and_unprojection_match_every_vggt_fixture() {
     use models::vggt::pose::{pose_encoding_to_extri_intri, unproject_depth};
     for dir in fixture_dirs("vggt_") {
-        let dev = Default::default();
+        let dev = device();
         let o = dir.join("outputs.safetensors");
         let (es, ev) = read_tensor(&o, "pose_enc");
-        let enc = Tensor::<Flex, 1>::from_floats(ev.as_slice(), &dev).reshape([es[0], es[1], es[2]]);
+        let enc = Tensor::<B, 1>::from_floats(ev.as_slice(), &dev).reshape([es[0], es[1], es[2]]);
         let (ds, dv) = read_tensor(&o, "depth");
         let (extr, intr) = pose_encoding_to_extri_intri(enc, ds[2], ds[3]);
         check("extrinsic_from_pose_enc", extr.clone(), &o, "extrinsic_from_pose_enc");
         check("intrinsic_from_pose_enc", intr.clone(), &o, "intrinsic_from_pose_enc");
-        let depth = Tensor::<Flex, 1>::from_floats(dv.as_slice(), &dev).reshape([ds[0], ds[1], ds[2], ds[3]]);
+        let depth = Tensor::<B, 1>::from_floats(dv.as_slice(), &dev).reshape([ds[0], ds[1], ds[2], ds[3]]);
         check("world_points_from_depth", unproject_depth(depth, extr, intr), &o, "world_points_from_depth");
     }
 }
@@ -178,10 +177,10 @@ fn pose_decoding_and_unprojection_match_every_vggt_fixture() {
 fn whole_model_matches_every_vggt_fixture_through_one_import() {
     use models::vggt::VggtConfig;
     for dir in fixture_dirs("vggt_") {
-        let dev = Default::default();
+        let dev = device();
         // The tiny preset is the fixture's size; the aggregator part is also rebuilt from config.json.
         let cfg: VggtConfig = full_config(&dir);
-        let mut m = cfg.init::<Flex>(&dev);
+        let mut m = cfg.init::<B>(&dev);
         m.load_safetensors(&dir.join("weights.safetensors")).expect("whole checkpoint loads");
         let out = m.forward(images(&dir, &dev));
         let o = dir.join("outputs.safetensors");
@@ -198,9 +197,9 @@ fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
     use models::vggt::VggtConfig;
     use models::vggt::import::export_safetensors;
     for dir in &fixture_dirs("vggt_") {
-        let dev = Default::default();
+        let dev = device();
         let cfg: VggtConfig = full_config(dir);
-        let mut m = cfg.init::<Flex>(&dev);
+        let mut m = cfg.init::<B>(&dev);
         m.load_safetensors(&dir.join("weights.safetensors")).unwrap();
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("exported.safetensors");
@@ -215,7 +214,7 @@ fn export_uses_upstream_names_and_reloads_to_the_same_outputs() {
         let (ws, wv) = read_tensor(&dir.join("weights.safetensors"), "camera_head.pose_branch.fc1.weight");
         let (es, ev) = read_tensor(&out, "camera_head.pose_branch.fc1.weight");
         assert_eq!((ws, &wv), (es, &ev), "Linear weights are written back [out, in]");
-        let mut back = cfg.init::<Flex>(&dev);
+        let mut back = cfg.init::<B>(&dev);
         back.load_safetensors(&out).unwrap();
         let x = images(dir, &dev);
         let d: f32 = (m.forward(x.clone()).depth.unwrap() - back.forward(x).depth.unwrap()).abs().max().into_scalar();
@@ -228,7 +227,7 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
     use data::torch_pt::{PtTensor, write_state_dict};
     use models::vggt::VggtConfig;
     for dir in &fixture_dirs("vggt_") {
-        let dev = Default::default();
+        let dev = device();
         let cfg: VggtConfig = full_config(dir);
         // The fixture's tensors re-saved as torch pickles: `model.pt` layout and the authors'
         // `{"model_state_dict": …}` layout.
@@ -260,14 +259,14 @@ fn pytorch_pickle_checkpoints_load_as_plain_and_wrapped_state_dicts() {
         let x = images(dir, &dev);
         let o = dir.join("outputs.safetensors");
         for p in [&plain, &wrapped] {
-            let mut m = cfg.init::<Flex>(&dev);
+            let mut m = cfg.init::<B>(&dev);
             m.load_checkpoint(p).unwrap_or_else(|e| panic!("{e}"));
             check("depth via .pt", m.forward(x.clone()).depth.unwrap(), &o, "depth");
         }
         // A checkpoint missing a tensor names it.
         entries.retain(|(k, _)| k != "depth_head.norm.weight");
         write_state_dict(&plain, &entries, None).unwrap();
-        let e = cfg.init::<Flex>(&dev).load_checkpoint(&plain).unwrap_err().to_string();
+        let e = cfg.init::<B>(&dev).load_checkpoint(&plain).unwrap_err().to_string();
         assert!(e.contains("model.pt") && e.contains("depth_head.norm"), "{e}");
     }
 }
@@ -281,13 +280,13 @@ fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
         if dir.file_name().is_some_and(|n| n == "vggt_A") {
             assert_eq!(cfg, VggtConfig::tiny(), "VggtConfig::tiny() is the vggt_A size (every module)");
         }
-        let dev = Default::default();
-        let mut m = cfg.init::<Flex>(&dev);
+        let dev = device();
+        let mut m = cfg.init::<B>(&dev);
         m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
         let tmp = tempfile::tempdir().unwrap();
         let bpk = tmp.path().join("vggt_tiny.bpk");
         save_burnpack(&m, &bpk).unwrap();
-        let mut back = cfg.init::<Flex>(&dev);
+        let mut back = cfg.init::<B>(&dev);
         back.load_checkpoint(&bpk).unwrap();
         let x = images(dir, &dev);
         let a = m.forward(x.clone());
@@ -300,7 +299,7 @@ fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
             aggregator: models::vggt::AggregatorConfig { depth: depth + 1, ..cfg.aggregator.clone() },
             ..cfg.clone()
         }
-        .init::<Flex>(&dev);
+        .init::<B>(&dev);
         let e = other.load_checkpoint(&bpk).unwrap_err().to_string();
         assert!(e.contains("vggt_tiny.bpk") && e.contains(&format!("frame_blocks.{depth}")), "{e}");
     }
@@ -310,9 +309,9 @@ fn tiny_preset_is_the_fixture_size_and_burnpack_round_trips() {
 fn whole_model_handles_batches_and_non_square_inputs() {
     use models::vggt::VggtConfig;
     for dir in &fixture_dirs("vggt_") {
-        let dev = Default::default();
+        let dev = device();
         let cfg: VggtConfig = full_config(dir);
-        let mut m = cfg.init::<Flex>(&dev);
+        let mut m = cfg.init::<B>(&dev);
         m.load_checkpoint(&dir.join("weights.safetensors")).unwrap();
         let one = images(dir, &dev);
         let a = m.forward(one.clone());
@@ -336,7 +335,7 @@ fn whole_model_handles_batches_and_non_square_inputs() {
             let depth = o.depth.unwrap();
             assert_eq!(depth.dims(), [1, s, h, w, 1]);
             assert_eq!(o.world_points.unwrap().dims(), [1, s, h, w, 3]);
-            let finite: bool = depth.is_finite().all().into_scalar();
+            let finite = depth.into_data().to_vec::<f32>().unwrap().iter().all(|v| v.is_finite());
             assert!(finite, "{h}x{w}");
             assert_eq!(o.aggregated.tokens[0].dims()[2], cfg.aggregator.patch_start_idx() + (h / p) * (w / p));
         }

@@ -3,17 +3,16 @@
 //! logvar, the normalised mean (and back), the non-tiled decode, and tiled encode/decode with the
 //! fixture's tiling (and their untiled twins). Sizes from config.json and the tensors. Tolerance 1e-4 of scale.
 
-use burn::backend::Flex;
 use burn::prelude::*;
 use models::vae::{KEYS, WanVaeConfig};
-use r2e2r_tests::{fixture_dirs, read_tensor, rel_max_err};
+use r2e2r_tests::{B, device, fixture_dirs, read_tensor, rel_max_err};
 
-fn tensor(path: &std::path::Path, name: &str) -> Tensor<Flex, 5> {
+fn tensor(path: &std::path::Path, name: &str) -> Tensor<B, 5> {
     let (s, v) = read_tensor(path, name);
-    Tensor::<Flex, 1>::from_floats(v.as_slice(), &Default::default()).reshape([s[0], s[1], s[2], s[3], s[4]])
+    Tensor::<B, 1>::from_floats(v.as_slice(), &device()).reshape([s[0], s[1], s[2], s[3], s[4]])
 }
 
-fn check(dir: &std::path::Path, name: &str, t: Tensor<Flex, 5>) {
+fn check(dir: &std::path::Path, name: &str, t: Tensor<B, 5>) {
     let (gs, g) = (t.dims().to_vec(), t.into_data().to_vec::<f32>().unwrap());
     let (ws, w) = read_tensor(&dir.join("outputs.safetensors"), name);
     let e = rel_max_err(name, &gs, &g, &ws, &w);
@@ -43,7 +42,7 @@ fn wan_vae_encode_and_decode_match_the_reference() {
             latents_mean: fs("latents_mean"),
             latents_std: fs("latents_std"),
         };
-        let mut vae = cfg.init::<Flex>(&Default::default());
+        let mut vae = cfg.init::<B>(&device());
         models::import::load_safetensors_mapped(&mut vae, &dir.join("weights.safetensors"), "", KEYS, &[]).unwrap();
         let inp = dir.join("inputs.safetensors");
         check(&dir, "video_moments", vae.encode_moments(tensor(&inp, "video")));
