@@ -3,7 +3,8 @@
 # tch on libtorch-CUDA), the fixture parity tests of VGGT, the multi-view DiT and its
 # embeddings, the Wan VAE and the flow-matching sampler (the same tests and tolerances as on
 # flex), then `train bench --what vggt` and `--what dit`, with the PyTorch twins on CUDA side by
-# side when a torch Python is given. Ends with one line per backend and check.
+# side when a torch Python is given. Ends with one line per backend and check; exits non-zero
+# when any check failed or a backend asked for could not run (tch without --torch).
 #
 #   bash scripts/gpu_check.sh --torch ~/venvs/torch29/bin/python          all three backends
 #   bash scripts/gpu_check.sh --backends cuda,wgpu --no-bench            parity only
@@ -54,12 +55,12 @@ for b in ${backends//,/ }; do
   case "$b" in
     cuda | wgpu) ;;
     tch)
-      [ -n "$torch" ] || { summary+=("tch: not run (give --torch, a torch 2.9.0 CUDA venv's python)"); continue; }
+      [ -n "$torch" ] || { summary+=("tch: NOT RUN (give --torch, a torch 2.9.0 CUDA venv's python)"); continue; }
       venv="$(cd "$(dirname "$torch")/.." && pwd)"
       export VIRTUAL_ENV="$venv" LIBTORCH_USE_PYTORCH=1
       export LD_LIBRARY_PATH="$("$torch" -c 'import torch, os; print(os.path.join(os.path.dirname(torch.__file__), "lib"))'):${LD_LIBRARY_PATH:-}"
       "$torch" -c 'import torch; assert torch.cuda.is_available(), "torch sees no GPU"' ||
-        { summary+=("tch: not run ($torch has no CUDA)"); continue; } ;;
+        { summary+=("tch: NOT RUN ($torch has no CUDA)"); continue; } ;;
     *) echo "gpu_check.sh: unknown backend $b (cuda, wgpu, tch)" >&2; exit 2 ;;
   esac
   check parity "$b" env R2E_EXPECT_BACKEND="$b" cargo test --release --locked -p r2e2r-tests --features "$b" "${tests[@]}" -- --test-threads=1
@@ -72,4 +73,5 @@ for b in ${backends//,/ }; do
 done
 echo
 printf '%s\n' "${summary[@]}"
-! printf '%s\n' "${summary[@]}" | grep -q FAIL
+# A backend asked for and not run fails the check as a failed test does.
+! printf '%s\n' "${summary[@]}" | grep -q -e FAIL -e "NOT RUN"
