@@ -34,6 +34,13 @@ pub struct RunState {
     pub seed: u64,
     pub git_revision: String,
     pub config: String,
+    /// Processes of the run that wrote it (`dist`; 1 in checkpoints from before).
+    #[serde(default = "one")]
+    pub world_size: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// The folder layout is the one generation reads (`models::videogen::load`).
@@ -144,5 +151,14 @@ pub fn load<B: AutodiffBackend, M: Module<B> + ModuleSnapshot<B>>(
     }
     opt.step = step;
     opt.state = moments;
+    let w = crate::dist::world().size;
+    if state.world_size != w {
+        tracing::warn!(
+            "{}: written by a run of {} process(es), resumed with WORLD_SIZE = {w}: each step draws the same \
+             micro-batches, summed in another order, so the run continues as it would have up to rounding",
+            dir.display(),
+            state.world_size
+        );
+    }
     Ok(state)
 }

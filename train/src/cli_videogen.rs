@@ -7,16 +7,11 @@ use std::path::Path;
 use train::videogen::config::VideogenConfig;
 
 pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
-    use indicatif::{ProgressBar, ProgressStyle};
     use models::backend::{NAME, Train, device};
     use train::videogen::trainer::{Event, train};
     let resolved = loaded.resolved();
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
-    let bar = ProgressBar::new(cfg.run.steps as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = crate::cli_dist::steps_bar(cfg.run.steps as u64);
     let mut on = |e: &Event| match e {
         Event::Start { first_step, train_episodes, val_episodes, parameters, .. } => {
             bar.set_position(*first_step);
@@ -35,6 +30,9 @@ pub fn run_videogen(cfg: &VideogenConfig, loaded: &Loaded, dir: &Path, resume: b
     };
     let out = train::<Train>(cfg, &resolved, dir, resume, None, &device::<Train>(), &mut on)?;
     bar.finish();
+    if !::train::dist::world().is_main() {
+        return Ok(());
+    }
     // The weights generation uses (the EMA when `optim.ema_decay` keeps one).
     models::import::save_burnpack(&out.sampling(), &dir.join("model.bpk"))?;
     let png = dir.join("metrics.png");

@@ -14,6 +14,9 @@ pub enum TrainError {
     Generation(#[from] models::videogen::GenError),
     #[error(transparent)]
     Import(#[from] models::import::ImportError),
+    /// Training across processes: a rank, the orchestrator or a collective call failed.
+    #[error("distributed training: {0}")]
+    Dist(String),
     #[error("step {step}: the loss is not finite ({value})")]
     NonFinite { step: u64, value: f64 },
 }

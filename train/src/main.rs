@@ -7,6 +7,8 @@ use data::config::{Loaded, load};
 use std::path::{Path, PathBuf};
 
 mod bench_dit;
+mod cli_dist;
+use cli_dist::{DistArgs, steps_bar};
 mod cli_bench;
 mod cli_videogen;
 mod convert;
@@ -36,6 +38,8 @@ struct RunArgs {
     /// Resolve and validate the config, prepare the run folder, and stop.
     #[arg(long)]
     dry_run: bool,
+    #[command(flatten)]
+    dist: DistArgs,
 }
 
 #[derive(Subcommand)]
@@ -132,12 +136,18 @@ fn main() -> Result<()> {
             let (cfg, loaded, dir) =
                 prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
             if !a.dry_run {
+                a.dist.init()?;
                 run_recon(&cfg, &loaded, &dir, a.resume.is_some())?;
             }
         }
         Cmd::Policy(a) => {
             let (cfg, loaded, dir) =
                 prepare_run::<train::policy::PolicyTrainConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
+            anyhow::ensure!(
+                a.dist.world_size <= 1,
+                "train policy runs in one process (WORLD_SIZE is {})",
+                a.dist.world_size
+            );
             if !a.dry_run {
                 use models::backend::{NAME, Train, device};
                 tracing::info!("backend `{NAME}`, run folder {}", dir.display());
@@ -168,6 +178,7 @@ fn main() -> Result<()> {
                 (c.run.out_dir.clone(), c.run.name.clone())
             })?;
             if !a.dry_run {
+                a.dist.init()?;
                 cli_videogen::run_videogen(&cfg, &loaded, &dir, a.resume.is_some())?;
             }
         }
@@ -209,16 +220,11 @@ pub(crate) fn check_resume(dir: &Path, resolved: &str) -> Result<()> {
 }
 
 fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Path, resume: bool) -> Result<()> {
-    use indicatif::{ProgressBar, ProgressStyle};
     use models::backend::{NAME, Train};
     use train::recon::trainer::{Event, train};
     let resolved = loaded.resolved();
     tracing::info!("backend `{NAME}`, run folder {}", dir.display());
-    let bar = ProgressBar::new(cfg.run.steps as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = steps_bar(cfg.run.steps as u64);
     let mut on = |e: &Event| match e {
         Event::Start { first_step, train_samples, .. } => {
             bar.set_position(*first_step);
@@ -246,6 +252,9 @@ fn run_recon(cfg: &train::recon::config::ReconConfig, loaded: &Loaded, dir: &Pat
     }
     let model = train::<Train>(cfg, &resolved, dir, resume, None, &devs, &mut on)?;
     bar.finish();
+    if !::train::dist::world().is_main() {
+        return Ok(());
+    }
     let st = dir.join("model.safetensors");
     models::vggt::import::export_safetensors(&model, &st)?;
     models::import::save_burnpack(&model, &dir.join("model.bpk"))?;

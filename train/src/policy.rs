@@ -224,6 +224,7 @@ pub fn train<B: AutodiffBackend>(
                 seed: cfg.run.seed,
                 git_revision: data::config::git_revision(),
                 config: resolved.into(),
+                world_size: 1,
             };
             checkpoint::save(dir, &model, &opt, &state)?;
         }

@@ -76,32 +76,47 @@ pub fn rng_for(seed: u64, k: u64) -> ChaCha8Rng {
     r
 }
 
-/// Batches `first..end` in order, made by `workers` threads (batch k by worker k mod W, at most
-/// two ahead each); receive batch k from `rx[k % rx.len()]`. `make(k)` must depend only on k
-/// (and its captures), so a resumed run draws the batches of the uninterrupted one.
+/// Batches `keys[0], keys[1], …` in order, made by `workers` threads (the i-th key by worker
+/// i mod W, at most two ahead each); `next()` returns them in order. `make(k)` must depend
+/// only on k (and its captures), so a resumed run draws the batches of the uninterrupted one
+/// and the ranks of a multi-process run (`dist`) draw disjoint parts of the same batches.
+pub struct Prefetch<T> {
+    rx: Vec<mpsc::Receiver<T>>,
+    next: usize,
+}
+
+impl<T> Iterator for Prefetch<T> {
+    type Item = T;
+    /// The next batch; `None` when the keys are used up or a worker stopped.
+    fn next(&mut self) -> Option<T> {
+        let r = self.rx.get(self.next % self.rx.len().max(1))?.recv().ok();
+        self.next += 1;
+        r
+    }
+}
+
 pub fn prefetch<T: Send + 'static>(
     workers: usize,
-    first: u64,
-    end: u64,
+    keys: Vec<u64>,
     make: impl Fn(u64) -> T + Send + Clone + 'static,
-) -> Vec<mpsc::Receiver<T>> {
-    let w = workers.max(1) as u64;
-    (0..w)
+) -> Prefetch<T> {
+    let w = workers.max(1);
+    let keys = std::sync::Arc::new(keys);
+    let rx = (0..w)
         .map(|wi| {
             let (tx, rx) = mpsc::sync_channel(2);
-            let make = make.clone();
+            let (make, keys) = (make.clone(), keys.clone());
             std::thread::spawn(move || {
-                let mut k = first + (wi + w - first % w) % w;
-                while k < end {
+                for &k in keys.iter().skip(wi).step_by(w) {
                     if tx.send(make(k)).is_err() {
                         return;
                     }
-                    k += w;
                 }
             });
             rx
         })
-        .collect()
+        .collect();
+    Prefetch { rx, next: 0 }
 }
 
 /// `<run>/metrics.jsonl`, one JSON event per line, appended (a resumed run continues the file).
@@ -127,6 +142,15 @@ impl MetricsLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn prefetch_returns_the_keys_batches_in_key_order_over_any_worker_count() {
+        for workers in [1, 2, 3, 7] {
+            let mut p = prefetch(workers, vec![5, 1, 9, 2, 8], |k| k * 10);
+            let got: Vec<u64> = p.by_ref().collect();
+            assert_eq!(got, vec![50, 10, 90, 20, 80], "{workers} workers");
+        }
+    }
 
     #[test]
     fn the_cadence_logs_evaluates_and_checkpoints_on_its_intervals_and_at_the_ends() {

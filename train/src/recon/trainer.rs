@@ -239,30 +239,43 @@ pub fn train<B: AutodiffBackend>(
     let end = stop_after.map_or(total, |n| (step + n).min(total));
     let when = cfg.run.cadence(end);
     on(&Event::Start { first_step: step, steps: total, train_samples: mix.len() });
+    let world = crate::dist::world();
+    world.validate(accum as usize)?;
+    let group = crate::dist::join::<B::InnerBackend>()?;
+    if let Some(g) = &group {
+        g.check_same_start(step, crate::dist::checksum(&model.valid()))?;
+    }
     let c = cfg.clone();
-    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| {
+    let mut rx = crate::run::prefetch(cfg.data.workers, world.batch_keys(step, end, accum), move |k| {
         train_batch(&mix, &c.data.aug, c.data.samples_per_batch, c.data.images_per_sample, c.run.seed, k)
             .map(|b| prepare(b, &c))
     });
-    let mut log = crate::run::MetricsLog::open(run_dir)?;
+    // Rank 0 alone writes the run's files.
+    let mut log = if world.is_main() { Some(crate::run::MetricsLog::open(run_dir)?) } else { None };
     let state = |step: u64| RunState {
         step,
         seed: cfg.run.seed,
         git_revision: data::config::git_revision(),
         config: resolved_config.to_string(),
+        world_size: world.size,
     };
     while step < end {
         let t0 = std::time::Instant::now();
         let mut batches = vec![];
-        for micro in 0..accum {
-            let k = step * accum + micro;
-            batches.push(
-                rx[(k % rx.len() as u64) as usize]
-                    .recv()
-                    .map_err(|_| TrainError::Config("data worker stopped".into()))??,
-            );
+        for _ in (0..accum).filter(|&m| world.owns(m)) {
+            batches.push(rx.next().ok_or_else(|| TrainError::Config("data worker stopped".into()))??);
         }
-        let (grads, sums) = accumulated_grads(&model, batches, cfg, devices)?;
+        let (mut grads, mut sums) = accumulated_grads(&model, batches, cfg, devices)?;
+        if let Some(g) = &group {
+            // Means over this rank's micro-batches → sums → the mean over all of the step's.
+            let own = (accum / world.size as u64) as f64;
+            let local: Vec<f64> = sums.iter().map(|s| s.1 * own).collect();
+            let (summed, totals) = crate::dist::all_reduce_grads(g, &model, grads, &local, device, step)?;
+            grads = summed;
+            for (s, t) in sums.iter_mut().zip(totals) {
+                s.1 = t / accum as f64;
+            }
+        }
         let obj = sums.first().map_or(f64::NAN, |s| s.1);
         if !obj.is_finite() {
             return Err(TrainError::NonFinite { step, value: obj });
@@ -279,11 +292,11 @@ pub fn train<B: AutodiffBackend>(
             samples_per_s: rate,
             terms: sums,
         };
-        if when.logs(step) {
+        if let Some(log) = log.as_mut().filter(|_| when.logs(step)) {
             log.write(&ev)?;
         }
         on(&ev);
-        if when.evaluates(step) {
+        if let Some(log) = log.as_mut().filter(|_| when.evaluates(step)) {
             for (set, srcs) in [("real", &eval_real), ("sim", &eval_sim)] {
                 if let Some(metrics) = eval_set(&model, srcs, cfg, device)? {
                     let ev = Event::Eval { step, set: set.into(), metrics };
@@ -292,10 +305,13 @@ pub fn train<B: AutodiffBackend>(
                 }
             }
         }
-        if when.checkpoints(step) {
+        if when.checkpoints(step) && world.is_main() {
             let dir = checkpoint::save(run_dir, &model, &opt, &state(step))?;
             on(&Event::Checkpoint { step, dir });
         }
+    }
+    if let Some(g) = group {
+        g.finish();
     }
     Ok(model)
 }

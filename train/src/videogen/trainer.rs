@@ -365,30 +365,36 @@ pub fn train<B: AutodiffBackend>(
         parameters: dit.num_params(),
     });
     let accum = cfg.run.accum_steps.max(1) as u64;
+    let world = crate::dist::world();
+    world.validate(accum as usize)?;
+    let group = crate::dist::join::<B::InnerBackend>()?;
+    if let Some(g) = &group {
+        g.check_same_start(step, crate::dist::checksum(&dit.valid()))?;
+    }
     let c = cfg.clone();
-    let rx = crate::run::prefetch(cfg.data.workers, step * accum, end * accum, move |k| {
+    let mut rx = crate::run::prefetch(cfg.data.workers, world.batch_keys(step, end, accum), move |k| {
         train_batch(&tr, &c, &mut rng_for(c.run.seed, k))
     });
-    let mut log = crate::run::MetricsLog::open(run_dir)?;
+    // Rank 0 alone writes the run's files.
+    let mut log = if world.is_main() { Some(crate::run::MetricsLog::open(run_dir)?) } else { None };
     let mut buckets = SigmaBuckets::default();
     let state = |step: u64| RunState {
         step,
         seed: cfg.run.seed,
         git_revision: data::config::git_revision(),
         config: resolved.to_string(),
+        world_size: world.size,
     };
     while step < end {
         let t0 = std::time::Instant::now();
         // `accum_steps` micro-batches per optimizer step (batch k = step·accum + micro), each
         // loss divided by their count: the update of one batch of accum × batch_size samples.
-        let accum = cfg.run.accum_steps.max(1) as u64;
+        // Across processes each rank takes the micro-batches it owns and the sums are reduced.
         let mut acc = burn::optim::GradientsAccumulator::<CosmosMvDit<B>>::new();
         let (mut value, mut samples) = (0.0, 0);
-        for micro in 0..accum {
+        for micro in (0..accum).filter(|&m| world.owns(m)) {
             let k = step * accum + micro;
-            let b = rx[(k % rx.len() as u64) as usize]
-                .recv()
-                .map_err(|_| TrainError::Config("data worker stopped".into()))??;
+            let b = rx.next().ok_or_else(|| TrainError::Config("data worker stopped".into()))??;
             let mut rng = rng_for(cfg.run.seed ^ 0x5eed, k);
             let BatchLoss { loss, by_sigma } = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
             for (s, l) in by_sigma {
@@ -396,14 +402,21 @@ pub fn train<B: AutodiffBackend>(
             }
             let loss = if accum > 1 { loss.div_scalar(accum as f64) } else { loss };
             let v = loss.clone().into_scalar().elem::<f64>();
-            if !v.is_finite() {
+            if !v.is_finite() && group.is_none() {
                 return Err(TrainError::NonFinite { step, value: v });
             }
             value += v;
             samples += b.samples;
             acc.accumulate(&dit, GradientsParams::from_grads(loss.backward(), &dit));
         }
-        let grads = acc.grads();
+        let mut grads = acc.grads();
+        if let Some(g) = &group {
+            let (summed, s) = crate::dist::all_reduce_grads(g, &dit, grads, &[value, samples as f64], device, step)?;
+            (grads, value, samples) = (summed, s[0], s[1] as usize);
+            if !value.is_finite() {
+                return Err(TrainError::NonFinite { step, value });
+            }
+        }
         let (d, norm) = opt.step(&sched, dit, grads);
         dit = d;
         if let Some(e) = ema.take() {
@@ -420,11 +433,11 @@ pub fn train<B: AutodiffBackend>(
             samples_per_s: samples as f64 / t0.elapsed().as_secs_f64(),
             loss_by_sigma,
         };
-        if logged {
+        if let Some(log) = log.as_mut().filter(|_| logged) {
             log.write(&ev)?;
         }
         on(&ev);
-        if when.evaluates(step) && !val.is_empty() {
+        if let Some(log) = log.as_mut().filter(|_| when.evaluates(step) && !val.is_empty()) {
             let inner = ema.clone().unwrap_or_else(|| dit.valid());
             let g = Generator { cfg: &m, dit: &inner, codec: &codec, prompt: prompt_t.clone(), model: &cfg.model };
             let video = run_dir.join("samples").join(format!("step_{step:07}.mp4"));
@@ -433,13 +446,16 @@ pub fn train<B: AutodiffBackend>(
             log.write(&ev)?;
             on(&ev);
         }
-        if when.checkpoints(step) {
+        if when.checkpoints(step) && world.is_main() {
             let dir = checkpoint::save_with(run_dir, &dit, &opt, &state(step), |tmp| match &ema {
                 Some(e) => Ok(models::import::save_burnpack(e, &tmp.join(EMA_FILE))?),
                 None => Ok(()),
             })?;
             on(&Event::Checkpoint { step, dir });
         }
+    }
+    if let Some(g) = group {
+        g.finish();
     }
     Ok(TrainOutput { dit, ema })
 }
