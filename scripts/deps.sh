@@ -17,6 +17,8 @@
 #   bash scripts/deps.sh --lerobot  also the LeRobot venv (what scripts/test.sh uses)
 #   bash scripts/deps.sh --vulkan   also Mesa's lavapipe (a Vulkan driver on the CPU) and the Vulkan
 #                                   loader, for the wgpu parity tests (scripts/wgpu_parity.sh)
+#   bash scripts/deps.sh --slurm    also Slurm (slurm-wlm: slurmctld, slurmd, the clients) and munge, for
+#                                   the single-node cluster of the scheduler test (scripts/slurm)
 #   bash scripts/deps.sh --dry-run  print the packages that would be installed (one line), install nothing
 #
 # R2E_DEPS_ROOT=DIR makes every check look under DIR instead of / (library folders, pkg-config
@@ -25,12 +27,14 @@ set -euo pipefail
 dry=0
 lerobot=0
 vulkan=0
+slurm=0
 for a in "$@"; do
   case "$a" in
     --dry-run) dry=1 ;;
     --lerobot) lerobot=1 ;;
     --vulkan) vulkan=1 ;;
-    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot, --vulkan)" >&2; exit 2 ;;
+    --slurm) slurm=1 ;;
+    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot, --vulkan, --slurm)" >&2; exit 2 ;;
   esac
 done
 root="${R2E_DEPS_ROOT:-}"
@@ -91,6 +95,13 @@ if [ "$vulkan" -eq 1 ]; then
   compgen -G "$root/usr/share/vulkan/icd.d/lvp_icd*.json" >/dev/null || need+=(mesa-vulkan-drivers)
   compgen -G "$root/usr/lib/*/libvulkan.so.1" >/dev/null || compgen -G "$root/usr/lib/libvulkan.so.1" >/dev/null ||
     need+=(libvulkan1)
+fi
+if [ "$slurm" -eq 1 ]; then
+  # The daemons and clients (slurm-wlm pulls slurmctld, slurmd and slurm-client) and munged.
+  for b in slurmctld slurmd sbatch; do
+    [ -x "$root/usr/sbin/$b" ] || [ -x "$root/usr/bin/$b" ] || { need+=(slurm-wlm); break; }
+  done
+  [ -x "$root/usr/sbin/munged" ] || need+=(munge)
 fi
 if [ -z "$root" ]; then
   python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need+=(python3-venv)

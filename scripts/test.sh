@@ -5,7 +5,7 @@
 # only the test targets compile.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/deps.sh --lerobot
+bash scripts/deps.sh --lerobot --slurm
 export R2E_LEROBOT3_PYTHON="${R2E_LEROBOT3_PYTHON:-${R2E_LEROBOT3_VENV:-$HOME/.cache/r2e2r-lerobot3}/bin/python}"
 export R2E_LEROBOT2_PYTHON="${R2E_LEROBOT2_PYTHON:-${R2E_LEROBOT2_VENV:-$HOME/.cache/r2e2r-lerobot2}/bin/python}"
 export R2E_PYTHON="${R2E_PYTHON:-${R2E_PY_VENV:-$HOME/.cache/r2e2r-py}/bin/python}"

@@ -14,6 +14,9 @@ use std::time::{Duration, Instant};
 
 #[path = "../../tests/support/lerobot.rs"]
 mod lerobot;
+#[path = "support/records.rs"]
+mod records;
+use records::{identity, records, tree};
 
 const BIN: &str = env!("CARGO_BIN_EXE_infer");
 /// 60 source frames, 2 Euler steps per chunk: the pipeline as shipped, only smaller.
@@ -32,40 +35,6 @@ fn cmd(out: &Path, extra: &[&str]) -> Command {
 fn ok(o: Output, what: &str) -> String {
     assert!(o.status.success(), "{what} failed: {}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn records(out: &Path) -> Vec<DemoRecord> {
-    let m: serde_json::Value = data::atomic::read_json(&out.join("manifest.json")).unwrap();
-    serde_json::from_value(m["demos"].clone()).unwrap()
-}
-
-/// What must be equal between two runs of one recipe: each demo's identity and files.
-fn identity(rs: &[DemoRecord]) -> Vec<(String, usize, u64, String, Vec<(String, String)>)> {
-    rs.iter()
-        .map(|r| {
-            let files = r.files.iter().map(|f| (f.path.clone(), f.sha256.clone())).collect();
-            (r.name.clone(), r.pair.index, r.candidate, r.episode_id.clone(), files)
-        })
-        .collect()
-}
-
-/// Every file of a tree with its checksum, relative paths.
-fn tree(root: &Path) -> Vec<(String, String)> {
-    let mut v = vec![];
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(root).unwrap().display().to_string();
-                v.push((rel, edit::dataset::manifest::sha256_file(&p).unwrap()));
-            }
-        }
-    }
-    v.sort();
-    v
 }
 
 /// No half-written demo: every record's files are in place with their checksums, every

@@ -89,3 +89,22 @@ fn vulkan_asks_for_lavapipe_and_the_loader_until_both_are_there() {
     touch(r, "usr/lib/x86_64-linux-gnu/libvulkan.so.1", "");
     assert!(vk(r).is_empty(), "{:?}", vk(r));
 }
+
+#[test]
+fn slurm_asks_for_slurm_wlm_and_munge_until_their_programs_are_there() {
+    let tmp = tempfile::tempdir().unwrap();
+    let r = tmp.path();
+    let sl = |r: &Path| -> Vec<String> {
+        dry_run_with(r, &["--slurm"]).into_iter().filter(|p| p.contains("slurm") || p == "munge").collect()
+    };
+    assert_eq!(sl(r), vec!["slurm-wlm", "munge"]);
+    assert!(dry_run(r).iter().all(|p| !p.contains("slurm") && p != "munge"), "asked for Slurm without --slurm");
+    for b in ["usr/sbin/slurmctld", "usr/sbin/slurmd", "usr/bin/sbatch"] {
+        touch(r, b, "");
+        std::fs::set_permissions(r.join(b), std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    }
+    assert_eq!(sl(r), vec!["munge"]);
+    touch(r, "usr/sbin/munged", "");
+    std::fs::set_permissions(r.join("usr/sbin/munged"), std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    assert!(sl(r).is_empty());
+}
