@@ -75,9 +75,11 @@ mod tests {
         layer_norm(&ln, x.clone())
             .into_data()
             .assert_approx_eq::<f32>(&ln.forward(x.clone()).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+        // The host GELU's erf is within 6e-7 of libm's (host::gelu's test), so |GELU error| ≤
+        // 0.5·|x|·6e-7: 3e-6 covers |x| ≤ 10 (5σ here). 1e-6 failed on a draw with |x| ≈ 8.
         gelu(x.clone())
             .into_data()
-            .assert_approx_eq::<f32>(&burn_gelu(x.clone()).into_data(), Tolerance::rel_abs(1e-6, 1e-6));
+            .assert_approx_eq::<f32>(&burn_gelu(x.clone()).into_data(), Tolerance::rel_abs(1e-6, 3e-6));
         // Under autodiff the result still has a gradient.
         let xa = Tensor::<Autodiff<Flex>, 2>::from_data(x.reshape([30, 24]).into_data(), &dev).require_grad();
         let gr = gelu(xa.clone()).sum().backward();

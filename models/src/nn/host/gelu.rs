@@ -134,7 +134,8 @@ mod tests {
         let w = Tensor::<AD, 3>::random([2, 7, 300], Distribution::Normal(0.0, 1.0), &dev);
         let got = try_gelu(x.clone()).expect("Autodiff<Flex> takes the host path");
         let want = gelu(x.clone());
-        got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-6));
+        // |error| ≤ 0.5·|x|·6e-7 (the erf bound above): 5e-6 covers |x| ≤ 16 (5σ here).
+        got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 5e-6));
         let (g1, g2) = ((got * w.clone()).sum().backward(), (want * w).sum().backward());
         x.grad(&g1)
             .unwrap()
