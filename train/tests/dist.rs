@@ -1,7 +1,7 @@
 //! Training across processes (`train::dist`) through the binary, on 127.0.0.1 with flex: two
 //! ranks end with the parameters of one process over the same micro-batches (`train videogen`
-//! and `train recon`), a run of two ranks resumes in one process with a logged note and the
-//! same end, and a rank killed mid-run ends the other with a clear error instead of a hang.
+//! and `train recon`), a run of two ranks resumes with two ranks, and in one process with a
+//! logged note, to the same end, and a rank killed mid-run ends the other with a clear error instead of a hang.
 
 use burn::backend::Flex;
 use burn::module::AutodiffModule;
@@ -41,9 +41,15 @@ fn check(o: &Output, what: &str) {
 
 /// Both ranks of a two-process run, to their ends.
 fn two_ranks(kind: &str, base: &Path, sets: &[String]) {
+    two_ranks_args(kind, base, sets, &[]);
+}
+
+/// … with `extra` arguments (`--resume DIR`).
+fn two_ranks_args(kind: &str, base: &Path, sets: &[String], extra: &[String]) {
     let port = free_port();
     let spawn = |r| {
-        command(kind, base, sets, Some((r, port)), 120).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+        let mut c = command(kind, base, sets, Some((r, port)), 120);
+        c.args(extra).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
     };
     let (a, b) = (spawn(0), spawn(1));
     let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
@@ -124,9 +130,17 @@ fn two_videogen_ranks_end_where_one_process_ends_and_resume_in_one() {
     assert_eq!(steps, 3, "step lines of the two-rank run: {m}");
     eprintln!("two ranks vs one process: relative difference {e:.3e}");
 
-    // Resume the two-rank run's step-2 checkpoint in one process: noted, and the same end.
-    std::fs::remove_dir_all(out.join("two/checkpoints/step_0000003")).unwrap();
-    std::fs::remove_file(out.join("two/model.bpk")).unwrap();
+    // Resume the two-rank run's step-2 checkpoint with two ranks, then in one process (noted):
+    // the same end both times.
+    let drop_last = || {
+        std::fs::remove_dir_all(out.join("two/checkpoints/step_0000003")).unwrap();
+        std::fs::remove_file(out.join("two/model.bpk")).unwrap();
+    };
+    drop_last();
+    two_ranks_args("videogen", &base, &two, &["--resume".to_string(), out.join("two").display().to_string()]);
+    let e = relative(&a, &videogen_params(&out.join("two"), &[]), &init);
+    assert!(e <= 1e-6, "resumed with two ranks: relative difference {e:.3e}");
+    drop_last();
     let mut c = command("videogen", &base, &two, None, 0);
     let o = c.arg("--resume").arg(out.join("two")).output().unwrap();
     check(&o, "resume in one process");

@@ -106,7 +106,7 @@ pub fn run(a: &ReproduceArgs, cache: &Path, tools: &Tools) -> Result<()> {
         }
     }
     r.finish();
-    table(&dir, &a.docs, &runs, &v.video_seeds, &eps)
+    table(&dir, &a.docs, &runs, v, &eps)
 }
 
 /// Mean and 95 % t-interval half-width (t ≈ 2.0) over the units.
@@ -120,13 +120,20 @@ fn ci(v: &[f64]) -> (f64, f64) {
     (m, 2.0 * sd / n.sqrt())
 }
 
-fn table(dir: &Path, docs: &Path, runs: &[&(&str, &[&str])], seeds: &[u64], eps: &[String]) -> Result<()> {
+fn table(dir: &Path, docs: &Path, runs: &[&(&str, &[&str])], v: &super::VideoStudyArgs, eps: &[String]) -> Result<()> {
+    let seeds = &v.video_seeds;
+    let gen_frames = v.video_max_frames.map_or("all".to_string(), |n| format!("the first {n}"));
     let mut md = format!(
         "# The video condition study (`infer reproduce --what video`)\n\nWritten by `infer reproduce --what video` \
-         (git {}); protocol in docs/videogen.md. Training seeds {seeds:?}, held-out episodes {}; mean ± 95 % \
-         t-interval over (seed, episode).\n\n| run | PSNR dB (true depth) | SSIM | PSNR dB (noisy depth) | SSIM |\n\
-         |---|---|---|---|---|\n",
+         (git {}); protocol in docs/videogen.md. Size: {} training episodes and {} held-out ones of {} frames at \
+         96×72, {} training steps per run, {gen_frames} frames of each held-out episode generated and scored. \
+         Training seeds {seeds:?}, held-out episodes {}; mean ± 95 % t-interval over (seed, episode).\n\n\
+         | run | PSNR dB (true depth) | SSIM | PSNR dB (noisy depth) | SSIM |\n|---|---|---|---|---|\n",
         data::config::git_revision(),
+        v.video_train_episodes,
+        v.video_heldout,
+        v.video_frames,
+        v.video_steps,
         eps.join(", ")
     );
     let mut csv = String::from("run,depth,seed,episode,psnr,ssim\n");
