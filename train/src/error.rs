@@ -14,7 +14,7 @@ pub enum TrainError {
     Generation(#[from] models::videogen::GenError),
     #[error(transparent)]
     Import(#[from] models::import::ImportError),
-    /// Training across processes: a rank, the orchestrator or a collective call failed.
+    /// Training across processes: a rank, the rendezvous or an all-reduce failed.
     #[error("distributed training: {0}")]
     Dist(String),
     #[error("step {step}: the loss is not finite ({value})")]
