@@ -7,3 +7,4 @@ pub mod data;
 pub mod dropout;
 pub mod objective;
 pub mod trainer;
+pub mod validate;

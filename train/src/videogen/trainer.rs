@@ -13,9 +13,10 @@
 //! warm-up is `lr·(t+1)/warmup` (torch's `constant_with_warmup` starts from 0 at step 0).
 
 use super::config::{Prediction, VideogenConfig};
-use super::data::{Batch, episodes, sample, train_batch};
+use super::data::{Batch, episodes, train_batch};
 use super::dropout::{DropoutRates, Kept, apply, draw_batch};
 use super::objective::{SigmaBuckets, degrade_reference, masked_mse_rows, memory_ratios, noisy_and_target};
+pub use super::validate::validate;
 use crate::checkpoint::{self, RunState};
 use crate::error::TrainError;
 use crate::optim::{AdamW, AdamWConfig, Group, Schedule};
@@ -24,17 +25,16 @@ use burn::module::AutodiffModule;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
-use data::vgep::{COND_CHANNELS, Enabled, Episode};
+use data::vgep::COND_CHANNELS;
 use models::diffusion::FlowMatch;
 use models::vae::codec::Codec;
-use models::videogen::generate::{GenOptions, Generator, latent_conditions, reference_frame};
+use models::videogen::generate::{Generator, latent_conditions, reference_frame};
 use models::videogen::import::Reinit;
 use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
 use models::videogen::spec::{read_prompt, write_prompt};
 use rand::Rng;
 use rand_distr::Distribution;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 #[derive(Clone, Debug, serde::Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
@@ -190,50 +190,6 @@ pub fn batch_loss<B: AutodiffBackend>(
         .map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64))
         .collect();
     BatchLoss { loss: per_row.mean(), by_sigma }
-}
-
-/// Generate the first chunk of every held-out episode; mean PSNR/SSIM over its future frames and
-/// the side-by-side video (truth above) of the first episode.
-pub fn validate<B: Backend>(
-    g: &Generator<'_, B>,
-    val: &[Arc<Episode>],
-    cfg: &VideogenConfig,
-    video: &Path,
-) -> Result<(f64, f64), TrainError> {
-    let (h, w) = (cfg.data.sample_size[0], cfg.data.sample_size[1]);
-    let c = &cfg.conditions;
-    let o = GenOptions {
-        size: (h, w),
-        chunk: cfg.data.chunk,
-        n_prev: cfg.data.n_previous,
-        steps: cfg.conditions.sample_steps,
-        on: Enabled { traj: c.traj, rays: c.rays, depth: c.depth, canny: c.canny },
-        off_by_four: false,
-        max_frames: Some(cfg.data.chunk + 1),
-        window_depth_range: false,
-        seed: cfg.run.seed,
-    };
-    let (mut p, mut s, mut k) = (0.0, 0.0, 0usize);
-    for (e, ep) in val.iter().enumerate() {
-        let made = g.episode(ep, &o, &mut |_, _| {})?;
-        let n = made.len();
-        let truth = sample(ep, &(0..n).collect::<Vec<_>>(), cfg, false, &mut rng_for(0, 0))?;
-        let tf: Vec<[Vec<f32>; 3]> = (0..n).map(|f| data::vgep::views_frame(&truth.video, n, h * w, f)).collect();
-        for f in 1..n {
-            for v in 0..3 {
-                p += data::vgep::psnr(&made[f][v], &tf[f][v]);
-                s += data::vgep::ssim(&made[f][v], &tf[f][v], 3, h, w);
-                k += 1;
-            }
-        }
-        if e == 0 {
-            let s = 64u32.div_ceil(2 * h as u32).max(1);
-            let sheets: Vec<_> =
-                data::vgep::side_by_side(&made, Some(&tf), (h, w)).iter().map(|f| f.upscaled(s)).collect();
-            data::video::write_video(video, data::video::VideoCodec::Av1, 10, &sheets)?;
-        }
-    }
-    Ok((p / k.max(1) as f64, s / k.max(1) as f64))
 }
 
 /// Build the DiT (random init, or `model.init` loaded strictly / with the GE-Sim patch
