@@ -40,30 +40,30 @@ pub fn gaussian5(img: &[u8], w: usize, h: usize) -> Vec<u8> {
     let s: f32 = g.iter().sum();
     let g: Vec<f32> = g.iter().map(|x| x / s).collect();
     let mut tmp = vec![0f32; w * h];
-    for y in 0..h {
-        let row = &img[y * w..(y + 1) * w];
-        for x in 0..w {
-            tmp[y * w + x] = if x >= 2 && x + 2 < w {
-                g[0] * row[x - 2] as f32
-                    + g[1] * row[x - 1] as f32
-                    + g[2] * row[x] as f32
-                    + g[3] * row[x + 1] as f32
-                    + g[4] * row[x + 2] as f32
-            } else {
-                (0..5).map(|k| g[k] * row[reflect101(x as i64 + k as i64 - 2, w as i64)] as f32).sum()
-            };
+    for (row, t) in img.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
+        // Interior by windows (vectorised), the two columns at each border reflected.
+        if w >= 5 {
+            for (o, win) in t[2..w - 2].iter_mut().zip(row.windows(5)) {
+                *o = g[0] * win[0] as f32
+                    + g[1] * win[1] as f32
+                    + g[2] * win[2] as f32
+                    + g[3] * win[3] as f32
+                    + g[4] * win[4] as f32;
+            }
+        }
+        for x in (0..w).filter(|&x| x < 2 || x + 2 >= w) {
+            t[x] = (0..5).map(|k| g[k] * row[reflect101(x as i64 + k as i64 - 2, w as i64)] as f32).sum();
         }
     }
     let mut out = vec![0u8; w * h];
-    for y in 0..h {
-        let rows: [usize; 5] = std::array::from_fn(|k| reflect101(y as i64 + k as i64 - 2, h as i64) * w);
-        for x in 0..w {
-            let v = g[0] * tmp[rows[0] + x]
-                + g[1] * tmp[rows[1] + x]
-                + g[2] * tmp[rows[2] + x]
-                + g[3] * tmp[rows[3] + x]
-                + g[4] * tmp[rows[4] + x];
-            out[y * w + x] = (v + 0.5).clamp(0.0, 255.0) as u8;
+    for (y, o) in out.chunks_exact_mut(w).enumerate() {
+        let r: [&[f32]; 5] = std::array::from_fn(|k| {
+            let j = reflect101(y as i64 + k as i64 - 2, h as i64) * w;
+            &tmp[j..j + w]
+        });
+        for (x, o) in o.iter_mut().enumerate() {
+            let v = g[0] * r[0][x] + g[1] * r[1][x] + g[2] * r[2][x] + g[3] * r[3][x] + g[4] * r[4][x];
+            *o = (v + 0.5).clamp(0.0, 255.0) as u8;
         }
     }
     out
@@ -76,29 +76,32 @@ pub fn canny(img: &[u8], w: usize, h: usize, low: f32, high: f32) -> Vec<u8> {
     let mut dx = vec![0i32; w * h];
     let mut dy = vec![0i32; w * h];
     let mut mag = vec![0i32; w * h];
-    for y in 0..h as i64 {
-        for x in 0..w as i64 {
+    for y in 0..h {
+        let (i0, i1) = (y * w, (y + 1) * w);
+        if y > 0 && y + 1 < h && w > 2 {
+            // Interior of the row by slices (the clamped reads below are for the border).
+            let (u, c, d) = (&img[i0 - w..i0], &img[i0..i1], &img[i1..i1 + w]);
+            let a = |r: &[u8], x: usize| r[x] as i32;
+            for x in 1..w - 1 {
+                let gx = a(u, x + 1) + 2 * a(c, x + 1) + a(d, x + 1) - a(u, x - 1) - 2 * a(c, x - 1) - a(d, x - 1);
+                let gy = a(d, x - 1) + 2 * a(d, x) + a(d, x + 1) - a(u, x - 1) - 2 * a(u, x) - a(u, x + 1);
+                dx[i0 + x] = gx;
+                dy[i0 + x] = gy;
+                mag[i0 + x] = gx.abs() + gy.abs();
+            }
+        }
+        let border = y == 0 || y + 1 == h || w <= 2;
+        for x in (0..w).filter(|&x| border || x == 0 || x + 1 == w) {
+            let (x, y) = (x as i64, y as i64);
+            let gx = px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1)
+                - px(x - 1, y - 1)
+                - 2 * px(x - 1, y)
+                - px(x - 1, y + 1);
+            let gy = px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1)
+                - px(x - 1, y - 1)
+                - 2 * px(x, y - 1)
+                - px(x + 1, y - 1);
             let i = y as usize * w + x as usize;
-            let (gx, gy) = if x > 0 && y > 0 && x + 1 < w as i64 && y + 1 < h as i64 {
-                // Interior: direct indexing (the clamped reads below are for the border).
-                let a = |j: usize| img[j] as i32;
-                let (u, d) = (i - w, i + w);
-                (
-                    a(u + 1) + 2 * a(i + 1) + a(d + 1) - a(u - 1) - 2 * a(i - 1) - a(d - 1),
-                    a(d - 1) + 2 * a(d) + a(d + 1) - a(u - 1) - 2 * a(u) - a(u + 1),
-                )
-            } else {
-                (
-                    px(x + 1, y - 1) + 2 * px(x + 1, y) + px(x + 1, y + 1)
-                        - px(x - 1, y - 1)
-                        - 2 * px(x - 1, y)
-                        - px(x - 1, y + 1),
-                    px(x - 1, y + 1) + 2 * px(x, y + 1) + px(x + 1, y + 1)
-                        - px(x - 1, y - 1)
-                        - 2 * px(x, y - 1)
-                        - px(x + 1, y - 1),
-                )
-            };
             dx[i] = gx;
             dy[i] = gy;
             mag[i] = gx.abs() + gy.abs();
@@ -348,6 +351,34 @@ pub fn action_map_sized(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn blur_matches_the_direct_reflected_formula_at_every_pixel() {
+        // The windowed fast path against the plain reflected definition, small sizes included.
+        let g: Vec<f32> = (-2..=2).map(|i: i32| (-(i * i) as f32 / 2.0).exp()).collect();
+        let sum: f32 = g.iter().sum();
+        let g: Vec<f32> = g.iter().map(|x| x / sum).collect();
+        let mut state = 9u32;
+        for (w, h) in [(9, 6), (3, 4), (2, 2), (17, 1)] {
+            let img: Vec<u8> = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+                    (state >> 24) as u8
+                })
+                .collect();
+            let at = |x: i64, y: i64| img[reflect101(y, h as i64) * w + reflect101(x, w as i64)] as f32;
+            let tmp: Vec<f32> = (0..w * h)
+                .map(|i| (0..5).map(|k| g[k] * at((i % w) as i64 + k as i64 - 2, (i / w) as i64)).sum())
+                .collect();
+            let blurred = gaussian5(&img, w, h);
+            for i in 0..w * h {
+                let (x, y) = ((i % w) as i64, (i / w) as i64);
+                let t = |k: usize| tmp[reflect101(y + k as i64 - 2, h as i64) * w + x as usize];
+                let v = g[0] * t(0) + g[1] * t(1) + g[2] * t(2) + g[3] * t(3) + g[4] * t(4);
+                assert_eq!(blurred[i], (v + 0.5).clamp(0.0, 255.0) as u8, "{w}×{h} at {i}");
+            }
+        }
+    }
 
     #[test]
     fn canny_finds_a_step_and_ignores_flat_regions() {

@@ -48,10 +48,22 @@ impl Background {
     }
 }
 
-/// Whether world point `p` lies in any object's box at source frame `s`.
-pub fn in_object(planner: &Planner, seg: &SceneSeg, s: usize, p: &[f32; 3]) -> bool {
-    let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-    seg.objects.iter().enumerate().any(|(i, b)| b.contains(&(planner.object_source_motion(i, s).inverse() * p)))
+/// The objects' boxes at one source frame (their inverse motions computed once): whether a
+/// world point lies in any of them.
+pub struct ObjectsAt<'a> {
+    seg: &'a SceneSeg,
+    inv: Vec<data::geom::Pose>,
+}
+
+impl<'a> ObjectsAt<'a> {
+    pub fn new(planner: &Planner, seg: &'a SceneSeg, s: usize) -> Self {
+        let inv = (0..seg.objects.len()).map(|i| planner.object_source_motion(i, s).inverse()).collect();
+        ObjectsAt { seg, inv }
+    }
+    pub fn contains(&self, p: &[f32; 3]) -> bool {
+        let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        self.seg.objects.iter().zip(&self.inv).any(|(b, inv)| b.contains(&(inv * p)))
+    }
 }
 
 pub fn build(src: &SourceDemo, robot: &RobotModel, seg: &SceneSeg, planner: &Planner, stride: usize) -> Background {
@@ -71,13 +83,14 @@ pub fn build(src: &SourceDemo, robot: &RobotModel, seg: &SceneSeg, planner: &Pla
                     4,
                 );
                 let un = Unprojector::new(&src.intrinsics[c], &src.c2w[s][c]);
+                let objects = ObjectsAt::new(planner, seg, s);
                 let mut out = vec![];
                 for (i, &z) in src.depth[s][c].iter().enumerate() {
                     if z <= 0.0 || rob[i] {
                         continue;
                     }
                     let p = un.at(i, z);
-                    if !in_object(planner, seg, s, &p) {
+                    if !objects.contains(&p) {
                         out.push((i as u32, z, p));
                     }
                 }
@@ -192,17 +205,19 @@ pub fn plane_complete(
     let o = c2w.translation.vector;
     let r = c2w.rotation.to_rotation_matrix();
     let mut n = 0;
-    for (i, z) in d.iter_mut().enumerate() {
-        if z.is_finite() {
-            continue;
-        }
-        let dir_c = Vector3::new(((i % w) as f64 - k.ppx) / k.fx, ((i / w) as f64 - k.ppy) / k.fy, 1.0);
-        let dir = r * dir_c;
-        if let Some(t) = plane.ray(&o, &dir) {
-            let p = o + dir * t;
-            if p.x > table_xy[0] && p.x < table_xy[1] && p.y > table_xy[2] && p.y < table_xy[3] {
-                *z = t as f32;
-                n += 1;
+    for (y, row) in d.chunks_exact_mut(w).enumerate() {
+        let dy = (y as f64 - k.ppy) / k.fy;
+        for (x, z) in row.iter_mut().enumerate() {
+            if z.is_finite() {
+                continue;
+            }
+            let dir = r * Vector3::new((x as f64 - k.ppx) / k.fx, dy, 1.0);
+            if let Some(t) = plane.ray(&o, &dir) {
+                let p = o + dir * t;
+                if p.x > table_xy[0] && p.x < table_xy[1] && p.y > table_xy[2] && p.y < table_xy[3] {
+                    *z = t as f32;
+                    n += 1;
+                }
             }
         }
     }

@@ -42,8 +42,13 @@ impl Unprojector {
     }
     #[inline]
     pub fn at(&self, i: usize, z: f32) -> [f32; 3] {
-        let x = ((i % self.width) as f32 - self.cx) * z * self.ifx;
-        let y = ((i / self.width) as f32 - self.cy) * z * self.ify;
+        self.at_xy(i % self.width, i / self.width, z)
+    }
+    /// `at` of pixel (column `x`, row `y`), without the division.
+    #[inline]
+    pub fn at_xy(&self, x: usize, y: usize, z: f32) -> [f32; 3] {
+        let x = (x as f32 - self.cx) * z * self.ifx;
+        let y = (y as f32 - self.cy) * z * self.ify;
         self.c2w.apply(&[x, y, z])
     }
 }
@@ -51,8 +56,8 @@ impl Unprojector {
 /// A rigid transform as f32 rows, for transforming many points.
 #[derive(Clone, Copy, Debug)]
 pub struct Affine32 {
-    r: [[f32; 3]; 3],
-    t: [f32; 3],
+    pub(crate) r: [[f32; 3]; 3],
+    pub(crate) t: [f32; 3],
 }
 
 impl Affine32 {
@@ -207,17 +212,29 @@ pub fn min_filter(d: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     }
     let mut out = vec![f32::INFINITY; w * h];
     let Some((x0, x1, y0, y1)) = crate::depthops::finite_bbox(d, w, h, r) else { return out };
+    // Separable, one shift at a time over whole row slices (vectorised): min is exact, so the
+    // order of the taps does not matter.
     let mut rows = vec![f32::INFINITY; w * h];
     for y in y0..=y1 {
-        for x in x0..=x1 {
-            let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
-            rows[y * w + x] = d[y * w + a..=y * w + b].iter().fold(f32::INFINITY, |m, v| m.min(*v));
+        let (src, dst) = (&d[y * w..(y + 1) * w], &mut rows[y * w..(y + 1) * w]);
+        dst[x0..=x1].copy_from_slice(&src[x0..=x1]);
+        for k in 1..=r.min(w - 1) {
+            // dst[x] = min(dst[x], src[x − k]) and min(dst[x], src[x + k]) where in range.
+            for (o, v) in dst[k..].iter_mut().zip(&src[..w - k]) {
+                *o = o.min(*v);
+            }
+            for (o, v) in dst[..w - k].iter_mut().zip(&src[k..]) {
+                *o = o.min(*v);
+            }
         }
     }
     for y in y0..=y1 {
         let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
-        for x in x0..=x1 {
-            out[y * w + x] = (a..=b).fold(f32::INFINITY, |m, yy| m.min(rows[yy * w + x]));
+        let o = &mut out[y * w + x0..=y * w + x1];
+        for yy in a..=b {
+            for (o, v) in o.iter_mut().zip(&rows[yy * w + x0..=yy * w + x1]) {
+                *o = o.min(*v);
+            }
         }
     }
     out
@@ -296,6 +313,30 @@ pub fn write_ply(path: &Path, points: &[[f32; 3]], colours: &[[u8; 3]]) -> crate
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn min_filter_is_the_window_minimum() {
+        let mut state = 3u32;
+        for (w, h) in [(7, 5), (1, 4), (23, 11)] {
+            let d: Vec<f32> = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+                    if state >> 30 == 0 { (state >> 8) as f32 / 1e6 } else { f32::INFINITY }
+                })
+                .collect();
+            for r in 0..4 {
+                let got = min_filter(&d, w, h, r);
+                for y in 0..h {
+                    for x in 0..w {
+                        let want = (y.saturating_sub(r)..=(y + r).min(h - 1))
+                            .flat_map(|yy| (x.saturating_sub(r)..=(x + r).min(w - 1)).map(move |xx| yy * w + xx))
+                            .fold(f32::INFINITY, |m, j| m.min(d[j]));
+                        assert_eq!(got[y * w + x], want, "{w}×{h} r {r} at ({x}, {y})");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn unprojectors_agree_and_dilation_and_components_work() {

@@ -131,10 +131,11 @@ impl<'a> Composer<'a> {
             .collect();
         let obj_t: Vec<Affine32> = f.object_t.iter().map(Affine32::new).collect();
         let arm_t: [Affine32; 2] = f.arm_t.map(|t| Affine32::new(&t));
-        let mut stat: [Vec<[f32; 3]>; 3] = Default::default();
-        let mut moved: Vec<[f32; 3]> = Vec::with_capacity(w * h / 2);
+        // Sized for the worst case: growing vectors of this size copy megabytes per frame.
+        let mut stat: [Vec<[f32; 3]>; 3] = std::array::from_fn(|_| Vec::with_capacity(w * h));
+        let mut moved: Vec<[f32; 3]> = Vec::with_capacity(3 * w * h);
         // World size of each moved point's source pixel (its footprint), for surfel splatting.
-        let mut sizes: Vec<f32> = Vec::with_capacity(w * h / 2);
+        let mut sizes: Vec<f32> = Vec::with_capacity(3 * w * h);
         for c in 0..3 {
             let rob = render_robot(self.robot, &self.parts, &q_src, &src.intrinsics[c], &src.c2w[s][c]);
             let render_grip = opts.render_gripper && opts.pose_correction;
@@ -155,31 +156,34 @@ impl<'a> Composer<'a> {
             }
             let un = Unprojector::new(&src.intrinsics[c], &src.c2w[s][c]);
             let inv_f = 1.0 / src.intrinsics[c].fx.min(src.intrinsics[c].fy) as f32;
-            for (i, &z) in d.iter().enumerate() {
-                if z <= 0.0 {
-                    continue;
-                }
-                if opts.pose_correction && (z - removed[i]).abs() < ROBOT_TOL {
-                    continue;
-                }
-                let p = un.at(i, z);
-                if let Some(a) = grip_d.as_ref().and_then(|g| (0..2).find(|&a| (z - g[a][i]).abs() < ROBOT_TOL)) {
-                    moved.push(arm_t[a].apply(&p));
-                    sizes.push(z * inv_f);
-                    continue;
-                }
-                if let Some(o) = obj_boxes.iter().position(|b| b.contains(&p)) {
-                    moved.push(obj_t[o].apply(&p));
-                    sizes.push(z * inv_f);
-                    continue;
-                }
-                // Near a gripper (an in-hand object, the pads): moves with it.
-                match (0..2).find(|&a| grip_boxes[a].contains(&p)) {
-                    Some(a) => {
+            for (y, row) in d.chunks_exact(w).enumerate() {
+                for (x, &z) in row.iter().enumerate() {
+                    let i = y * w + x;
+                    if z <= 0.0 {
+                        continue;
+                    }
+                    if opts.pose_correction && (z - removed[i]).abs() < ROBOT_TOL {
+                        continue;
+                    }
+                    let p = un.at_xy(x, y, z);
+                    if let Some(a) = grip_d.as_ref().and_then(|g| (0..2).find(|&a| (z - g[a][i]).abs() < ROBOT_TOL)) {
                         moved.push(arm_t[a].apply(&p));
                         sizes.push(z * inv_f);
+                        continue;
                     }
-                    None => stat[c].push(p),
+                    if let Some(o) = obj_boxes.iter().position(|b| b.contains(&p)) {
+                        moved.push(obj_t[o].apply(&p));
+                        sizes.push(z * inv_f);
+                        continue;
+                    }
+                    // Near a gripper (an in-hand object, the pads): moves with it.
+                    match (0..2).find(|&a| grip_boxes[a].contains(&p)) {
+                        Some(a) => {
+                            moved.push(arm_t[a].apply(&p));
+                            sizes.push(z * inv_f);
+                        }
+                        None => stat[c].push(p),
+                    }
                 }
             }
         }

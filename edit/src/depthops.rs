@@ -54,6 +54,12 @@ impl Projector {
     /// Pixel index and z of a world point (rounded to the nearest pixel, as released).
     #[inline]
     pub fn project(&self, p: &[f32; 3]) -> Option<(usize, f32)> {
+        self.project_xy(p).map(|(x, y, z)| (y * self.width + x, z))
+    }
+
+    /// Pixel column, row and z of a world point (`project` without the flattening).
+    #[inline]
+    pub fn project_xy(&self, p: &[f32; 3]) -> Option<(usize, usize, f32)> {
         let [x, y, z] = self.w2c.apply(p);
         if z <= 1e-6 {
             return None;
@@ -66,17 +72,84 @@ impl Projector {
         if !(u >= 0.0 && v >= 0.0 && u < self.width as f32 && v < self.height as f32) {
             return None;
         }
-        Some((v as usize * self.width + u as usize, z))
+        Some((u as usize, v as usize, z))
     }
+}
+
+/// Points projected per batch by `Projector::project_batch`.
+const BATCH: usize = 16;
+
+/// No pixel (a point behind the camera or outside the image) in `Projector::project_batch`.
+const NO_PIXEL: u32 = u32::MAX;
+
+impl Projector {
+    /// `project_xy` of up to `BATCH` points without branches (the points that miss the image
+    /// are scattered through any splat; a branch per point mispredicts), as structure of arrays
+    /// so that the arithmetic vectorises: column, row (or `NO_PIXEL`) and z. Same arithmetic in
+    /// the same order as `project_xy`, so the same pixels and depths. Lanes past `pts.len()`
+    /// hold garbage.
+    #[inline]
+    fn project_batch(&self, pts: &[[f32; 3]], col: &mut [u32; BATCH], row: &mut [u32; BATCH], zs: &mut [f32; BATCH]) {
+        let (wf, hf) = (self.width as f32, self.height as f32);
+        let (mut px, mut py, mut pz) = ([0f32; BATCH], [0f32; BATCH], [0f32; BATCH]);
+        for (k, p) in pts.iter().enumerate() {
+            (px[k], py[k], pz[k]) = (p[0], p[1], p[2]);
+        }
+        let (r, t) = (&self.w2c.r, &self.w2c.t);
+        let (mut us, mut vs, mut oks) = ([0f32; BATCH], [0f32; BATCH], [false; BATCH]);
+        for k in 0..BATCH {
+            let (a, b, c) = (px[k], py[k], pz[k]);
+            let x = r[0][0] * a + r[0][1] * b + r[0][2] * c + t[0];
+            let y = r[1][0] * a + r[1][1] * b + r[1][2] * c + t[1];
+            let z = r[2][0] * a + r[2][1] * b + r[2][2] * c + t[2];
+            let iz = 1.0 / z;
+            let u = self.fx * x * iz + self.cx + 0.5;
+            let v = self.fy * y * iz + self.cy + 0.5;
+            let ok = (z > 1e-6) & (u >= 0.0) & (v >= 0.0) & (u < wf) & (v < hf);
+            (us[k], vs[k], oks[k]) = (u, v, ok);
+            zs[k] = z;
+        }
+        // u, v ∈ [0, 2³¹) where ok: truncation is the cast `project_xy` makes.
+        let (cu, cv) = (truncate(&us), truncate(&vs));
+        for k in 0..BATCH {
+            col[k] = cu[k] as u32;
+            row[k] = if oks[k] { cv[k] as u32 } else { NO_PIXEL };
+        }
+    }
+}
+
+/// f32 → i32 toward zero, four lanes at a time (SSE2's `cvttps2dq`; Rust's saturating `as`
+/// does not vectorise); only in-range lanes are read, out-of-range ones may hold anything.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn truncate(v: &[f32; BATCH]) -> [i32; BATCH] {
+    use std::arch::x86_64::{__m128i, _mm_cvttps_epi32, _mm_loadu_ps, _mm_storeu_si128};
+    let mut out = [0i32; BATCH];
+    for (o, i) in out.chunks_exact_mut(4).zip(v.chunks_exact(4)) {
+        // SAFETY: SSE2 is part of x86_64; the pointers are to 4 f32 / 4 i32, unaligned access.
+        unsafe { _mm_storeu_si128(o.as_mut_ptr() as *mut __m128i, _mm_cvttps_epi32(_mm_loadu_ps(i.as_ptr()))) };
+    }
+    out
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+#[inline]
+fn truncate(v: &[f32; BATCH]) -> [i32; BATCH] {
+    v.map(|x| x as i32)
 }
 
 /// Per-pixel minimum z of the points (the released `scatter_min` splat).
 pub fn splat(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]]) {
-    for p in points {
-        if let Some((i, z)) = cam.project(p)
-            && z < buf[i]
-        {
-            buf[i] = z;
+    let (mut col, mut row, mut zs) = ([0u32; BATCH], [0u32; BATCH], [0f32; BATCH]);
+    let w = cam.width;
+    for chunk in points.chunks(BATCH) {
+        cam.project_batch(chunk, &mut col, &mut row, &mut zs);
+        for k in 0..chunk.len() {
+            if row[k] != NO_PIXEL {
+                // z is finite and > 0 here: min equals the released "replace when nearer".
+                let b = &mut buf[row[k] as usize * w + col[k] as usize];
+                *b = b.min(zs[k]);
+            }
         }
     }
 }
@@ -84,39 +157,49 @@ pub fn splat(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]]) {
 /// Surfel splat: point k covers a square of its footprint `size[k]` (m) at its depth, at most
 /// 5×5 pixels (a (2r+1)² square for a footprint of at least 2r+1 px); under 3 px, one pixel.
 pub fn splat_sized(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]], size: &[f32]) {
-    let (w, h) = (cam.width as i64, cam.height as i64);
-    for (p, &s) in points.iter().zip(size) {
-        let Some((i, z)) = cam.project(p) else { continue };
-        let r = ((cam.fx.max(cam.fy) * s / z - 1.0) / 2.0).floor().clamp(0.0, 2.0) as i64;
-        if r == 0 {
-            if z < buf[i] {
-                buf[i] = z;
+    let (w, h) = (cam.width, cam.height);
+    let f = cam.fx.max(cam.fy);
+    let (mut col, mut row, mut zs) = ([0u32; BATCH], [0u32; BATCH], [0f32; BATCH]);
+    for (chunk, sizes) in points.chunks(BATCH).zip(size.chunks(BATCH)) {
+        cam.project_batch(chunk, &mut col, &mut row, &mut zs);
+        for (k, &s) in sizes.iter().enumerate() {
+            if row[k] == NO_PIXEL {
+                continue;
             }
-            continue;
-        }
-        let (x, y) = ((i as i64) % w, (i as i64) / w);
-        for yy in (y - r).max(0)..=(y + r).min(h - 1) {
-            for xx in (x - r).max(0)..=(x + r).min(w - 1) {
-                let j = (yy * w + xx) as usize;
-                if z < buf[j] {
-                    buf[j] = z;
+            let (x, y, z) = (col[k] as usize, row[k] as usize, zs[k]);
+            // floor(·).clamp(0, 2) as a truncation after the clamp (equal for every input, and
+            // no libm call on the baseline target).
+            let r = ((f * s / z - 1.0) / 2.0).clamp(0.0, 2.0) as usize;
+            if r == 0 {
+                let b = &mut buf[y * w + x];
+                *b = b.min(z);
+                continue;
+            }
+            let (xa, xb) = (x.saturating_sub(r), (x + r).min(w - 1));
+            for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                for v in &mut buf[yy * w + xa..=yy * w + xb] {
+                    *v = v.min(z);
                 }
             }
         }
     }
 }
 
+/// Calls `f` with the index of every in-image 8-neighbour of pixel (x, y) (any order: the
+/// callers take minima and medians).
 #[inline]
-fn neighbours(w: usize, h: usize, i: usize, mut f: impl FnMut(usize)) {
-    let (x, y) = (i % w, i / w);
-    for dy in -1i64..=1 {
-        for dx in -1i64..=1 {
-            if dx == 0 && dy == 0 {
-                continue;
-            }
-            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
-                f(ny as usize * w + nx as usize);
+fn neighbours(w: usize, h: usize, x: usize, y: usize, mut f: impl FnMut(usize)) {
+    let i = y * w + x;
+    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+        for j in [i - w - 1, i - w, i - w + 1, i - 1, i + 1, i + w - 1, i + w, i + w + 1] {
+            f(j);
+        }
+        return;
+    }
+    for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+        for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+            if nx != x || ny != y {
+                f(ny * w + nx);
             }
         }
     }
@@ -126,13 +209,16 @@ fn neighbours(w: usize, h: usize, i: usize, mut f: impl FnMut(usize)) {
 /// neighbours counting as 3 m (so one pass fills every hole).
 pub fn fill_released(d: &mut [f32], w: usize, h: usize) {
     let src = d.to_vec();
-    for i in 0..w * h {
-        if src[i].is_finite() {
-            continue;
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if src[i].is_finite() {
+                continue;
+            }
+            let mut m = FAR_DEFAULT;
+            neighbours(w, h, x, y, |j| m = m.min(if src[j].is_finite() { src[j] } else { FAR_DEFAULT }));
+            d[i] = m;
         }
-        let mut m = FAR_DEFAULT;
-        neighbours(w, h, i, |j| m = m.min(if src[j].is_finite() { src[j] } else { FAR_DEFAULT }));
-        d[i] = m;
     }
 }
 
@@ -146,22 +232,28 @@ fn median(v: &mut [f32]) -> f32 {
 /// across them); what is left gets `FAR_DEFAULT`. Returns the number of pixels filled.
 pub fn fill_median(d: &mut [f32], w: usize, h: usize, iters: usize) -> usize {
     let mut filled = 0;
-    let mut holes: Vec<usize> = (0..w * h).filter(|&i| !d[i].is_finite()).collect();
+    // Holes as (column, row).
+    let mut holes: Vec<(u32, u32)> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x as u32, y as u32)))
+        .filter(|&(x, y)| !d[y as usize * w + x as usize].is_finite())
+        .collect();
     let mut vals = Vec::with_capacity(8);
+    let mut updates = vec![];
     for _ in 0..iters {
         if holes.is_empty() {
             break;
         }
-        let mut updates = vec![];
-        holes.retain(|&i| {
+        updates.clear();
+        holes.retain(|&(x, y)| {
+            let (x, y) = (x as usize, y as usize);
             vals.clear();
-            neighbours(w, h, i, |j| {
+            neighbours(w, h, x, y, |j| {
                 if d[j].is_finite() {
                     vals.push(d[j]);
                 }
             });
             if vals.len() >= 3 {
-                updates.push((i, median(&mut vals)));
+                updates.push((y * w + x, median(&mut vals)));
                 false
             } else {
                 true
@@ -171,12 +263,12 @@ pub fn fill_median(d: &mut [f32], w: usize, h: usize, iters: usize) -> usize {
             break;
         }
         filled += updates.len();
-        for (i, v) in updates {
+        for &(i, v) in &updates {
             d[i] = v;
         }
     }
-    for i in holes {
-        d[i] = FAR_DEFAULT;
+    for (x, y) in holes {
+        d[y as usize * w + x as usize] = FAR_DEFAULT;
     }
     filled
 }
@@ -190,28 +282,30 @@ pub fn repair_see_through(fg: &mut [f32], bg: &[f32], w: usize, h: usize, passes
     for _ in 0..passes {
         let src = fg.to_vec();
         let mut changed = false;
-        for i in (y0..=y1).flat_map(|y| (x0..=x1).map(move |x| y * w + x)) {
-            if src[i].is_finite() {
-                continue;
-            }
-            // ≥ 5 of 8 neighbours need at least one of the 4 direct ones.
-            let (x, y) = (i % w, i / w);
-            if !((x > 0 && src[i - 1].is_finite())
-                || (x + 1 < w && src[i + 1].is_finite())
-                || (y > 0 && src[i - w].is_finite())
-                || (y + 1 < h && src[i + w].is_finite()))
-            {
-                continue;
-            }
-            vals.clear();
-            neighbours(w, h, i, |j| {
-                if src[j].is_finite() && src[j] < bg[i] - 0.01 {
-                    vals.push(src[j]);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let i = y * w + x;
+                if src[i].is_finite() {
+                    continue;
                 }
-            });
-            if vals.len() >= 5 {
-                fg[i] = median(&mut vals);
-                changed = true;
+                // ≥ 5 of 8 neighbours need at least one of the 4 direct ones.
+                if !((x > 0 && src[i - 1].is_finite())
+                    || (x + 1 < w && src[i + 1].is_finite())
+                    || (y > 0 && src[i - w].is_finite())
+                    || (y + 1 < h && src[i + w].is_finite()))
+                {
+                    continue;
+                }
+                vals.clear();
+                neighbours(w, h, x, y, |j| {
+                    if src[j].is_finite() && src[j] < bg[i] - 0.01 {
+                        vals.push(src[j]);
+                    }
+                });
+                if vals.len() >= 5 {
+                    fg[i] = median(&mut vals);
+                    changed = true;
+                }
             }
         }
         if !changed {
@@ -240,29 +334,40 @@ pub fn finite_bbox(d: &[f32], w: usize, h: usize, r: usize) -> Option<(usize, us
 pub fn drop_flying(d: &mut [f32], w: usize, h: usize, rel: f32) -> usize {
     let src = d.to_vec();
     let mut vals = Vec::with_capacity(9);
+    let mut smooth = vec![false; w];
     let mut n = 0;
-    for i in 0..w * h {
-        let z = src[i];
-        if z <= 0.0 || !z.is_finite() {
-            continue;
-        }
-        // Fast path: a pixel within `rel` of its 4 neighbours is on a smooth surface.
-        let (x, y) = (i % w, i / w);
-        let near = |j: usize| (src[j] - z).abs() <= rel * z;
-        if x > 0 && x + 1 < w && y > 0 && y + 1 < h && near(i - 1) && near(i + 1) && near(i - w) && near(i + w) {
-            continue;
-        }
-        vals.clear();
-        vals.push(z);
-        neighbours(w, h, i, |j| {
-            if src[j] > 0.0 && src[j].is_finite() {
-                vals.push(src[j]);
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        // Fast path, a whole row at once: a pixel within `rel` of its 4 neighbours is on a
+        // smooth surface (non-short-circuit `&` keeps the loop branch-free).
+        smooth.fill(false);
+        if y > 0 && y + 1 < h && w > 2 {
+            let (up, down) = (&src[(y - 1) * w..y * w], &src[(y + 1) * w..(y + 2) * w]);
+            for x in 1..w - 1 {
+                let (z, t) = (row[x], rel * row[x]);
+                smooth[x] = ((row[x - 1] - z).abs() <= t)
+                    & ((row[x + 1] - z).abs() <= t)
+                    & ((up[x] - z).abs() <= t)
+                    & ((down[x] - z).abs() <= t);
             }
-        });
-        let m = median(&mut vals);
-        if (z - m).abs() > rel * z {
-            d[i] = 0.0;
-            n += 1;
+        }
+        for x in 0..w {
+            let z = row[x];
+            if z <= 0.0 || !z.is_finite() || smooth[x] {
+                continue;
+            }
+            vals.clear();
+            vals.push(z);
+            neighbours(w, h, x, y, |j| {
+                if src[j] > 0.0 && src[j].is_finite() {
+                    vals.push(src[j]);
+                }
+            });
+            let m = median(&mut vals);
+            if (z - m).abs() > rel * z {
+                d[y * w + x] = 0.0;
+                n += 1;
+            }
         }
     }
     n

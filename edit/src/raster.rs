@@ -46,7 +46,8 @@ pub fn rasterise(buf: &mut DepthId, tris: &[(Tri, u16)], k: &Intrinsics, c2w: &P
             let inv_area = 1.0 / area;
             for y in miny..=maxy {
                 let py = y as f64;
-                for x in minx..=maxx {
+                let Some((x0, x1)) = row_span(&s, area, py, (minx, maxx)) else { continue };
+                for x in x0..=x1 {
                     let px = x as f64;
                     let w0 = ((s[1].0 - px) * (s[2].1 - py) - (s[1].1 - py) * (s[2].0 - px)) * inv_area;
                     let w1 = ((s[2].0 - px) * (s[0].1 - py) - (s[2].1 - py) * (s[0].0 - px)) * inv_area;
@@ -66,6 +67,28 @@ pub fn rasterise(buf: &mut DepthId, tris: &[(Tri, u16)], k: &Intrinsics, c2w: &P
     }
 }
 
+/// The columns of row `py` inside the bounding box where the triangle may cover a pixel: each
+/// edge function is linear in the column, so its sign changes at one crossing; the span is
+/// widened by a pixel on both sides (the per-pixel test below stays the exact one, so the
+/// pixels covered are the same as scanning the whole box). `None` when the row misses it.
+fn row_span(s: &[(f64, f64); 3], area: f64, py: f64, (minx, maxx): (i64, i64)) -> Option<(i64, i64)> {
+    let (mut lo, mut hi) = (minx as f64, maxx as f64);
+    for (p, q) in [(1, 2), (2, 0), (0, 1)] {
+        // e(px) = (s_p.x − px)(s_q.y − py) − (s_p.y − py)(s_q.x − px) = a·px + b; the pixel
+        // needs e·sign(area) ≥ 0.
+        let a = ((s[p].1 - py) - (s[q].1 - py)) * area.signum();
+        let b = (s[p].0 * (s[q].1 - py) - (s[p].1 - py) * s[q].0) * area.signum();
+        // A near-horizontal edge (|a| < 1/2 px per px) bounds nothing here (ill-conditioned).
+        if a >= 0.5 {
+            lo = lo.max(-b / a);
+        } else if a <= -0.5 {
+            hi = hi.min(-b / a);
+        }
+    }
+    let (x0, x1) = ((lo.floor() as i64 - 1).max(minx), (hi.ceil() as i64 + 1).min(maxx));
+    (x0 <= x1).then_some((x0, x1))
+}
+
 /// Render triangles into a fresh buffer.
 pub fn render(tris: &[(Tri, u16)], k: &Intrinsics, c2w: &Pose) -> DepthId {
     let mut b = DepthId::new(k.width as usize, k.height as usize);
@@ -77,6 +100,44 @@ pub fn render(tris: &[(Tri, u16)], k: &Intrinsics, c2w: &Pose) -> DepthId {
 mod tests {
     use super::*;
     use data::synth::mesh::sphere;
+
+    #[test]
+    fn row_spans_cover_every_pixel_of_the_whole_box_scan() {
+        // Random triangles, slivers and near-horizontal edges included: the spans must keep
+        // every pixel the exact test accepts over the whole bounding box.
+        let k = Intrinsics { fx: 200.0, fy: 200.0, ppx: 32.0, ppy: 24.0, width: 64, height: 48 };
+        let mut state = 7u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut checked = 0;
+        for t in 0..3000 {
+            let mut v: [nalgebra::Point3<f64>; 3] =
+                std::array::from_fn(|_| nalgebra::Point3::new(rnd() * 0.4 - 0.2, rnd() * 0.3 - 0.15, 1.0 + rnd()));
+            if t % 3 == 0 {
+                v[2].y = v[1].y + (rnd() - 0.5) * 1e-4;
+            }
+            let Some(ScreenTri { s, area, x, y }) = project_tri(&v, &k, (64, 48)) else { continue };
+            let inv_area = 1.0 / area;
+            for py in y.0..=y.1 {
+                let span = row_span(&s, area, py as f64, x);
+                for px in x.0..=x.1 {
+                    let (fx, fy) = (px as f64, py as f64);
+                    let w0 = ((s[1].0 - fx) * (s[2].1 - fy) - (s[1].1 - fy) * (s[2].0 - fx)) * inv_area;
+                    let w1 = ((s[2].0 - fx) * (s[0].1 - fy) - (s[2].1 - fy) * (s[0].0 - fx)) * inv_area;
+                    if w0 >= 0.0 && w1 >= 0.0 && 1.0 - w0 - w1 >= 0.0 {
+                        checked += 1;
+                        assert!(
+                            span.is_some_and(|(a, b)| a <= px && px <= b),
+                            "triangle {t}: ({px}, {py}) outside {span:?}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(checked > 10_000, "{checked}");
+    }
 
     #[test]
     fn depth_matches_the_synthetic_world_renderer_and_geometry() {
