@@ -192,7 +192,7 @@ fn report(s: &Summary, load_s: f64, secs: f64, out: &Path) -> Result<()> {
         ("plan", t.plan_s),
         ("compose frames", t.compose_s),
         ("canny", t.canny_s),
-        ("write", t.write_s),
+        ("write (beside composition)", t.write_s),
         ("ground-truth scoring", t.eval_s),
     ] {
         println!("| {n} | {v:.2} | {:.0} % |", 100.0 * v / total);
@@ -200,9 +200,10 @@ fn report(s: &Summary, load_s: f64, secs: f64, out: &Path) -> Result<()> {
     println!("| total | {total:.2} | |");
     if frames > 0 {
         println!(
-            "\n{frames} output frames × 3 views: {:.1} frames/s end to end, {:.1} frames/s for compose + canny + write",
+            "\n{frames} output frames × 3 views: {:.1} frames/s end to end, {:.1} frames/s for the frames (compose, \
+             canny and write)",
             frames as f64 / secs,
-            frames as f64 / (t.compose_s + t.canny_s + t.write_s)
+            frames as f64 / t.frames_s
         );
     }
     if let Some(d) = new.first() {

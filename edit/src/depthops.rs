@@ -232,33 +232,28 @@ fn median(v: &mut [f32]) -> f32 {
 /// across them); what is left gets `FAR_DEFAULT`. Returns the number of pixels filled.
 pub fn fill_median(d: &mut [f32], w: usize, h: usize, iters: usize) -> usize {
     let mut filled = 0;
-    // Holes as (column, row).
-    let mut holes: Vec<(u32, u32)> = (0..h)
-        .flat_map(|y| (0..w).map(move |x| (x as u32, y as u32)))
-        .filter(|&(x, y)| !d[y as usize * w + x as usize].is_finite())
-        .collect();
+    // Pass 1 tries every hole; a later pass only the holes next to a pixel the previous pass
+    // filled (any other hole has the same neighbours as when it failed, and fails again).
+    let mut cand: Vec<usize> = (0..w * h).filter(|&i| !d[i].is_finite()).collect();
+    let mut queued = vec![0u32; w * h];
     let mut vals = Vec::with_capacity(8);
-    let mut updates = vec![];
-    for _ in 0..iters {
-        if holes.is_empty() {
+    let mut updates: Vec<(usize, f32)> = vec![];
+    for pass in 1..=iters as u32 {
+        if cand.is_empty() {
             break;
         }
         updates.clear();
-        holes.retain(|&(x, y)| {
-            let (x, y) = (x as usize, y as usize);
+        for &i in &cand {
             vals.clear();
-            neighbours(w, h, x, y, |j| {
+            neighbours(w, h, i % w, i / w, |j| {
                 if d[j].is_finite() {
                     vals.push(d[j]);
                 }
             });
             if vals.len() >= 3 {
-                updates.push((y * w + x, median(&mut vals)));
-                false
-            } else {
-                true
+                updates.push((i, median(&mut vals)));
             }
-        });
+        }
         if updates.is_empty() {
             break;
         }
@@ -266,9 +261,18 @@ pub fn fill_median(d: &mut [f32], w: usize, h: usize, iters: usize) -> usize {
         for &(i, v) in &updates {
             d[i] = v;
         }
+        cand.clear();
+        for &(i, _) in &updates {
+            neighbours(w, h, i % w, i / w, |j| {
+                if !d[j].is_finite() && queued[j] != pass {
+                    queued[j] = pass;
+                    cand.push(j);
+                }
+            });
+        }
     }
-    for (x, y) in holes {
-        d[y as usize * w + x as usize] = FAR_DEFAULT;
+    for v in d.iter_mut().filter(|v| !v.is_finite()) {
+        *v = FAR_DEFAULT;
     }
     filled
 }
@@ -279,38 +283,59 @@ pub fn fill_median(d: &mut [f32], w: usize, h: usize, iters: usize) -> usize {
 pub fn repair_see_through(fg: &mut [f32], bg: &[f32], w: usize, h: usize, passes: usize) {
     let mut vals = Vec::with_capacity(8);
     let Some((x0, x1, y0, y1)) = finite_bbox(fg, w, h, 1) else { return };
-    for _ in 0..passes {
+    // Pass 1 scans the box; a later pass only the empty neighbours of the pixels the previous
+    // pass set (any other pixel has the same neighbours as when it failed, and fails again).
+    let mut cand: Vec<usize> = vec![];
+    let mut set: Vec<usize> = vec![];
+    for pass in 0..passes {
         let src = fg.to_vec();
-        let mut changed = false;
-        for y in y0..=y1 {
-            for x in x0..=x1 {
-                let i = y * w + x;
-                if src[i].is_finite() {
-                    continue;
+        let mut try_pixel = |i: usize, set: &mut Vec<usize>| {
+            let (x, y) = (i % w, i / w);
+            vals.clear();
+            neighbours(w, h, x, y, |j| {
+                if src[j].is_finite() && src[j] < bg[i] - 0.01 {
+                    vals.push(src[j]);
                 }
-                // ≥ 5 of 8 neighbours need at least one of the 4 direct ones.
-                if !((x > 0 && src[i - 1].is_finite())
-                    || (x + 1 < w && src[i + 1].is_finite())
-                    || (y > 0 && src[i - w].is_finite())
-                    || (y + 1 < h && src[i + w].is_finite()))
-                {
-                    continue;
-                }
-                vals.clear();
-                neighbours(w, h, x, y, |j| {
-                    if src[j].is_finite() && src[j] < bg[i] - 0.01 {
-                        vals.push(src[j]);
+            });
+            if vals.len() >= 5 {
+                fg[i] = median(&mut vals);
+                set.push(i);
+            }
+        };
+        set.clear();
+        if pass == 0 {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let i = y * w + x;
+                    // Empty, with one of the 4 direct neighbours (≥ 5 of 8 need one of them).
+                    if !src[i].is_finite()
+                        && ((x > 0 && src[i - 1].is_finite())
+                            || (x + 1 < w && src[i + 1].is_finite())
+                            || (y > 0 && src[i - w].is_finite())
+                            || (y + 1 < h && src[i + w].is_finite()))
+                    {
+                        try_pixel(i, &mut set);
                     }
-                });
-                if vals.len() >= 5 {
-                    fg[i] = median(&mut vals);
-                    changed = true;
                 }
             }
+        } else {
+            for &i in &cand {
+                try_pixel(i, &mut set);
+            }
         }
-        if !changed {
+        if set.is_empty() {
             break;
         }
+        cand.clear();
+        for &i in &set {
+            neighbours(w, h, i % w, i / w, |j| {
+                if !fg[j].is_finite() {
+                    cand.push(j);
+                }
+            });
+        }
+        cand.sort_unstable();
+        cand.dedup();
     }
 }
 

@@ -125,7 +125,7 @@ impl DemoWriter {
                     self.name, self.pushed, CAMERAS[c]
                 )));
             }
-            let mm: Vec<u16> = f.depth[c].iter().map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
+            let mm: Vec<u16> = f.depth[c].iter().map(|&z| mm_u16(z)).collect();
             self.depth.write_u16(&mm)?;
         }
         for c in canny {
@@ -277,4 +277,35 @@ fn joints_h5(path: &Path, src: &SourceDemo, robot: &RobotModel, plan: &Plan) -> 
     );
     data::atomic::write_with(path, |tmp| t.write(tmp))?;
     Ok(())
+}
+
+/// Finite depth (m) → mm as `(z·1000).round().clamp(0, 65535) as u16` (half away from zero),
+/// without the libm `roundf` call the baseline target makes: truncation plus the fraction test
+/// (subtracting the integer part is exact).
+#[inline]
+fn mm_u16(z: f32) -> u16 {
+    let m = z * 1000.0;
+    if m <= 0.0 {
+        return 0;
+    }
+    if m >= 65535.0 {
+        return 65535;
+    }
+    let t = m as u32;
+    (t + ((m - t as f32) >= 0.5) as u32) as u16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn millimetres_round_as_the_libm_formula() {
+        let mut zs: Vec<f32> = (0..200_000).map(|i| i as f32 * 3.3e-4 - 1.0).collect();
+        zs.extend([0.0, -0.0, 0.0005, 0.0015, 0.0004999, 65.5345, 65.535, 65.5355, 70.0, 1e-9, f32::NAN]);
+        zs.extend((0..1000).map(|i| (i as f32 + 0.5) / 1000.0));
+        for z in zs {
+            assert_eq!(mm_u16(z), (z * 1000.0).round().clamp(0.0, 65535.0) as u16, "{z}");
+        }
+    }
 }

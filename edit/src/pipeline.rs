@@ -36,8 +36,11 @@ pub struct Timings {
     pub plan_s: f64,
     pub compose_s: f64,
     pub canny_s: f64,
+    /// Writing, on the main thread while the next chunk is composed (overlaps `compose_s`).
     pub write_s: f64,
     pub eval_s: f64,
+    /// Wall time of the demos' frame loops (composition, Canny and writing together).
+    pub frames_s: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -85,7 +88,7 @@ fn secs(t: Instant) -> f64 {
 }
 
 /// Frames composed per parallel chunk.
-pub const CHUNK: usize = 8;
+pub const CHUNK: usize = 32;
 
 pub fn run(job: &Job, on: &(dyn Fn(Event) + Sync)) -> Result<Summary> {
     run_streaming(job, on, &mut |_| Ok(()))
@@ -280,6 +283,7 @@ fn write_demo(
     let (cfg, src) = (job.cfg, job.src);
     let (w, h) = (src.width, src.height);
     let n = plan.frames.len();
+    let t_loop = Instant::now();
     let mut writer = DemoWriter::create(job.out, name, n, (w, h), &cfg.options, job.truth_views)?;
     let mut first: Option<Composed> = None;
     let mut report = truth.map(|_| Report::default());
@@ -339,10 +343,15 @@ fn write_demo(
             Ok((pending, secs(t)))
         };
         let (written, composed) = if next < n {
-            // Sequential: on two cores, writing (page-cache copies, u16 packing) competes with
-            // composition for the same CPUs; overlapping them measured slower.
-            let a = write(pending.take(), &mut writer)?;
-            (a, Some(compose(next)))
+            // Chunk k + 1 composed (by the pool, from a thread of its own) while chunk k is
+            // written here: the writer is one thread, the pool would otherwise idle a core.
+            let compose = &compose;
+            let (a, b) = std::thread::scope(|sc| {
+                let h = sc.spawn(move || compose(next));
+                let a = write(pending.take(), &mut writer);
+                (a, h.join().expect("the composing thread panicked"))
+            });
+            (a?, Some(b))
         } else {
             (write(pending.take(), &mut writer)?, None)
         };
@@ -406,6 +415,7 @@ fn write_demo(
     let t = Instant::now();
     let path = writer.finish(src, job.robot, plan, meta, first.as_ref(), first_rgb)?;
     tm.write_s += secs(t);
+    tm.frames_s += secs(t_loop);
     Ok(DemoSummary {
         name: name.into(),
         path,
