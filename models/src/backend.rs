@@ -42,7 +42,17 @@ where
         use burn::backend::libtorch::LibTorchDevice;
         return match want.as_deref() {
             Some("cpu") => LibTorchDevice::Cpu,
-            Some(w) => LibTorchDevice::Cuda(cuda_index(w).unwrap_or_else(|| bad_device(w))),
+            Some(w) => {
+                let i = cuda_index(w).unwrap_or_else(|| bad_device(w));
+                // Checked here: libtorch itself fails only at the first tensor, far from the cause.
+                let n = tch::Cuda::device_count().max(0) as usize;
+                if i >= n {
+                    panic!(
+                        "R2E_DEVICE={w:?}: libtorch sees {n} CUDA device(s) (none without a GPU or with a CPU-only torch)"
+                    );
+                }
+                LibTorchDevice::Cuda(i)
+            }
             None if tch::Cuda::is_available() => LibTorchDevice::Cuda(0),
             None => LibTorchDevice::Cpu,
         };
