@@ -27,6 +27,7 @@ pub mod output;
 pub mod pipeline;
 pub mod plan;
 pub mod plane;
+pub mod project;
 pub mod raster;
 pub mod recon;
 pub mod robot;
