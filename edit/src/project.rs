@@ -4,6 +4,12 @@
 use crate::cloud::Affine32;
 use data::geom::{Intrinsics, Pose};
 
+/// Points projected per batch by `Projector::project_batch`.
+const BATCH: usize = 16;
+
+/// No pixel (a point behind the camera or outside the image) in `Projector::project_batch`.
+const NO_PIXEL: u32 = u32::MAX;
+
 /// A camera for fast projection: the w2c transform in f32 and the intrinsics.
 #[derive(Clone, Copy, Debug)]
 pub struct Projector {
@@ -46,15 +52,10 @@ impl Projector {
         planes.iter().all(|(a, b, cz)| (a * x + b * y + cz * z) / (a * a + b * b + cz * cz).sqrt() >= -r)
     }
 
-    /// Pixel index and z of a world point (rounded to the nearest pixel, as released).
+    /// Pixel index and z of a world point (rounded to the nearest pixel, as released): the
+    /// definition `project_batch` computes lane-parallel.
     #[inline]
     pub fn project(&self, p: &[f32; 3]) -> Option<(usize, f32)> {
-        self.project_xy(p).map(|(x, y, z)| (y * self.width + x, z))
-    }
-
-    /// Pixel column, row and z of a world point (`project` without the flattening).
-    #[inline]
-    pub fn project_xy(&self, p: &[f32; 3]) -> Option<(usize, usize, f32)> {
         let [x, y, z] = self.w2c.apply(p);
         if z <= 1e-6 {
             return None;
@@ -67,21 +68,13 @@ impl Projector {
         if !(u >= 0.0 && v >= 0.0 && u < self.width as f32 && v < self.height as f32) {
             return None;
         }
-        Some((u as usize, v as usize, z))
+        Some((v as usize * self.width + u as usize, z))
     }
-}
 
-/// Points projected per batch by `Projector::project_batch`.
-const BATCH: usize = 16;
-
-/// No pixel (a point behind the camera or outside the image) in `Projector::project_batch`.
-const NO_PIXEL: u32 = u32::MAX;
-
-impl Projector {
-    /// `project_xy` of up to `BATCH` points without branches (the points that miss the image
+    /// `project` of up to `BATCH` points without branches (the points that miss the image
     /// are scattered through any splat; a branch per point mispredicts), as structure of arrays
     /// so that the arithmetic vectorises: column, row (or `NO_PIXEL`) and z. Same arithmetic in
-    /// the same order as `project_xy`, so the same pixels and depths. Lanes past `pts.len()`
+    /// the same order as `project`, so the same pixels and depths. Lanes past `pts.len()`
     /// hold garbage.
     #[inline]
     fn project_batch(&self, pts: &[[f32; 3]], col: &mut [u32; BATCH], row: &mut [u32; BATCH], zs: &mut [f32; BATCH]) {
@@ -104,7 +97,7 @@ impl Projector {
             (us[k], vs[k], oks[k]) = (u, v, ok);
             zs[k] = z;
         }
-        // u, v ∈ [0, 2³¹) where ok: truncation is the cast `project_xy` makes.
+        // u, v ∈ [0, 2³¹) where ok: truncation is the cast `project` makes.
         let (cu, cv) = (truncate(&us), truncate(&vs));
         for k in 0..BATCH {
             col[k] = cu[k] as u32;
@@ -183,6 +176,35 @@ pub fn splat_sized(buf: &mut [f32], cam: &Projector, points: &[[f32; 3]], size: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn batched_projection_is_the_scalar_one() {
+        // Points in front, behind, beside and at the image border; 1003 of them, so the last
+        // batch is partial.
+        let k = Intrinsics { fx: 300.0, fy: 280.0, ppx: 160.0, ppy: 120.0, width: 320, height: 240 };
+        let cam = Projector::new(&k, &Pose::translation(0.1, -0.2, -0.5));
+        let mut state = 1u32;
+        let mut rnd = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32
+        };
+        let pts: Vec<[f32; 3]> = (0..1003).map(|_| [rnd() * 2.0 - 1.0, rnd() * 2.0 - 1.0, rnd() * 3.0 - 1.0]).collect();
+        let (mut col, mut row, mut zs) = ([0u32; BATCH], [0u32; BATCH], [0f32; BATCH]);
+        let (mut hits, mut misses) = (0, 0);
+        for chunk in pts.chunks(BATCH) {
+            cam.project_batch(chunk, &mut col, &mut row, &mut zs);
+            for (k, p) in chunk.iter().enumerate() {
+                let got = (row[k] != NO_PIXEL).then(|| (row[k] as usize * 320 + col[k] as usize, zs[k]));
+                assert_eq!(got, cam.project(p), "{p:?}");
+                if got.is_some() {
+                    hits += 1;
+                } else {
+                    misses += 1;
+                }
+            }
+        }
+        assert!(hits > 100 && misses > 100, "{hits} {misses}");
+    }
 
     #[test]
     fn surfels_cover_their_footprint() {
