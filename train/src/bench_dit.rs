@@ -43,8 +43,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn time_case(c: &Case, reps: usize) -> (f64, f64) {
     let dev = device::<Train>();
-    <Train as Backend>::seed(&dev, 0);
-    let mut m = c.cfg.init::<Train>(&dev);
+    let mut m = models::nn::init_seeded(&dev, 0, || c.cfg.init::<Train>(&dev));
     let inner = m.valid();
     let (x, mask, t, text, pad) = inputs::<Inner>(c, &dev);
     let fwd = || {

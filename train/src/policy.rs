@@ -185,8 +185,7 @@ pub fn train<B: AutodiffBackend>(
         serde_json::to_string_pretty(&pcfg).unwrap_or_default().as_bytes(),
     )?;
     // Seeded init: every run of a config starts from the same weights.
-    B::seed(dev, cfg.run.seed);
-    let mut model: Policy<B> = pcfg.init(dev);
+    let mut model: Policy<B> = models::nn::init_seeded(dev, cfg.run.seed, || pcfg.init(dev));
     let mut opt = AdamW::<B>::new(AdamWConfig {
         betas: [0.9, 0.999],
         eps: 1e-8,

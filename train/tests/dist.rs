@@ -99,7 +99,8 @@ fn videogen_sets(root: &Path, out: &Path, name: &str, steps: u32, ckpt: u32) -> 
 fn videogen_params(run: &Path, cfg_sets: &[String]) -> Vec<f32> {
     let (cfg, _) = common::config(Path::new("/"), &cfg_sets.iter().map(String::as_str).collect::<Vec<_>>());
     let m = train::videogen::trainer::model_config(&cfg, 3).expect("model config");
-    let mut dit = m.init::<Flex>(&Default::default());
+    // Through the seeding lock, like every random draw in this binary: the draws are replaced.
+    let mut dit = models::nn::init_seeded(&Default::default(), 0, || m.init::<Flex>(&Default::default()));
     models::import::load_burnpack(&mut dit, &run.join("model.bpk")).expect("model.bpk");
     params(&dit)
 }
@@ -178,15 +179,14 @@ fn two_recon_ranks_end_where_one_process_ends() {
     two_ranks("recon", &base, &sets("two"));
     let cfg = models::vggt::VggtConfig::preset("tiny").expect("tiny preset");
     let load = |run: &str| {
-        let mut m = cfg.init::<Flex>(&Default::default());
+        let mut m = models::nn::init_seeded(&Default::default(), 0, || cfg.init::<Flex>(&Default::default()));
         m.load_checkpoint(&out.join(run).join("model.bpk")).expect("model.bpk");
         params(&m)
     };
     let run: train::recon::config::ReconConfig =
         data::config::load(&base, &sets("one")).expect("config").parse().expect("schema");
     let dev = Default::default();
-    <Flex as Backend>::seed(&dev, run.run.seed);
-    let init = params(&cfg.init::<Flex>(&dev));
+    let init = params(&models::nn::init_seeded(&dev, run.run.seed, || cfg.init::<Flex>(&dev)));
     let e = relative(&load("one"), &load("two"), &init);
     assert!(e <= 1e-6, "two ranks vs one process: relative difference {e:.3e}");
     eprintln!("recon, two ranks vs one process: relative difference {e:.3e}");

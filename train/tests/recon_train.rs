@@ -96,8 +96,7 @@ fn accumulated_micro_batches_give_the_full_batch_update() {
     let dir = tempfile::tempdir().expect("tmp");
     let mut cfg = config(dir.path(), 1);
     let dev = Default::default();
-    let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
-    models::nn::materialize(&model);
+    let model = models::nn::init_seeded(&dev, 0, || models::vggt::VggtConfig::tiny().init::<A>(&dev));
     let batch = train::bench::random_recon_batch(2, 3, 28, 28);
     let sched = Schedule { total: 10, warmup: 0, min_lr: 0.0 };
     cfg.run.accum_steps = 1;
@@ -136,8 +135,7 @@ fn two_devices_in_parallel_give_the_one_device_update() {
     let dir = tempfile::tempdir().expect("tmp");
     let mut cfg = config(dir.path(), 1);
     cfg.run.accum_steps = 2;
-    let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
-    models::nn::materialize(&model);
+    let model = models::nn::init_seeded(&dev, 0, || models::vggt::VggtConfig::tiny().init::<A>(&dev));
     let batch = train::bench::random_recon_batch(2, 3, 28, 28);
     let parts = vec![batch.sample(0), batch.sample(1)];
     let (g1, t1) = train::recon::trainer::accumulated_grads(&model, parts.clone(), &cfg, &[dev]).expect("one device");
@@ -154,8 +152,7 @@ fn two_devices_in_parallel_give_the_one_device_update() {
 #[test]
 fn adamw_follows_pytorch_rules_groups_frozen_and_global_clip() {
     let dev = Default::default();
-    let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
-    models::nn::materialize(&model);
+    let model = models::nn::init_seeded(&dev, 0, || models::vggt::VggtConfig::tiny().init::<A>(&dev));
     let batch = train::bench::random_recon_batch(1, 3, 28, 28);
     let dir = tempfile::tempdir().expect("tmp");
     let cfg = config(dir.path(), 1);
@@ -246,8 +243,7 @@ fn copy_grads(g: &burn::optim::GradientsParams, m: &models::vggt::Vggt<A>) -> bu
 #[test]
 fn bf16_forward_reaches_the_f32_master_weights() {
     let dev = Default::default();
-    let model = models::vggt::VggtConfig::tiny().init::<A>(&dev);
-    models::nn::materialize(&model);
+    let model = models::nn::init_seeded(&dev, 0, || models::vggt::VggtConfig::tiny().init::<A>(&dev));
     let dir = tempfile::tempdir().expect("tmp");
     let mut cfg = config(dir.path(), 1);
     cfg.optim.bf16 = true;

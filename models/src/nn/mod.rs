@@ -44,3 +44,56 @@ pub fn materialize<B: burn::prelude::Backend, M: burn::module::Module<B>>(m: &M)
     }
     m.visit(&mut Touch);
 }
+
+/// Serialises [`init_seeded`]: burn's CPU backends keep one process-wide random generator
+/// (`Backend::seed` replaces it, every random op draws from it), so two models built at once in
+/// one process (parallel tests, two trainings) would interleave their draws.
+static SEEDED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Seed the backend with `seed`, build a model with `init` and draw every lazily initialised
+/// parameter at once, while no other `init_seeded` runs: the same seed gives the same weights
+/// whatever else the process does, provided its other random draws go through here too.
+pub fn init_seeded<B: burn::prelude::Backend, M: burn::module::Module<B>>(
+    device: &B::Device,
+    seed: u64,
+    init: impl FnOnce() -> M,
+) -> M {
+    let _guard = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
+    B::seed(device, seed);
+    let m = init();
+    materialize(&m);
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::backend::Flex;
+    use burn::module::Module;
+    use burn::nn::{Linear, LinearConfig};
+
+    fn weights(l: &Linear<Flex>) -> Vec<f32> {
+        l.weight.val().into_data().into_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn seeded_init_is_reproducible_while_another_thread_draws() {
+        let dev = Default::default();
+        let build = |seed| super::init_seeded(&dev, seed, || LinearConfig::new(64, 64).init::<Flex>(&dev));
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        // Drawn while the other thread builds seed-3 models; compared once it has stopped.
+        let (runs, other) = std::thread::scope(|s| {
+            s.spawn(|| {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let _ = build(3).num_params();
+                }
+            });
+            let runs: Vec<Vec<f32>> = (0..50).map(|_| weights(&build(7))).collect();
+            let other = weights(&build(8));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            (runs, other)
+        });
+        let same = runs.iter().filter(|r| **r == runs[0]).count();
+        assert_eq!(same, runs.len(), "seed 7 drew other weights in {} of {} builds", runs.len() - same, runs.len());
+        assert_ne!(other, runs[0]);
+    }
+}

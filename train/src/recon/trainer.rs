@@ -40,10 +40,8 @@ pub fn build_model<B: Backend>(cfg: &ReconConfig, device: &B::Device) -> Result<
     let mc = VggtConfig::preset(&cfg.model.preset).ok_or_else(|| {
         TrainError::Config(format!("model.preset must be vggt_1b, mid or tiny, not `{}`", cfg.model.preset))
     })?;
-    // Seeded random init (then materialised at once, so that nothing else draws in between).
-    B::seed(device, cfg.run.seed);
-    let mut m = mc.init::<B>(device);
-    models::nn::materialize(&m);
+    // Seeded random init, materialised at once under the process-wide seeding lock.
+    let mut m = models::nn::init_seeded(device, cfg.run.seed, || mc.init::<B>(device));
     if !cfg.model.init.is_empty() {
         m.load_checkpoint(Path::new(&cfg.model.init))?;
     }

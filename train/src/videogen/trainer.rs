@@ -200,8 +200,7 @@ pub fn build<B: Backend>(
     device: &B::Device,
     on: &mut dyn FnMut(&Event),
 ) -> Result<CosmosMvDit<B>, TrainError> {
-    B::seed(device, cfg.run.seed);
-    let mut dit = m.init::<B>(device);
+    let mut dit = models::nn::init_seeded(device, cfg.run.seed, || m.init::<B>(device));
     if cfg.model.prediction == Prediction::Residual && cfg.model.init.is_empty() {
         // Zero output projection (DiT's adaLN-Zero practice): a residual head starts as an exact
         // copy of the memory frame instead of copy + random noise.

@@ -71,9 +71,8 @@ pub fn config(root: &Path, extra: &[&str]) -> (VideogenConfig, String) {
 pub fn tiny_dit(cfg: &VideogenConfig) -> (CosmosMvConfig, CosmosMvDit<Autodiff<Flex>>, Tensor<Flex, 3>) {
     let dev = Default::default();
     // Seeded as `train videogen` seeds it: the initial weights decide how far a short run gets.
-    <Autodiff<Flex> as Backend>::seed(&dev, cfg.run.seed);
     let m = train::videogen::trainer::model_config(cfg, 3).expect("model config");
-    let dit = m.init::<Autodiff<Flex>>(&dev);
+    let dit = models::nn::init_seeded(&dev, cfg.run.seed, || m.init::<Autodiff<Flex>>(&dev));
     let (ps, pv) = train::videogen::trainer::prompt(cfg, m.block.text_dim).expect("prompt");
     let prompt = Tensor::<Flex, 1>::from_floats(pv.as_slice(), &dev).reshape([ps[0], ps[1], ps[2]]);
     (m, dit, prompt)
