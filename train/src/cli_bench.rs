@@ -43,6 +43,12 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
     if what.contains(&"vggt") {
         bench_vggt(torch)?;
     }
+    if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("recon-memory-row")) {
+        return crate::bench_recon_memory::row(spec);
+    }
+    if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("recon-memory")) {
+        crate::bench_recon_memory::table(spec)?;
+    }
     if what.contains(&"recon-step") {
         bench_recon_step(torch)?;
     }

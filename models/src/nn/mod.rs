@@ -8,6 +8,7 @@ pub mod host;
 pub mod mlp;
 pub mod resize;
 pub mod rope2d;
+pub mod staged;
 #[cfg(feature = "tch")]
 mod tch_sdpa;
 

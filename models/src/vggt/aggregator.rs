@@ -70,13 +70,22 @@ fn first_and_rest<B: Backend>(t: Tensor<B, 4>, b: usize, s: usize) -> Tensor<B, 
 impl<B: Backend> Aggregator<B> {
     /// images: `[B, S, 3, H, W]` RGB in [0, 1].
     pub fn forward(&self, images: Tensor<B, 5>) -> AggregatorOut<B> {
+        self.forward_with(images, &mut crate::nn::staged::Plain)
+    }
+
+    /// [`Aggregator::forward`] with every DINO, frame and global block run by `blocks`.
+    pub fn forward_with(
+        &self,
+        images: Tensor<B, 5>,
+        blocks: &mut dyn crate::nn::staged::Runner<B>,
+    ) -> AggregatorOut<B> {
         let [b, s, _, hh, ww] = images.dims();
         let dev = images.device();
         let dt = images.dtype();
         let mean = crate::nn::cast_like(Tensor::<B, 1>::from_floats(IMAGENET_MEAN, &dev).reshape([1, 1, 3, 1, 1]), dt);
         let std = crate::nn::cast_like(Tensor::<B, 1>::from_floats(IMAGENET_STD, &dev).reshape([1, 1, 3, 1, 1]), dt);
         let x = ((images - mean) / std).reshape([b * s, 3, hh, ww]);
-        let dino = self.patch_embed.forward(x);
+        let dino = self.patch_embed.forward_with(x, blocks);
         let patches = dino.x_norm_patchtokens.clone();
         let [_, hw, c] = patches.dims();
         let r = self.register_token.dims()[2];
@@ -111,14 +120,14 @@ impl<B: Backend> Aggregator<B> {
             let mut frame_outs = vec![];
             let mut xf = x.reshape([b * s, p, c]);
             for blk in &self.frame_blocks[fi..fi + k] {
-                xf = blk.forward_rope(xf, Some(&rope_frame));
+                xf = blocks.block(blk, xf, Some(&rope_frame));
                 frame_outs.push(xf.clone());
             }
             fi += k;
             let mut global_outs = vec![];
             let mut xg = xf.reshape([b, s * p, c]);
             for blk in &self.global_blocks[gi..gi + k] {
-                xg = blk.forward_rope(xg, Some(&rope_global));
+                xg = blocks.block(blk, xg, Some(&rope_global));
                 global_outs.push(xg.clone());
             }
             gi += k;

@@ -86,6 +86,11 @@ impl<B: Backend> Dino<B> {
 
     /// images: `[N, 3, H, W]`, already normalised.
     pub fn forward(&self, images: Tensor<B, 4>) -> DinoOut<B> {
+        self.forward_with(images, &mut crate::nn::staged::Plain)
+    }
+
+    /// [`Dino::forward`] with the blocks run by `blocks` (plainly or staged for checkpointing).
+    pub fn forward_with(&self, images: Tensor<B, 4>, blocks: &mut dyn crate::nn::staged::Runner<B>) -> DinoOut<B> {
         let [n, _, hh, ww] = images.dims();
         let (h, w) = (hh / self.patch_size, ww / self.patch_size);
         let x = self.patch_embed.proj.forward(images);
@@ -96,7 +101,7 @@ impl<B: Backend> Dino<B> {
         let regs = self.register_tokens.val().expand([n, self.num_register_tokens, c]);
         let mut x = Tensor::cat(vec![x.clone().narrow(1, 0, 1), regs, x.narrow(1, 1, h * w)], 1);
         for b in &self.blocks {
-            x = b.forward(x);
+            x = blocks.block(b, x, None);
         }
         let normed = crate::nn::fast::layer_norm(&self.norm, x.clone());
         let start = 1 + self.num_register_tokens;

@@ -149,8 +149,15 @@ impl<B: Backend> Vggt<B> {
 
     /// images: `[B, S, 3, H, W]` RGB in [0, 1], H and W multiples of the patch size.
     pub fn forward(&self, images: Tensor<B, 5>) -> VggtOutput<B> {
+        self.forward_with(images, &mut crate::nn::staged::Plain)
+    }
+
+    /// [`Vggt::forward`] with the aggregator's blocks run by `blocks`: with a
+    /// [`crate::nn::staged::Staged`], call its `backward` after the loss's (gradient
+    /// checkpointing, as upstream trains).
+    pub fn forward_with(&self, images: Tensor<B, 5>, blocks: &mut dyn crate::nn::staged::Runner<B>) -> VggtOutput<B> {
         let [_, _, _, h, w] = images.dims();
-        let agg = self.aggregator.forward(images);
+        let agg = self.aggregator.forward_with(images, blocks);
         let pose_enc_list = self
             .camera_head
             .as_ref()

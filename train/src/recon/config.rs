@@ -25,6 +25,10 @@ pub struct ModelSection {
     /// `.bpk`); empty = random init.
     pub init: String,
     pub frozen_backbone: bool,
+    /// Gradient checkpointing of every block (`models::nn::staged`), as upstream trains; absent
+    /// in configs resolved before it existed (off, as they ran).
+    #[serde(default)]
+    pub gradient_checkpointing: bool,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

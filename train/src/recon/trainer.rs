@@ -83,11 +83,18 @@ pub fn micro_step<B: AutodiffBackend>(
     device: &B::Device,
 ) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
     let x = images::<B>(batch, device);
+    // Gradient checkpointing: the blocks run untracked and are recomputed after the loss's
+    // backward (`staged.backward` below); plain runs record nothing in it.
+    let mut staged = models::nn::staged::Staged::<B>::default();
+    let mut plain = models::nn::staged::Plain;
+    let blocks: &mut dyn models::nn::staged::Runner<B> =
+        if cfg.model.gradient_checkpointing { &mut staged } else { &mut plain };
     let out = if cfg.optim.bf16 {
         // A bf16 copy derived from the f32 parameters: the backward reaches the f32 masters.
-        model.clone().cast(burn::tensor::FloatDType::BF16).forward(x.cast(burn::tensor::FloatDType::BF16))
+        let bf = burn::tensor::FloatDType::BF16;
+        model.clone().cast(bf).forward_with(x.cast(bf), blocks)
     } else {
-        model.forward(x)
+        model.forward_with(x, blocks)
     };
     let mut p = Predictions::from_output(out)
         .ok_or_else(|| TrainError::Config("the model needs its camera, depth and point heads".into()))?;
@@ -104,7 +111,8 @@ pub fn micro_step<B: AutodiffBackend>(
     let t = Targets::<B>::from_batch(batch, device);
     let l = objective(&p, &t, &cfg.loss);
     let terms: Vec<(String, f64)> = l.values().into_iter().map(|(n, v)| (n.to_string(), v)).collect();
-    let grads = (l.objective / cfg.run.accum_steps as f64).backward();
+    let mut grads = (l.objective / cfg.run.accum_steps as f64).backward();
+    staged.backward(model, &mut grads);
     // Gradients land on the f32 parameters of `model` (the bf16 copy is derived from them).
     Ok((GradientsParams::from_grads(grads, model), terms))
 }
