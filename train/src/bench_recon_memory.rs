@@ -30,7 +30,7 @@ pub(crate) fn table(spec: &str) -> Result<()> {
     let exe = std::env::current_exe().context("the benchmark's own binary")?;
     for d in &depths {
         for ckpt in [false, true] {
-            let row = format!("recon-memory-row:{preset}:{}:{}", d.map_or(0, |d| d), ckpt as u8);
+            let row = format!("recon-memory-row:{preset}:{}:{}", d.unwrap_or(0), ckpt as u8);
             let out = std::process::Command::new(&exe).args(["bench", "--what", &row]).output()?;
             let text = String::from_utf8_lossy(&out.stdout);
             anyhow::ensure!(out.status.success(), "{row}: {}", String::from_utf8_lossy(&out.stderr));

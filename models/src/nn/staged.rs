@@ -75,15 +75,6 @@ impl<B: AutodiffBackend> Runner<B> for Staged<B> {
 }
 
 impl<B: AutodiffBackend> Staged<B> {
-    /// Blocks recorded so far.
-    pub fn len(&self) -> usize {
-        self.steps.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.steps.is_empty()
-    }
-
     /// Complete `grads` (from the loss's `backward()`) with the gradients of every recorded
     /// block and of everything before the first block, for the parameters of `model` (the
     /// module the forward ran; its parameters are where the passes' gradients are looked for).
