@@ -66,9 +66,8 @@ fn a_memorised_clip_is_regenerated_by_the_sampler() {
         if step >= steps / 2 {
             bl.by_sigma.iter().for_each(|(s, l)| buckets.add(*s, *l));
         }
-        let loss = bl.loss;
-        losses.push(loss.clone().into_scalar().elem::<f64>());
-        let g = burn::optim::GradientsParams::from_grads(loss.backward(), &dit);
+        losses.push(bl.loss.clone().into_scalar().elem::<f64>());
+        let g = bl.grads(&dit, 1.0);
         dit = opt.step(&sched, dit, g).0;
     }
     let tail = losses[losses.len() - 20..].iter().sum::<f64>() / 20.0;

@@ -97,9 +97,9 @@ fn the_objective_overfits_one_clip() {
     let mut losses = vec![];
     for step in 0..150u64 {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(step);
-        let loss = train::videogen::trainer::batch_loss::<A>(&m, &dit, &codec, &prompt, &batch, &cfg, &mut r).loss;
-        losses.push(loss.clone().into_scalar().elem::<f64>());
-        let g = burn::optim::GradientsParams::from_grads(loss.backward(), &dit);
+        let bl = train::videogen::trainer::batch_loss::<A>(&m, &dit, &codec, &prompt, &batch, &cfg, &mut r);
+        losses.push(bl.loss.clone().into_scalar().elem::<f64>());
+        let g = bl.grads(&dit, 1.0);
         dit = opt.step(&sched, dit, g).0;
     }
     let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
@@ -165,4 +165,62 @@ fn training_logs_validates_resumes_exactly_and_loads_back() {
     let t = load_run::<Flex>(&tmp.path().join("b"), &dev).unwrap();
     assert_eq!(params(&t.dit), eb);
     assert_eq!(t.prompt.dims(), [1, 8, 64]);
+}
+
+/// Every parameter's gradient (by path; `None` where it has none).
+fn grads_by_path(
+    m: &models::videogen::model::CosmosMvDit<A>,
+    g: &burn::optim::GradientsParams,
+) -> Vec<(String, Option<Vec<f32>>)> {
+    struct V<'a>(&'a burn::optim::GradientsParams, Vec<Option<Vec<f32>>>);
+    impl burn::module::ModuleVisitor<A> for V<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<A, D>>) {
+            self.1.push(self.0.get::<Flex, D>(p.id).map(|t| t.into_data().into_vec::<f32>().expect("f32")));
+        }
+    }
+    let mut v = V(g, vec![]);
+    m.visit(&mut v);
+    train::optim::param_paths::<A, _>(m).into_iter().map(|(p, _)| p).zip(v.1).collect()
+}
+
+#[test]
+fn dit_gradient_checkpointing_gives_the_plain_gradients() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = world(tmp.path(), 2);
+    let (mut cfg, _) = config(&root, &["data.batch_size=1"]);
+    let (tr, _) = train::videogen::data::episodes(&cfg).unwrap();
+    let batch = train::videogen::data::train_batch(&tr, &cfg, &mut rand_chacha::ChaCha8Rng::seed_from_u64(5)).unwrap();
+    let (m, dit, prompt) = common::tiny_dit(&cfg);
+    let codec = models::vae::codec::Codec::<Flex>::Pixel;
+    let mut run = |ckpt: bool| {
+        cfg.model.gradient_checkpointing = ckpt;
+        // The same noise, σ and dropout draws both times.
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let bl = train::videogen::trainer::batch_loss::<A>(&m, &dit, &codec, &prompt, &batch, &cfg, &mut r);
+        let loss = bl.loss.clone().into_scalar().elem::<f64>();
+        (loss, grads_by_path(&dit, &bl.grads(&dit, 2.0)))
+    };
+    let ((la, a), (lb, b)) = (run(false), run(true));
+    assert!((la - lb).abs() <= 1e-5 * la.abs(), "loss {la} plainly, {lb} checkpointed");
+    // Every block, the patch, time and view embeddings (reached through the shared inputs' one
+    // pass) and the head: the same gradients up to float summation order.
+    for prefix in ["patch_embed", "time_embed", "view_embed", "view_ada", "transformer_blocks.0.", "norm_out"] {
+        assert!(a.iter().any(|(p, g)| p.starts_with(prefix) && g.is_some()), "no gradient for {prefix}");
+    }
+    let with = a.iter().filter(|(_, g)| g.is_some()).count();
+    assert!(with * 10 >= a.len() * 9, "only {with} of {} parameters have gradients", a.len());
+    let mut worst = 0f32;
+    for ((path, x), (_, y)) in a.iter().zip(&b) {
+        match (x, y) {
+            (None, None) => {}
+            (Some(x), Some(y)) => {
+                let scale = x.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-20);
+                let e = x.iter().zip(y).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale;
+                assert!(e <= 1e-4, "{path}: relative difference {e:.2e}");
+                worst = worst.max(e);
+            }
+            _ => panic!("{path}: gradient {} plainly, {} checkpointed", x.is_some(), y.is_some()),
+        }
+    }
+    eprintln!("{with} of {} parameters with gradients; worst relative difference {worst:.2e}", a.len());
 }

@@ -1,12 +1,17 @@
 //! Gradient checkpointing per transformer block, as upstream VGGT trains (`torch.utils.checkpoint`
-//! on every frame and global block): the blocks run untracked and keep only their inputs; each
-//! block's output is a fresh leaf that the rest of the network uses. After `loss.backward()`,
-//! [`Staged::backward`] walks the blocks from the last to the first: it runs each block again
-//! with autodiff on its kept input, back-propagates the gradient its output leaf received, and
-//! sends the input's gradient on into whatever produced that input (an earlier leaf, a reshape,
-//! the embedding), every pass a top-level `backward()` whose gradients are added into the
-//! loss's. Peak memory is then every block's input plus one block's activations, for one more
-//! forward per block.
+//! on every frame and global block) and as the video DiT's 28 blocks need at the paper's sizes:
+//! the blocks run untracked and keep only their inputs; each block's output is a fresh leaf that
+//! the rest of the network uses. After `loss.backward()`, [`Staged::backward`] walks the blocks
+//! from the last to the first: it runs each block again with autodiff on its kept input,
+//! back-propagates the gradient its output leaf received, and sends the input's gradient on into
+//! whatever produced that input (an earlier leaf, a reshape, the embedding), every pass a
+//! top-level `backward()` whose gradients are added into the loss's. Peak memory is then every
+//! block's input plus one block's activations, for one more forward per block.
+//!
+//! Inputs every block shares (the DiT's time embedding and modulation, its text context) go in
+//! through [`Staged::share`]: the blocks and the head see one leaf holding the value, its
+//! gradient is gathered over all passes, and one last pass sends it through the graph that made
+//! it (a graph is consumed by its first backward, so it cannot be walked once per block).
 //!
 //! Why not a custom backward op that recomputes inside the loss's backward: burn 0.21's
 //! `backward()` ends by locking every autodiff graph (`GraphMutexClient::cleanup_orphaned_
@@ -20,8 +25,9 @@ use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 
 type Rope<B> = (Tensor<B, 4>, Tensor<B, 4>);
+type Inner<B> = <B as AutodiffBackend>::InnerBackend;
 
-/// How the blocks of a forward run: [`Plain`] (the ordinary graph) or [`Staged`].
+/// How the VGGT blocks of a forward run: [`Plain`] (the ordinary graph) or [`Staged`].
 pub trait Runner<B: Backend> {
     fn block(&mut self, blk: &Block<B>, x: Tensor<B, 3>, rope: Option<&Rope<B>>) -> Tensor<B, 3>;
 }
@@ -35,11 +41,13 @@ impl<B: Backend> Runner<B> for Plain {
     }
 }
 
-/// One block run untracked: the module (its parameter leaves), the tables, the input as it was
-/// given (tracked when something before it trains) and the output leaf handed on.
+/// The block's forward with autodiff, from its input (it holds the module and every other input).
+pub type Recompute<B> = Box<dyn Fn(Tensor<B, 3>) -> Tensor<B, 3>>;
+
+/// One block run untracked: how to run it again, its input as it was given (tracked when
+/// something before it trains) and the output leaf handed on.
 struct Step<B: AutodiffBackend> {
-    block: Block<B>,
-    rope: Option<Rope<B>>,
+    recompute: Recompute<B>,
     input: Tensor<B, 3>,
     output: Tensor<B, 3>,
 }
@@ -47,51 +55,84 @@ struct Step<B: AutodiffBackend> {
 /// The blocks of one forward, for [`Staged::backward`].
 pub struct Staged<B: AutodiffBackend> {
     steps: Vec<Step<B>>,
+    /// (the value as computed, the leaf the blocks use) of every shared input.
+    shared: Vec<(Tensor<B, 3>, Tensor<B, 3>)>,
 }
 
 impl<B: AutodiffBackend> Default for Staged<B> {
     fn default() -> Self {
-        Self { steps: vec![] }
+        Self { steps: vec![], shared: vec![] }
     }
 }
 
 impl<B: AutodiffBackend> Runner<B> for Staged<B> {
     fn block(&mut self, blk: &Block<B>, x: Tensor<B, 3>, rope: Option<&Rope<B>>) -> Tensor<B, 3> {
-        // Every kept input must be tracked for its gradient to go on (burn cannot tell a tracked
-        // non-leaf from an untracked tensor): inputs after the first come from output leaves; the
-        // first gets a zero leaf added (exact) in case nothing before it trains.
-        let x = if self.steps.is_empty() {
-            let zero = Tensor::<B, 3>::zeros([1, 1, 1], &x.device()).require_grad();
-            x + zero
-        } else {
-            x
-        };
         let inner_rope = rope.map(|(c, s)| (c.clone().inner(), s.clone().inner()));
-        let y = blk.valid().forward_rope(x.clone().inner(), inner_rope.as_ref());
-        let output = Tensor::from_inner(y).require_grad();
-        self.steps.push(Step { block: blk.clone(), rope: rope.cloned(), input: x, output: output.clone() });
-        output
+        let valid = blk.valid();
+        let (b, r) = (blk.clone(), rope.cloned());
+        self.run(x, |x| valid.forward_rope(x, inner_rope.as_ref()), Box::new(move |x| b.forward_rope(x, r.as_ref())))
     }
 }
 
 impl<B: AutodiffBackend> Staged<B> {
+    /// The leaf that stands for `t` in every block (see the module docs).
+    pub fn share(&mut self, t: Tensor<B, 3>) -> Tensor<B, 3> {
+        let leaf = Tensor::<B, 3>::from_inner(t.clone().inner()).require_grad();
+        self.shared.push((t, leaf.clone()));
+        leaf
+    }
+
+    /// Run one block: `untracked` computes its output without autodiff, `recompute` is the same
+    /// forward with autodiff for the backward; returns the output leaf.
+    pub fn run(
+        &mut self,
+        x: Tensor<B, 3>,
+        untracked: impl FnOnce(Tensor<Inner<B>, 3>) -> Tensor<Inner<B>, 3>,
+        recompute: Recompute<B>,
+    ) -> Tensor<B, 3> {
+        // Every kept input must be tracked for its gradient to go on (burn cannot tell a tracked
+        // non-leaf from an untracked tensor): inputs after the first come from output leaves; the
+        // first gets a zero leaf added (exact) in case nothing before it trains.
+        let input = if self.steps.is_empty() {
+            let dev = x.device();
+            x + zero_leaf::<B, 3>(&dev)
+        } else {
+            x
+        };
+        let output = Tensor::from_inner(untracked(input.clone().inner())).require_grad();
+        self.steps.push(Step { recompute, input, output: output.clone() });
+        output
+    }
+
     /// Complete `grads` (from the loss's `backward()`) with the gradients of every recorded
-    /// block and of everything before the first block, for the parameters of `model` (the
-    /// module the forward ran; its parameters are where the passes' gradients are looked for).
+    /// block, of the shared inputs' graphs and of everything before the first block, for the
+    /// parameters of `model` (the module the forward ran; its parameters are where the passes'
+    /// gradients are looked for).
     pub fn backward<M: Module<B>>(self, model: &M, grads: &mut B::Gradients) {
-        let mut steps = self.steps;
+        let Staged { mut steps, shared } = self;
+        // The first block's input gradient, when it must go through its graph together with the
+        // shared inputs' (the two may share nodes, and each graph can be walked once).
+        let mut first = None;
         while let Some(st) = steps.pop() {
             let Some(g) = st.output.grad_remove(grads) else { continue };
             // The block again, with autodiff, from a fresh leaf holding its input.
             let x = Tensor::<B, 3>::from_inner(st.input.clone().inner()).require_grad();
-            let y = st.block.forward_rope(x.clone(), st.rope.as_ref());
-            let pass = (y * Tensor::from_inner(g)).sum().backward();
+            let pass = ((st.recompute)(x.clone()) * Tensor::from_inner(g)).sum().backward();
             // Looked up over the whole model: with a cast copy (bf16) the block's parameters are
             // not leaves and the gradients land on the masters.
             add_params(model, &pass, grads);
+            for (_, leaf) in &shared {
+                if let Some(g) = leaf.grad(&pass) {
+                    add(leaf, g, grads);
+                }
+            }
+            let Some(gx) = x.grad(&pass) else { continue };
+            if steps.is_empty() && !shared.is_empty() {
+                first = Some((st.input, gx));
+                continue;
+            }
             // Into what produced the input: an earlier output leaf (possibly through reshapes)
             // or the embedding's graph.
-            let Some(gx) = x.grad(&pass) else { continue };
             let pass = (st.input * Tensor::from_inner(gx)).sum().backward();
             for earlier in &steps {
                 if let Some(g) = earlier.output.grad(&pass) {
@@ -100,7 +141,28 @@ impl<B: AutodiffBackend> Staged<B> {
             }
             add_params(model, &pass, grads);
         }
+        if shared.is_empty() {
+            return;
+        }
+        // One pass through the graphs of the shared inputs (and the first block's input): the
+        // zero leaf keeps the sum tracked when none of them is (a constant text context).
+        let dev = shared[0].0.device();
+        let mut total = zero_leaf::<B, 1>(&dev).sum();
+        for (value, leaf) in shared {
+            if let Some(g) = leaf.grad_remove(grads) {
+                total = total + (value * Tensor::from_inner(g)).sum();
+            }
+        }
+        if let Some((input, gx)) = first {
+            total = total + (input * Tensor::from_inner(gx)).sum();
+        }
+        add_params(model, &total.backward(), grads);
     }
+}
+
+/// A tracked zero of shape `[1; D]`.
+fn zero_leaf<B: AutodiffBackend, const D: usize>(dev: &B::Device) -> Tensor<B, D> {
+    Tensor::<B, D>::zeros([1; D], dev).require_grad()
 }
 
 /// `grads[t] += g`.

@@ -3,6 +3,7 @@
 //! codec and prompt), loading a trained run (`load`) and long-episode generation chunk by
 //! chunk (`generate`), which `infer videogen` and the training loop's validation both run.
 
+pub mod checkpoint;
 pub mod dit;
 pub mod embed;
 pub mod generate;

@@ -1,6 +1,7 @@
 //! The whole multi-view DiT forward (`MultiViewCosmosTransformer3DModel`), keys as diffusers
 //! writes them (remaps: `view_ada.1` → `view_ada`, `to_out.0`, `ff.net.{0.proj,2}`).
 
+use super::checkpoint::{BlockInputs, DitRunner};
 use super::dit::{AdaLnLora, BlockConfig, CosmosBlock, OutHead, Taps, unpatchify};
 use super::embed::{EmbedConfig, PatchEmbed, TimeEmbed, patchify, time, view};
 use burn::module::Param;
@@ -187,6 +188,23 @@ impl<B: Backend> CosmosMvDit<B> {
         views: usize,
         fps: Option<f64>,
     ) -> (Tensor<B, 5>, Trace<B>) {
+        self.forward_with(cfg, x, cond_mask, t, text, padding, views, fps, &mut crate::nn::staged::Plain)
+    }
+    /// [`Self::forward`] with the blocks run by `blocks`: with
+    /// [`crate::nn::staged::Staged`] (gradient checkpointing) call its `backward` after the
+    /// loss's; the trace then has no per-block entries.
+    pub fn forward_with(
+        &self,
+        cfg: &CosmosMvConfig,
+        x: Tensor<B, 5>,
+        cond_mask: Tensor<B, 5>,
+        t: Tensor<B, 2>,
+        text: Tensor<B, 3>,
+        padding: Option<Tensor<B, 4>>,
+        views: usize,
+        fps: Option<f64>,
+        blocks: &mut dyn DitRunner<B>,
+    ) -> (Tensor<B, 5>, Trace<B>) {
         let dev = x.device();
         let [bv, _, nt, _, _] = x.dims();
         let d = cfg.embed.hidden;
@@ -206,25 +224,21 @@ impl<B: Backend> CosmosMvDit<B> {
         let per_token =
             |e: Tensor<B, 3>, k: usize| e.reshape([bv, nt, 1, k]).expand([bv, nt, hp * wp, k]).reshape([bv, l, k]);
         let (temb, et) = (per_token(temb, 3 * d), per_token(et.reshape([bv, nt, d]), d));
+        let (temb, et, text) = (blocks.share(temb), blocks.share(et), blocks.share(text));
         let mut h = tokens.clone().reshape([bv, l, d]);
-        let mut blocks = vec![];
+        let mut trace = vec![];
         for (i, b) in self.transformer_blocks.iter().enumerate() {
-            let (nh, taps) = b.forward(
-                h,
-                et.clone(),
-                temb.clone(),
-                (&cos, &sin),
-                &text,
-                heads,
-                views,
-                i % cfg.block.cross_view_every == 0,
-            );
+            let cross_view = i % cfg.block.cross_view_every == 0;
+            let a = BlockInputs { et: &et, temb: &temb, rope: (&cos, &sin), text: &text, heads, views, cross_view };
+            let (nh, taps) = blocks.block(b, h, &a);
             h = nh;
-            blocks.push((taps, h.clone()));
+            if let Some(taps) = taps {
+                trace.push((taps, h.clone()));
+            }
         }
         let head = OutHead { norm_out: self.norm_out.clone(), proj_out: self.proj_out.clone() };
         let (norm_out, proj_out) = head.forward(h, et, temb);
         let out = unpatchify(proj_out.clone(), [tp, hp, wp], cfg.embed.patch, cfg.out_channels);
-        (out, Trace { patch_tokens: tokens, blocks, norm_out, proj_out })
+        (out, Trace { patch_tokens: tokens, blocks: trace, norm_out, proj_out })
     }
 }

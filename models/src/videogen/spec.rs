@@ -48,6 +48,11 @@ pub struct VideoModel {
     /// a generated (blurred, colour-shifted) reference instead of copying its errors (0 = off).
     #[serde(default)]
     pub reference_jitter: f64,
+    /// Training only: run the DiT's blocks untracked and recompute each in the backward
+    /// (`models::videogen::checkpoint`), as the authors train (`gradient_checkpointing True`).
+    /// Same gradients; memory of one block's activations instead of all of them.
+    #[serde(default)]
+    pub gradient_checkpointing: bool,
 }
 
 /// Which memory frame a `residual` head adds its output to.

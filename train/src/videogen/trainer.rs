@@ -27,7 +27,9 @@ use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 use data::vgep::COND_CHANNELS;
 use models::diffusion::FlowMatch;
+use models::nn::staged::{Plain, Staged};
 use models::vae::codec::Codec;
+use models::videogen::checkpoint::DitRunner;
 use models::videogen::generate::{Generator, latent_conditions, reference_frame};
 use models::videogen::import::Reinit;
 use models::videogen::model::{CosmosMvConfig, CosmosMvDit};
@@ -109,10 +111,24 @@ pub fn dropout_rates(cfg: &VideogenConfig) -> DropoutRates {
 const CHANNELS: [(std::ops::Range<usize>, fn(&Kept) -> bool); 4] =
     [(0..3, |k| k.traj), (3..9, |k| k.rays), (9..12, |k| k.depth), (12..15, |k| k.canny)];
 
-/// The loss of one batch (differentiable in the DiT) and, per sample, (σ, its loss).
-pub struct BatchLoss<B: Backend> {
+/// The loss of one batch (differentiable in the DiT) and, per sample, (σ, its loss). Take the
+/// gradients with [`BatchLoss::grads`]: with gradient checkpointing `loss.backward()` alone
+/// reaches only the output head.
+pub struct BatchLoss<B: AutodiffBackend> {
     pub loss: Tensor<B, 1>,
     pub by_sigma: Vec<(f64, f64)>,
+    /// The blocks to recompute after `loss.backward()` (empty without gradient checkpointing).
+    pub staged: Staged<B>,
+}
+
+impl<B: AutodiffBackend> BatchLoss<B> {
+    /// The gradients of `loss / div` for `dit`'s parameters (the checkpointed blocks included).
+    pub fn grads(self, dit: &CosmosMvDit<B>, div: f64) -> GradientsParams {
+        let loss = if div != 1.0 { self.loss.div_scalar(div) } else { self.loss };
+        let mut g = loss.backward();
+        self.staged.backward(dit, &mut g);
+        GradientsParams::from_grads(g, dit)
+    }
 }
 
 /// The released loss of one batch (differentiable in the DiT).
@@ -168,7 +184,10 @@ pub fn batch_loss<B: AutodiffBackend>(
     let pad = Tensor::<B::InnerBackend, 4>::zeros([1, 1, lh, lw], &dev);
     let x =
         Tensor::<B, 5>::from_inner(Tensor::cat([vec![noisy, cond], reference.iter().cloned().collect()].concat(), 1));
-    let (pred, _) = dit.forward(
+    // Gradient checkpointing: the blocks run untracked and are recomputed in `BatchLoss::grads`.
+    let mut staged = Staged::<B>::default();
+    let blocks: &mut dyn DitRunner<B> = if cfg.model.gradient_checkpointing { &mut staged } else { &mut Plain };
+    let (pred, _) = dit.forward_with(
         m,
         x,
         Tensor::from_inner(mask),
@@ -177,6 +196,7 @@ pub fn batch_loss<B: AutodiffBackend>(
         Some(Tensor::from_inner(pad)),
         v,
         Some(30.0),
+        blocks,
     );
     // x0 prediction: the loss is the x0 MSE (uniform over σ).
     let target = match (cfg.model.prediction, reference) {
@@ -189,7 +209,7 @@ pub fn batch_loss<B: AutodiffBackend>(
     let by_sigma = (0..b.samples)
         .map(|s| (sigma[s], rows_v[s * v..(s + 1) * v].iter().map(|x| *x as f64).sum::<f64>() / v as f64))
         .collect();
-    BatchLoss { loss: per_row.mean(), by_sigma }
+    BatchLoss { loss: per_row.mean(), by_sigma, staged }
 }
 
 /// Build the DiT (random init, or `model.init` loaded strictly / with the GE-Sim patch
@@ -351,18 +371,17 @@ pub fn train<B: AutodiffBackend>(
             let k = step * accum + micro;
             let b = rx.next().ok_or_else(|| TrainError::Config("data worker stopped".into()))??;
             let mut rng = rng_for(cfg.run.seed ^ 0x5eed, k);
-            let BatchLoss { loss, by_sigma } = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
-            for (s, l) in by_sigma {
+            let mut bl = batch_loss::<B>(&m, &dit, &codec, &prompt_t, &b, cfg, &mut rng);
+            for (s, l) in std::mem::take(&mut bl.by_sigma) {
                 buckets.add(s, l);
             }
-            let loss = if accum > 1 { loss.div_scalar(accum as f64) } else { loss };
-            let v = loss.clone().into_scalar().elem::<f64>();
+            let v = bl.loss.clone().into_scalar().elem::<f64>() / accum as f64;
             if !v.is_finite() && group.is_none() {
                 return Err(TrainError::NonFinite { step, value: v });
             }
             value += v;
             samples += b.samples;
-            acc.accumulate(&dit, GradientsParams::from_grads(loss.backward(), &dit));
+            acc.accumulate(&dit, bl.grads(&dit, accum as f64));
         }
         let mut grads = acc.grads();
         if let Some(g) = &group {
