@@ -12,17 +12,17 @@ use std::path::PathBuf;
 use std::time::Instant;
 use train::optim::{AdamW, AdamWConfig, Group, Schedule};
 
-struct Case {
-    name: &'static str,
-    cfg: CosmosMvConfig,
-    rows: usize,
-    t: usize,
-    h: usize,
-    w: usize,
-    n_mem: usize,
+pub(crate) struct Case {
+    pub(crate) name: &'static str,
+    pub(crate) cfg: CosmosMvConfig,
+    pub(crate) rows: usize,
+    pub(crate) t: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) n_mem: usize,
 }
 
-fn inputs<B: Backend>(
+pub(crate) fn inputs<B: Backend>(
     c: &Case,
     dev: &B::Device,
 ) -> (Tensor<B, 5>, Tensor<B, 5>, Tensor<B, 2>, Tensor<B, 3>, Tensor<B, 4>) {

@@ -40,6 +40,12 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
         };
         bench_dit::bench_2b_memory(l.trim_start_matches(':').parse().unwrap_or(28), f32_only)?;
     }
+    if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("dit-train-memory-row")) {
+        return crate::bench_dit_memory::row(spec);
+    }
+    if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("dit-train-memory")) {
+        crate::bench_dit_memory::table(spec)?;
+    }
     if what.contains(&"vggt") {
         bench_vggt(torch)?;
     }

@@ -7,6 +7,7 @@ use data::config::{Loaded, load};
 use std::path::{Path, PathBuf};
 
 mod bench_dit;
+mod bench_dit_memory;
 mod bench_recon_memory;
 mod cli_dist;
 use cli_dist::{DistArgs, steps_bar};
@@ -92,7 +93,8 @@ enum Cmd {
         /// Comma-separated: backend, decode, synth, vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16,
         /// dit (video DiT forward / training step), dit-2b-memory[-f32][:BLOCKS] (r2e2r_2b forward memory and time),
         /// recon-memory:PRESET[:D1+D2] (a recon step's peak memory with and without gradient checkpointing,
-        /// optionally with D DINO blocks and D frame/global pairs)
+        /// optionally with D DINO blocks and D frame/global pairs), dit-train-memory[:L1+L2[:HxW]] (the same for
+        /// a r2e2r_2b training step with L of its 28 blocks at H×W latents)
         /// (run the two vggt-1b rows as separate invocations: the default dtype is per process).
         #[arg(long, default_value = "backend,decode,synth")]
         what: String,
