@@ -281,18 +281,6 @@ fn the_loss_goes_down_on_a_fixed_batch() {
 }
 
 /// Each parameter's gradient by path (`None`: no gradient).
-fn grads_by_path(m: &models::vggt::Vggt<A>, g: &burn::optim::GradientsParams) -> Vec<(String, Option<Vec<f32>>)> {
-    struct V<'a>(&'a burn::optim::GradientsParams, Vec<Option<Vec<f32>>>);
-    impl burn::module::ModuleVisitor<A> for V<'_> {
-        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<A, D>>) {
-            self.1.push(self.0.get::<Flex, D>(p.id).map(|t| t.into_data().into_vec::<f32>().expect("f32")));
-        }
-    }
-    let mut v = V(g, vec![]);
-    m.visit(&mut v);
-    param_paths(m).into_iter().map(|(p, _)| p).zip(v.1).collect()
-}
-
 #[test]
 fn gradient_checkpointing_gives_the_plain_gradients() {
     let dir = tempfile::tempdir().expect("tmp");
@@ -308,23 +296,8 @@ fn gradient_checkpointing_gives_the_plain_gradients() {
     for ((n, a), (_, b)) in t_plain.iter().zip(&t_ckpt) {
         assert!((a - b).abs() <= 1e-5 * a.abs().max(1e-3), "{n}: {a} plainly, {b} checkpointed");
     }
-    let (a, b) = (grads_by_path(&model, &g_plain), grads_by_path(&model, &g_ckpt));
-    let with = a.iter().filter(|(_, g)| g.is_some()).count();
-    assert!(with * 10 >= a.len() * 9, "only {with} of {} parameters have gradients", a.len());
+    let (a, b) = (common::grads_by_path(&model, &g_plain), common::grads_by_path(&model, &g_ckpt));
     // Every DINO, frame and global block, the embedding and the heads: the same gradients up to
     // float summation order.
-    let mut worst = 0f32;
-    for ((path, x), (_, y)) in a.iter().zip(&b) {
-        match (x, y) {
-            (None, None) => {}
-            (Some(x), Some(y)) => {
-                let scale = x.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-20);
-                let e = x.iter().zip(y).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale;
-                assert!(e <= 1e-4, "{path}: relative difference {e:.2e}");
-                worst = worst.max(e);
-            }
-            _ => panic!("{path}: gradient {} plainly, {} checkpointed", x.is_some(), y.is_some()),
-        }
-    }
-    eprintln!("{with} of {} parameters with gradients; worst relative difference {worst:.2e}", a.len());
+    common::assert_same_grads(&a, &b, 1e-4);
 }

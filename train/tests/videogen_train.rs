@@ -167,22 +167,6 @@ fn training_logs_validates_resumes_exactly_and_loads_back() {
     assert_eq!(t.prompt.dims(), [1, 8, 64]);
 }
 
-/// Every parameter's gradient (by path; `None` where it has none).
-fn grads_by_path(
-    m: &models::videogen::model::CosmosMvDit<A>,
-    g: &burn::optim::GradientsParams,
-) -> Vec<(String, Option<Vec<f32>>)> {
-    struct V<'a>(&'a burn::optim::GradientsParams, Vec<Option<Vec<f32>>>);
-    impl burn::module::ModuleVisitor<A> for V<'_> {
-        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<A, D>>) {
-            self.1.push(self.0.get::<Flex, D>(p.id).map(|t| t.into_data().into_vec::<f32>().expect("f32")));
-        }
-    }
-    let mut v = V(g, vec![]);
-    m.visit(&mut v);
-    train::optim::param_paths::<A, _>(m).into_iter().map(|(p, _)| p).zip(v.1).collect()
-}
-
 #[test]
 fn dit_gradient_checkpointing_gives_the_plain_gradients() {
     let tmp = tempfile::tempdir().unwrap();
@@ -198,7 +182,7 @@ fn dit_gradient_checkpointing_gives_the_plain_gradients() {
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let bl = train::videogen::trainer::batch_loss::<A>(&m, &dit, &codec, &prompt, &batch, &cfg, &mut r);
         let loss = bl.loss.clone().into_scalar().elem::<f64>();
-        (loss, grads_by_path(&dit, &bl.grads(&dit, 2.0)))
+        (loss, common::grads_by_path(&dit, &bl.grads(&dit, 2.0)))
     };
     let ((la, a), (lb, b)) = (run(false), run(true));
     assert!((la - lb).abs() <= 1e-5 * la.abs(), "loss {la} plainly, {lb} checkpointed");
@@ -207,20 +191,5 @@ fn dit_gradient_checkpointing_gives_the_plain_gradients() {
     for prefix in ["patch_embed", "time_embed", "view_embed", "view_ada", "transformer_blocks.0.", "norm_out"] {
         assert!(a.iter().any(|(p, g)| p.starts_with(prefix) && g.is_some()), "no gradient for {prefix}");
     }
-    let with = a.iter().filter(|(_, g)| g.is_some()).count();
-    assert!(with * 10 >= a.len() * 9, "only {with} of {} parameters have gradients", a.len());
-    let mut worst = 0f32;
-    for ((path, x), (_, y)) in a.iter().zip(&b) {
-        match (x, y) {
-            (None, None) => {}
-            (Some(x), Some(y)) => {
-                let scale = x.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-20);
-                let e = x.iter().zip(y).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale;
-                assert!(e <= 1e-4, "{path}: relative difference {e:.2e}");
-                worst = worst.max(e);
-            }
-            _ => panic!("{path}: gradient {} plainly, {} checkpointed", x.is_some(), y.is_some()),
-        }
-    }
-    eprintln!("{with} of {} parameters with gradients; worst relative difference {worst:.2e}", a.len());
+    common::assert_same_grads(&a, &b, 1e-4);
 }

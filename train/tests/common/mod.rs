@@ -123,3 +123,48 @@ pub fn check_run_folder(
     let o = train(&[sets(steps, &[]), resume()].concat());
     assert!(o.status.success() && stderr(&o).contains("resuming from"), "{}", stderr(&o));
 }
+
+type A = Autodiff<Flex>;
+
+/// Every parameter's gradient in `g`, by path (`None` where it has none).
+pub fn grads_by_path<M: burn::module::Module<A>>(
+    m: &M,
+    g: &burn::optim::GradientsParams,
+) -> Vec<(String, Option<Vec<f32>>)> {
+    struct V<'a>(&'a burn::optim::GradientsParams, Vec<Option<Vec<f32>>>);
+    impl burn::module::ModuleVisitor<A> for V<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<A, D>>) {
+            self.1.push(self.0.get::<Flex, D>(p.id).map(|t| t.into_data().into_vec::<f32>().expect("f32")));
+        }
+    }
+    let mut v = V(g, vec![]);
+    m.visit(&mut v);
+    train::optim::param_paths::<A, _>(m).into_iter().map(|(p, _)| p).zip(v.1).collect()
+}
+
+/// Plain and checkpointed gradients (from [`grads_by_path`]) agree: the same parameters have
+/// one, at least 90 % do, each within `tol` of the plain one relative to its largest entry.
+/// Returns (parameters with a gradient, worst relative difference).
+pub fn assert_same_grads(
+    plain: &[(String, Option<Vec<f32>>)],
+    ckpt: &[(String, Option<Vec<f32>>)],
+    tol: f32,
+) -> (usize, f32) {
+    let with = plain.iter().filter(|(_, g)| g.is_some()).count();
+    assert!(with * 10 >= plain.len() * 9, "only {with} of {} parameters have gradients", plain.len());
+    let mut worst = 0f32;
+    for ((path, x), (_, y)) in plain.iter().zip(ckpt) {
+        match (x, y) {
+            (None, None) => {}
+            (Some(x), Some(y)) => {
+                let scale = x.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-20);
+                let e = x.iter().zip(y).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale;
+                assert!(e <= tol, "{path}: relative difference {e:.2e}");
+                worst = worst.max(e);
+            }
+            _ => panic!("{path}: gradient {} plainly, {} checkpointed", x.is_some(), y.is_some()),
+        }
+    }
+    eprintln!("{with} of {} parameters with gradients; worst relative difference {worst:.2e}", plain.len());
+    (with, worst)
+}
