@@ -80,15 +80,16 @@ fn multiview_dit_forward_matches_the_reference_stage_by_stage() {
             views,
             Some(fps[0] as f64),
         );
-        check(&dir, "patch_embed_out", tr.patch_tokens, 1e-5);
+        let mut worst = check(&dir, "patch_embed_out", tr.patch_tokens, 1e-5);
         for (i, (taps, h)) in tr.blocks.into_iter().enumerate() {
-            check(&dir, &format!("block{i}_attn1_out"), taps.attn1, 1e-4);
-            check(&dir, &format!("block{i}_attn2_out"), taps.attn2, 1e-4);
-            check(&dir, &format!("block{i}_out"), h, 1e-4);
+            worst = worst.max(check(&dir, &format!("block{i}_attn1_out"), taps.attn1, 1e-4));
+            worst = worst.max(check(&dir, &format!("block{i}_attn2_out"), taps.attn2, 1e-4));
+            worst = worst.max(check(&dir, &format!("block{i}_out"), h, 1e-4));
         }
-        check(&dir, "norm_out_out", tr.norm_out, 1e-4);
-        check(&dir, "proj_out_out", tr.proj_out, 1e-4);
-        check(&dir, "sample", out, 1e-4);
+        worst = worst.max(check(&dir, "norm_out_out", tr.norm_out, 1e-4));
+        worst = worst.max(check(&dir, "proj_out_out", tr.proj_out, 1e-4));
+        worst = worst.max(check(&dir, "sample", out, 1e-4));
+        eprintln!("{}: worst relative error over the stages {worst:.2e}", dir.display());
         // The view grouping is tested: attending across views in block 1 too (every block)
         // misses the reference's intra-view block 1.
         let within = CosmosMvConfig { block: BlockConfig { cross_view_every: 1, ..mc.block.clone() }, ..mc.clone() };

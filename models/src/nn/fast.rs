@@ -2,7 +2,8 @@
 //! CPU backends take their fast paths (measured on Flex, 2 cores, [3, 782, 1152] tensors):
 //!
 //! - a bias broadcast over a rank-3 tensor is 8× slower than over a rank-2 one (28 vs 3.6 ms),
-//!   so linear layers and per-channel scales run on `[tokens, channels]` views;
+//!   so linear layers and per-channel scales run on `[tokens, channels]` views, the linear
+//!   layers on flex through `host::linear` (flex's matmul copies its every output);
 //! - GELU and the supported convolutions go to the host kernels (`super::host`) on Flex and
 //!   `Autodiff<Flex>`; every other backend runs burn's own op.
 
@@ -18,10 +19,16 @@ pub fn linear<B: Backend, const D: usize>(l: &Linear<B>, x: Tensor<B, D>) -> Ten
     let rows = dims[..D - 1].iter().product::<usize>();
     let w = l.weight.val();
     let c_out = w.dims()[1];
-    let mut y = x.reshape([rows, c_in]).matmul(w);
-    if let Some(b) = &l.bias {
-        y = y + b.val().reshape([1, c_out]);
-    }
+    let y = match super::host::linear(x.reshape([rows, c_in]), w, l.bias.as_ref().map(|b| b.val())) {
+        Ok(y) => y,
+        Err((x, w, b)) => {
+            let y = x.matmul(w);
+            match b {
+                Some(b) => y + b.reshape([1, c_out]),
+                None => y,
+            }
+        }
+    };
     let mut out = dims;
     out[D - 1] = c_out;
     y.reshape(out)

@@ -8,10 +8,11 @@
 //! `proj_out`, unpatchified from (p_h, p_w, p_t, C).
 
 use super::embed::RmsNorm;
-use crate::nn::fast::linear;
+use crate::nn::fast::{gelu, linear};
+use crate::nn::host;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{gelu, silu};
+use burn::tensor::activation::silu;
 
 /// diffusers → burn names of the blocks.
 pub const KEYS: &[(&str, &str)] =
@@ -24,13 +25,16 @@ pub struct AdaLnLora<B: Backend> {
 }
 
 impl<B: Backend> AdaLnLora<B> {
-    /// Modulation chunks from `et` `[N, D]` plus `temb` `[N, k·D]` (its first k·D channels).
-    fn chunks(&self, et: Tensor<B, 3>, temb: Tensor<B, 3>) -> Vec<Tensor<B, 3>> {
-        let d = et.dims()[2];
-        let m = linear(&self.linear_2, linear(&self.linear_1, silu(et)));
-        let k = m.dims()[2];
-        let temb = if k < temb.dims()[2] { temb.narrow(2, 0, k) } else { temb };
-        (m + temb).chunk(k / d, 2)
+    /// Modulation chunks `[BV·T, D]` from `et` `[BV, T, D]` plus `temb` `[BV, T, k·D]` (its
+    /// first k·D channels), one row per latent frame.
+    fn chunks(&self, et: Tensor<B, 3>, temb: Tensor<B, 3>) -> Vec<Tensor<B, 2>> {
+        let [bv, t, d] = et.dims();
+        let m = linear(&self.linear_2, linear(&self.linear_1, silu(et.reshape([bv * t, d]))));
+        let k = m.dims()[1];
+        let kt = temb.dims()[2];
+        let temb = temb.reshape([bv * t, kt]);
+        let temb = if k < temb.dims()[1] { temb.narrow(1, 0, k) } else { temb };
+        (m + temb).chunk(k / d, 1)
     }
 }
 
@@ -117,47 +121,62 @@ fn layer_norm<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 3> {
     c / var.add_scalar(1e-6).sqrt()
 }
 
+/// `LN(x)·(1 + scale) + shift` of `x` `[BV, L, D]` with one modulation row `[BV·T, D]` per
+/// latent frame (its L/T tokens); one fused kernel on flex (`nn::host`).
+fn ada_norm<B: Backend>(x: Tensor<B, 3>, shift: Tensor<B, 2>, scale: Tensor<B, 2>) -> Tensor<B, 3> {
+    let ([bv, l, d], g) = (x.dims(), shift.dims()[0]);
+    let x = x.reshape([g, bv * l / g, d]);
+    let y = host::ada_norm(x, shift, scale, 1e-6)
+        .unwrap_or_else(|(x, sh, sc)| layer_norm(x) * (sc.unsqueeze_dim(1) + 1.0) + sh.unsqueeze_dim(1));
+    y.reshape([bv, l, d])
+}
+
+/// `x + gate·f`, the gate `[BV·T, D]` per latent frame as in [`ada_norm`].
+fn gated_add<B: Backend>(x: Tensor<B, 3>, gate: Tensor<B, 2>, f: Tensor<B, 3>) -> Tensor<B, 3> {
+    let ([bv, l, d], g) = (x.dims(), gate.dims()[0]);
+    let grouped = |t: Tensor<B, 3>| t.reshape([g, bv * l / g, d]);
+    let y = host::gated_add(grouped(x), gate, grouped(f)).unwrap_or_else(|(x, g, f)| x + g.unsqueeze_dim(1) * f);
+    y.reshape([bv, l, d])
+}
+
 fn rotate_half<B: Backend>(x: Tensor<B, 4>) -> Tensor<B, 4> {
     let d = x.dims()[3];
     let (a, b) = (x.clone().narrow(3, 0, d / 2), x.narrow(3, d / 2, d / 2));
     Tensor::cat(vec![b.neg(), a], 3)
 }
 
-/// softmax(q·kᵀ/√d)·v on `[B, H, L, d]`.
-/// Without autodiff the backend's fused attention runs (flex: a KV-tiled CPU kernel that never
-/// holds the score matrix — the 25 344-token cross-view blocks of the 2B model would need
-/// 16·25 344² scores); on `Autodiff<Flex>` our host kernel with its own block-wise backward
-/// (`nn::host`, nothing N×M kept); with other autodiff backends (whose
-/// `attention` backward is the decomposed form anyway) the written-out form below.
-fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
+/// softmax(q·kᵀ/√d)·v on `[B, H, L, d]`, in token layout `[B, L, H·dv]`.
+/// On flex (with or without autodiff) our host kernel, which never holds the score matrix (the
+/// 25 344-token cross-view blocks of the 2B model would need 16·25 344² scores) and has its own
+/// block-wise backward (`nn::host`); on `Autodiff<LibTorch>` libtorch's attention; elsewhere
+/// without autodiff the backend's fused attention, with autodiff (whose `attention` backward is
+/// the decomposed form anyway) the written-out form below.
+fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
     let [b, h, l, d] = q.dims();
     let dv = v.dims()[3];
-    if !B::ad_enabled(&q.device()) {
-        return burn::tensor::module::attention(
-            q,
-            k,
-            v,
-            None,
-            None,
-            burn::tensor::ops::AttentionModuleOptions {
-                scale: Some(1.0 / (d as f64).sqrt()),
-                softcap: None,
-                is_causal: false,
-            },
-        );
-    }
-    let (q, k, v) = match crate::nn::host::sdpa_autodiff(q, k, v) {
-        // `[B, L, H·dv]` token layout back to heads.
-        Ok(o) => return o.reshape([b, l, h, dv]).swap_dims(1, 2),
+    let (q, k, v) = match host::sdpa(q, k, v) {
+        Ok(o) => return o,
         Err(t) => t,
     };
-    let d = d as f64;
-    let s = q.matmul(k.swap_dims(2, 3)).div_scalar(d.sqrt());
-    // The product form pays off where broadcasts are slow (flex); libtorch and the GPU backends
-    // broadcast natively and run their own softmax faster.
-    let s =
-        if B::name(&s.device()).contains("flex") { softmax_rows(s) } else { burn::tensor::activation::softmax(s, 3) };
-    s.matmul(v)
+    let o = if !B::ad_enabled(&q.device()) {
+        let opts = burn::tensor::ops::AttentionModuleOptions {
+            scale: Some(1.0 / (d as f64).sqrt()),
+            softcap: None,
+            is_causal: false,
+        };
+        burn::tensor::module::attention(q, k, v, None, None, opts)
+    } else {
+        let s = q.matmul(k.swap_dims(2, 3)).div_scalar((d as f64).sqrt());
+        // The product form pays off where broadcasts are slow (flex); libtorch and the GPU
+        // backends broadcast natively and run their own softmax faster.
+        let s = if B::name(&s.device()).contains("flex") {
+            softmax_rows(s)
+        } else {
+            burn::tensor::activation::softmax(s, 3)
+        };
+        s.matmul(v)
+    };
+    o.swap_dims(1, 2).reshape([b, l, h * dv])
 }
 
 /// Softmax over the last axis with the row statistics broadcast by matrix products (a column of
@@ -183,27 +202,45 @@ pub struct Taps<B: Backend> {
 }
 
 impl<B: Backend> Attention<B> {
-    fn heads(&self, x: Tensor<B, 3>, l: &Linear<B>, norm: &RmsNorm<B>, h: usize) -> Tensor<B, 4> {
-        let [n, len, _] = x.dims();
+    /// `[B, L, H·hd]` → normed (and rotated) heads `[B, H, L, hd]`; `rope` rows repeat every
+    /// `P` tokens (one view's length when the views' tokens are concatenated).
+    fn heads(
+        &self,
+        x: Tensor<B, 3>,
+        l: &Linear<B>,
+        norm: &RmsNorm<B>,
+        h: usize,
+        rope: Option<Rope<B>>,
+    ) -> Tensor<B, 4> {
         let y = linear(l, x);
-        let d = y.dims()[2] / h;
-        norm.forward(y.reshape([n, len, h, d]), 1e-5).swap_dims(1, 2)
+        host::qk_norm_rope(y, h, norm.weight.val(), rope, 1e-5).unwrap_or_else(|(y, _)| {
+            let [n, len, c] = y.dims();
+            let t = norm.forward(y.reshape([n, len, h, c / h]), 1e-5).swap_dims(1, 2);
+            let Some((cos, sin)) = rope else { return t };
+            let tile = |r: &Tensor<B, 2>| r.clone().repeat_dim(0, len / r.dims()[0]).reshape([1, 1, len, c / h]);
+            t.clone() * tile(cos) + rotate_half(t) * tile(sin)
+        })
     }
-    fn merge(&self, o: Tensor<B, 4>) -> Tensor<B, 3> {
-        let [n, h, len, d] = o.dims();
-        linear(&self.to_out, o.swap_dims(1, 2).reshape([n, len, h * d]))
+    /// Values `[B, L, H·hd]` → `[B, H, L, hd]`.
+    fn values(&self, x: Tensor<B, 3>, h: usize) -> Tensor<B, 4> {
+        let y = linear(&self.to_v, x);
+        let [n, len, c] = y.dims();
+        y.reshape([n, len, h, c / h]).swap_dims(1, 2)
     }
 }
 
+/// RoPE tables `(cos, sin)` `[P, head_dim]`.
+type Rope<'a, B> = (&'a Tensor<B, 2>, &'a Tensor<B, 2>);
+
 impl<B: Backend> CosmosBlock<B> {
-    /// `x` `[BV, L, D]`; `et` `[BV, L, D]`, `temb` `[BV, L, 3D]` broadcast per token; `rope` (cos,
-    /// sin) `[L, head_dim]`; `text` `[B, L_txt, text_dim]`.
+    /// `x` `[BV, L, D]`; `et` `[BV, T, D]`, `temb` `[BV, T, 3D]` per latent frame (its L/T
+    /// tokens); `rope` (cos, sin) `[L, head_dim]`; `text` `[B, L_txt, text_dim]`.
     pub fn forward(
         &self,
         x: Tensor<B, 3>,
         et: Tensor<B, 3>,
         temb: Tensor<B, 3>,
-        rope: (&Tensor<B, 2>, &Tensor<B, 2>),
+        rope: Rope<B>,
         text: &Tensor<B, 3>,
         heads: usize,
         views: usize,
@@ -212,44 +249,29 @@ impl<B: Backend> CosmosBlock<B> {
         let [bv, l, dm] = x.dims();
         let b = bv / views;
         let m = self.norm1.chunks(et.clone(), temb.clone());
-        let y = layer_norm(x.clone()) * (m[1].clone() + 1.0) + m[0].clone();
+        let y = ada_norm(x.clone(), m[0].clone(), m[1].clone());
         let a = &self.attn1;
-        let hd = dm / heads;
-        let (cos, sin) = (rope.0.clone().reshape([1, 1, l, hd]), rope.1.clone().reshape([1, 1, l, hd]));
-        let rot = |t: Tensor<B, 4>| t.clone() * cos.clone() + rotate_half(t) * sin.clone();
-        let q = rot(a.heads(y.clone(), &a.to_q, &a.norm_q, heads));
-        let k = rot(a.heads(y.clone(), &a.to_k, &a.norm_k, heads));
-        let v = {
-            let t = linear(&a.to_v, y);
-            t.reshape([bv, l, heads, hd]).swap_dims(1, 2)
-        };
-        let o = if cross_view {
-            // (b v) h l d → b h (v l) d
-            let g = |t: Tensor<B, 4>| {
-                t.reshape([b, views, heads, l, hd]).swap_dims(1, 2).reshape([b, heads, views * l, hd])
-            };
-            let o = sdpa(g(q), g(k), g(v));
-            o.reshape([b, heads, views, l, hd]).swap_dims(1, 2).reshape([bv, heads, l, hd])
-        } else {
-            sdpa(q, k, v)
-        };
-        let attn1 = a.merge(o);
-        let x = x + m[2].clone() * attn1.clone();
+        // Jointly over the views — (b v) l → b (v l) — or per view; a free reshape either way.
+        let (nb, nl) = if cross_view { (b, views * l) } else { (bv, l) };
+        let y = y.reshape([nb, nl, dm]);
+        let q = a.heads(y.clone(), &a.to_q, &a.norm_q, heads, Some(rope));
+        let k = a.heads(y.clone(), &a.to_k, &a.norm_k, heads, Some(rope));
+        let o = sdpa(q, k, a.values(y, heads)).reshape([bv, l, dm]);
+        let attn1 = linear(&a.to_out, o);
+        let x = gated_add(x, m[2].clone(), attn1.clone());
         // Cross-attention: one text sequence per sample, queries of all its views together.
         let m = self.norm2.chunks(et.clone(), temb.clone());
-        let y = layer_norm(x.clone()) * (m[1].clone() + 1.0) + m[0].clone();
+        let y = ada_norm(x.clone(), m[0].clone(), m[1].clone());
         let a = &self.attn2;
-        let yq = y.reshape([b, views * l, dm]);
-        let q = a.heads(yq, &a.to_q, &a.norm_q, heads);
-        let k = a.heads(text.clone(), &a.to_k, &a.norm_k, heads);
-        let lt = text.dims()[1];
-        let v = linear(&a.to_v, text.clone()).reshape([b, lt, heads, hd]).swap_dims(1, 2);
-        let attn2 = a.merge(sdpa(q, k, v)).reshape([bv, l, dm]);
-        let x = x + m[2].clone() * attn2.clone();
+        let q = a.heads(y.reshape([b, views * l, dm]), &a.to_q, &a.norm_q, heads, None);
+        let k = a.heads(text.clone(), &a.to_k, &a.norm_k, heads, None);
+        let o = sdpa(q, k, a.values(text.clone(), heads)).reshape([bv, l, dm]);
+        let attn2 = linear(&a.to_out, o);
+        let x = gated_add(x, m[2].clone(), attn2.clone());
         let m = self.norm3.chunks(et, temb);
-        let y = layer_norm(x.clone()) * (m[1].clone() + 1.0) + m[0].clone();
+        let y = ada_norm(x.clone(), m[0].clone(), m[1].clone());
         let f = linear(&self.ff.proj_out, gelu(linear(&self.ff.proj_in, y)));
-        (x + m[2].clone() * f, Taps { attn1, attn2 })
+        (gated_add(x, m[2].clone(), f), Taps { attn1, attn2 })
     }
 }
 
@@ -257,7 +279,7 @@ impl<B: Backend> OutHead<B> {
     /// (normed tokens, projected tokens) for `x` `[BV, L, D]`.
     pub fn forward(&self, x: Tensor<B, 3>, et: Tensor<B, 3>, temb: Tensor<B, 3>) -> (Tensor<B, 3>, Tensor<B, 3>) {
         let m = self.norm_out.chunks(et, temb);
-        let y = layer_norm(x) * (m[1].clone() + 1.0) + m[0].clone();
+        let y = ada_norm(x, m[0].clone(), m[1].clone());
         (y.clone(), linear(&self.proj_out, y))
     }
 }

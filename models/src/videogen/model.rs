@@ -220,10 +220,8 @@ impl<B: Backend> CosmosMvDit<B> {
         if let Some(v) = view(self.view_embed.as_ref(), self.view_ada.as_ref(), bv) {
             temb = temb + v.reshape([bv, 1, 3 * d]);
         }
-        // Per frame → per token (tokens in (t, h, w) order; p_t = 1 frames per token row).
-        let per_token =
-            |e: Tensor<B, 3>, k: usize| e.reshape([bv, nt, 1, k]).expand([bv, nt, hp * wp, k]).reshape([bv, l, k]);
-        let (temb, et) = (per_token(temb, 3 * d), per_token(et.reshape([bv, nt, d]), d));
+        // One modulation row per latent frame (tokens in (t, h, w) order; p_t = 1).
+        let et = et.reshape([bv, nt, d]);
         let (temb, et, text) = (blocks.share(temb), blocks.share(et), blocks.share(text));
         let mut h = tokens.clone().reshape([bv, l, d]);
         let mut trace = vec![];

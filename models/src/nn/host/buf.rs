@@ -12,6 +12,18 @@ unsafe impl Send for SendPtr {}
 // SAFETY: as above (shared by reference between the scoped workers).
 unsafe impl Sync for SendPtr {}
 
+/// `t` as a tensor of backend `T` when `A` is `T`.
+pub(crate) fn cast<A: Backend, T: Backend, const D: usize>(t: Tensor<A, D>) -> Result<Tensor<T, D>, Tensor<A, D>> {
+    match (Box::new(t) as Box<dyn std::any::Any>).downcast::<Tensor<T, D>>() {
+        Ok(t) => Ok(*t),
+        Err(t) => Err(*t.downcast::<Tensor<A, D>>().expect("same type")),
+    }
+}
+
+pub(crate) fn back<T: Backend, B: Backend, const D: usize>(t: Tensor<T, D>) -> Tensor<B, D> {
+    cast::<T, B, D>(t).unwrap_or_else(|_| unreachable!("T is B"))
+}
+
 /// Host buffers of a tensor (f32, logical order).
 pub(crate) fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
     t.into_data().into_vec::<f32>().expect("f32 tensor (the dispatch checks the dtype)")
@@ -36,4 +48,44 @@ pub(crate) fn par_map(v: &mut [f32], f: impl Fn(usize, f32) -> f32 + Sync) {
             s.spawn(move || part.iter_mut().enumerate().for_each(|(i, e)| *e = f(ci * chunk + i, *e)));
         }
     });
+}
+
+/// GFLOP/s of the GEMM crate called directly on host buffers for `[m, k]·[k, n]` (the best of 7
+/// after a warm-up; `train bench --what gemm` prints it beside the backend's matmul).
+pub(crate) fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> f64 {
+    let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.1 - 0.6).collect();
+    let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
+    let run = || {
+        let t = std::time::Instant::now();
+        let mut c = vec![0f32; m * n];
+        // SAFETY: a is m×k, b is k×n and c is m×n, all row-major and alive for the call.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::Rayon(0),
+            )
+        };
+        std::hint::black_box(&c);
+        t.elapsed().as_secs_f64()
+    };
+    run();
+    let best = (0..7).map(|_| run()).fold(f64::INFINITY, f64::min);
+    2.0 * (m * k * n) as f64 / best / 1e9
 }

@@ -1,6 +1,7 @@
-//! CPU kernels for Flex and `Autodiff<Flex>` (attention, 3×3/1×1 convolution, GELU), and the
-//! one place that decides whether they run. Each entry point returns `Err(inputs)` when the
-//! kernels do not apply (another backend, another dtype or shape), and the caller runs burn's op.
+//! CPU kernels for Flex and `Autodiff<Flex>` (attention, 3×3/1×1 convolution, GELU, linear
+//! layers, the DiT's elementwise chains), and the one place that decides whether they run. Each
+//! entry point returns `Err(inputs)` when the kernels do not apply (another backend, another
+//! dtype or shape), and the caller runs burn's op.
 //!
 //! The backend check is a `TypeId` comparison (`is_flex`) and the autodiff kernels take their
 //! tensors by a safe `Any` downcast to `Autodiff<Flex>`, so model code stays generic over
@@ -8,7 +9,8 @@
 //! point hands its inputs back.
 //!
 //! Modules: `buf` (host buffers, worker count; used by all), `attention` (forward) ←
-//! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`.
+//! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
+//! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`.
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -25,6 +27,14 @@ mod conv;
 mod conv_grad;
 #[cfg(feature = "flex")]
 mod gelu;
+#[cfg(feature = "flex")]
+mod linear;
+#[cfg(feature = "flex")]
+mod modulate;
+#[cfg(feature = "flex")]
+mod modulate_grad;
+#[cfg(all(test, feature = "flex"))]
+mod modulate_tests;
 
 /// Whether `B` is Flex itself (tensors in host memory, no autodiff).
 pub fn is_flex<B: Backend>() -> bool {
@@ -108,6 +118,105 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B, D>,
         return gelu::try_gelu(x);
     }
     Err(x)
+}
+
+/// GFLOP/s of the GEMM crate called directly on host buffers for `[m, k]·[k, n]` (best of 7),
+/// beside the backend's matmul in `train bench --what gemm`; `None` without the `flex` feature.
+pub fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> Option<f64> {
+    #[cfg(feature = "flex")]
+    return Some(buf::direct_gemm_gflops(m, k, n));
+    #[cfg(not(feature = "flex"))]
+    return {
+        let _ = (m, k, n);
+        None
+    };
+}
+
+/// `(x, w, b)` handed back by [`linear`].
+pub type LinearInputs<B> = (Tensor<B, 2>, Tensor<B, 2>, Option<Tensor<B, 1>>);
+
+/// `x·w + b` for `x` `[rows, in]`, `w` `[in, out]`, `b` `[out]` on Flex or `Autodiff<Flex>`
+/// (f32): the GEMM crate on the tensors' storage, without flex's copy of every matmul output
+/// (`linear.rs`); under autodiff one node with the host backward.
+pub fn linear<B: Backend>(
+    x: Tensor<B, 2>,
+    w: Tensor<B, 2>,
+    b: Option<Tensor<B, 1>>,
+) -> Result<Tensor<B, 2>, LinearInputs<B>> {
+    #[cfg(feature = "flex")]
+    {
+        use buf::{back, cast};
+        let f32s = x.dtype() == burn::tensor::DType::F32
+            && w.dtype() == burn::tensor::DType::F32
+            && b.as_ref().is_none_or(|b| b.dtype() == burn::tensor::DType::F32);
+        if !f32s {
+            return Err((x, w, b));
+        }
+        let x = match cast::<B, burn::backend::Flex, 2>(x) {
+            Ok(x) => {
+                let w = cast::<B, burn::backend::Flex, 2>(w).expect("B is Flex");
+                let b = b.map(|b| cast::<B, burn::backend::Flex, 1>(b).expect("B is Flex"));
+                return Ok(back(linear::linear_flex(x, w, b)));
+            }
+            Err(x) => x,
+        };
+        type AD = burn::backend::Autodiff<burn::backend::Flex>;
+        match cast::<B, AD, 2>(x) {
+            Ok(x) => {
+                let w = cast::<B, AD, 2>(w).expect("B is Autodiff<Flex>");
+                let b = b.map(|b| cast::<B, AD, 1>(b).expect("B is Autodiff<Flex>"));
+                Ok(back(linear::linear_ad(x, w, b)))
+            }
+            Err(x) => Err((x, w, b)),
+        }
+    }
+    #[cfg(not(feature = "flex"))]
+    Err((x, w, b))
+}
+
+/// `(x, shift, scale)` or `(x, gate, f)`: inputs handed back by [`ada_norm`], [`gated_add`].
+pub type Modulated<B> = (Tensor<B, 3>, Tensor<B, 2>, Tensor<B, 2>);
+pub type Gated<B> = (Tensor<B, 3>, Tensor<B, 2>, Tensor<B, 3>);
+
+/// `LN(x)·(1 + scale[g]) + shift[g]` (LayerNorm without affine, `eps`) for `x` `[G, R, D]` and
+/// per-group `shift`, `scale` `[G, D]`, on Flex or `Autodiff<Flex>` (one node, host backward).
+pub fn ada_norm<B: Backend>(
+    x: Tensor<B, 3>,
+    shift: Tensor<B, 2>,
+    scale: Tensor<B, 2>,
+    eps: f32,
+) -> Result<Tensor<B, 3>, Modulated<B>> {
+    #[cfg(feature = "flex")]
+    return modulate_grad::ada_norm(x, shift, scale, eps);
+    #[cfg(not(feature = "flex"))]
+    return Err((x, shift, scale));
+}
+
+/// `x + gate[g]·f` for `x`, `f` `[G, R, D]` and `gate` `[G, D]`, as [`ada_norm`].
+pub fn gated_add<B: Backend>(x: Tensor<B, 3>, gate: Tensor<B, 2>, f: Tensor<B, 3>) -> Result<Tensor<B, 3>, Gated<B>> {
+    #[cfg(feature = "flex")]
+    return modulate_grad::gated_add(x, gate, f);
+    #[cfg(not(feature = "flex"))]
+    return Err((x, gate, f));
+}
+
+/// Per-head RMS norm (weight `w` `[hd]`, `eps`) then rotate-half RoPE (`(cos, sin)` `[P, hd]`,
+/// token `l` taking row `l mod P`) of `y` `[B, L, heads·hd]`, giving `[B, heads, L, hd]`; as
+/// [`ada_norm`].
+pub fn qk_norm_rope<B: Backend>(
+    y: Tensor<B, 3>,
+    heads: usize,
+    w: Tensor<B, 1>,
+    rope: Option<(&Tensor<B, 2>, &Tensor<B, 2>)>,
+    eps: f32,
+) -> Result<Tensor<B, 4>, (Tensor<B, 3>, Tensor<B, 1>)> {
+    #[cfg(feature = "flex")]
+    return modulate_grad::qk_norm_rope(y, heads, w, rope, eps);
+    #[cfg(not(feature = "flex"))]
+    return {
+        let _ = (heads, rope, eps);
+        Err((y, w))
+    };
 }
 
 /// `conv.forward(x)` for stride-1 3×3 (padding 1) and 1×1 convolutions on Flex or
