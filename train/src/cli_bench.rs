@@ -7,7 +7,13 @@ use data::config::load;
 use std::path::PathBuf;
 use train::bench;
 
-pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&str>) -> Result<()> {
+pub(crate) fn run_bench(
+    what: &str,
+    tokens: &str,
+    frames: usize,
+    torch: Option<&str>,
+    upstream_vggt: Option<&str>,
+) -> Result<()> {
     use models::backend::{Inner, NAME, Train, device};
     let what: Vec<&str> = what.split(',').map(str::trim).collect();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -29,6 +35,9 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
         }
         println!();
     }
+    if what.contains(&"gemm") {
+        crate::bench_peak::table::<Inner>(&device::<Inner>(), NAME, torch)?;
+    }
     if what.contains(&"dit") {
         bench_dit::bench_dit(torch)?;
     }
@@ -47,7 +56,8 @@ pub(crate) fn run_bench(what: &str, tokens: &str, frames: usize, torch: Option<&
         crate::bench_dit_memory::table(spec)?;
     }
     if what.contains(&"vggt") {
-        bench_vggt(torch)?;
+        anyhow::ensure!(upstream_vggt.is_none() || torch.is_some(), "--upstream-vggt needs --torch PYTHON");
+        bench_vggt(torch, upstream_vggt)?;
     }
     if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("recon-memory-row")) {
         return crate::bench_recon_memory::row(spec);
@@ -167,13 +177,16 @@ fn vggt_cases() -> Result<Vec<VggtCase>> {
     Ok(cases)
 }
 
-/// Run our PyTorch twin (`scripts/torch_vggt.py`) for one case: (fwd ms, fwd+bwd ms).
-fn torch_vggt(python: &str, case: &VggtCase) -> Result<(f64, f64)> {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_vggt.py");
+/// Run our PyTorch twin (`scripts/torch_vggt.py`) for one case, or with `upstream` (a checkout)
+/// upstream's model code (`scripts/upstream_vggt.py`): (fwd ms, fwd+bwd ms).
+fn torch_vggt(python: &str, case: &VggtCase, upstream: Option<&str>) -> Result<(f64, f64)> {
+    let name = if upstream.is_some() { "upstream_vggt.py" } else { "torch_vggt.py" };
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts").join(name);
     let (s, h, w) = case.shape;
     let reps = if h * w > 100_000 { "2" } else { "5" };
     let out = std::process::Command::new(python)
         .arg(&script)
+        .args(upstream.map(|r| vec!["--repo", r]).unwrap_or_default())
         .args([
             "--bench",
             &case.torch_arg,
@@ -196,19 +209,23 @@ fn torch_vggt(python: &str, case: &VggtCase) -> Result<(f64, f64)> {
     Ok((j["fwd_ms"].as_f64().unwrap_or(f64::NAN), j["fwd_bwd_ms"].as_f64().unwrap_or(f64::NAN)))
 }
 
-fn bench_vggt(torch: Option<&str>) -> Result<()> {
+fn bench_vggt(torch: Option<&str>, upstream: Option<&str>) -> Result<()> {
     use models::backend::{Inner, NAME, Train, device};
     let dev = device::<Inner>();
-    // This CPU's FP32 peak: 2 cores × 2 AVX-512 FMA units × 16 lanes × 2 FLOP × 2.6 GHz.
-    const PEAK_GFLOPS: f64 = 333.0;
+    // This machine's FP32 peak, measured (`--what gemm` prints it and the matmuls against it).
+    let peak = crate::bench_peak::fp32_peak_gflops();
     print!(
-        "| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of {PEAK_GFLOPS:.0}) | fwd+bwd ms | fwd+bwd peak MiB |"
+        "| backend | config | views × H×W | fwd ms | fwd peak MiB | transformer GFLOP/s (% of the measured {peak:.0}) | fwd+bwd ms | fwd+bwd peak MiB |"
     );
     if torch.is_some() {
         print!(" PyTorch fwd ms | PyTorch fwd+bwd ms | ratio fwd | ratio fwd+bwd |");
     }
+    if upstream.is_some() {
+        print!(" upstream fwd ms | upstream fwd+bwd ms | ratio fwd, faster PyTorch | ratio fwd+bwd, faster PyTorch |");
+    }
     println!();
-    println!("|---|---|---|---|---|---|---|---|{}", if torch.is_some() { "---|---|---|---|" } else { "" });
+    let cols = if torch.is_some() { "---|---|---|---|" } else { "" };
+    println!("|---|---|---|---|---|---|---|---|{cols}{}", if upstream.is_some() { cols } else { "" });
     for case in vggt_cases()? {
         let (s, h, w) = case.shape;
         let m = case.cfg.init::<Inner>(&dev);
@@ -221,11 +238,20 @@ fn bench_vggt(torch: Option<&str>) -> Result<()> {
         print!(
             "| {NAME} | {} | {s} × {h}×{w} | {f_ms:.0} | {f_mib:.0} | {gf:.1} ({:.0} %) | {b_ms:.0} | {b_mib:.0} |",
             case.name,
-            100.0 * gf / PEAK_GFLOPS
+            100.0 * gf / peak
         );
         if let Some(py) = torch {
-            let (tf, tb) = torch_vggt(py, &case)?;
+            let (tf, tb) = torch_vggt(py, &case, None)?;
             print!(" {tf:.0} | {tb:.0} | {:.2} | {:.2} |", f_ms / tf, b_ms / tb);
+            // Upstream builds its DINO from ViT-S (384-d) up: only the mid config compares.
+            match upstream.filter(|_| case.torch_arg == "mid") {
+                Some(dir) => {
+                    let (uf, ub) = torch_vggt(py, &case, Some(dir))?;
+                    print!(" {uf:.0} | {ub:.0} | {:.2} | {:.2} |", f_ms / tf.min(uf), b_ms / tb.min(ub));
+                }
+                None if upstream.is_some() => print!(" – | – | – | – |"),
+                None => {}
+            }
         }
         println!();
     }

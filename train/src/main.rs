@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 mod bench_dit;
 mod bench_dit_memory;
+mod bench_peak;
 mod bench_recon_memory;
 mod cli_dist;
 use cli_dist::{DistArgs, steps_bar};
@@ -90,7 +91,7 @@ enum Cmd {
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
-        /// Comma-separated: backend, decode, synth, vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16,
+        /// Comma-separated: backend, decode, synth, gemm (measured FP32 peak and matmuls on block shapes), vggt, vggt-parts, recon-step, vggt-1b-f32, vggt-1b-bf16,
         /// dit (video DiT forward / training step), dit-2b-memory[-f32][:BLOCKS] (r2e2r_2b forward memory and time),
         /// recon-memory:PRESET[:D1+D2] (a recon step's peak memory with and without gradient checkpointing,
         /// optionally with D DINO blocks and D frame/global pairs), dit-train-memory[:L1+L2[:HxW]] (the same for
@@ -108,6 +109,11 @@ enum Cmd {
         /// (runs `scripts/torch_vggt.py` with the same config, input and thread count).
         #[arg(long)]
         torch: Option<String>,
+        /// A checkout of facebookresearch/vggt (never part of this repository): the vggt table
+        /// also times upstream's own model code on the mid config (`scripts/upstream_vggt.py`,
+        /// with `--torch`'s Python) and counts each ratio against the faster of the two.
+        #[arg(long)]
+        upstream_vggt: Option<String>,
     },
 }
 
@@ -188,7 +194,9 @@ fn main() -> Result<()> {
             }
         }
         Cmd::ReconFigure { config, sets, runs, sample, out } => recon_figure(&config, &sets, &runs, sample, &out)?,
-        Cmd::Bench { what, tokens, frames, torch } => cli_bench::run_bench(&what, &tokens, frames, torch.as_deref())?,
+        Cmd::Bench { what, tokens, frames, torch, upstream_vggt } => {
+            cli_bench::run_bench(&what, &tokens, frames, torch.as_deref(), upstream_vggt.as_deref())?
+        }
         Cmd::Convert { model, preset, from, to, reinit_patch_embed } => {
             if model == "dit" {
                 convert_dit(&preset, &from, &to, reinit_patch_embed)?
