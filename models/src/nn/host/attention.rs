@@ -66,10 +66,10 @@ pub(crate) fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Opti
         assert_eq!(l.len(), b * h * n);
         SendPtr(l.as_mut_ptr())
     });
-    std::thread::scope(|s| {
+    rayon::scope(|s| {
         for _ in 0..threads {
             let (jobs, next, dst, lse) = (&jobs, &next, &dst, &lse);
-            s.spawn(move || {
+            s.spawn(move |_| {
                 let mut scores = vec![0f32; ROWS * m];
                 let mut sums = vec![0f32; ROWS];
                 loop {

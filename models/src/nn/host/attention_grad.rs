@@ -131,10 +131,10 @@ pub(crate) fn backward_kernel(
     let heads = b * h;
     let next = std::sync::atomic::AtomicUsize::new(0);
     let (pq, pk, pv) = (SendPtr(dq.as_mut_ptr()), SendPtr(dk.as_mut_ptr()), SendPtr(dvv.as_mut_ptr()));
-    std::thread::scope(|s| {
+    rayon::scope(|s| {
         for _ in 0..threads_for(heads) {
             let (next, pq, pk, pv) = (&next, &pq, &pk, &pv);
-            s.spawn(move || {
+            s.spawn(move |_| {
                 let mut p = vec![0f32; ROWS * m];
                 let mut dp = vec![0f32; ROWS * m];
                 loop {

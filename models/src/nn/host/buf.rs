@@ -1,13 +1,15 @@
 //! Host buffers shared by the CPU kernels: tensors to and from `Vec<f32>`, the worker count,
-//! a parallel map, and the pointer wrapper scoped workers write through.
+//! a parallel map, and the pointer wrapper the workers write through. The workers are tasks of
+//! a `rayon::scope` on rayon's global pool (the one Flex and the GEMM crate use), so a kernel
+//! call spawns no thread.
 
 use burn::backend::Flex;
 use burn::prelude::*;
 use burn::tensor::TensorData;
 
 pub(crate) struct SendPtr(pub(crate) *mut f32);
-// SAFETY: the kernels share one output buffer between scoped worker threads, each writing a
-// disjoint region; the buffer outlives the scope.
+// SAFETY: the kernels share one output buffer between the tasks of one `rayon::scope` (the
+// pool's worker threads), each writing a disjoint region; the buffer outlives the scope.
 unsafe impl Send for SendPtr {}
 // SAFETY: as above (shared by reference between the scoped workers).
 unsafe impl Sync for SendPtr {}
@@ -30,7 +32,7 @@ pub(crate) fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> 
 }
 
 pub(crate) fn threads_for(jobs: usize) -> usize {
-    std::thread::available_parallelism().map_or(1, |t| t.get()).min(jobs.max(1))
+    rayon::current_num_threads().min(jobs.max(1))
 }
 
 /// A Flex tensor primitive from a host buffer.
@@ -40,12 +42,12 @@ pub(crate) fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> bur
 
 /// Apply `f` to every element, on all cores.
 pub(crate) fn par_map(v: &mut [f32], f: impl Fn(usize, f32) -> f32 + Sync) {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);
+    let threads = rayon::current_num_threads().min(16);
     let chunk = v.len().div_ceil(threads).max(4096);
     let f = &f;
-    std::thread::scope(|s| {
+    rayon::scope(|s| {
         for (ci, part) in v.chunks_mut(chunk).enumerate() {
-            s.spawn(move || part.iter_mut().enumerate().for_each(|(i, e)| *e = f(ci * chunk + i, *e)));
+            s.spawn(move |_| part.iter_mut().enumerate().for_each(|(i, e)| *e = f(ci * chunk + i, *e)));
         }
     });
 }

@@ -63,16 +63,16 @@ pub(crate) fn conv_kernel(
     let p = kk / 2;
     let wp = w + 2 * p;
     let mut out = vec![0f32; n * cout * h * w];
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+    let threads = rayon::current_num_threads();
     // Jobs: (image, band of output rows); a band computes rows y0..y1 over the padded width.
     let band = h.div_ceil(threads.max(1)).max(1);
     let jobs: Vec<(usize, usize)> = (0..n).flat_map(|i| (0..h).step_by(band).map(move |y| (i, y))).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let dst = SendPtr(out.as_mut_ptr());
-    std::thread::scope(|s| {
+    rayon::scope(|s| {
         for _ in 0..threads.min(jobs.len()) {
             let (jobs, next, dst) = (&jobs, &next, &dst);
-            s.spawn(move || {
+            s.spawn(move |_| {
                 let plane = (band + 2 * p) * wp; // padded rows of one band, per channel
                 let mut padded = vec![0f32; cin * plane];
                 let mut acc = vec![0f32; cout * band * wp];

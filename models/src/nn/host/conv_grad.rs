@@ -109,12 +109,12 @@ fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usiz
     }
     let mut dw = vec![0f32; taps * cout * cin];
     let m = (h - 1) * wp + w;
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(taps);
+    let threads = rayon::current_num_threads().min(taps);
     let per = taps.div_ceil(threads);
-    std::thread::scope(|s| {
+    rayon::scope(|s| {
         for (ti, chunk) in dw.chunks_mut(per * cout * cin).enumerate() {
             let (xp, dyg) = (&xp, &dyg);
-            s.spawn(move || {
+            s.spawn(move |_| {
                 for (j, dwt) in chunk.chunks_mut(cout * cin).enumerate() {
                     let t = ti * per + j;
                     let (dy_, dx_) = (t / kk, t % kk);

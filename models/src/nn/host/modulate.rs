@@ -41,9 +41,9 @@ fn par_groups(groups: usize, outs: &mut [(&mut [f32], usize)], f: impl Fn(Range<
         }
     }
     let f = &f;
-    std::thread::scope(|s| {
+    rayon::scope(|s| {
         for (i, mut p) in pieces.into_iter().enumerate() {
-            s.spawn(move || f(i * per..((i + 1) * per).min(groups), &mut p));
+            s.spawn(move |_| f(i * per..((i + 1) * per).min(groups), &mut p));
         }
     });
 }
