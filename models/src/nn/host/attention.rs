@@ -9,7 +9,7 @@
 //!
 //! Same maths as `softmax(q·kᵀ/√d)·v`; the test compares with burn's attention.
 
-use super::buf::{SendPtr, host_f32, threads_for};
+use super::buf::{SendPtr, host_view, threads_for};
 use burn::prelude::*;
 use burn::tensor::TensorData;
 
@@ -41,7 +41,7 @@ impl Dims {
 pub(crate) fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
     let dev = q.device();
     let z = Dims::of(&q, &k, &v);
-    let out = forward_kernel(&host_f32(q), &host_f32(k), &host_f32(v), z, None);
+    let out = forward_kernel(&host_view(q), &host_view(k), &host_view(v), z, None);
     Tensor::<B, 3>::from_data(TensorData::new(out, [z.b, z.n, z.h * z.dv]), &dev)
 }
 

@@ -13,7 +13,7 @@
 //! stays generic over `B: Backend`.
 
 use super::attention::{Dims, forward_kernel};
-use super::buf::{SendPtr, flex_tensor, host_f32, threads_for};
+use super::buf::{HostView, SendPtr, flex_tensor, threads_for};
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
@@ -44,10 +44,10 @@ pub fn try_sdpa<B: Backend>(
 #[derive(Clone, Debug)]
 struct Saved {
     z: Dims,
-    q: Arc<Vec<f32>>,
-    k: Arc<Vec<f32>>,
-    v: Arc<Vec<f32>>,
-    o: Arc<Vec<f32>>,
+    q: Arc<HostView>,
+    k: Arc<HostView>,
+    v: Arc<HostView>,
+    o: Arc<HostView>,
     lse: Arc<Vec<f32>>,
 }
 
@@ -61,7 +61,7 @@ impl Backward<Flex, 3> for SdpaBackward {
         let grad_out = grads.consume::<Flex>(&ops.node);
         let s = ops.state;
         let z = s.z;
-        let d_o = host_f32(Tensor::<Flex, 3>::from_primitive(TensorPrimitive::Float(grad_out)));
+        let d_o = HostView::of::<3>(&grad_out);
         let (dq, dk, dv) = backward_kernel(&s.q, &s.k, &s.v, &s.o, &d_o, &s.lse, z);
         let [pq, pk, pv] = ops.parents;
         for (parent, g, len, w) in [(pq, dq, z.n, z.d), (pk, dk, z.m, z.d), (pv, dv, z.m, z.dv)] {
@@ -76,9 +76,7 @@ impl Backward<Flex, 3> for SdpaBackward {
 fn sdpa_autodiff(q: Tensor<AD, 4>, k: Tensor<AD, 4>, v: Tensor<AD, 4>) -> Tensor<AD, 3> {
     let z = Dims::of(&q, &k, &v);
     let (qa, ka, va) = (q.into_primitive().tensor(), k.into_primitive().tensor(), v.into_primitive().tensor());
-    let inner = |p: &burn::tensor::ops::FloatTensor<Flex>| {
-        host_f32(Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(p.clone())))
-    };
+    let inner = HostView::of::<4>;
     let (qh, kh, vh) = (inner(&qa.primitive), inner(&ka.primitive), inner(&va.primitive));
     let out = match SdpaBackward
         .prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([
@@ -92,11 +90,9 @@ fn sdpa_autodiff(q: Tensor<AD, 4>, k: Tensor<AD, 4>, v: Tensor<AD, 4>) -> Tensor
         OpsKind::Tracked(prep) => {
             let mut lse = vec![0f32; z.b * z.h * z.n];
             let o = forward_kernel(&qh, &kh, &vh, z, Some(&mut lse));
-            let prim = flex_tensor(o.clone(), [z.b, z.n, z.h * z.dv]);
-            prep.finish(
-                Saved { z, q: Arc::new(qh), k: Arc::new(kh), v: Arc::new(vh), o: Arc::new(o), lse: Arc::new(lse) },
-                prim,
-            )
+            let prim = flex_tensor(o, [z.b, z.n, z.h * z.dv]);
+            let o = Arc::new(HostView::of::<3>(&prim));
+            prep.finish(Saved { z, q: Arc::new(qh), k: Arc::new(kh), v: Arc::new(vh), o, lse: Arc::new(lse) }, prim)
         }
         OpsKind::UnTracked(prep) => {
             let o = forward_kernel(&qh, &kh, &vh, z, None);

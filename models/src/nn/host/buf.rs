@@ -5,7 +5,8 @@
 
 use burn::backend::Flex;
 use burn::prelude::*;
-use burn::tensor::TensorData;
+use burn::tensor::ops::FloatTensor;
+use burn::tensor::{TensorData, TensorPrimitive};
 
 pub(crate) struct SendPtr(pub(crate) *mut f32);
 // SAFETY: the kernels share one output buffer between the tasks of one `rayon::scope` (the
@@ -33,6 +34,51 @@ pub(crate) fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> 
 
 pub(crate) fn threads_for(jobs: usize) -> usize {
     rayon::current_num_threads().min(jobs.max(1))
+}
+
+/// A read-only f32 view of a Flex tensor: its own storage when the layout is contiguous (no
+/// copy: `into_data` copies every buffer into a fresh allocation, 5–8 % of a small recon step),
+/// else a copy in logical order. Derefs to the elements, in logical order.
+pub(crate) enum HostView {
+    Own(FloatTensor<Flex>),
+    Copy(Vec<f32>),
+}
+
+impl HostView {
+    pub(crate) fn of<const D: usize>(p: &FloatTensor<Flex>) -> Self {
+        if p.layout().contiguous_offsets().is_some() && p.dtype() == burn::tensor::DType::F32 {
+            HostView::Own(p.clone())
+        } else {
+            HostView::Copy(host_f32(Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(p.clone()))))
+        }
+    }
+}
+
+impl std::ops::Deref for HostView {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        match self {
+            HostView::Own(p) => {
+                let (a, b) = p.layout().contiguous_offsets().expect("checked contiguous in HostView::of");
+                &p.storage::<f32>()[a..b]
+            }
+            HostView::Copy(v) => v,
+        }
+    }
+}
+
+impl std::fmt::Debug for HostView {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "HostView({} f32)", self.len())
+    }
+}
+
+/// [`HostView`] of a tensor of `B` (Flex: its storage if contiguous; any other backend: a copy).
+pub(crate) fn host_view<B: Backend, const D: usize>(t: Tensor<B, D>) -> HostView {
+    match cast::<B, Flex, D>(t) {
+        Ok(t) => HostView::of::<D>(&t.into_primitive().tensor()),
+        Err(t) => HostView::Copy(host_f32(t)),
+    }
 }
 
 /// A Flex tensor primitive from a host buffer.
@@ -90,4 +136,23 @@ pub(crate) fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> f64 {
     run();
     let best = (0..7).map(|_| run()).fold(f64::INFINITY, f64::min);
     2.0 * (m * k * n) as f64 / best / 1e9
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn views_read_in_logical_order_and_borrow_only_contiguous_storage() {
+        let dev = Default::default();
+        let t =
+            Tensor::<Flex, 2>::from_data(TensorData::new((0..12).map(|i| i as f32).collect::<Vec<_>>(), [3, 4]), &dev);
+        // Whole, a contiguous slice at offset 4, and a strided transpose.
+        for (x, borrowed) in [(t.clone(), true), (t.clone().slice([1..3, 0..4]), true), (t.transpose(), false)] {
+            let want = x.clone().into_data().into_vec::<f32>().expect("f32");
+            let v = host_view(x);
+            assert_eq!(&*v, &want[..]);
+            assert_eq!(matches!(v, HostView::Own(_)), borrowed, "{v:?}");
+        }
+    }
 }

@@ -7,7 +7,7 @@
 //! runs the DPT head's 32→32 3×3 conv at 294×518 at 33 GFLOP/s. Same maths as `Conv2d::forward`;
 //! the test compares them.
 
-use super::buf::{SendPtr, host_f32};
+use super::buf::{SendPtr, host_f32, host_view};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -40,7 +40,7 @@ pub(crate) fn host_conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tens
     // Per tap [Cout, Cin], taps outermost.
     let wt = host_f32(weight.permute([2, 3, 0, 1]));
     let bias = conv.bias.as_ref().map(|b| host_f32(b.val()));
-    let out = conv_kernel(&host_f32(x), &wt, bias.as_deref(), [n, cin, cout, h, w], kk);
+    let out = conv_kernel(&host_view(x), &wt, bias.as_deref(), [n, cin, cout, h, w], kk);
     Tensor::from_data(TensorData::new(out, [n, cout, h, w]), &dev)
 }
 

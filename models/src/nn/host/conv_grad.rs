@@ -5,7 +5,7 @@
 //! (stride 1, "same" padding), and `dW_t = Σ_pixels dY · X_pad(shifted by tap t)ᵀ`, one GEMM per
 //! tap and image; `db = Σ dY`.
 
-use super::buf::{flex_tensor, host_f32};
+use super::buf::{HostView, flex_tensor, host_f32};
 use super::conv::conv_kernel;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
@@ -29,7 +29,7 @@ pub fn try_conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Result<Tenso
 
 #[derive(Clone, Debug)]
 struct Saved {
-    x: Arc<Vec<f32>>,
+    x: Arc<HostView>,
     /// Per tap `[Cout][Cin]`.
     wt: Arc<Vec<f32>>,
     dims: [usize; 5],
@@ -43,7 +43,7 @@ impl Backward<Flex, 3> for ConvBackward {
     type State = Saved;
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _c: &mut Checkpointer) {
-        let dy = host_f32(Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(grads.consume::<Flex>(&ops.node))));
+        let dy = HostView::of::<4>(&grads.consume::<Flex>(&ops.node));
         let Saved { x, wt, dims, kk } = ops.state;
         let [n, cin, cout, h, w] = dims;
         let taps = kk * kk;
@@ -163,7 +163,7 @@ fn conv_autodiff(conv: &Conv2d<AD>, x: Tensor<AD, 4>) -> Tensor<AD, 4> {
     let (xa, wa, ba) = (x.into_primitive().tensor(), weight.into_primitive().tensor(), bias.into_primitive().tensor());
     let inner =
         |p: &burn::tensor::ops::FloatTensor<Flex>| Tensor::<Flex, 4>::from_primitive(TensorPrimitive::Float(p.clone()));
-    let xs = host_f32(inner(&xa.primitive));
+    let xs = HostView::of::<4>(&xa.primitive);
     let wt = host_f32(inner(&wa.primitive).permute([2, 3, 0, 1]));
     let bs =
         has_bias.then(|| host_f32(Tensor::<Flex, 1>::from_primitive(TensorPrimitive::Float(ba.primitive.clone()))));

@@ -4,7 +4,7 @@
 //! 4.5e-7 of libm's, see the test).
 //! `d/dx gelu(x) = Φ(x) + x·φ(x)`.
 
-use super::buf::{host_f32, par_map};
+use super::buf::{HostView, host_f32, par_map};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -33,7 +33,7 @@ pub fn try_gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B,
 struct GeluBackward;
 
 impl Backward<Flex, 1> for GeluBackward {
-    type State = (Arc<Vec<f32>>, Vec<usize>);
+    type State = (Arc<HostView>, Vec<usize>);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
         let grad = grads.consume::<Flex>(&ops.node);
@@ -59,8 +59,8 @@ impl Backward<Flex, 1> for GeluBackward {
 fn gelu_autodiff<const D: usize>(x: Tensor<AD, D>) -> Tensor<AD, D> {
     let dims = x.dims();
     let xa = x.into_primitive().tensor();
-    let xs = host_f32(Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(xa.primitive.clone())));
-    let mut y = xs.clone();
+    let xs = HostView::of::<D>(&xa.primitive);
+    let mut y = xs.to_vec();
     par_map(&mut y, |_, v| gelu_f32(v));
     let out = Tensor::<Flex, D>::from_data(TensorData::new(y, dims), &Default::default()).into_primitive().tensor();
     let out = match GeluBackward

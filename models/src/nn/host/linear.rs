@@ -11,7 +11,7 @@
 //! Backward (`Autodiff<Flex>`): `dx = dy·Wᵀ`, `dW = xᵀ·dy`, `db = Σ_rows dy`, each GEMM reading
 //! the transposes through strides.
 
-use super::buf::{flex_tensor, host_f32};
+use super::buf::{HostView, flex_tensor, host_f32};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
@@ -19,34 +19,9 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::{Autodiff, Flex};
 use burn::prelude::*;
 use burn::tensor::TensorPrimitive;
-use burn::tensor::ops::FloatTensor;
 use std::sync::Arc;
 
 type AD = Autodiff<Flex>;
-
-/// A contiguous f32 view of a primitive: its storage when it is contiguous from offset 0, else
-/// a copy in logical order.
-enum View {
-    Own(FloatTensor<Flex>),
-    Copy(Vec<f32>),
-}
-
-impl View {
-    fn of(p: &FloatTensor<Flex>) -> View {
-        let l = p.layout();
-        if l.is_contiguous() && l.start_offset() == 0 {
-            View::Own(p.clone())
-        } else {
-            View::Copy(host_f32(Tensor::<Flex, 2>::from_primitive(TensorPrimitive::Float(p.clone()))))
-        }
-    }
-    fn slice(&self, len: usize) -> &[f32] {
-        match self {
-            View::Own(p) => &p.storage::<f32>()[..len],
-            View::Copy(v) => &v[..len],
-        }
-    }
-}
 
 /// `C[m, n] (+)= A·B` with A, B given by (row stride, column stride); on all cores.
 #[allow(clippy::too_many_arguments)]
@@ -105,9 +80,9 @@ fn forward(x: &[f32], w: &[f32], b: Option<&[f32]>, (m, k, n): (usize, usize, us
 pub(crate) fn linear_flex(x: Tensor<Flex, 2>, w: Tensor<Flex, 2>, b: Option<Tensor<Flex, 1>>) -> Tensor<Flex, 2> {
     let ([m, k], n) = (x.dims(), w.dims()[1]);
     let (xp, wp) = (x.into_primitive().tensor(), w.into_primitive().tensor());
-    let (xv, wv) = (View::of(&xp), View::of(&wp));
+    let (xv, wv) = (HostView::of::<2>(&xp), HostView::of::<2>(&wp));
     let bv = b.map(host_f32);
-    let y = forward(xv.slice(m * k), wv.slice(k * n), bv.as_deref(), (m, k, n));
+    let y = forward(&xv[..m * k], &wv[..k * n], bv.as_deref(), (m, k, n));
     Tensor::from_primitive(TensorPrimitive::Float(flex_tensor(y, [m, n])))
 }
 
@@ -117,8 +92,8 @@ struct LinearBackward;
 #[derive(Clone)]
 struct Saved {
     dims: (usize, usize, usize),
-    x: Arc<View>,
-    w: Arc<View>,
+    x: Arc<HostView>,
+    w: Arc<HostView>,
 }
 
 impl std::fmt::Debug for Saved {
@@ -134,19 +109,19 @@ impl Backward<Flex, 3> for LinearBackward {
         let dy_p = grads.consume::<Flex>(&ops.node);
         let s = ops.state;
         let (m, k, n) = s.dims;
-        let dyv = View::of(&dy_p);
-        let dy = dyv.slice(m * n);
+        let dyv = HostView::of::<2>(&dy_p);
+        let dy = &dyv[..m * n];
         let [px, pw, pb] = ops.parents;
         if let Some(node) = px {
             // dx [m, k] = dy [m, n] · Wᵀ, Wᵀ[j, i] = W[i, j]: strides (1, n).
             let mut dx = vec![0f32; m * k];
-            gemm(m, k, n, &mut dx, false, dy, (n as isize, 1), s.w.slice(k * n), (1, n as isize));
+            gemm(m, k, n, &mut dx, false, dy, (n as isize, 1), &s.w[..k * n], (1, n as isize));
             grads.register::<Flex>(node.id, flex_tensor(dx, [m, k]));
         }
         if let Some(node) = pw {
             // dW [k, n] = xᵀ · dy, xᵀ[i, r] = x[r, i]: strides (1, k).
             let mut dw = vec![0f32; k * n];
-            gemm(k, n, m, &mut dw, false, s.x.slice(m * k), (1, k as isize), dy, (n as isize, 1));
+            gemm(k, n, m, &mut dw, false, &s.x[..m * k], (1, k as isize), dy, (n as isize, 1));
             grads.register::<Flex>(node.id, flex_tensor(dw, [k, n]));
         }
         if let Some(node) = pb {
@@ -167,9 +142,9 @@ pub(crate) fn linear_ad(x: Tensor<AD, 2>, w: Tensor<AD, 2>, b: Option<Tensor<AD,
     let ([m, k], n) = (x.dims(), w.dims()[1]);
     let b = b.unwrap_or_else(|| Tensor::zeros([n], &x.device()));
     let (xa, wa, ba) = (x.into_primitive().tensor(), w.into_primitive().tensor(), b.into_primitive().tensor());
-    let (xv, wv) = (View::of(&xa.primitive), View::of(&wa.primitive));
+    let (xv, wv) = (HostView::of::<2>(&xa.primitive), HostView::of::<2>(&wa.primitive));
     let bv = host_f32(Tensor::<Flex, 1>::from_primitive(TensorPrimitive::Float(ba.primitive.clone())));
-    let y = forward(xv.slice(m * k), wv.slice(k * n), Some(&bv), (m, k, n));
+    let y = forward(&xv[..m * k], &wv[..k * n], Some(&bv), (m, k, n));
     let out = flex_tensor(y, [m, n]);
     let out = match LinearBackward
         .prepare::<NoCheckpointing>([xa.node.clone(), wa.node.clone(), ba.node.clone()])

@@ -4,7 +4,7 @@
 //! strided operands element by element (`perf`: 22 % of a DiT step in `StridedIter::next`).
 //! Each entry point hands its inputs back unless `B` is one of the two and every input is f32.
 
-use super::buf::{back, cast, flex_tensor, host_f32};
+use super::buf::{HostView, back, cast, flex_tensor, host_view};
 use super::modulate::{self as k, Groups, Heads, Rope};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
@@ -18,8 +18,8 @@ use std::sync::Arc;
 
 type AD = Autodiff<Flex>;
 
-fn host<const D: usize>(p: &FloatTensor<Flex>) -> Vec<f32> {
-    host_f32(Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(p.clone())))
+fn host<const D: usize>(p: &FloatTensor<Flex>) -> HostView {
+    HostView::of::<D>(p)
 }
 
 fn flex<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> Tensor<Flex, D> {
@@ -44,9 +44,9 @@ pub(crate) fn ada_norm<B: Backend>(
         Ok(x) => {
             let [g, r, d] = x.dims();
             let (y, _) = k::ada_norm(
-                &host_f32(x),
-                &host_f32(cast::<B, Flex, 2>(shift).expect("B is Flex")),
-                &host_f32(cast::<B, Flex, 2>(scale).expect("B is Flex")),
+                &host_view(x),
+                &host_view(cast::<B, Flex, 2>(shift).expect("B is Flex")),
+                &host_view(cast::<B, Flex, 2>(scale).expect("B is Flex")),
                 Groups { g, r, d },
                 eps,
             );
@@ -71,8 +71,8 @@ struct AdaNormBackward;
 #[derive(Clone, Debug)]
 struct AdaNormState {
     z: Groups,
-    x: Arc<Vec<f32>>,
-    scale: Arc<Vec<f32>>,
+    x: Arc<HostView>,
+    scale: Arc<HostView>,
     stats: Arc<Vec<f32>>,
 }
 
@@ -130,9 +130,9 @@ pub(crate) fn gated_add<B: Backend>(
         Ok(x) => {
             let [g, r, d] = x.dims();
             let y = k::gated_add(
-                &host_f32(x),
-                &host_f32(cast::<B, Flex, 2>(gate).expect("B is Flex")),
-                &host_f32(cast::<B, Flex, 3>(f).expect("B is Flex")),
+                &host_view(x),
+                &host_view(cast::<B, Flex, 2>(gate).expect("B is Flex")),
+                &host_view(cast::<B, Flex, 3>(f).expect("B is Flex")),
                 Groups { g, r, d },
             );
             return Ok(back(flex(y, [g, r, d])));
@@ -153,8 +153,8 @@ struct GatedBackward;
 #[derive(Clone, Debug)]
 struct GatedState {
     z: Groups,
-    gate: Arc<Vec<f32>>,
-    f: Arc<Vec<f32>>,
+    gate: Arc<HostView>,
+    f: Arc<HostView>,
 }
 
 impl Backward<Flex, 3> for GatedBackward {
@@ -198,10 +198,10 @@ fn gated_add_ad(x: Tensor<AD, 3>, gate: Tensor<AD, 2>, f: Tensor<AD, 3>) -> Tens
 }
 
 /// RoPE tables `(cos, sin)` `[P, hd]` as host buffers.
-pub(crate) type Tables = Option<(Arc<Vec<f32>>, Arc<Vec<f32>>)>;
+pub(crate) type Tables = Option<(Arc<HostView>, Arc<HostView>)>;
 
 fn tables<B: Backend>(rope: Option<(&Tensor<B, 2>, &Tensor<B, 2>)>) -> Tables {
-    rope.map(|(c, s)| (Arc::new(host_f32(c.clone())), Arc::new(host_f32(s.clone()))))
+    rope.map(|(c, s)| (Arc::new(host_view(c.clone())), Arc::new(host_view(s.clone()))))
 }
 
 fn as_rope(t: &Tables) -> Option<Rope<'_>> {
@@ -227,8 +227,8 @@ pub(crate) fn qk_norm_rope<B: Backend>(
         Ok(y) => {
             let t = tables(rope);
             let (o, _) = k::qk_norm_rope(
-                &host_f32(y),
-                &host_f32(cast::<B, Flex, 1>(w).expect("B is Flex")),
+                &host_view(y),
+                &host_view(cast::<B, Flex, 1>(w).expect("B is Flex")),
                 as_rope(&t),
                 z,
                 eps,
@@ -249,8 +249,8 @@ struct QkBackward;
 #[derive(Clone, Debug)]
 struct QkState {
     z: Heads,
-    y: Arc<Vec<f32>>,
-    w: Arc<Vec<f32>>,
+    y: Arc<HostView>,
+    w: Arc<HostView>,
     rope: Tables,
     rho: Arc<Vec<f32>>,
 }
