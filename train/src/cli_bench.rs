@@ -65,8 +65,8 @@ pub(crate) fn run_bench(
     if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("recon-memory")) {
         crate::bench_recon_memory::table(spec)?;
     }
-    if what.contains(&"recon-step") {
-        bench_recon_step(torch)?;
+    if let Some(only) = what.iter().find_map(|w| w.strip_prefix("recon-step")) {
+        bench_recon_step(torch, only.strip_prefix(':'))?;
     }
     if what.contains(&"vggt-1b-f32") {
         bench_vggt_1b(false)?;
@@ -261,7 +261,8 @@ fn bench_vggt(torch: Option<&str>, upstream: Option<&str>) -> Result<()> {
 
 /// Samples/s and peak memory of one `train recon` step (hybrid loss, AdamW, batch of one
 /// 3-view sample), tiny and mid, with the PyTorch twin's step beside it.
-fn bench_recon_step(torch: Option<&str>) -> Result<()> {
+/// `recon-step[:PRESET]`: the tiny and mid rows, or only `PRESET`'s.
+fn bench_recon_step(torch: Option<&str>, only: Option<&str>) -> Result<()> {
     use models::backend::{NAME, Train, device};
     let dev = device::<Train>();
     let base: train::recon::config::ReconConfig = load(
@@ -274,7 +275,13 @@ fn bench_recon_step(torch: Option<&str>) -> Result<()> {
         if torch.is_some() { " PyTorch step ms | burn/PyTorch |" } else { "" }
     );
     println!("|---|---|---|---|---|---|{}", if torch.is_some() { "---|---|" } else { "" });
-    for (preset, (s, h, w)) in [("tiny", (3, 168, 224)), ("mid", (3, 294, 518))] {
+    let rows = [("tiny", (3, 168, 224)), ("mid", (3, 294, 518))];
+    anyhow::ensure!(
+        only.is_none_or(|p| rows.iter().any(|r| r.0 == p)),
+        "recon-step:{}: the rows are tiny and mid",
+        only.unwrap_or_default()
+    );
+    for (preset, (s, h, w)) in rows.into_iter().filter(|r| only.is_none_or(|p| p == r.0)) {
         let mut cfg = base.clone();
         cfg.model.preset = preset.into();
         let model = train::recon::trainer::build_model::<Train>(&cfg, &dev)?;
