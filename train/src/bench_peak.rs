@@ -1,7 +1,9 @@
 //! `train bench --what gemm [--torch PYTHON]`: the machine's FP32 multiply-add peak, measured
 //! (every core runs independent FMA chains: AVX-512 where the CPU has it, else AVX2 + FMA), and
-//! the backend's matmul on the transformer blocks' shapes as GFLOP/s and % of that peak, with
-//! PyTorch's on the same shapes (`scripts/torch_gemm.py`) when a Python is given.
+//! the backend's matmul on the transformer blocks' shapes as GFLOP/s and % of that peak, beside
+//! the path the models' linear layers take (`host::linear` on flex), the GEMM crate called
+//! directly, a second pure-Rust GEMM (`matrixmultiply`) as the candidate, and PyTorch's on the
+//! same shapes (`scripts/torch_gemm.py`) when a Python is given.
 
 use anyhow::{Context, Result};
 use burn::prelude::*;
@@ -83,14 +85,21 @@ mod x86 {
     }
 }
 
-/// GFLOP/s of one `[m, k]·[k, n]` f32 matmul on `B`: the best of 7 after a warm-up, as the
-/// peak (and the median).
-pub fn gemm_gflops<B: Backend>(dev: &B::Device, (m, k, n): (usize, usize, usize)) -> (f64, f64) {
+/// GFLOP/s of one `[m, k]·[k, n]` f32 product on `B`: the backend's `matmul`, or with `layers`
+/// the path the models' linear layers take (`models::nn::host::linear`, output allocation
+/// included; burn's matmul where it does not apply). The best of 7 after a warm-up (and the
+/// median).
+pub fn gemm_gflops<B: Backend>(dev: &B::Device, (m, k, n): (usize, usize, usize), layers: bool) -> (f64, f64) {
     let a = Tensor::<B, 2>::random([m, k], Distribution::Normal(0.0, 1.0), dev);
     let b = Tensor::<B, 2>::random([k, n], Distribution::Normal(0.0, 1.0), dev);
     let run = || {
         let t = Instant::now();
-        drop(a.clone().matmul(b.clone()));
+        let y = if layers {
+            models::nn::host::linear(a.clone(), b.clone(), None).unwrap_or_else(|(x, w, _)| x.matmul(w))
+        } else {
+            a.clone().matmul(b.clone())
+        };
+        drop(y);
         let _ = B::sync(dev);
         t.elapsed().as_secs_f64()
     };
@@ -98,6 +107,41 @@ pub fn gemm_gflops<B: Backend>(dev: &B::Device, (m, k, n): (usize, usize, usize)
     let s: Vec<f64> = (0..7).map(|_| run()).collect();
     let flops = 2.0 * (m * k * n) as f64 / 1e9;
     (flops / s.iter().copied().fold(f64::INFINITY, f64::min), flops / train::bench::median(s))
+}
+
+/// GFLOP/s of the `matrixmultiply` crate (a second pure-Rust GEMM, on all cores through its
+/// `threading` feature) on host buffers into a preallocated output: the best of 7.
+fn matrixmultiply_gflops((m, k, n): (usize, usize, usize)) -> f64 {
+    let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.1 - 0.6).collect();
+    let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
+    let mut c = vec![0f32; m * n];
+    let mut run = || {
+        let t = Instant::now();
+        // SAFETY: a is m×k, b is k×n, c is m×n, all row-major (row stride, column stride 1).
+        unsafe {
+            matrixmultiply::sgemm(
+                m,
+                k,
+                n,
+                1.0,
+                a.as_ptr(),
+                k as isize,
+                1,
+                b.as_ptr(),
+                n as isize,
+                1,
+                0.0,
+                c.as_mut_ptr(),
+                n as isize,
+                1,
+            )
+        };
+        std::hint::black_box(&c);
+        t.elapsed().as_secs_f64()
+    };
+    run();
+    let best = (0..7).map(|_| run()).fold(f64::INFINITY, f64::min);
+    2.0 * (m * k * n) as f64 / best / 1e9
 }
 
 fn torch_gflops(py: &str) -> Result<Vec<f64>> {
@@ -128,18 +172,25 @@ pub fn table<B: Backend>(dev: &B::Device, name: &str, torch: Option<&str>) -> Re
     println!("FP32 FMA peak, measured on all cores: {peak:.1} GFLOP/s\n");
     let t = torch.map(torch_gflops).transpose()?;
     let extra = if t.is_some() { " PyTorch GFLOP/s (best) | PyTorch % of peak |" } else { "" };
-    println!("| backend | m × k × n | GFLOP/s (best) | median | % of peak (best) | GEMM crate direct |{extra}");
-    println!("|---|---|---|---|---|---|{}", if t.is_some() { "---|---|" } else { "" });
+    println!(
+        "| backend | m × k × n | matmul GFLOP/s (best) | median | % of peak | layers' linear GFLOP/s (best) | median | \
+         % of peak | GEMM crate direct | matrixmultiply |{extra}"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|{}", if t.is_some() { "---|---|" } else { "" });
+    let pct = |g: f64| 100.0 * g / peak;
     for (i, &s) in SHAPES.iter().enumerate() {
-        let (g, med) = gemm_gflops::<B>(dev, s);
+        let (g, med) = gemm_gflops::<B>(dev, s, false);
+        let (l, lmed) = gemm_gflops::<B>(dev, s, true);
         let direct = models::nn::host::direct_gemm_gflops(s.0, s.1, s.2).map_or("–".into(), |g| format!("{g:.1}"));
-        let extra = t.as_ref().map_or(String::new(), |t| format!(" {:.1} | {:.0} % |", t[i], 100.0 * t[i] / peak));
+        let mm = matrixmultiply_gflops(s);
+        let extra = t.as_ref().map_or(String::new(), |t| format!(" {:.1} | {:.0} % |", t[i], pct(t[i])));
         println!(
-            "| {name} | {} × {} × {} | {g:.1} | {med:.1} | {:.0} % | {direct} |{extra}",
+            "| {name} | {} × {} × {} | {g:.1} | {med:.1} | {:.0} % | {l:.1} | {lmed:.1} | {:.0} % | {direct} | {mm:.1} |{extra}",
             s.0,
             s.1,
             s.2,
-            100.0 * g / peak
+            pct(g),
+            pct(l)
         );
     }
     println!();

@@ -98,14 +98,15 @@ pub(crate) fn par_map(v: &mut [f32], f: impl Fn(usize, f32) -> f32 + Sync) {
     });
 }
 
-/// GFLOP/s of the GEMM crate called directly on host buffers for `[m, k]·[k, n]` (the best of 7
-/// after a warm-up; `train bench --what gemm` prints it beside the backend's matmul).
+/// GFLOP/s of the GEMM crate called directly on host buffers for `[m, k]·[k, n]` into a
+/// preallocated output (the GEMM alone: the best of 7 after a warm-up; `train bench --what gemm`
+/// prints it beside the backend's matmul and the layers' `host::linear`).
 pub(crate) fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> f64 {
     let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.1 - 0.6).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
-    let run = || {
+    let mut c = vec![0f32; m * n];
+    let mut run = || {
         let t = std::time::Instant::now();
-        let mut c = vec![0f32; m * n];
         // SAFETY: a is m×k, b is k×n and c is m×n, all row-major and alive for the call.
         unsafe {
             gemm::gemm(
