@@ -158,22 +158,33 @@ fn apply_pos_embed<B: Backend>(x: Tensor<B, 4>, img_w: usize, img_h: usize) -> T
     let half = c / 2;
     let q = half / 2;
     let omega: Vec<f64> = (0..q).map(|k| 1.0 / 100f64.powf(k as f64 / (half as f64 / 2.0))).collect();
+    // sin/cos of each column's x and each row's y once (they do not depend on the other
+    // coordinate), then spread: c·h·w writes instead of c·h·w sin/cos pairs.
+    let table = |ps: &[f64]| -> Vec<[f32; 2]> {
+        ps.iter()
+            .flat_map(|&p| omega.iter().map(move |&o| [(0.1 * (p * o).sin()) as f32, (0.1 * (p * o).cos()) as f32]))
+            .collect()
+    };
+    let (tx, ty) = (table(&xs), table(&ys));
     let mut emb = vec![0f32; c * h * w];
-    for yi in 0..h {
-        for xi in 0..w {
-            for (base, p) in [(0, xs[xi]), (half, ys[yi])] {
-                for k in 0..q {
-                    let a = p * omega[k];
-                    emb[((base + k) * h + yi) * w + xi] = (0.1 * a.sin()) as f32;
-                    emb[((base + q + k) * h + yi) * w + xi] = (0.1 * a.cos()) as f32;
-                }
+    for k in 0..q {
+        for yi in 0..h {
+            let row = |ch: usize| ((ch * h) + yi) * w;
+            for xi in 0..w {
+                let [sx, cx] = tx[xi * q + k];
+                let [sy, cy] = ty[yi * q + k];
+                emb[row(k) + xi] = sx;
+                emb[row(q + k) + xi] = cx;
+                emb[row(half + k) + xi] = sy;
+                emb[row(half + q + k) + xi] = cy;
             }
         }
     }
-    let e =
-        crate::nn::cast_like(Tensor::<B, 1>::from_floats(emb.as_slice(), &x.device()).reshape([1, c, h, w]), x.dtype())
-            .expand([n, c, h, w]);
-    x + e
+    // The add on `[n, c·h·w]` against one `[1, c·h·w]` row: flex's rank-2 broadcast, not its
+    // strided walk over an expanded rank-4 operand.
+    let e = crate::nn::cast_like(Tensor::<B, 1>::from_floats(emb.as_slice(), &x.device()), x.dtype())
+        .reshape([1, c * h * w]);
+    (x.reshape([n, c * h * w]) + e).reshape([n, c, h, w])
 }
 
 impl<B: Backend> DptHead<B> {
