@@ -65,7 +65,7 @@ pub(crate) fn conv_kernel(
     let mut out = vec![0f32; n * cout * h * w];
     let threads = rayon::current_num_threads();
     // Jobs: (image, band of output rows); a band computes rows y0..y1 over the padded width.
-    let band = h.div_ceil(threads.max(1)).max(1);
+    let band = band_rows(n, h, cin, cout, wp, threads);
     let jobs: Vec<(usize, usize)> = (0..n).flat_map(|i| (0..h).step_by(band).map(move |y| (i, y))).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let dst = SendPtr(out.as_mut_ptr());
@@ -138,6 +138,20 @@ pub(crate) fn conv_kernel(
     out
 }
 
+/// 128 KiB of f32: measured on the mid DPT heads (3 × 294×518, 2 cores), 4–32 Ki floats were
+/// alike within the machine's noise, and one band per thread took the heads from ~680 to ~900 ms.
+const BAND_FLOATS: usize = 32 * 1024;
+
+/// Output rows per job: as many as keep a band's padded input and its accumulator (the
+/// `(Cin + Cout) · rows · Wp` floats every tap's GEMM streams through) within `BAND_FLOATS`, so
+/// the nine taps re-read them from a core's L2 instead of memory (one band per thread made the
+/// DPT head's 32→32 conv at 294×518 memory-bound: 52 GFLOP/s); at most an even share of the rows.
+fn band_rows(n: usize, h: usize, cin: usize, cout: usize, wp: usize, threads: usize) -> usize {
+    let fit = (BAND_FLOATS / ((cin + cout) * wp).max(1)).max(1);
+    let share = (n * h).div_ceil(threads.max(1)).max(1);
+    fit.min(share).min(h).max(1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,9 +162,13 @@ mod tests {
     #[test]
     fn matches_burn_conv_for_3x3_and_1x1_with_and_without_bias() {
         let dev = Default::default();
-        for (k, pad, bias, (n, cin, cout, h, w)) in
-            [(3, 1, true, (2, 5, 7, 9, 11)), (3, 1, false, (1, 3, 4, 1, 6)), (1, 0, true, (2, 6, 3, 4, 5))]
-        {
+        for (k, pad, bias, (n, cin, cout, h, w)) in [
+            (3, 1, true, (2, 5, 7, 9, 11)),
+            (3, 1, false, (1, 3, 4, 1, 6)),
+            (1, 0, true, (2, 6, 3, 4, 5)),
+            // Wide enough that a band is one row (`band_rows`): five bands per image.
+            (3, 1, true, (1, 40, 24, 5, 600)),
+        ] {
             let padding = if pad == 1 { PaddingConfig2d::Explicit(1, 1, 1, 1) } else { PaddingConfig2d::Valid };
             let conv: Conv2d<Flex> =
                 Conv2dConfig::new([cin, cout], [k, k]).with_padding(padding).with_bias(bias).init(&dev);

@@ -195,9 +195,13 @@ mod tests {
     #[test]
     fn gradients_match_burn_conv_for_3x3_and_1x1() {
         let dev = Default::default();
-        for (k, pad, bias, (n, cin, cout, h, w)) in
-            [(3, 1, true, (2, 5, 7, 9, 11)), (3, 1, false, (1, 3, 4, 6, 1)), (1, 0, true, (2, 6, 3, 4, 5))]
-        {
+        for (k, pad, bias, (n, cin, cout, h, w)) in [
+            (3, 1, true, (2, 5, 7, 9, 11)),
+            (3, 1, false, (1, 3, 4, 6, 1)),
+            (1, 0, true, (2, 6, 3, 4, 5)),
+            // Wide enough that a band is one row (`conv::band_rows`), forward and dX.
+            (3, 1, true, (1, 24, 16, 4, 700)),
+        ] {
             let padding = if pad == 1 { PaddingConfig2d::Explicit(1, 1, 1, 1) } else { PaddingConfig2d::Valid };
             let conv: Conv2d<AD> =
                 Conv2dConfig::new([cin, cout], [k, k]).with_padding(padding).with_bias(bias).init(&dev);
@@ -208,7 +212,9 @@ mod tests {
             let want = conv.forward(x.clone());
             got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
             let (g1, g2) = ((got * r.clone()).sum().backward(), (want * r).sum().backward());
-            let tol = Tolerance::rel_abs(1e-4, 1e-4);
+            // dW sums n·h·w products per element: over the wide case's 2800 the partial sums
+            // reach ~50 while results are ~1, so f32 summation order alone moves them by ~1e-4.
+            let tol = Tolerance::rel_abs(1e-4, if n * h * w > 1000 { 1e-3 } else { 1e-4 });
             x.grad(&g1).expect("dx").into_data().assert_approx_eq::<f32>(&x.grad(&g2).unwrap().into_data(), tol);
             conv.weight
                 .grad(&g1)
