@@ -384,29 +384,46 @@ def bench(name, views, h, w, reps, backward):
 
 
 def train_step(name, views, h, w, reps):
-    """One training step (forward, an L1 + confidence loss on every head, backward, AdamW) on a
-    batch of one sample: the PyTorch side of `train bench --what recon-step`."""
+    """One training step (forward, the released hybrid objective, backward, AdamW) on a batch of
+    one simulated sample with every pixel valid, as `train bench --what recon-step` runs ours;
+    also the median ms of each phase."""
+    from torch_hybrid_loss import hybrid
     torch.manual_seed(0)
     m = VGGT(presets(name)).train()
     opt = torch.optim.AdamW(m.parameters(), lr=1e-5, eps=1e-8, weight_decay=0.01)
     x = torch.rand(1, views, 3, h, w)
-    gd, gp = torch.rand(1, views, h, w, 1) + 0.5, torch.rand(1, views, h, w, 3)
+    gd = torch.rand(1, views, h, w, 1) + 0.5
+    gp = torch.cat([0.1 * gd, -0.1 * gd, gd], -1)
+    gpose = torch.rand(1, views, 9)
+    mask = torch.ones(1, views, h, w, dtype=torch.bool)
+    sim = torch.ones(1, dtype=torch.bool)
+    ph = {"forward": [], "loss": [], "backward": [], "optimizer": []}
 
     def step():
+        t0 = now()
         o = m(x)
-        ld = ((o["depth"] - gd).abs().squeeze(-1) * o["depth_conf"] - 0.2 * o["depth_conf"].log()).mean()
-        lp = ((o["world_points"] - gp).norm(dim=-1) * o["world_points_conf"] - 0.2 * o["world_points_conf"].log()).mean()
-        lc = sum(p.abs().mean() for p in o["pose_enc_list"])
-        (10 * lc + ld + lp).backward()
+        t1 = now()
+        loss, reported = hybrid(o, gpose, gd, gp, mask, sim)
+        _ = [float(r.detach()) for r in reported]  # the logged values, read as the trainer logs them
+        t2 = now()
+        loss.backward()
+        t3 = now()
         opt.step()
         opt.zero_grad(set_to_none=True)
+        t4 = now()
+        return t4 - t0, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
 
     step()
     t = []
     for _ in range(reps):
-        t0 = now(); step(); t.append(now() - t0)
+        total, parts_s = step()
+        t.append(total)
+        for k, v in zip(ph, parts_s):
+            ph[k].append(v)
     ms = 1e3 * sorted(t)[len(t) // 2]
-    print(json.dumps(dict(config=name, views=views, h=h, w=w, threads=torch.get_num_threads(), step_ms=ms, samples_per_s=1e3 / ms, peak_mib=peak_mib())), flush=True)
+    med = {k: 1e3 * sorted(v)[len(v) // 2] for k, v in ph.items()}
+    print(json.dumps(dict(config=name, views=views, h=h, w=w, threads=torch.get_num_threads(), step_ms=ms,
+                          samples_per_s=1e3 / ms, peak_mib=peak_mib(), parts_ms=med)), flush=True)
 
 
 def parts(name, views, h, w, reps):

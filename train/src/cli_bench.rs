@@ -281,6 +281,7 @@ fn bench_recon_step(torch: Option<&str>, only: Option<&str>) -> Result<()> {
         "recon-step:{}: the rows are tiny and mid",
         only.unwrap_or_default()
     );
+    let mut phase_rows = vec![];
     for (preset, (s, h, w)) in rows.into_iter().filter(|r| only.is_none_or(|p| p == r.0)) {
         let mut cfg = base.clone();
         cfg.model.preset = preset.into();
@@ -289,28 +290,35 @@ fn bench_recon_step(torch: Option<&str>, only: Option<&str>) -> Result<()> {
         let sched = train::optim::Schedule { total: 100, warmup: 0, min_lr: 0.0 };
         let batch = bench::random_recon_batch(1, s, h, w);
         let mut m = Some(model);
-        let mut step = || -> Result<()> {
-            let (g, _) = train::recon::trainer::micro_step(
+        let mut step = || -> Result<[f64; 4]> {
+            let (g, _, ph) = train::recon::trainer::micro_step_timed(
                 m.as_ref().expect("the model is put back after each step"),
                 &batch,
                 &cfg,
                 &dev,
             )?;
+            let t = std::time::Instant::now();
             let (nm, _) = opt.step(&sched, m.take().expect("the model is put back after each step"), g);
             m = Some(nm);
-            Ok(())
+            let ms = |d: std::time::Duration| 1e3 * d.as_secs_f64();
+            Ok([ms(ph.forward), ms(ph.loss), ms(ph.backward), ms(t.elapsed())])
         };
         step()?;
         bench::reset_peak_rss();
         let reps = if h * w > 100_000 { 2 } else { 5 };
-        let mut times = vec![];
+        let (mut times, mut phases) = (vec![], vec![vec![]; 4]);
         for _ in 0..reps {
             let t = std::time::Instant::now();
-            step()?;
+            let ph = step()?;
             times.push(t.elapsed().as_secs_f64());
+            for (v, p) in phases.iter_mut().zip(ph) {
+                v.push(p);
+            }
         }
         let ms = 1e3 * bench::median(times);
+        let ours: Vec<f64> = phases.into_iter().map(bench::median).collect();
         print!("| {NAME} | {preset} | {s} × {h}×{w} | {ms:.0} | {:.2} | {:.0} |", 1e3 / ms, bench::peak_rss_mib());
+        let mut theirs = None;
         if let Some(py) = torch {
             let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_vggt.py");
             let out = std::process::Command::new(py)
@@ -333,11 +341,32 @@ fn bench_recon_step(torch: Option<&str>, only: Option<&str>) -> Result<()> {
                 serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default())?;
             let t = j["step_ms"].as_f64().unwrap_or(f64::NAN);
             print!(" {t:.0} | {:.2} |", ms / t);
+            theirs = Some(j["parts_ms"].clone());
         }
         println!();
+        phase_rows.push((preset, ours, theirs));
     }
     println!();
+    print_step_phases(&phase_rows);
     Ok(())
+}
+
+/// The phases of the recon-step rows (median ms), PyTorch's beside them when it ran.
+fn print_step_phases(rows: &[(&str, Vec<f64>, Option<serde_json::Value>)]) {
+    let names = ["forward", "loss", "backward", "optimizer"];
+    let torch = rows.iter().any(|r| r.2.is_some());
+    println!("| config | phase | ms |{}", if torch { " PyTorch ms | ratio |" } else { "" });
+    println!("|---|---|---|{}", if torch { "---|---|" } else { "" });
+    for (preset, ours, theirs) in rows {
+        for (name, v) in names.iter().zip(ours) {
+            print!("| {preset} | {name} | {v:.0} |");
+            if let Some(t) = theirs.as_ref().and_then(|j| j[*name].as_f64()) {
+                print!(" {t:.0} | {:.2} |", v / t);
+            }
+            println!();
+        }
+    }
+    println!();
 }
 
 /// Peak memory of one `vggt_1b()` forward on 3 × 294×518 (random weights), f32 or bf16.

@@ -75,6 +75,16 @@ pub fn prepare(mut b: Batch, cfg: &ReconConfig) -> Batch {
     b
 }
 
+/// Wall time of the phases of one micro-step (`train bench --what recon-step` prints them).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepPhases {
+    pub forward: std::time::Duration,
+    /// Targets, the objective and the logged term values.
+    pub loss: std::time::Duration,
+    /// The backward, checkpoint recomputation included, and the gradients' collection.
+    pub backward: std::time::Duration,
+}
+
 /// Forward + loss + backward of one micro-batch; returns the gradients and the loss terms.
 pub fn micro_step<B: AutodiffBackend>(
     model: &Vggt<B>,
@@ -82,6 +92,18 @@ pub fn micro_step<B: AutodiffBackend>(
     cfg: &ReconConfig,
     device: &B::Device,
 ) -> Result<(GradientsParams, Vec<(String, f64)>), TrainError> {
+    micro_step_timed(model, batch, cfg, device).map(|(g, t, _)| (g, t))
+}
+
+/// [`micro_step`] with the wall time of its phases (the backends run eagerly on the CPU; on a
+/// GPU backend a phase ends when its work is queued, not done).
+pub fn micro_step_timed<B: AutodiffBackend>(
+    model: &Vggt<B>,
+    batch: &Batch,
+    cfg: &ReconConfig,
+    device: &B::Device,
+) -> Result<(GradientsParams, Vec<(String, f64)>, StepPhases), TrainError> {
+    let t0 = std::time::Instant::now();
     let x = images::<B>(batch, device);
     // Gradient checkpointing: the blocks run untracked and are recomputed after the loss's
     // backward (`staged.backward` below); plain runs record nothing in it.
@@ -108,13 +130,17 @@ pub fn micro_step<B: AutodiffBackend>(
             world_points_conf: p.world_points_conf.cast(f),
         };
     }
+    let t1 = std::time::Instant::now();
     let t = Targets::<B>::from_batch(batch, device);
     let l = objective(&p, &t, &cfg.loss);
     let terms: Vec<(String, f64)> = l.values().into_iter().map(|(n, v)| (n.to_string(), v)).collect();
+    let t2 = std::time::Instant::now();
     let mut grads = (l.objective / cfg.run.accum_steps as f64).backward();
     staged.backward(model, &mut grads);
     // Gradients land on the f32 parameters of `model` (the bf16 copy is derived from them).
-    Ok((GradientsParams::from_grads(grads, model), terms))
+    let grads = GradientsParams::from_grads(grads, model);
+    let phases = StepPhases { forward: t1 - t0, loss: t2 - t1, backward: t2.elapsed() };
+    Ok((grads, terms, phases))
 }
 
 /// Gradients of the micro-batches `batches` (each loss divided by the accumulation count),
