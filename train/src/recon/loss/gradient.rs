@@ -4,9 +4,15 @@
 
 use super::util::{count, fix, subsample, subsample_mask};
 use burn::prelude::*;
-use burn::tensor::Bool;
+use burn::tensor::{Bool, TensorData};
 
 /// `(pred, gt, mask, conf)` with pred/gt `[N, H, W, C]`, mask/conf `[N, H, W]`.
+///
+/// The finite differences run on the flattened tensors: the right neighbour of element `i` is
+/// `i + C`, the lower one `i + W·C`, so both operands of each difference are contiguous
+/// (narrowing the W or H axis of the 4-D tensor made strided views, which Flex's elementwise
+/// ops walk element by element). Pairs that wrap across a row or an image get weight 0, which
+/// leaves exactly upstream's `[:, :, 1:] − [:, :, :-1]` and `[:, 1:] − [:, :-1]` terms.
 pub fn gradient_loss<B: Backend>(
     pred: Tensor<B, 4>,
     gt: Tensor<B, 4>,
@@ -21,23 +27,29 @@ pub fn gradient_loss<B: Backend>(
     if divisor == 0 || h < 2 || w < 2 {
         return (pred * 0.0).sum();
     }
-    let diff = (pred - gt).mask_fill(m.clone().bool_not(), 0.0);
-    let mf = m.float();
-    let dx = |t: Tensor<B, 4>| t.clone().narrow(2, 1, w - 1) - t.narrow(2, 0, w - 1);
-    let dy = |t: Tensor<B, 4>| t.clone().narrow(1, 1, h - 1) - t.narrow(1, 0, h - 1);
-    let mx = mf.clone().narrow(2, 1, w - 1) * mf.clone().narrow(2, 0, w - 1);
-    let my = mf.clone().narrow(1, 1, h - 1) * mf.narrow(1, 0, h - 1);
-    let mut gx = (dx(diff.clone()).abs() * mx).clamp_max(100.0);
-    let mut gy = (dy(diff).abs() * my).clamp_max(100.0);
-    if let Some(conf) = conf {
-        // The log term is not masked, as upstream.
-        let cf = conf.unsqueeze_dim::<4>(3).expand([n, h, w, c]);
-        let cx = cf.clone().narrow(2, 1, w - 1);
-        let cy = cf.narrow(1, 1, h - 1);
-        gx = gx * cx.clone() * gamma - cx.log() * alpha;
-        gy = gy * cy.clone() * gamma - cy.log() * alpha;
-    }
-    (gx.sum() + gy.sum()) / divisor as f64
+    let len = n * h * w * c;
+    let dev = pred.device();
+    let diff = (pred - gt).mask_fill(m.clone().bool_not(), 0.0).reshape([len]);
+    let mf = m.float().reshape([len]);
+    let cf = conf.map(|conf| conf.unsqueeze_dim::<4>(3).expand([n, h, w, c]).reshape([len]));
+    // One axis: the pairs (i, i + step) that stay inside a row (x) or an image (y).
+    let axis = |step: usize, inside: &dyn Fn(usize) -> bool| {
+        let k = len - step;
+        let pair = |t: &Tensor<B, 1>| (t.clone().narrow(0, step, k), t.clone().narrow(0, 0, k));
+        let keep: Vec<f32> = (0..k).map(|i| if inside(i) { 1.0 } else { 0.0 }).collect();
+        let keep = Tensor::<B, 1>::from_data(TensorData::new(keep, [k]), &dev);
+        let ((d1, d0), (m1, m0)) = (pair(&diff), pair(&mf));
+        let mut g = ((d1 - d0).abs() * (m1 * m0 * keep.clone())).clamp_max(100.0);
+        if let Some(cf) = &cf {
+            // The log term is not masked, as upstream (only the wrapped pairs drop out).
+            let c1 = cf.clone().narrow(0, step, k);
+            g = (g * c1.clone() * gamma - c1.log() * alpha) * keep;
+        }
+        g.sum()
+    };
+    let gx = axis(c, &|i| (i / c) % w != w - 1);
+    let gy = axis(w * c, &|i| (i / (w * c)) % h != h - 1);
+    (gx + gy) / divisor as f64
 }
 
 /// Cross product along the last axis.
