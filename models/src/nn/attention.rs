@@ -61,6 +61,34 @@ impl<B: Backend> Attention<B> {
         (head(0), head(1), head(2))
     }
 
+    /// `y` `[B, N, C]` (the q or k slice of the projection) → `[B, H, N, D]` with the per-head
+    /// norm and the 2-D RoPE where given: one host op on Flex / `Autodiff<Flex>`
+    /// (`host::ln_rope2d`), else written out.
+    fn norm_rope(
+        &self,
+        mut y: Tensor<B, 3>,
+        norm: Option<&LayerNorm<B>>,
+        rope: Option<&(Tensor<B, 4>, Tensor<B, 4>)>,
+    ) -> Tensor<B, 4> {
+        let [b, n, c] = y.dims();
+        let h = self.num_heads;
+        if let Some(ln) = norm {
+            // eps 1e-5: the norms are made with it in `init` (burn keeps LayerNorm's epsilon private).
+            match super::host::ln_rope2d(y, h, ln, 1e-5, rope.map(|(c, s)| (c, s))) {
+                Ok(t) => return t,
+                Err(back) => y = back,
+            }
+        }
+        let mut t = y.reshape([b, n, h, c / h]).swap_dims(1, 2);
+        if let Some(ln) = norm {
+            t = super::fast::layer_norm(ln, t);
+        }
+        if let Some((cos, sin)) = rope {
+            t = super::rope2d::apply_rope2d(t, cos, sin);
+        }
+        t
+    }
+
     /// Scaled dot-product attention on `[B, H, N, D]`.
     pub fn sdpa(&self, q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 4> {
         if self.fused {
@@ -80,17 +108,12 @@ impl<B: Backend> Attention<B> {
     /// With optional 2-D RoPE tables `(cos, sin)` `[B, 1, N, head_dim]`, applied after qk-norm.
     pub fn forward_rope(&self, x: Tensor<B, 3>, rope: Option<&(Tensor<B, 4>, Tensor<B, 4>)>) -> Tensor<B, 3> {
         let [b, n, c] = x.dims();
-        let (mut q, mut k, v) = self.qkv_heads(x);
-        if let Some(nq) = &self.q_norm {
-            q = super::fast::layer_norm(nq, q);
-        }
-        if let Some(nk) = &self.k_norm {
-            k = super::fast::layer_norm(nk, k);
-        }
-        if let Some((cos, sin)) = rope {
-            q = super::rope2d::apply_rope2d(q, cos, sin);
-            k = super::rope2d::apply_rope2d(k, cos, sin);
-        }
+        let h = self.num_heads;
+        let qkv = super::fast::linear(&self.qkv, x);
+        let part = |i: usize| qkv.clone().narrow(2, i * c, c);
+        let q = self.norm_rope(part(0), self.q_norm.as_ref(), rope);
+        let k = self.norm_rope(part(1), self.k_norm.as_ref(), rope);
+        let v = part(2).reshape([b, n, h, c / h]).swap_dims(1, 2);
         let o = if self.fused {
             match super::host::sdpa(q, k, v) {
                 Ok(o) => o,

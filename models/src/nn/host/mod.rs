@@ -10,7 +10,8 @@
 //!
 //! Modules: `buf` (host buffers, worker count; used by all), `attention` (forward) ←
 //! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
-//! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`.
+//! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`,
+//! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node).
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -29,6 +30,10 @@ mod conv_grad;
 mod gelu;
 #[cfg(feature = "flex")]
 mod linear;
+#[cfg(feature = "flex")]
+mod ln_rope2d;
+#[cfg(all(test, feature = "flex"))]
+mod ln_rope2d_tests;
 #[cfg(feature = "flex")]
 mod modulate;
 #[cfg(feature = "flex")]
@@ -106,6 +111,26 @@ pub fn sdpa_autodiff<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 
 /// Either of the two above, whichever applies.
 pub fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Result<Tensor<B, 3>, Qkv<B>> {
     sdpa_forward(q, k, v).or_else(|(q, k, v)| sdpa_autodiff(q, k, v))
+}
+
+/// VGGT's per-head q/k LayerNorm (`ln`, eps `eps`) then its 2-D RoPE (`rope`: cos and sin
+/// `[Bt, Ht, Lt, hd]`, each leading size 1 or the input's), from `y` `[B, L, heads·hd]`
+/// (a q or k slice of the qkv projection) to `[B, heads, L, hd]`, as one op on Flex and one
+/// node on `Autodiff<Flex>`; `y` comes back when the kernel does not apply (another backend or
+/// dtype, a LayerNorm without bias, `hd` not a multiple of 4, tables that do not broadcast).
+pub fn ln_rope2d<B: Backend>(
+    y: Tensor<B, 3>,
+    heads: usize,
+    ln: &burn::nn::LayerNorm<B>,
+    eps: f32,
+    rope: Option<(&Tensor<B, 4>, &Tensor<B, 4>)>,
+) -> Result<Tensor<B, 4>, Tensor<B, 3>> {
+    #[cfg(feature = "flex")]
+    if let Some(beta) = &ln.beta {
+        return ln_rope2d::ln_rope2d_op(y, heads, ln.gamma.val(), beta.val(), eps, rope);
+    }
+    let _ = (heads, ln, eps, rope);
+    Err(y)
 }
 
 /// Exact GELU on Flex (all cores) or `Autodiff<Flex>` (with its host backward).

@@ -30,7 +30,11 @@ pub(crate) struct Groups {
 
 /// Split `outs` (each `(buffer, elements per group)`) into per-thread runs of whole groups and
 /// call `f(groups, pieces)` on each, in parallel.
-fn par_groups(groups: usize, outs: &mut [(&mut [f32], usize)], f: impl Fn(Range<usize>, &mut [&mut [f32]]) + Sync) {
+pub(crate) fn par_groups(
+    groups: usize,
+    outs: &mut [(&mut [f32], usize)],
+    f: impl Fn(Range<usize>, &mut [&mut [f32]]) + Sync,
+) {
     let per = groups.div_ceil(threads_for(groups)).max(1);
     let t = groups.div_ceil(per);
     let mut pieces: Vec<Vec<&mut [f32]>> = (0..t).map(|_| Vec::new()).collect();
@@ -50,7 +54,7 @@ fn par_groups(groups: usize, outs: &mut [(&mut [f32], usize)], f: impl Fn(Range<
 
 /// `Σ f(a_i, b_i)` in eight lanes.
 #[inline]
-fn sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
+pub(crate) fn sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
     let mut acc = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(&x, &y)| f(x, y)).sum();
