@@ -51,16 +51,6 @@ impl AttentionConfig {
 }
 
 impl<B: Backend> Attention<B> {
-    /// Split a fused projection into per-head q, k, v: each `[B, H, N, D]`.
-    pub fn qkv_heads(&self, x: Tensor<B, 3>) -> (Tensor<B, 4>, Tensor<B, 4>, Tensor<B, 4>) {
-        let [b, n, c] = x.dims();
-        let h = self.num_heads;
-        let qkv = super::fast::linear(&self.qkv, x);
-        // Slice along the channel axis first (q | k | v blocks of C), then split heads.
-        let head = |i: usize| qkv.clone().narrow(2, i * c, c).reshape([b, n, h, c / h]).swap_dims(1, 2);
-        (head(0), head(1), head(2))
-    }
-
     /// `y` `[B, N, C]` (the q or k slice of the projection) → `[B, H, N, D]` with the per-head
     /// norm and the 2-D RoPE where given: one host op on Flex / `Autodiff<Flex>`
     /// (`host::ln_rope2d`), else written out.
@@ -110,6 +100,7 @@ impl<B: Backend> Attention<B> {
         let [b, n, c] = x.dims();
         let h = self.num_heads;
         let qkv = super::fast::linear(&self.qkv, x);
+        // Slice along the channel axis first (q | k | v blocks of C), then split heads.
         let part = |i: usize| qkv.clone().narrow(2, i * c, c);
         let q = self.norm_rope(part(0), self.q_norm.as_ref(), rope);
         let k = self.norm_rope(part(1), self.k_norm.as_ref(), rope);

@@ -116,8 +116,9 @@ pub fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Re
 /// VGGT's per-head q/k LayerNorm (`ln`, eps `eps`) then its 2-D RoPE (`rope`: cos and sin
 /// `[Bt, Ht, Lt, hd]`, each leading size 1 or the input's), from `y` `[B, L, heads·hd]`
 /// (a q or k slice of the qkv projection) to `[B, heads, L, hd]`, as one op on Flex and one
-/// node on `Autodiff<Flex>` (the tables are constants there: they get no gradient); `y` comes back when the kernel does not apply (another backend or
-/// dtype, a LayerNorm without bias, `hd` not a multiple of 4, tables that do not broadcast).
+/// node on `Autodiff<Flex>` (the tables are constants there: they get no gradient). `y` comes
+/// back when the kernel does not apply (another backend or dtype, a LayerNorm without bias,
+/// `hd` not a multiple of 4, tables that do not broadcast).
 pub fn ln_rope2d<B: Backend>(
     y: Tensor<B, 3>,
     heads: usize,
