@@ -1,6 +1,7 @@
 //! Bilinear resize written as two matmuls (`Ry · X · Rxᵀ`) with PyTorch's source-index rule, so
 //! it has a backward on every backend (burn's `interpolate` bilinear backward panics on the
-//! CubeCL backends: `shared/specs/burn-backends.md` §4).
+//! CubeCL backends: `shared/specs/burn-backends.md` §4); on Flex and `Autodiff<Flex>` the host
+//! kernel (`nn::host::bilinear`) evaluates the same taps directly.
 
 use burn::prelude::*;
 
@@ -16,7 +17,7 @@ pub fn interp_matrix<B: Backend>(out: usize, inp: usize, align_corners: bool, de
 }
 
 /// Per output index: the two source indices and the weight of the second.
-fn taps(out: usize, inp: usize, align_corners: bool) -> Vec<(usize, usize, f32)> {
+pub(crate) fn taps(out: usize, inp: usize, align_corners: bool) -> Vec<(usize, usize, f32)> {
     (0..out)
         .map(|i| {
             let src = if align_corners {
@@ -30,50 +31,26 @@ fn taps(out: usize, inp: usize, align_corners: bool) -> Vec<(usize, usize, f32)>
         .collect()
 }
 
-/// The same resize evaluated directly (two taps per axis, planes in parallel) for host
-/// backends without autodiff: the dense matmuls spend 10–20× the FLOPs on zeros (Flex,
-/// [3, 32, 168, 296] → 294×518: 137 ms as matmuls).
-fn bilinear_host<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<B, 4> {
-    let [n, c, h, w] = x.dims();
-    let dev = x.device();
-    let src = x.into_data().into_vec::<f32>().expect("f32 (checked by the caller)");
-    let (ty, tx) = (taps(out_h, h, align_corners), taps(out_w, w, align_corners));
-    let mut out = vec![0f32; n * c * out_h * out_w];
-    let planes = n * c;
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(planes.max(1));
-    let per = planes.div_ceil(threads);
-    std::thread::scope(|s| {
-        for (ti, dst) in out.chunks_mut(per * out_h * out_w).enumerate() {
-            let (src, ty, tx) = (&src, &ty, &tx);
-            s.spawn(move || {
-                let mut row = vec![0f32; w];
-                for (pi, plane) in dst.chunks_mut(out_h * out_w).enumerate() {
-                    let p = &src[(ti * per + pi) * h * w..][..h * w];
-                    for (oy, &(y0, y1, fy)) in ty.iter().enumerate() {
-                        let (r0, r1) = (&p[y0 * w..][..w], &p[y1 * w..][..w]);
-                        for ((d, &a), &b) in row.iter_mut().zip(r0).zip(r1) {
-                            *d = a + fy * (b - a);
-                        }
-                        for (o, &(x0, x1, fx)) in plane[oy * out_w..][..out_w].iter_mut().zip(tx) {
-                            *o = row[x0] + fx * (row[x1] - row[x0]);
-                        }
-                    }
-                }
-            });
-        }
-    });
-    Tensor::from_data(burn::tensor::TensorData::new(out, [n, c, out_h, out_w]), &dev)
-}
-
 /// x: `[N, C, H, W]` → `[N, C, out_h, out_w]`.
 pub fn bilinear<B: Backend>(x: Tensor<B, 4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<B, 4> {
     let [_, _, h, w] = x.dims();
     if (h, w) == (out_h, out_w) {
         return x;
     }
-    if x.dtype() == burn::tensor::DType::F32 && !B::ad_enabled(&x.device()) && super::host::is_flex::<B>() {
-        return bilinear_host(x, out_h, out_w, align_corners);
+    match super::host::bilinear(x, out_h, out_w, align_corners) {
+        Ok(y) => y,
+        Err(x) => bilinear_matmul(x, out_h, out_w, align_corners),
     }
+}
+
+/// [`bilinear`] as the two dense matmuls, on any backend (the host kernels' reference).
+pub(crate) fn bilinear_matmul<B: Backend>(
+    x: Tensor<B, 4>,
+    out_h: usize,
+    out_w: usize,
+    align_corners: bool,
+) -> Tensor<B, 4> {
+    let [_, _, h, w] = x.dims();
     let (dev, dt) = (x.device(), x.dtype());
     let ry = super::cast_like(interp_matrix::<B>(out_h, h, align_corners, &dev), dt).unsqueeze::<4>();
     let rxt = super::cast_like(interp_matrix::<B>(out_w, w, align_corners, &dev).transpose(), dt).unsqueeze::<4>();
@@ -169,9 +146,12 @@ mod tests {
                     [oh, ow],
                     InterpolateOptions::new(InterpolateMode::Bilinear).with_align_corners(ac),
                 );
-                // Flex without autodiff: the direct host path; under autodiff: the matmul form.
+                // Flex without and with autodiff: the host kernel; then the portable matmul form.
                 let a = bilinear(x.clone(), oh, ow, ac);
                 a.into_data().assert_approx_eq::<f32>(&b.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+                bilinear_matmul(x.clone(), oh, ow, ac)
+                    .into_data()
+                    .assert_approx_eq::<f32>(&b.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
                 let xa = Tensor::<burn::backend::Autodiff<Flex>, 4>::from_data(x.clone().into_data(), &dev);
                 bilinear(xa, oh, ow, ac)
                     .into_data()

@@ -98,6 +98,23 @@ pub(crate) fn par_map(v: &mut [f32], f: impl Fn(usize, f32) -> f32 + Sync) {
     });
 }
 
+/// Run `f(index, chunk)` over the `len`-float chunks of `out` on all cores (contiguous runs of
+/// chunks per task).
+pub(crate) fn par_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+    let chunks = out.len() / len.max(1);
+    let per = chunks.div_ceil(threads_for(chunks)).max(1);
+    let f = &f;
+    rayon::scope(|s| {
+        for (ci, run) in out.chunks_mut(per * len.max(1)).enumerate() {
+            s.spawn(move |_| {
+                for (pi, chunk) in run.chunks_mut(len.max(1)).enumerate() {
+                    f(ci * per + pi, chunk);
+                }
+            });
+        }
+    });
+}
+
 /// GFLOP/s of the GEMM crate called directly on host buffers for `[m, k]·[k, n]` into a
 /// preallocated output (the GEMM alone: the best of 7 after a warm-up; `train bench --what gemm`
 /// prints it beside the backend's matmul and the layers' `host::linear`).

@@ -11,7 +11,8 @@
 //! Modules: `buf` (host buffers, worker count; used by all), `attention` (forward) ←
 //! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
 //! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`,
-//! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node).
+//! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node), `bilinear` (resize, with its
+//! node).
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -20,6 +21,8 @@ use burn::prelude::*;
 mod attention;
 #[cfg(feature = "flex")]
 mod attention_grad;
+#[cfg(feature = "flex")]
+mod bilinear;
 #[cfg(feature = "flex")]
 mod buf;
 #[cfg(feature = "flex")]
@@ -243,6 +246,25 @@ pub fn qk_norm_rope<B: Backend>(
         let _ = (heads, rope, eps);
         Err((y, w))
     };
+}
+
+/// Bilinear resize of `[N, C, H, W]` to `out_h`×`out_w` (`nn::resize::bilinear`'s maths) on
+/// Flex or `Autodiff<Flex>`, f32; `x` comes back otherwise.
+pub fn bilinear<B: Backend>(
+    x: Tensor<B, 4>,
+    out_h: usize,
+    out_w: usize,
+    align_corners: bool,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    #[cfg(feature = "flex")]
+    if x.dtype() == burn::tensor::DType::F32 {
+        if is_flex::<B>() {
+            return Ok(bilinear::host_bilinear(x, out_h, out_w, align_corners));
+        }
+        return bilinear::try_bilinear(x, out_h, out_w, align_corners);
+    }
+    let _ = (out_h, out_w, align_corners);
+    Err(x)
 }
 
 /// `conv.forward(x)` for stride-1 3×3 (padding 1) and 1×1 convolutions on Flex or
