@@ -146,7 +146,7 @@ const BAND_FLOATS: usize = 32 * 1024;
 /// `(Cin + Cout) · rows · Wp` floats every tap's GEMM streams through) within `BAND_FLOATS`, so
 /// the nine taps re-read them from a core's L2 instead of memory (one band per thread made the
 /// DPT head's 32→32 conv at 294×518 memory-bound: 52 GFLOP/s); at most an even share of the rows.
-fn band_rows(n: usize, h: usize, cin: usize, cout: usize, wp: usize, threads: usize) -> usize {
+pub(crate) fn band_rows(n: usize, h: usize, cin: usize, cout: usize, wp: usize, threads: usize) -> usize {
     let fit = (BAND_FLOATS / ((cin + cout) * wp).max(1)).max(1);
     let share = (n * h).div_ceil(threads.max(1)).max(1);
     fit.min(share).min(h).max(1)

@@ -76,51 +76,62 @@ impl Backward<Flex, 3> for ConvBackward {
         }
         if let Some(node) = pb {
             let hw = h * w;
+            // Eight-lane sums (a plain `iter().sum()` adds one element after another).
+            let plane = |i: usize, co: usize| &dy[(i * cout + co) * hw..][..hw];
             let db: Vec<f32> = (0..cout)
-                .map(|co| (0..n).map(|i| dy[(i * cout + co) * hw..][..hw].iter().sum::<f32>()).sum())
+                .map(|co| (0..n).map(|i| super::modulate::sum2(plane(i, co), plane(i, co), |a, _| a)).sum())
                 .collect();
             grads.register::<Flex>(node.id, flex_tensor(db, [cout]));
         }
     }
 }
 
-/// `dW` per tap `[k·k][Cout][Cin]`; taps in parallel, each over every image.
-fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
+/// `dW` per tap `[k·k][Cout][Cin]`, in bands of output rows as the forward (`conv.rs`): each
+/// job copies its band of `dY` and the padded input rows it reads channels-last (`[pixels][C]`,
+/// so the GEMM packs both by plain copies) into buffers that stay in the core's L2, then runs the
+/// nine taps' GEMMs on them into the worker's own partial `dW`; the partials are summed at the
+/// end. Was one GEMM per tap over whole images, channels-first: both operands contiguous along
+/// the pixels (the reduction), which the GEMM crate reduces with its horizontal kernels
+/// (`Cout·Cin ≤ 256`) or packs by transposing, streamed from memory nine times (the DPT
+/// heads' 32→32 conv at 3 × 294×518: 178 ms, 16 GFLOP/s).
+pub(crate) fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
     let p = kk / 2;
-    let (hp, wp) = (h + 2 * p, w + 2 * p);
-    let plane = hp * wp;
+    let wp = w + 2 * p;
     let taps = kk * kk;
-    // Padded inputs [N][Cin][Hp·Wp] and dY on the padded-width grid [N][Cout][H·Wp] (zeros in
-    // the padding columns, so those pixels contribute nothing).
-    let mut xp = vec![0f32; n * cin * plane];
-    let mut dyg = vec![0f32; n * cout * h * wp];
-    for i in 0..n {
-        for c in 0..cin {
-            for y in 0..h {
-                xp[(i * cin + c) * plane + (y + p) * wp + p..][..w]
-                    .copy_from_slice(&x[((i * cin + c) * h + y) * w..][..w]);
-            }
-        }
-        for c in 0..cout {
-            for y in 0..h {
-                dyg[(i * cout + c) * h * wp + y * wp..][..w].copy_from_slice(&dy[((i * cout + c) * h + y) * w..][..w]);
-            }
-        }
-    }
-    let mut dw = vec![0f32; taps * cout * cin];
-    let m = (h - 1) * wp + w;
-    let threads = rayon::current_num_threads().min(taps);
-    let per = taps.div_ceil(threads);
+    let size = taps * cout * cin;
+    let band = super::conv::band_rows(n, h, cin, cout, wp, rayon::current_num_threads());
+    let jobs: Vec<(usize, usize)> = (0..n).flat_map(|i| (0..h).step_by(band).map(move |y| (i, y))).collect();
+    let threads = super::buf::threads_for(jobs.len());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut partial = vec![0f32; threads * size];
     rayon::scope(|s| {
-        for (ti, chunk) in dw.chunks_mut(per * cout * cin).enumerate() {
-            let (xp, dyg) = (&xp, &dyg);
+        for dw in partial.chunks_mut(size) {
+            let (jobs, next) = (&jobs, &next);
             s.spawn(move |_| {
-                for (j, dwt) in chunk.chunks_mut(cout * cin).enumerate() {
-                    let t = ti * per + j;
-                    let (dy_, dx_) = (t / kk, t % kk);
-                    for i in 0..n {
-                        // dW_t[Cout, Cin] (+)= dY[Cout, m] · X_pad_shifted[m, Cin]
-                        // SAFETY: the views stay inside `dyg` and `xp` (see conv.rs).
+                let mut xb = vec![0f32; (band + 2 * p) * wp * cin];
+                let mut dyb = vec![0f32; band * wp * cout];
+                loop {
+                    let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&(img, y0)) = jobs.get(j) else { break };
+                    let rows = (y0 + band).min(h) - y0;
+                    let (xi, dyi) = (&x[img * cin * h * w..][..cin * h * w], &dy[img * cout * h * w..][..cout * h * w]);
+                    // Padding columns are never written: zero from the allocation on.
+                    for yy in 0..rows {
+                        channels_last_row(dyi, &mut dyb[yy * wp * cout..], cout, h, w, y0 + yy);
+                    }
+                    for ry in 0..rows + 2 * p {
+                        let dst = &mut xb[(ry * wp + p) * cin..][..w * cin];
+                        match (y0 + ry).checked_sub(p).filter(|&y| y < h) {
+                            Some(y) => channels_last_row(xi, dst, cin, h, w, y),
+                            None => dst.fill(0.0),
+                        }
+                    }
+                    let m = (rows - 1) * wp + w; // band pixels over the padded width
+                    for (t, dwt) in dw.chunks_mut(cout * cin).enumerate() {
+                        let shift = (t / kk) * wp + t % kk;
+                        // dW_t[Cout, Cin] += dY_band[Cout, m] · X_band_shifted[m, Cin]
+                        // SAFETY: `m` pixels from `shift` stay inside `xb` ((band + 2p)·wp
+                        // pixels, see conv.rs) and from 0 inside `dyb`.
                         unsafe {
                             gemm::gemm(
                                 cout,
@@ -129,13 +140,13 @@ fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usiz
                                 dwt.as_mut_ptr(),
                                 1,
                                 cin as isize,
-                                i > 0,
-                                dyg.as_ptr().add(i * cout * h * wp),
+                                true,
+                                dyb.as_ptr(),
+                                cout as isize,
                                 1,
-                                (h * wp) as isize,
-                                xp.as_ptr().add(i * cin * plane + dy_ * wp + dx_),
-                                plane as isize,
+                                xb.as_ptr().add(shift * cin),
                                 1,
+                                cin as isize,
                                 1.0,
                                 1.0,
                                 false,
@@ -149,7 +160,22 @@ fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usiz
             });
         }
     });
-    dw
+    let (first, rest) = partial.split_at_mut(size);
+    for part in rest.chunks(size) {
+        first.iter_mut().zip(part).for_each(|(a, b)| *a += b);
+    }
+    partial.truncate(size);
+    partial
+}
+
+/// Row `y` of one image `[C][H][W]` into `dst` as `[W][C]`.
+fn channels_last_row(src: &[f32], dst: &mut [f32], c: usize, h: usize, w: usize, y: usize) {
+    for ch in 0..c {
+        let row = &src[(ch * h + y) * w..][..w];
+        for (x, &v) in row.iter().enumerate() {
+            dst[x * c + ch] = v;
+        }
+    }
 }
 
 fn conv_autodiff(conv: &Conv2d<AD>, x: Tensor<AD, 4>) -> Tensor<AD, 4> {
