@@ -82,9 +82,15 @@ impl<B: Backend> Aggregator<B> {
         let [b, s, _, hh, ww] = images.dims();
         let dev = images.device();
         let dt = images.dtype();
-        let mean = crate::nn::cast_like(Tensor::<B, 1>::from_floats(IMAGENET_MEAN, &dev).reshape([1, 1, 3, 1, 1]), dt);
-        let std = crate::nn::cast_like(Tensor::<B, 1>::from_floats(IMAGENET_STD, &dev).reshape([1, 1, 3, 1, 1]), dt);
-        let x = ((images - mean) / std).reshape([b * s, 3, hh, ww]);
+        // One scalar per (frame, channel) plane, `[B·S·3, 1]` against the images' `[B·S·3, H·W]`:
+        // Flex's broadcast fast path takes per-row scalars; `[1, 1, 3, 1, 1]` against
+        // `[B, S, 3, H, W]` walked the pixels one by one (7.5 ms of a tiny forward's ~125).
+        let per_plane = |v: [f32; 3]| {
+            let rows: Vec<f32> = (0..b * s).flat_map(|_| v).collect();
+            crate::nn::cast_like(Tensor::<B, 1>::from_floats(rows.as_slice(), &dev).reshape([b * s * 3, 1]), dt)
+        };
+        let x = ((images.reshape([b * s * 3, hh * ww]) - per_plane(IMAGENET_MEAN)) / per_plane(IMAGENET_STD))
+            .reshape([b * s, 3, hh, ww]);
         let dino = self.patch_embed.forward_with(x, blocks);
         let patches = dino.x_norm_patchtokens.clone();
         let [_, hw, c] = patches.dims();
