@@ -7,6 +7,9 @@ use burn::tensor::activation::softmax;
 use burn::tensor::module::attention;
 use burn::tensor::ops::AttentionModuleOptions;
 
+/// The q/k norms' epsilon (PyTorch's LayerNorm default, as upstream).
+const QK_NORM_EPS: f64 = 1e-5;
+
 #[derive(Config, Debug)]
 pub struct AttentionConfig {
     pub dim: usize,
@@ -39,10 +42,10 @@ impl AttentionConfig {
             qkv: LinearConfig::new(self.dim, 3 * self.dim).with_bias(self.qkv_bias).init(device),
             q_norm: self
                 .qk_norm
-                .then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
+                .then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(QK_NORM_EPS).init(device)),
             k_norm: self
                 .qk_norm
-                .then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(1e-5).init(device)),
+                .then(|| LayerNormConfig::new(self.dim / self.num_heads).with_epsilon(QK_NORM_EPS).init(device)),
             proj: LinearConfig::new(self.dim, self.dim).init(device),
             num_heads: self.num_heads,
             fused: self.fused,
@@ -63,15 +66,15 @@ impl<B: Backend> Attention<B> {
         let [b, n, c] = y.dims();
         let h = self.num_heads;
         if let Some(ln) = norm {
-            // eps 1e-5: the norms are made with it in `init` (burn keeps LayerNorm's epsilon private).
-            match super::host::ln_rope2d(y, h, ln, 1e-5, rope.map(|(c, s)| (c, s))) {
+            // The norms are made with QK_NORM_EPS in `init` (burn keeps LayerNorm's epsilon private).
+            match super::host::ln_rope2d(y, h, ln, QK_NORM_EPS as f32, rope.map(|(c, s)| (c, s))) {
                 Ok(t) => return t,
                 Err(back) => y = back,
             }
         }
         let mut t = y.reshape([b, n, h, c / h]).swap_dims(1, 2);
         if let Some(ln) = norm {
-            t = super::fast::layer_norm(ln, t);
+            t = super::fast::layer_norm(ln, QK_NORM_EPS, t);
         }
         if let Some((cos, sin)) = rope {
             t = super::rope2d::apply_rope2d(t, cos, sin);

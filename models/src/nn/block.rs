@@ -45,6 +45,8 @@ pub struct Block<B: Backend> {
     pub norm2: LayerNorm<B>,
     pub mlp: Mlp<B>,
     pub ls2: Option<LayerScale<B>>,
+    /// `norm1`'s and `norm2`'s epsilon (burn keeps LayerNorm's private; the host norm needs it).
+    pub norm_eps: f64,
 }
 
 impl BlockConfig {
@@ -61,6 +63,7 @@ impl BlockConfig {
             norm2: LayerNormConfig::new(self.dim).with_epsilon(self.norm_eps).init(device),
             mlp: MlpConfig::new(self.dim, (self.dim as f64 * self.mlp_ratio) as usize).init(device),
             ls2: ls(),
+            norm_eps: self.norm_eps,
         }
     }
 }
@@ -73,13 +76,13 @@ impl<B: Backend> Block<B> {
 
     /// With optional 2-D RoPE tables (see `Attention::forward_rope`).
     pub fn forward_rope(&self, x: Tensor<B, 3>, rope: Option<&(Tensor<B, 4>, Tensor<B, 4>)>) -> Tensor<B, 3> {
-        let a = self.attn.forward_rope(layer_norm(&self.norm1, x.clone()), rope);
+        let a = self.attn.forward_rope(layer_norm(&self.norm1, self.norm_eps, x.clone()), rope);
         let a = match &self.ls1 {
             Some(ls) => ls.forward(a),
             None => a,
         };
         let x = x + a;
-        let m = self.mlp.forward(layer_norm(&self.norm2, x.clone()));
+        let m = self.mlp.forward(layer_norm(&self.norm2, self.norm_eps, x.clone()));
         let m = match &self.ls2 {
             Some(ls) => ls.forward(m),
             None => m,

@@ -34,11 +34,14 @@ pub fn linear<B: Backend, const D: usize>(l: &Linear<B>, x: Tensor<B, D>) -> Ten
     y.reshape(out)
 }
 
-/// LayerNorm over the last axis, on a 2-D view (its affine broadcast is then rank 2).
-pub fn layer_norm<B: Backend, const D: usize>(ln: &LayerNorm<B>, x: Tensor<B, D>) -> Tensor<B, D> {
+/// LayerNorm over the last axis, on a 2-D view (its affine broadcast is then rank 2); on Flex
+/// and `Autodiff<Flex>` the host op. `eps` must be the one `ln` was made with (burn keeps it
+/// private): the modules that call this keep it beside the norm.
+pub fn layer_norm<B: Backend, const D: usize>(ln: &LayerNorm<B>, eps: f64, x: Tensor<B, D>) -> Tensor<B, D> {
     let dims = x.dims();
     let c = dims[D - 1];
-    ln.forward(x.reshape([dims.iter().product::<usize>() / c, c])).reshape(dims)
+    let x = x.reshape([dims.iter().product::<usize>() / c, c]);
+    super::host::layer_norm(x, ln, eps as f32).unwrap_or_else(|x| ln.forward(x)).reshape(dims)
 }
 
 /// `x * gamma` with `gamma` over the last axis, on a 2-D view.
@@ -78,10 +81,6 @@ mod tests {
             &(x.clone() * g.reshape([1, 1, 1, 24])).into_data(),
             Tolerance::rel_abs(1e-6, 1e-6),
         );
-        let ln: LayerNorm<Flex> = burn::nn::LayerNormConfig::new(24).init(&dev);
-        layer_norm(&ln, x.clone())
-            .into_data()
-            .assert_approx_eq::<f32>(&ln.forward(x.clone()).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         // The host GELU's erf is within 6e-7 of libm's (host::gelu's test), so |GELU error| ≤
         // 0.5·|x|·6e-7: 3e-6 covers |x| ≤ 10 (5σ here). 1e-6 failed on a draw with |x| ≈ 8.
         gelu(x.clone())
@@ -91,5 +90,38 @@ mod tests {
         let xa = Tensor::<Autodiff<Flex>, 2>::from_data(x.reshape([30, 24]).into_data(), &dev).require_grad();
         let gr = gelu(xa.clone()).sum().backward();
         assert!(xa.grad(&gr).is_some());
+    }
+
+    /// The host LayerNorm against burn's, values and the gradients of x, γ and β, with and
+    /// without autodiff; ε = 0.01 on an input of variance ~0.01, so a wrong ε would show.
+    #[test]
+    fn layer_norm_equals_burn_with_gradients() {
+        type AD = Autodiff<Flex>;
+        let dev = Default::default();
+        let eps = 0.01;
+        let mut ln: LayerNorm<AD> = burn::nn::LayerNormConfig::new(24).with_epsilon(eps).init(&dev);
+        let r = |shape: [usize; 1]| Tensor::<AD, 1>::random(shape, Distribution::Normal(0.5, 1.0), &dev);
+        ln.gamma = burn::module::Param::from_tensor(r([24]));
+        ln.beta = Some(burn::module::Param::from_tensor(r([24])));
+        let x0 = Tensor::<Flex, 3>::random([2, 7, 24], Distribution::Normal(0.3, 0.1), &dev);
+        let w = Tensor::<AD, 3>::random([2, 7, 24], Distribution::Normal(0.0, 1.0), &dev);
+        let run = |host: bool| {
+            let x = Tensor::<AD, 3>::from_data(x0.clone().into_data(), &dev).require_grad();
+            let y = if host { layer_norm(&ln, eps, x.clone()) } else { ln.forward(x.clone()) };
+            let g = (y.clone() * w.clone()).sum().backward();
+            let beta = ln.beta.as_ref().expect("bias");
+            let grads = [x.grad(&g).expect("dx").into_data(), ln.gamma.grad(&g).expect("dγ").into_data()];
+            (y.into_data(), grads, beta.grad(&g).expect("dβ").into_data())
+        };
+        let ((y, [gx, gg], gb), (ye, [gxe, gge], gbe)) = (run(true), run(false));
+        let tol = Tolerance::rel_abs(1e-4, 1e-5);
+        for (a, e) in [(y, ye), (gx, gxe), (gg, gge)] {
+            a.assert_approx_eq::<f32>(&e, tol);
+        }
+        gb.assert_approx_eq::<f32>(&gbe, tol);
+        let lf: LayerNorm<Flex> = burn::module::AutodiffModule::valid(&ln);
+        layer_norm(&lf, eps, x0.clone())
+            .into_data()
+            .assert_approx_eq::<f32>(&lf.forward(x0).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
     }
 }

@@ -24,6 +24,8 @@ pub struct Dino<B: Backend> {
     pub patch_embed: PatchEmbed<B>,
     pub blocks: Vec<Block<B>>,
     pub norm: LayerNorm<B>,
+    /// `norm`'s epsilon (burn keeps LayerNorm's private; the host norm needs it).
+    pub norm_eps: f64,
     pub patch_size: usize,
     pub num_register_tokens: usize,
 }
@@ -61,6 +63,7 @@ impl DinoConfig {
                 })
                 .collect(),
             norm: LayerNormConfig::new(c).with_epsilon(self.norm_eps).init(device),
+            norm_eps: self.norm_eps,
             patch_size: self.patch_size,
             num_register_tokens: self.num_register_tokens,
         }
@@ -103,7 +106,7 @@ impl<B: Backend> Dino<B> {
         for b in &self.blocks {
             x = blocks.block(b, x, None);
         }
-        let normed = crate::nn::fast::layer_norm(&self.norm, x.clone());
+        let normed = crate::nn::fast::layer_norm(&self.norm, self.norm_eps, x.clone());
         let start = 1 + self.num_register_tokens;
         DinoOut { x_prenorm: x, x_norm_patchtokens: normed.narrow(1, start, h * w) }
     }

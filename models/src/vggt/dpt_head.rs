@@ -10,6 +10,9 @@ use burn::nn::{LayerNorm, LayerNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 
+/// The token norm's epsilon (PyTorch's LayerNorm default, as upstream).
+const NORM_EPS: f64 = 1e-5;
+
 #[derive(Config, Debug, PartialEq)]
 pub struct DptHeadConfig {
     pub dim_in: usize,
@@ -117,7 +120,7 @@ impl DptHeadConfig {
             out_conv: conv(f, f, 1, 1, true).init(device),
         };
         DptHead {
-            norm: LayerNormConfig::new(self.dim_in).with_epsilon(1e-5).init(device),
+            norm: LayerNormConfig::new(self.dim_in).with_epsilon(NORM_EPS).init(device),
             projects: oc.iter().map(|&o| conv(self.dim_in, o, 1, 1, true).init(device)).collect(),
             resize_layers: ResizeLayers {
                 l0: ConvTranspose2dConfig::new([oc[0], oc[0]], [4, 4]).with_stride([4, 4]).init(device),
@@ -201,7 +204,7 @@ impl<B: Backend> DptHead<B> {
         let mut levels = vec![];
         for (i, &l) in self.intermediate_layer_idx.iter().enumerate() {
             let x = tokens[l].clone().narrow(2, patch_start_idx, p - patch_start_idx).reshape([b * s, h * w, c]);
-            let x = crate::nn::fast::layer_norm(&self.norm, x).swap_dims(1, 2).reshape([b * s, c, h, w]);
+            let x = crate::nn::fast::layer_norm(&self.norm, NORM_EPS, x).swap_dims(1, 2).reshape([b * s, c, h, w]);
             let x = apply_pos_embed(conv2d(&self.projects[i], x), img_w, img_h);
             levels.push(match i {
                 0 => self.resize_layers.l0.forward(x),

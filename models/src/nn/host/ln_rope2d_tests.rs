@@ -26,7 +26,8 @@ fn reference<B: Backend>(
 ) -> Tensor<B, 4> {
     let [b, l, c] = y.dims();
     let q = y.reshape([b, l, heads, c / heads]).swap_dims(1, 2);
-    let q = crate::nn::fast::layer_norm(ln, q);
+    // burn's own LayerNorm (`fast::layer_norm` would run the host kernel under test).
+    let q = ln.forward(q);
     match rope {
         Some((cos, sin)) => apply_rope2d(q, cos, sin),
         None => q,

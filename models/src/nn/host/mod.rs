@@ -137,6 +137,28 @@ pub fn ln_rope2d<B: Backend>(
     Err(y)
 }
 
+/// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine (it must have a bias; `eps`
+/// as `ln` was made with: burn keeps LayerNorm's epsilon private) as one op on Flex and one node
+/// on `Autodiff<Flex>` (`ln_rope2d` with one head and no rotation, rows in parallel), where
+/// burn's autodiff writes it out as eight broadcast ops, each with its backward (a
+/// [2346, 384] forward+backward 13.6 → 5.4 ms). `x` comes back otherwise (another backend,
+/// not f32, `C` not a multiple of 4).
+pub fn layer_norm<B: Backend>(
+    x: Tensor<B, 2>,
+    ln: &burn::nn::LayerNorm<B>,
+    eps: f32,
+) -> Result<Tensor<B, 2>, Tensor<B, 2>> {
+    let [rows, c] = x.dims();
+    #[cfg(feature = "flex")]
+    if let Some(beta) = &ln.beta {
+        return ln_rope2d::ln_rope2d_op(x.reshape([rows, 1, c]), 1, ln.gamma.val(), beta.val(), eps, None)
+            .map(|y| y.reshape([rows, c]))
+            .map_err(|y| y.reshape([rows, c]));
+    }
+    let _ = (ln, eps, rows, c);
+    Err(x)
+}
+
 /// Exact GELU on Flex (all cores) or `Autodiff<Flex>` (with its host backward).
 pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B, D>, Tensor<B, D>> {
     #[cfg(feature = "flex")]
