@@ -1,5 +1,5 @@
 //! Host buffers shared by the CPU kernels: tensors to and from `Vec<f32>`, the worker count,
-//! a parallel map, and the pointer wrapper the workers write through. The workers are tasks of
+//! parallel chunks, and the pointer wrapper the workers write through. The workers are tasks of
 //! a `rayon::scope` on rayon's global pool (the one Flex and the GEMM crate use), so a kernel
 //! call spawns no thread.
 
@@ -84,18 +84,6 @@ pub(crate) fn host_view<B: Backend, const D: usize>(t: Tensor<B, D>) -> HostView
 /// A Flex tensor primitive from a host buffer.
 pub(crate) fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
     Tensor::<Flex, D>::from_data(TensorData::new(v, shape), &Default::default()).into_primitive().tensor()
-}
-
-/// Apply `f` to every element, on all cores.
-pub(crate) fn par_map(v: &mut [f32], f: impl Fn(usize, f32) -> f32 + Sync) {
-    let threads = rayon::current_num_threads().min(16);
-    let chunk = v.len().div_ceil(threads).max(4096);
-    let f = &f;
-    rayon::scope(|s| {
-        for (ci, part) in v.chunks_mut(chunk).enumerate() {
-            s.spawn(move |_| part.iter_mut().enumerate().for_each(|(i, e)| *e = f(ci * chunk + i, *e)));
-        }
-    });
 }
 
 /// Run `f(index, chunk)` over the `len`-float chunks of `out` on all cores (contiguous runs of

@@ -4,7 +4,7 @@
 //! 4.5e-7 of libm's, see the test).
 //! `d/dx gelu(x) = Φ(x) + x·φ(x)`.
 
-use super::buf::{HostView, host_f32, par_map};
+use super::buf::{HostView, host_f32, par_chunks};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -42,12 +42,8 @@ impl Backward<Flex, 1> for GeluBackward {
         let (x, shape) = ops.state;
         let g = Tensor::<Flex, 1>::from_primitive(TensorPrimitive::Float(grad)).reshape([x.len()]);
         let mut g = host_f32(g);
-        const INV_SQRT_2PI: f32 = 0.398_942_3;
-        par_map(&mut g, |i, gi| {
-            let xi = x[i];
-            let cdf = 0.5 * (1.0 + erf_f32(xi * std::f32::consts::FRAC_1_SQRT_2));
-            gi * (cdf + xi * INV_SQRT_2PI * (-0.5 * xi * xi).exp())
-        });
+        let len = per_task(g.len());
+        par_chunks(&mut g, len, |i, c| gelu_grad_slice(&x[i * len..][..c.len()], c));
         let t = <Flex as burn::tensor::ops::FloatTensorOps<Flex>>::float_from_data(
             TensorData::new(g, shape),
             &Default::default(),
@@ -61,7 +57,8 @@ fn gelu_autodiff<const D: usize>(x: Tensor<AD, D>) -> Tensor<AD, D> {
     let xa = x.into_primitive().tensor();
     let xs = HostView::of::<D>(&xa.primitive);
     let mut y = xs.to_vec();
-    par_map(&mut y, |_, v| gelu_f32(v));
+    let len = per_task(y.len());
+    par_chunks(&mut y, len, |_, c| gelu_slice(c));
     let out = Tensor::<Flex, D>::from_data(TensorData::new(y, dims), &Default::default()).into_primitive().tensor();
     let out = match GeluBackward
         .prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([xa.node.clone()])
@@ -78,8 +75,56 @@ fn gelu_autodiff<const D: usize>(x: Tensor<AD, D>) -> Tensor<AD, D> {
 pub(crate) fn host_gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     let (dims, dev) = (x.dims(), x.device());
     let mut v = host_f32(x);
-    par_map(&mut v, |_, e| gelu_f32(e));
+    let len = per_task(v.len());
+    par_chunks(&mut v, len, |_, c| gelu_slice(c));
     Tensor::from_data(TensorData::new(v, dims), &dev)
+}
+
+/// Elements per task: an even share of the cores, at least 4096.
+fn per_task(n: usize) -> usize {
+    n.div_ceil(rayon::current_num_threads().clamp(1, 16)).max(4096)
+}
+
+/// `v[i] = gelu(v[i])`, compiled for AVX2 + FMA where the CPU has them (the crate's baseline is
+/// SSE2: four lanes), baseline otherwise.
+fn gelu_slice(v: &mut [f32]) {
+    #[inline(always)]
+    fn go(v: &mut [f32]) {
+        v.iter_mut().for_each(|e| *e = gelu_f32(*e));
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(v: &mut [f32]) {
+            go(v)
+        }
+        // SAFETY: the features were detected at run time.
+        return unsafe { avx2(v) };
+    }
+    go(v)
+}
+
+/// `g[i] *= gelu'(x[i]) = Φ(x) + x·φ(x)`, dispatched as `gelu_slice`; φ's exponential is
+/// `exp_f32` (its argument is ≤ 0), which vectorises where libm's `expf` is a call per element.
+fn gelu_grad_slice(x: &[f32], g: &mut [f32]) {
+    #[inline(always)]
+    fn go(x: &[f32], g: &mut [f32]) {
+        const INV_SQRT_2PI: f32 = 0.398_942_3;
+        for (gi, &xi) in g.iter_mut().zip(x) {
+            let cdf = 0.5 * (1.0 + erf_f32(xi * std::f32::consts::FRAC_1_SQRT_2));
+            *gi *= cdf + xi * INV_SQRT_2PI * super::attention::exp_f32(-0.5 * xi * xi);
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(x: &[f32], g: &mut [f32]) {
+            go(x, g)
+        }
+        // SAFETY: the features were detected at run time.
+        return unsafe { avx2(x, g) };
+    }
+    go(x, g)
 }
 
 /// GELU with erf from a rational approximation x·P(x²)/Q(x²) on [-4, 4] (erf is ±1 to f32
