@@ -5,7 +5,7 @@
 //! (stride 1, "same" padding), and `dW_t = Σ_pixels dY · X_pad(shifted by tap t)ᵀ`, one GEMM per
 //! tap and image; `db = Σ dY`.
 
-use super::buf::{HostView, flex_tensor, host_f32};
+use super::buf::{HostView, SendPtr, flex_tensor, host_f32};
 use super::conv::conv_kernel;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
@@ -89,72 +89,42 @@ impl Backward<Flex, 3> for ConvBackward {
 /// `dW` per tap `[k·k][Cout][Cin]`, in bands of output rows as the forward (`conv.rs`): each
 /// job copies its band of `dY` and the padded input rows it reads channels-last (`[pixels][C]`,
 /// so the GEMM packs both by plain copies) into buffers that stay in the core's L2, then runs the
-/// nine taps' GEMMs on them into the worker's own partial `dW`; the partials are summed at the
-/// end. Was one GEMM per tap over whole images, channels-first: both operands contiguous along
+/// nine taps' GEMMs on them into its run's partial `dW` (fixed runs of jobs); the partials are
+/// summed in order at the end. Was one GEMM per tap over whole images, channels-first: both operands contiguous along
 /// the pixels (the reduction), which the GEMM crate reduces with its horizontal kernels
 /// (`Cout·Cin ≤ 256`) or packs by transposing, streamed from memory nine times (the DPT
 /// heads' 32→32 conv at 3 × 294×518: 178 ms, 16 GFLOP/s).
-pub(crate) fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5], kk: usize) -> Vec<f32> {
+pub(crate) fn weight_grad(x: &[f32], dy: &[f32], dims: [usize; 5], kk: usize) -> Vec<f32> {
+    let [n, cin, cout, h, w] = dims;
     let p = kk / 2;
     let wp = w + 2 * p;
-    let taps = kk * kk;
-    let size = taps * cout * cin;
+    let size = kk * kk * cout * cin;
     let band = super::conv::band_rows(n, h, cin, cout, wp, rayon::current_num_threads());
     let jobs: Vec<(usize, usize)> = (0..n).flat_map(|i| (0..h).step_by(band).map(move |y| (i, y))).collect();
-    let threads = super::buf::threads_for(jobs.len());
+    // The jobs in at most RUNS fixed runs, each summed into its own partial in job order, the
+    // partials then in run order: the result depends neither on which worker took which run nor
+    // on the worker count (a resumed training run must equal an uninterrupted one).
+    const RUNS: usize = 16;
+    let per = jobs.len().div_ceil(RUNS.min(jobs.len()).max(1)).max(1);
+    let runs = jobs.len().div_ceil(per);
+    let mut partial = vec![0f32; runs * size];
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut partial = vec![0f32; threads * size];
+    let dst = SendPtr(partial.as_mut_ptr());
     rayon::scope(|s| {
-        for dw in partial.chunks_mut(size) {
-            let (jobs, next) = (&jobs, &next);
+        for _ in 0..super::buf::threads_for(runs) {
+            let (jobs, next, dst) = (&jobs, &next, &dst);
             s.spawn(move |_| {
                 let mut xb = vec![0f32; (band + 2 * p) * wp * cin];
                 let mut dyb = vec![0f32; band * wp * cout];
                 loop {
-                    let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(&(img, y0)) = jobs.get(j) else { break };
-                    let rows = (y0 + band).min(h) - y0;
-                    let (xi, dyi) = (&x[img * cin * h * w..][..cin * h * w], &dy[img * cout * h * w..][..cout * h * w]);
-                    // Padding columns are never written: zero from the allocation on.
-                    for yy in 0..rows {
-                        channels_last_row(dyi, &mut dyb[yy * wp * cout..], cout, h, w, y0 + yy);
+                    let r = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if r >= runs {
+                        break;
                     }
-                    for ry in 0..rows + 2 * p {
-                        let dst = &mut xb[(ry * wp + p) * cin..][..w * cin];
-                        match (y0 + ry).checked_sub(p).filter(|&y| y < h) {
-                            Some(y) => channels_last_row(xi, dst, cin, h, w, y),
-                            None => dst.fill(0.0),
-                        }
-                    }
-                    let m = (rows - 1) * wp + w; // band pixels over the padded width
-                    for (t, dwt) in dw.chunks_mut(cout * cin).enumerate() {
-                        let shift = (t / kk) * wp + t % kk;
-                        // dW_t[Cout, Cin] += dY_band[Cout, m] · X_band_shifted[m, Cin]
-                        // SAFETY: `m` pixels from `shift` stay inside `xb` ((band + 2p)·wp
-                        // pixels, see conv.rs) and from 0 inside `dyb`.
-                        unsafe {
-                            gemm::gemm(
-                                cout,
-                                cin,
-                                m,
-                                dwt.as_mut_ptr(),
-                                1,
-                                cin as isize,
-                                true,
-                                dyb.as_ptr(),
-                                cout as isize,
-                                1,
-                                xb.as_ptr().add(shift * cin),
-                                1,
-                                cin as isize,
-                                1.0,
-                                1.0,
-                                false,
-                                false,
-                                false,
-                                gemm::Parallelism::None,
-                            );
-                        }
+                    // SAFETY: run r's partial lies inside `partial` and only this task writes it.
+                    let dw = unsafe { std::slice::from_raw_parts_mut(dst.0.add(r * size), size) };
+                    for &job in &jobs[r * per..((r + 1) * per).min(jobs.len())] {
+                        band_weight_grad(x, dy, dims, kk, band, job, (&mut xb, &mut dyb), dw);
                     }
                 }
             });
@@ -166,6 +136,66 @@ pub(crate) fn weight_grad(x: &[f32], dy: &[f32], [n, cin, cout, h, w]: [usize; 5
     }
     partial.truncate(size);
     partial
+}
+
+/// One job of `weight_grad`: rows `y0..y0 + band` of image `img` added into `dw`, through the
+/// worker's channels-last buffers `xb` (padded input rows) and `dyb` (the band of dY).
+#[allow(clippy::too_many_arguments)]
+fn band_weight_grad(
+    x: &[f32],
+    dy: &[f32],
+    [_, cin, cout, h, w]: [usize; 5],
+    kk: usize,
+    band: usize,
+    (img, y0): (usize, usize),
+    (xb, dyb): (&mut [f32], &mut [f32]),
+    dw: &mut [f32],
+) {
+    let p = kk / 2;
+    let wp = w + 2 * p;
+    let rows = (y0 + band).min(h) - y0;
+    let (xi, dyi) = (&x[img * cin * h * w..][..cin * h * w], &dy[img * cout * h * w..][..cout * h * w]);
+    // Padding columns are never written: zero from the allocation on.
+    for yy in 0..rows {
+        channels_last_row(dyi, &mut dyb[yy * wp * cout..], cout, h, w, y0 + yy);
+    }
+    for ry in 0..rows + 2 * p {
+        let dst = &mut xb[(ry * wp + p) * cin..][..w * cin];
+        match (y0 + ry).checked_sub(p).filter(|&y| y < h) {
+            Some(y) => channels_last_row(xi, dst, cin, h, w, y),
+            None => dst.fill(0.0),
+        }
+    }
+    let m = (rows - 1) * wp + w; // band pixels over the padded width
+    for (t, dwt) in dw.chunks_mut(cout * cin).enumerate() {
+        let shift = (t / kk) * wp + t % kk;
+        // dW_t[Cout, Cin] += dY_band[Cout, m] · X_band_shifted[m, Cin]
+        // SAFETY: `m` pixels from `shift` stay inside `xb` ((band + 2p)·wp pixels, see
+        // conv.rs) and from 0 inside `dyb`.
+        unsafe {
+            gemm::gemm(
+                cout,
+                cin,
+                m,
+                dwt.as_mut_ptr(),
+                1,
+                cin as isize,
+                true,
+                dyb.as_ptr(),
+                cout as isize,
+                1,
+                xb.as_ptr().add(shift * cin),
+                1,
+                cin as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    }
 }
 
 /// Row `y` of one image `[C][H][W]` into `dst` as `[W][C]`.
@@ -217,6 +247,24 @@ mod tests {
     use burn::nn::PaddingConfig2d;
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Distribution, Tolerance};
+
+    /// The weight gradient is the same bit for bit whatever the worker count (training runs
+    /// resume exactly), for a case of many bands.
+    #[test]
+    fn weight_gradient_does_not_depend_on_the_worker_count() {
+        let (n, cin, cout, h, w) = (2, 6, 5, 40, 300);
+        let x: Vec<f32> = (0..n * cin * h * w).map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.5).collect();
+        let dy: Vec<f32> = (0..n * cout * h * w).map(|i| ((i * 104_729) % 997) as f32 * 1e-3 - 0.5).collect();
+        let on = |t: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().expect("a pool");
+            pool.install(|| weight_grad(&x, &dy, [n, cin, cout, h, w], 3))
+        };
+        let one = on(1);
+        assert!(one.iter().any(|&v| v != 0.0));
+        for t in [2, 3, 5] {
+            assert!(on(t) == one, "{t} workers");
+        }
+    }
 
     #[test]
     fn gradients_match_burn_conv_for_3x3_and_1x1() {
