@@ -227,11 +227,10 @@ impl<B: Backend> DptHead<B> {
         let o = apply_pos_embed(bilinear(o, h * self.patch_size, w * self.patch_size, true), img_w, img_h);
         let o = conv2d(&sc.output_conv2_2, relu(conv2d(&sc.output_conv2_0, o)));
         let [_, ch, hh, ww] = o.dims();
-        // The activations on channels-first slabs (contiguous planes), then one permuting copy:
-        // on the channels-last view every elementwise op walked the pixels one stride apart.
-        let xyz = o.clone().narrow(1, 0, ch - 1);
+        let fmap = o.permute([0, 2, 3, 1]);
+        let xyz = fmap.clone().narrow(3, 0, ch - 1);
         let xyz = if self.inv_log { xyz.clone().sign() * (xyz.abs().exp() - 1.0) } else { xyz.exp() };
-        let conf = o.narrow(1, ch - 1, 1).exp() + 1.0;
-        (xyz.permute([0, 2, 3, 1]).reshape([b, s, hh, ww, ch - 1]), conf.reshape([b, s, hh, ww]))
+        let conf = fmap.narrow(3, ch - 1, 1).exp() + 1.0;
+        (xyz.reshape([b, s, hh, ww, ch - 1]), conf.reshape([b, s, hh, ww]))
     }
 }
