@@ -42,7 +42,7 @@ pub(crate) fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<
     let dev = q.device();
     let z = Dims::of(&q, &k, &v);
     let out = forward_kernel(&host_view(q), &host_view(k), &host_view(v), z, None);
-    Tensor::<B, 3>::from_data(TensorData::new(out, [z.b, z.n, z.h * z.dv]), &dev)
+    Tensor::<B, 3>::from_data(TensorData::new(out, [z.b, z.n, z.h * z.dv]), (&dev, burn::tensor::DType::F32))
 }
 
 /// Forward on host buffers (`q` `[B,H,N,D]`, `k` `[B,H,M,D]`, `v` `[B,H,M,Dv]`, contiguous);
@@ -157,7 +157,7 @@ pub(crate) fn forward_kernel(q: &[f32], k: &[f32], v: &[f32], z: Dims, lse: Opti
 
 /// In place `exp(x − max)`; returns (max, sum). Compiled for AVX-512 / AVX2 where the CPU has
 /// them (the loop vectorises), baseline otherwise.
-fn softmax_unnormalised(row: &mut [f32]) -> (f32, f32) {
+pub(crate) fn softmax_unnormalised(row: &mut [f32]) -> (f32, f32) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {

@@ -86,7 +86,7 @@ pub(crate) fn host_bilinear<B: Backend>(x: Tensor<B, 4>, oh: usize, ow: usize, a
     let dev = x.device();
     let p = Plan::new(dims, oh, ow, align_corners);
     let out = resize(&super::buf::host_view(x), &p);
-    Tensor::from_data(burn::tensor::TensorData::new(out, [dims[0], dims[1], oh, ow]), &dev)
+    Tensor::from_data(burn::tensor::TensorData::new(out, [dims[0], dims[1], oh, ow]), (&dev, burn::tensor::DType::F32))
 }
 
 #[derive(Debug)]

@@ -5,7 +5,7 @@
 
 use burn::backend::Flex;
 use burn::prelude::*;
-use burn::tensor::ops::FloatTensor;
+use burn::tensor::ops::{FloatTensor, FloatTensorOps};
 use burn::tensor::{TensorData, TensorPrimitive};
 
 pub(crate) struct SendPtr(pub(crate) *mut f32);
@@ -27,9 +27,10 @@ pub(crate) fn back<T: Backend, B: Backend, const D: usize>(t: Tensor<T, D>) -> T
     cast::<T, B, D>(t).unwrap_or_else(|_| unreachable!("T is B"))
 }
 
-/// Host buffers of a tensor (f32, logical order).
+/// Host buffers of a tensor (f32, logical order; another float dtype is converted: the bf16
+/// paths read their weights through it).
 pub(crate) fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
-    t.into_data().into_vec::<f32>().expect("f32 tensor (the dispatch checks the dtype)")
+    t.into_data().convert::<f32>().into_vec::<f32>().expect("a float tensor (the dispatch checks the dtype)")
 }
 
 pub(crate) fn threads_for(jobs: usize) -> usize {
@@ -48,10 +49,41 @@ impl HostView {
     pub(crate) fn of<const D: usize>(p: &FloatTensor<Flex>) -> Self {
         if p.layout().contiguous_offsets().is_some() && p.dtype() == burn::tensor::DType::F32 {
             HostView::Own(p.clone())
+        } else if let Some(v) = gather_rows::<f32>(p) {
+            HostView::Copy(v)
         } else {
             HostView::Copy(host_f32(Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(p.clone()))))
         }
     }
+}
+
+/// A non-contiguous view whose last axis is contiguous (a permuted or sliced activation, as
+/// attention's `v`) copied in logical order a row at a time; `None` for any other layout
+/// (contiguous ones are borrowed; the rest go through burn's element-wise iterator).
+pub(crate) fn gather_rows<E: burn::tensor::Element + bytemuck::Pod>(p: &FloatTensor<Flex>) -> Option<Vec<E>> {
+    let l = p.layout();
+    let (dims, strides) = (l.shape().to_vec(), l.strides());
+    let d = dims.len();
+    if p.dtype() != E::dtype()
+        || l.contiguous_offsets().is_some()
+        || d < 2
+        || strides[d - 1] != 1
+        || strides.iter().any(|&s| s < 0)
+    {
+        return None;
+    }
+    let (row, rows) = (dims[d - 1], dims[..d - 1].iter().product::<usize>());
+    let src = p.storage::<E>();
+    let mut out = Vec::with_capacity(rows * row);
+    for r in 0..rows {
+        let (mut rem, mut off) = (r, l.start_offset());
+        for a in (0..d - 1).rev() {
+            off += (rem % dims[a]) * strides[a] as usize;
+            rem /= dims[a];
+        }
+        out.extend_from_slice(&src[off..off + row]);
+    }
+    Some(out)
 }
 
 impl std::ops::Deref for HostView {
@@ -81,9 +113,10 @@ pub(crate) fn host_view<B: Backend, const D: usize>(t: Tensor<B, D>) -> HostView
     }
 }
 
-/// A Flex tensor primitive from a host buffer.
+/// A Flex tensor primitive from a host buffer (f32 whatever the default dtype: burn's `from_data`
+/// would convert to it, one element at a time).
 pub(crate) fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
-    Tensor::<Flex, D>::from_data(TensorData::new(v, shape), &Default::default()).into_primitive().tensor()
+    Flex::float_from_data(TensorData::new(v, shape), &Default::default())
 }
 
 /// Run `f(index, chunk)` over the `len`-float chunks of `out` on all cores (contiguous runs of

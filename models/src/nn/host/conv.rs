@@ -41,7 +41,7 @@ pub(crate) fn host_conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tens
     let wt = host_f32(weight.permute([2, 3, 0, 1]));
     let bias = conv.bias.as_ref().map(|b| host_f32(b.val()));
     let out = conv_kernel(&host_view(x), &wt, bias.as_deref(), [n, cin, cout, h, w], kk);
-    Tensor::from_data(TensorData::new(out, [n, cout, h, w]), &dev)
+    Tensor::from_data(TensorData::new(out, [n, cout, h, w]), (&dev, burn::tensor::DType::F32))
 }
 
 /// The host forward on buffers: `xs` `[N, Cin, H, W]`, `wt` per tap `[k·k][Cout][Cin]`,

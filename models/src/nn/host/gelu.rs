@@ -59,7 +59,7 @@ fn gelu_autodiff<const D: usize>(x: Tensor<AD, D>) -> Tensor<AD, D> {
     let mut y = xs.to_vec();
     let len = per_task(y.len());
     par_chunks(&mut y, len, |_, c| gelu_slice(c));
-    let out = Tensor::<Flex, D>::from_data(TensorData::new(y, dims), &Default::default()).into_primitive().tensor();
+    let out = super::buf::flex_tensor(y, dims);
     let out = match GeluBackward
         .prepare::<burn::backend::autodiff::checkpoint::strategy::NoCheckpointing>([xa.node.clone()])
         .compute_bound()
@@ -77,7 +77,7 @@ pub(crate) fn host_gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B
     let mut v = host_f32(x);
     let len = per_task(v.len());
     par_chunks(&mut v, len, |_, c| gelu_slice(c));
-    Tensor::from_data(TensorData::new(v, dims), &dev)
+    Tensor::from_data(TensorData::new(v, dims), (&dev, burn::tensor::DType::F32))
 }
 
 /// Elements per task: an even share of the cores, at least 4096.
@@ -87,7 +87,7 @@ fn per_task(n: usize) -> usize {
 
 /// `v[i] = gelu(v[i])`, compiled for AVX2 + FMA where the CPU has them (the crate's baseline is
 /// SSE2: four lanes), baseline otherwise.
-fn gelu_slice(v: &mut [f32]) {
+pub(crate) fn gelu_slice(v: &mut [f32]) {
     #[inline(always)]
     fn go(v: &mut [f32]) {
         v.iter_mut().for_each(|e| *e = gelu_f32(*e));

@@ -12,25 +12,34 @@
 //! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
 //! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`,
 //! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node), `bilinear` (resize, with its
-//! node).
+//! node), `bf16` (bf16 inference on Flex: the linear layers through `gemm_bf16`, the AVX-512
+//! BF16 GEMM, the other kernels on f32 copies).
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
 #[cfg(feature = "flex")]
 mod attention;
+#[cfg(all(feature = "flex", target_arch = "x86_64"))]
+mod attention_bf16;
 #[cfg(feature = "flex")]
 mod attention_grad;
+#[cfg(feature = "flex")]
+mod bf16;
 #[cfg(feature = "flex")]
 mod bilinear;
 #[cfg(feature = "flex")]
 mod buf;
 #[cfg(feature = "flex")]
 mod conv;
+#[cfg(all(feature = "flex", target_arch = "x86_64"))]
+mod conv_bf16;
 #[cfg(feature = "flex")]
 mod conv_grad;
 #[cfg(feature = "flex")]
 mod gelu;
+#[cfg(all(feature = "flex", target_arch = "x86_64"))]
+mod gemm_bf16;
 #[cfg(feature = "flex")]
 mod linear;
 #[cfg(feature = "flex")]
@@ -89,6 +98,10 @@ pub fn sdpa_forward<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4
     if is_flex::<B>() && all_f32(&[&q, &k, &v]) {
         return Ok(attention::host_sdpa(q, k, v));
     }
+    #[cfg(feature = "flex")]
+    if bf16::flex_bf16(&[&q, &k, &v]) {
+        return Ok(bf16::sdpa(q, k, v));
+    }
     Err((q, k, v))
 }
 
@@ -131,6 +144,15 @@ pub fn ln_rope2d<B: Backend>(
 ) -> Result<Tensor<B, 4>, Tensor<B, 3>> {
     #[cfg(feature = "flex")]
     if let Some(beta) = &ln.beta {
+        if bf16::flex_bf16(&[&y]) {
+            let rope = rope.map(|(c, s)| (bf16::to_f32(c.clone()), bf16::to_f32(s.clone())));
+            let rope = rope.as_ref().map(|(c, s)| (c, s));
+            let (g, b) = (bf16::to_f32(ln.gamma.val()), bf16::to_f32(beta.val()));
+            return match ln_rope2d::ln_rope2d_op(bf16::to_f32(y.clone()), heads, g, b, eps, rope) {
+                Ok(o) => Ok(bf16::to_bf16(o)),
+                Err(_) => Err(y),
+            };
+        }
         return ln_rope2d::ln_rope2d_op(y, heads, ln.gamma.val(), beta.val(), eps, rope);
     }
     let _ = (heads, ln, eps, rope);
@@ -150,8 +172,8 @@ pub fn layer_norm<B: Backend>(
 ) -> Result<Tensor<B, 2>, Tensor<B, 2>> {
     let [rows, c] = x.dims();
     #[cfg(feature = "flex")]
-    if let Some(beta) = &ln.beta {
-        return ln_rope2d::ln_rope2d_op(x.reshape([rows, 1, c]), 1, ln.gamma.val(), beta.val(), eps, None)
+    if ln.beta.is_some() {
+        return ln_rope2d(x.reshape([rows, 1, c]), 1, ln, eps, None)
             .map(|y| y.reshape([rows, c]))
             .map_err(|y| y.reshape([rows, c]));
     }
@@ -168,6 +190,10 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B, D>,
         }
         return gelu::try_gelu(x);
     }
+    #[cfg(feature = "flex")]
+    if bf16::flex_bf16(&[&x]) {
+        return Ok(bf16::gelu(x));
+    }
     Err(x)
 }
 
@@ -176,6 +202,19 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B, D>,
 pub fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> Option<f64> {
     #[cfg(feature = "flex")]
     return Some(buf::direct_gemm_gflops(m, k, n));
+    #[cfg(not(feature = "flex"))]
+    return {
+        let _ = (m, k, n);
+        None
+    };
+}
+
+/// GFLOP/s of the bf16 linear layer on Flex (`bf16::linear`: the AVX-512 BF16 GEMM where the
+/// CPU has it) for `[m, k]·[k, n]` (best of 7 after a warm-up), for `train bench --what
+/// gemm-bf16`; `None` without the `flex` feature.
+pub fn bf16_linear_gflops(m: usize, k: usize, n: usize) -> Option<f64> {
+    #[cfg(feature = "flex")]
+    return Some(bf16::linear_gflops(m, k, n));
     #[cfg(not(feature = "flex"))]
     return {
         let _ = (m, k, n);
@@ -197,10 +236,15 @@ pub fn linear<B: Backend>(
     #[cfg(feature = "flex")]
     {
         use buf::{back, cast};
-        let f32s = x.dtype() == burn::tensor::DType::F32
-            && w.dtype() == burn::tensor::DType::F32
-            && b.as_ref().is_none_or(|b| b.dtype() == burn::tensor::DType::F32);
-        if !f32s {
+        use burn::tensor::DType::{BF16, F32};
+        let all = |d| x.dtype() == d && w.dtype() == d && b.as_ref().is_none_or(|b| b.dtype() == d);
+        if is_flex::<B>() && all(BF16) {
+            let x = cast::<B, burn::backend::Flex, 2>(x).expect("B is Flex");
+            let w = cast::<B, burn::backend::Flex, 2>(w).expect("B is Flex");
+            let b = b.map(|b| cast::<B, burn::backend::Flex, 1>(b).expect("B is Flex"));
+            return Ok(back(bf16::linear(x, w, b)));
+        }
+        if !all(F32) {
             return Err((x, w, b));
         }
         let x = match cast::<B, burn::backend::Flex, 2>(x) {
@@ -285,6 +329,10 @@ pub fn bilinear<B: Backend>(
         }
         return bilinear::try_bilinear(x, out_h, out_w, align_corners);
     }
+    #[cfg(feature = "flex")]
+    if bf16::flex_bf16(&[&x]) {
+        return Ok(bf16::via_f32(x, |x| bilinear::host_bilinear(x, out_h, out_w, align_corners)));
+    }
     let _ = (out_h, out_w, align_corners);
     Err(x)
 }
@@ -298,6 +346,11 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Result<Tensor<B,
             return Ok(conv::host_conv2d(conv, x));
         }
         return conv_grad::try_conv2d(conv, x);
+    }
+    // bf16 weights are read through `host_f32`, which converts.
+    #[cfg(feature = "flex")]
+    if bf16::flex_bf16(&[&x]) && conv::supported(conv) {
+        return Ok(bf16::conv2d(conv, x));
     }
     let _ = conv;
     Err(x)
