@@ -18,6 +18,8 @@ SIZES = {
     # embed_dim, depth, heads, DINO variant, camera-head heads, DPT features, out_channels, layer idx
     "tiny": (64, 2, 4, None, 4, 16, [8, 16, 32, 32], [0, 0, 1, 1]),
     "mid": (384, 12, 6, "dinov2_vits14_reg", 6, 64, [48, 96, 192, 384], [2, 5, 8, 11]),
+    # VGGT-1B as released (track head left out, as in ours)
+    "1b": (1024, 24, 16, "dinov2_vitl14_reg", 16, 256, [256, 512, 1024, 1024], [4, 11, 17, 23]),
 }
 
 
@@ -53,19 +55,30 @@ def main():
     ap.add_argument("--w", type=int, default=518)
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--dtype", default="f32", choices=["f32", "bf16", "autocast-bf16"],
+                    help="bf16: weights and input in bf16 (as our bf16 default dtype), under autocast so that "
+                    "upstream's f32 positional embeddings in the DPT heads meet bf16 convolutions; "
+                    "autocast-bf16: f32 weights under torch.autocast('cpu', bfloat16), as upstream's demo runs on GPU")
+    ap.add_argument("--fwd-only", action="store_true", help="time the forward only (fwd_bwd_ms is null)")
     a = ap.parse_args()
     sys.path.insert(0, a.repo)
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     m = build(a.bench)
     x = torch.rand(1, a.views, 3, a.h, a.w)
-    with torch.no_grad():
+    if a.dtype == "bf16":
+        m, x = m.to(torch.bfloat16), x.to(torch.bfloat16)
+    cast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.dtype != "f32")
+    with torch.no_grad(), cast:
         m.eval()
         forward(m, x)
         t = []
         for _ in range(a.reps):
             t0 = time.perf_counter(); forward(m, x); t.append(time.perf_counter() - t0)
         fwd = 1e3 * sorted(t)[len(t) // 2]
+    if a.fwd_only:
+        print(json.dumps(dict(config=a.bench, dtype=a.dtype, torch=torch.__version__, fwd_ms=fwd, fwd_bwd_ms=None)), flush=True)
+        return
     m.train()
     t = []
     for _ in range(max(1, a.reps - 1) + 1):

@@ -90,7 +90,8 @@ enum Cmd {
         /// Unproject with the episode's calibrated intrinsics instead of the predicted ones.
         #[arg(long)]
         known_intrinsics: bool,
-        /// bf16 weights and activations (backends that support bf16; on flex it is slower than f32).
+        /// bf16 weights and activations (backends that support bf16; on flex with AVX-512 BF16 about
+        /// 1.5× faster than f32 for vggt_1b, without it slower than f32).
         #[arg(long)]
         bf16: bool,
     },

@@ -144,13 +144,13 @@ fn matrixmultiply_gflops((m, k, n): (usize, usize, usize)) -> f64 {
     2.0 * (m * k * n) as f64 / best / 1e9
 }
 
-fn torch_gflops(py: &str) -> Result<Vec<f64>> {
+fn torch_gflops(py: &str, dtype: &str) -> Result<Vec<f64>> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_gemm.py");
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).to_string();
     let shapes: Vec<String> = SHAPES.iter().map(|(m, k, n)| format!("{m}x{k}x{n}")).collect();
     let out = std::process::Command::new(py)
         .arg(&script)
-        .args(["--threads", &threads])
+        .args(["--threads", &threads, "--dtype", dtype])
         .args(&shapes)
         .output()
         .with_context(|| format!("running {py} {}", script.display()))?;
@@ -170,7 +170,7 @@ fn torch_gflops(py: &str) -> Result<Vec<f64>> {
 pub fn table<B: Backend>(dev: &B::Device, name: &str, torch: Option<&str>) -> Result<()> {
     let peak = fp32_peak_gflops();
     println!("FP32 FMA peak, measured on all cores: {peak:.1} GFLOP/s\n");
-    let t = torch.map(torch_gflops).transpose()?;
+    let t = torch.map(|py| torch_gflops(py, "f32")).transpose()?;
     let extra = if t.is_some() { " PyTorch GFLOP/s (best) | PyTorch % of peak |" } else { "" };
     println!(
         "| backend | m × k × n | matmul GFLOP/s (best) | median | % of peak | layers' linear GFLOP/s (best) | median | \
@@ -192,6 +192,26 @@ pub fn table<B: Backend>(dev: &B::Device, name: &str, torch: Option<&str>) -> Re
             pct(g),
             pct(l)
         );
+    }
+    println!();
+    Ok(())
+}
+
+/// The table of `--what gemm-bf16`: the bf16 linear layer on Flex (the AVX-512 BF16 GEMM where
+/// the CPU has it, else f32 on converted copies) beside PyTorch's bf16 matmul.
+pub fn table_bf16(torch: Option<&str>) -> Result<()> {
+    let t = torch.map(|py| torch_gflops(py, "bf16")).transpose()?;
+    println!(
+        "| m × k × n | flex bf16 linear GFLOP/s (best) | PyTorch bf16 matmul GFLOP/s (best) | flex time / PyTorch time |"
+    );
+    println!("|---|---|---|---|");
+    for (i, &(m, k, n)) in SHAPES.iter().enumerate() {
+        let g = models::nn::host::bf16_linear_gflops(m, k, n).map_or("–".into(), |g| format!("{g:.1}"));
+        let (tg, r) = t.as_ref().map_or(("–".into(), "–".into()), |t| {
+            let ours = models::nn::host::bf16_linear_gflops(m, k, n).unwrap_or(f64::NAN);
+            (format!("{:.1}", t[i]), format!("{:.2}", t[i] / ours))
+        });
+        println!("| {m} × {k} × {n} | {g} | {tg} | {r} |");
     }
     println!();
     Ok(())

@@ -35,6 +35,9 @@ pub(crate) fn run_bench(
         }
         println!();
     }
+    if what.contains(&"gemm-bf16") {
+        crate::bench_peak::table_bf16(torch)?;
+    }
     if what.contains(&"gemm") {
         crate::bench_peak::table::<Inner>(&device::<Inner>(), NAME, torch)?;
     }
@@ -69,10 +72,10 @@ pub(crate) fn run_bench(
         bench_recon_step(torch, only.strip_prefix(':'))?;
     }
     if what.contains(&"vggt-1b-f32") {
-        bench_vggt_1b(false)?;
+        bench_vggt_1b(false, torch.zip(upstream_vggt))?;
     }
     if what.contains(&"vggt-1b-bf16") {
-        bench_vggt_1b(true)?;
+        bench_vggt_1b(true, torch.zip(upstream_vggt))?;
     }
     if what.contains(&"vggt-parts") {
         let dev = device::<Inner>();
@@ -369,8 +372,27 @@ fn print_step_phases(rows: &[(&str, Vec<f64>, Option<serde_json::Value>)]) {
     println!();
 }
 
-/// Peak memory of one `vggt_1b()` forward on 3 × 294×518 (random weights), f32 or bf16.
-fn bench_vggt_1b(bf16: bool) -> Result<()> {
+/// Upstream's VGGT-1B forward (`scripts/upstream_vggt.py --bench 1b`) in seconds, f32 or bf16
+/// (weights and input in bf16), after a warm-up forward.
+fn upstream_1b_secs(python: &str, repo: &str, bf16: bool) -> Result<f64> {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/upstream_vggt.py");
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).to_string();
+    let dtype = if bf16 { "bf16" } else { "f32" };
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["--repo", repo, "--bench", "1b", "--dtype", dtype, "--fwd-only", "--reps", "1", "--threads", &threads])
+        .output()
+        .with_context(|| format!("running {python} {}", script.display()))?;
+    anyhow::ensure!(out.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
+    let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+    let j: serde_json::Value =
+        serde_json::from_str(&line).with_context(|| format!("upstream_vggt printed {line:?}"))?;
+    j["fwd_ms"].as_f64().map(|ms| ms / 1e3).with_context(|| format!("upstream_vggt printed no fwd_ms: {line}"))
+}
+
+/// Peak memory and time of `vggt_1b()` forwards on 3 × 294×518 (random weights), f32 or bf16,
+/// with upstream's PyTorch model beside it when given `(python, checkout)`.
+fn bench_vggt_1b(bf16: bool, upstream: Option<(&str, &str)>) -> Result<()> {
     use models::backend::{Inner, NAME, device};
     let dev = device::<Inner>();
     if bf16 {
@@ -385,15 +407,29 @@ fn bench_vggt_1b(bf16: bool) -> Result<()> {
         &dev,
     );
     let param_mib = (burn::module::Module::num_params(&m) * if bf16 { 2 } else { 4 }) as f64 / (1024.0 * 1024.0);
-    let t0 = std::time::Instant::now();
-    let _ = m.forward(x).depth.map(|d| d.into_data());
-    println!("| backend | model | dtype | views × H×W | parameters MiB | forward peak RSS MiB | forward s |");
-    println!("|---|---|---|---|---|---|---|");
+    // Two forwards, as `scripts/upstream_vggt.py` times PyTorch's after a warm-up one; the peak
+    // RSS covers both.
+    let mut secs = [0.0; 2];
+    for s in &mut secs {
+        let t0 = std::time::Instant::now();
+        let _ = m.forward(x.clone()).depth.map(|d| d.into_data());
+        *s = t0.elapsed().as_secs_f64();
+    }
+    let peak = bench::peak_rss_mib();
+    drop(m);
+    let torch = upstream.map(|(py, repo)| upstream_1b_secs(py, repo, bf16)).transpose()?;
+    let (ts, ratio) =
+        torch.map_or(("–".into(), "–".into()), |t| (format!("{t:.1}"), format!("{:.2}", secs[1] / t)));
     println!(
-        "| {NAME} | vggt_1b | {} | 3 × 294×518 | {param_mib:.0} | {:.0} | {:.1} |\n",
+        "| backend | model | dtype | views × H×W | parameters MiB | forward peak RSS MiB | first forward s | \
+         second forward s | upstream PyTorch second forward s | ratio |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "| {NAME} | vggt_1b | {} | 3 × 294×518 | {param_mib:.0} | {peak:.0} | {:.1} | {:.1} | {ts} | {ratio} |\n",
         if bf16 { "bf16" } else { "f32" },
-        bench::peak_rss_mib(),
-        t0.elapsed().as_secs_f64()
+        secs[0],
+        secs[1]
     );
     Ok(())
 }
