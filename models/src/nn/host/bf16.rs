@@ -200,14 +200,9 @@ pub(crate) fn linear_gflops(m: usize, k: usize, n: usize) -> f64 {
     };
     let (x, w) = (make(m, k), make(k, n));
     let b = Tensor::<Flex, 1>::zeros([n], (&dev, DType::BF16));
-    let run = || {
-        let t = std::time::Instant::now();
+    super::buf::gemm_gflops_best_of_7((m, k, n), || {
         std::hint::black_box(linear(x.clone(), w.clone(), Some(b.clone())));
-        t.elapsed().as_secs_f64()
-    };
-    run();
-    let best = (0..7).map(|_| run()).fold(f64::INFINITY, f64::min);
-    2.0 * (m * k * n) as f64 / best / 1e9
+    })
 }
 
 #[cfg(test)]

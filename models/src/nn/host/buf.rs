@@ -143,8 +143,7 @@ pub(crate) fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> f64 {
     let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.1 - 0.6).collect();
     let b: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
     let mut c = vec![0f32; m * n];
-    let mut run = || {
-        let t = std::time::Instant::now();
+    gemm_gflops_best_of_7((m, k, n), || {
         // SAFETY: a is m×k, b is k×n and c is m×n, all row-major and alive for the call.
         unsafe {
             gemm::gemm(
@@ -170,10 +169,19 @@ pub(crate) fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> f64 {
             )
         };
         std::hint::black_box(&c);
+    })
+}
+
+/// GFLOP/s of an `[m, k]·[k, n]` product computed by `run`: the best of 7 timed calls after a
+/// warm-up one.
+pub(crate) fn gemm_gflops_best_of_7((m, k, n): (usize, usize, usize), mut run: impl FnMut()) -> f64 {
+    let mut timed = || {
+        let t = std::time::Instant::now();
+        run();
         t.elapsed().as_secs_f64()
     };
-    run();
-    let best = (0..7).map(|_| run()).fold(f64::INFINITY, f64::min);
+    timed();
+    let best = (0..7).map(|_| timed()).fold(f64::INFINITY, f64::min);
     2.0 * (m * k * n) as f64 / best / 1e9
 }
 
