@@ -1,9 +1,10 @@
-//! bf16 on Flex (inference, no autodiff): the linear layers through the AVX-512 BF16 GEMM
-//! (`gemm_bf16`), every other host kernel on f32 copies of its bf16 inputs with the result
-//! rounded back to bf16 (their loops are f32-only; the copies are one pass over memory, small
-//! beside the GEMMs). Before this, a bf16 model on Flex ran burn's own bf16 ops, which convert
-//! to f32 inside each op without the host kernels, and was 2.6× slower than f32
-//! (docs/benchmarks.md, 2026-12-24).
+//! bf16 on Flex (inference, no autodiff): the linear layers, attention and 3×3/1×1
+//! convolutions through the AVX-512 BF16 GEMM (`gemm_bf16`, `attention_bf16`, `conv_bf16`)
+//! where the CPU has it; every other host kernel (and those three without it) on f32 copies of
+//! its bf16 inputs with the result rounded back to bf16 (their loops are f32-only; the copies
+//! are one pass over memory, small beside the GEMMs). Before this, a bf16 model on Flex ran
+//! burn's own bf16 ops, which convert to f32 inside each op without the host kernels, and was
+//! 2.6× slower than f32 (docs/benchmarks.md, 2026-12-24).
 
 use burn::backend::Flex;
 use burn::prelude::*;
