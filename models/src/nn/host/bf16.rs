@@ -6,9 +6,10 @@
 //! burn's own bf16 ops, which convert to f32 inside each op without the host kernels, and was
 //! 2.6× slower than f32 (docs/benchmarks.md, 2026-12-24).
 
+use super::buf::View;
 use burn::backend::Flex;
 use burn::prelude::*;
-use burn::tensor::ops::{FloatTensor, FloatTensorOps};
+use burn::tensor::ops::FloatTensorOps;
 use burn::tensor::{DType, FloatDType, TensorData, TensorPrimitive, bf16};
 use rayon::prelude::*;
 
@@ -40,7 +41,7 @@ pub(crate) fn to_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Tensor<B, D
         Err(t) => return t.cast(FloatDType::F32),
     };
     let dims = t.dims();
-    let src = Bf16View::of(t);
+    let src = view(t);
     let mut out = vec![0f32; src.len()];
     let per = per_task(out.len());
     out.par_chunks_mut(per).zip(src.par_chunks(per)).for_each(|(o, s)| widen(s, o));
@@ -91,7 +92,7 @@ fn narrow(src: &[f32], dst: &mut [bf16]) {
 pub(crate) fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     let x = super::buf::cast::<B, Flex, D>(x).expect("the dispatch checks B is Flex");
     let dims = x.dims();
-    let src = Bf16View::of(x);
+    let src = view(x);
     let mut out = vec![bf16::ZERO; src.len()];
     out.par_chunks_mut(4096).zip(src.par_chunks(4096)).for_each(|(o, s)| {
         let mut f = [0f32; 4096];
@@ -103,42 +104,9 @@ pub(crate) fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> 
     super::buf::back(bf16_tensor(out, dims))
 }
 
-/// The elements of a bf16 Flex tensor in logical order: its own storage when contiguous, else
-/// a copy.
-enum Bf16View {
-    Own(FloatTensor<Flex>),
-    Copy(Vec<bf16>),
-}
-
-impl Bf16View {
-    fn of<const D: usize>(t: Tensor<Flex, D>) -> Self {
-        let p = t.into_primitive().tensor();
-        if let Some(v) = super::buf::gather_rows::<bf16>(&p) {
-            return Bf16View::Copy(v);
-        }
-        match p.layout().contiguous_offsets() {
-            Some(_) => Bf16View::Own(p),
-            None => Bf16View::Copy(
-                Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(p))
-                    .into_data()
-                    .into_vec::<bf16>()
-                    .expect("a bf16 tensor (the dispatch checks the dtype)"),
-            ),
-        }
-    }
-}
-
-impl std::ops::Deref for Bf16View {
-    type Target = [bf16];
-    fn deref(&self) -> &[bf16] {
-        match self {
-            Bf16View::Own(p) => {
-                let (a, b) = p.layout().contiguous_offsets().expect("checked contiguous in Bf16View::of");
-                &p.storage::<bf16>()[a..b]
-            }
-            Bf16View::Copy(v) => v,
-        }
-    }
+/// The elements of a bf16 Flex tensor in logical order (its storage when contiguous).
+fn view<const D: usize>(t: Tensor<Flex, D>) -> View<bf16> {
+    View::of::<D>(&t.into_primitive().tensor())
 }
 
 /// `x·w + b` with bf16 `x` `[m, k]`, `w` `[k, n]`, `b` `[n]` on Flex: the AVX-512 BF16 GEMM
@@ -148,8 +116,7 @@ pub(crate) fn linear(x: Tensor<Flex, 2>, w: Tensor<Flex, 2>, b: Option<Tensor<Fl
     #[cfg(target_arch = "x86_64")]
     if super::gemm_bf16::available() && k.is_multiple_of(2) {
         let bias = b.map(|b| b.cast(FloatDType::F32).into_data().into_vec::<f32>().expect("f32 bias"));
-        let y = super::gemm_bf16::linear(&Bf16View::of(x), &Bf16View::of(w), bias.as_deref(), (m, k, n))
-            .expect("available and k even");
+        let y = super::gemm_bf16::linear(&view(x), &view(w), bias.as_deref(), (m, k, n)).expect("available and k even");
         return bf16_tensor(y, [m, n]);
     }
     to_bf16(super::linear::linear_flex(to_f32(x), to_f32(w), b.map(to_f32)))
@@ -162,8 +129,7 @@ pub(crate) fn sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>
     #[cfg(target_arch = "x86_64")]
     if super::gemm_bf16::available() && q.dims()[3].is_multiple_of(2) {
         let z = super::attention::Dims::of(&q, &k, &v);
-        let view =
-            |t: Tensor<B, 4>| Bf16View::of(super::buf::cast::<B, Flex, 4>(t).expect("the dispatch checks B is Flex"));
+        let view = |t: Tensor<B, 4>| view(super::buf::cast::<B, Flex, 4>(t).expect("the dispatch checks B is Flex"));
         let (qv, kv, vv) = (view(q), view(k), view(v));
         let y = super::attention_bf16::sdpa(&qv, &kv, &vv, z).expect("available and D even");
         return super::buf::back(bf16_tensor(y, [z.b, z.n, z.h * z.dv]));
@@ -181,10 +147,9 @@ pub(crate) fn conv2d<B: Backend>(conv: &burn::nn::conv::Conv2d<B>, x: Tensor<B, 
         let (cout, kk) = (weight.dims()[0], weight.dims()[2]);
         let flex = |t| super::buf::cast::<B, Flex, 4>(t).expect("the dispatch checks B is Flex");
         // Per tap [Cin, Cout], taps outermost.
-        let wt = Bf16View::of(flex(to_bf16(weight.permute([2, 3, 1, 0]))));
+        let wt = view(flex(to_bf16(weight.permute([2, 3, 1, 0]))));
         let bias = conv.bias.as_ref().map(|b| super::buf::host_f32(b.val()));
-        if let Some(y) =
-            super::conv_bf16::conv(&Bf16View::of(flex(x.clone())), &wt, bias.as_deref(), [n, cin, cout, h, w], kk)
+        if let Some(y) = super::conv_bf16::conv(&view(flex(x.clone())), &wt, bias.as_deref(), [n, cin, cout, h, w], kk)
         {
             return super::buf::back(bf16_tensor(y, [n, cout, h, w]));
         }

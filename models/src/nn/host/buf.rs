@@ -37,22 +37,29 @@ pub(crate) fn threads_for(jobs: usize) -> usize {
     rayon::current_num_threads().min(jobs.max(1))
 }
 
-/// A read-only f32 view of a Flex tensor: its own storage when the layout is contiguous (no
-/// copy: `into_data` copies every buffer into a fresh allocation, 5–8 % of a small recon step),
-/// else a copy in logical order. Derefs to the elements, in logical order.
-pub(crate) enum HostView {
+/// A read-only view of a Flex tensor's elements as `E` (f32 or bf16): its own storage when the
+/// layout is contiguous and of that dtype (no copy: `into_data` copies every buffer into a fresh
+/// allocation, 5–8 % of a small recon step), else a copy in logical order (converted from
+/// another float dtype). Derefs to the elements, in logical order.
+pub(crate) enum View<E> {
     Own(FloatTensor<Flex>),
-    Copy(Vec<f32>),
+    Copy(Vec<E>),
 }
 
-impl HostView {
+/// The f32 view every f32 kernel reads.
+pub(crate) type HostView = View<f32>;
+
+impl<E: burn::tensor::Element + bytemuck::Pod> View<E> {
     pub(crate) fn of<const D: usize>(p: &FloatTensor<Flex>) -> Self {
-        if p.layout().contiguous_offsets().is_some() && p.dtype() == burn::tensor::DType::F32 {
-            HostView::Own(p.clone())
-        } else if let Some(v) = gather_rows::<f32>(p) {
-            HostView::Copy(v)
+        if p.layout().contiguous_offsets().is_some() && p.dtype() == E::dtype() {
+            View::Own(p.clone())
+        } else if let Some(v) = gather_rows::<E>(p) {
+            View::Copy(v)
         } else {
-            HostView::Copy(host_f32(Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(p.clone()))))
+            let t = Tensor::<Flex, D>::from_primitive(TensorPrimitive::Float(p.clone()));
+            View::Copy(
+                t.into_data().convert::<E>().into_vec::<E>().expect("a float tensor (the dispatch checks the dtype)"),
+            )
         }
     }
 }
@@ -86,22 +93,22 @@ pub(crate) fn gather_rows<E: burn::tensor::Element + bytemuck::Pod>(p: &FloatTen
     Some(out)
 }
 
-impl std::ops::Deref for HostView {
-    type Target = [f32];
-    fn deref(&self) -> &[f32] {
+impl<E: burn::tensor::Element + bytemuck::Pod> std::ops::Deref for View<E> {
+    type Target = [E];
+    fn deref(&self) -> &[E] {
         match self {
-            HostView::Own(p) => {
-                let (a, b) = p.layout().contiguous_offsets().expect("checked contiguous in HostView::of");
-                &p.storage::<f32>()[a..b]
+            View::Own(p) => {
+                let (a, b) = p.layout().contiguous_offsets().expect("checked contiguous in View::of");
+                &p.storage::<E>()[a..b]
             }
-            HostView::Copy(v) => v,
+            View::Copy(v) => v,
         }
     }
 }
 
-impl std::fmt::Debug for HostView {
+impl<E: burn::tensor::Element + bytemuck::Pod> std::fmt::Debug for View<E> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "HostView({} f32)", self.len())
+        write!(f, "View({} {:?})", self.len(), E::dtype())
     }
 }
 
