@@ -12,8 +12,9 @@
 //! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
 //! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`,
 //! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node), `bilinear` (resize, with its
-//! node), `bf16` (bf16 inference on Flex: the linear layers through `gemm_bf16`, the AVX-512
-//! BF16 GEMM, the other kernels on f32 copies).
+//! node), `bf16` (bf16 inference on Flex: the linear layers, attention and convolutions through
+//! the AVX-512 BF16 GEMM `gemm_bf16` ← `attention_bf16`, `conv_bf16`; the other kernels on f32
+//! copies).
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -227,7 +228,7 @@ pub type LinearInputs<B> = (Tensor<B, 2>, Tensor<B, 2>, Option<Tensor<B, 1>>);
 
 /// `x·w + b` for `x` `[rows, in]`, `w` `[in, out]`, `b` `[out]` on Flex or `Autodiff<Flex>`
 /// (f32): the GEMM crate on the tensors' storage, without flex's copy of every matmul output
-/// (`linear.rs`); under autodiff one node with the host backward.
+/// (`linear.rs`); under autodiff one node with the host backward. bf16 on Flex: `bf16::linear`.
 pub fn linear<B: Backend>(
     x: Tensor<B, 2>,
     w: Tensor<B, 2>,
@@ -238,20 +239,16 @@ pub fn linear<B: Backend>(
         use buf::{back, cast};
         use burn::tensor::DType::{BF16, F32};
         let all = |d| x.dtype() == d && w.dtype() == d && b.as_ref().is_none_or(|b| b.dtype() == d);
-        if is_flex::<B>() && all(BF16) {
-            let x = cast::<B, burn::backend::Flex, 2>(x).expect("B is Flex");
-            let w = cast::<B, burn::backend::Flex, 2>(w).expect("B is Flex");
-            let b = b.map(|b| cast::<B, burn::backend::Flex, 1>(b).expect("B is Flex"));
-            return Ok(back(bf16::linear(x, w, b)));
-        }
-        if !all(F32) {
+        // bf16 only on plain Flex (inference); f32 on Flex and Autodiff<Flex>.
+        let (bf16s, f32s) = (is_flex::<B>() && all(BF16), all(F32));
+        if !bf16s && !f32s {
             return Err((x, w, b));
         }
         let x = match cast::<B, burn::backend::Flex, 2>(x) {
             Ok(x) => {
                 let w = cast::<B, burn::backend::Flex, 2>(w).expect("B is Flex");
                 let b = b.map(|b| cast::<B, burn::backend::Flex, 1>(b).expect("B is Flex"));
-                return Ok(back(linear::linear_flex(x, w, b)));
+                return Ok(back(if bf16s { bf16::linear(x, w, b) } else { linear::linear_flex(x, w, b) }));
             }
             Err(x) => x,
         };
@@ -347,7 +344,6 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Result<Tensor<B,
         }
         return conv_grad::try_conv2d(conv, x);
     }
-    // bf16 weights are read through `host_f32`, which converts.
     #[cfg(feature = "flex")]
     if bf16::flex_bf16(&[&x]) && conv::supported(conv) {
         return Ok(bf16::conv2d(conv, x));
