@@ -56,9 +56,14 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     super::host::gelu(x).unwrap_or_else(burn_gelu)
 }
 
-/// `conv.forward(x)`, on the host kernels where they apply.
+/// `conv.forward(x)`, on the host kernels (or libtorch's op on tch) where they apply.
 pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     super::host::conv2d(conv, x).unwrap_or_else(|x| conv.forward(x))
+}
+
+/// `conv.forward(x)` for a transposed convolution, libtorch's op on tch.
+pub fn conv_transpose2d<B: Backend>(conv: &burn::nn::conv::ConvTranspose2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
+    super::host::conv_transpose2d(conv, x).unwrap_or_else(|x| conv.forward(x))
 }
 
 #[cfg(test)]

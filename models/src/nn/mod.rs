@@ -10,7 +10,7 @@ pub mod resize;
 pub mod rope2d;
 pub mod staged;
 #[cfg(feature = "tch")]
-mod tch_sdpa;
+pub(crate) mod tch;
 
 pub use attention::{Attention, AttentionConfig};
 pub use block::{Block, BlockConfig, LayerScale};

@@ -77,7 +77,9 @@ impl<B: Backend> CameraHead<B> {
     /// tokens: the last aggregator layer `[B, S, P, 2C]` → one activated `[B, S, 9]` per iteration.
     pub fn forward(&self, tokens: Tensor<B, 4>) -> Vec<Tensor<B, 3>> {
         let [b, s, _, c] = tokens.dims();
-        let t = self.token_norm.forward(tokens.narrow(2, 0, 1).reshape([b, s, c]));
+        let t = crate::nn::fast::layer_norm(&self.token_norm, 1e-5, tokens.narrow(2, 0, 1).reshape([b, s, c]));
+        // The same normalised tokens every iteration (upstream recomputes them each time).
+        let nt = plain_layer_norm(t.clone(), 1e-6);
         let mut pred: Option<Tensor<B, 3>> = None;
         let mut out = vec![];
         for _ in 0..self.num_iterations {
@@ -86,14 +88,16 @@ impl<B: Backend> CameraHead<B> {
                 Some(p) => linear(&self.embed_pose, p.clone().detach()),
             };
             let m = linear(&self.pose_ln_modulation, silu(inp));
-            let shift = m.clone().narrow(2, 0, c);
-            let scale = m.clone().narrow(2, c, c);
-            let gate = m.narrow(2, 2 * c, c);
-            let mut h = gate * (plain_layer_norm(t.clone(), 1e-6) * (scale + 1.0) + shift) + t.clone();
+            let mut h = crate::nn::host::gated_modulate(nt.clone(), m, t.clone()).unwrap_or_else(|(nt, m, t)| {
+                let shift = m.clone().narrow(2, 0, c);
+                let scale = m.clone().narrow(2, c, c);
+                let gate = m.narrow(2, 2 * c, c);
+                gate * (nt * (scale + 1.0) + shift) + t
+            });
             for blk in &self.trunk {
                 h = blk.forward(h);
             }
-            let delta = self.pose_branch.forward(self.trunk_norm.forward(h));
+            let delta = self.pose_branch.forward(crate::nn::fast::layer_norm(&self.trunk_norm, 1e-5, h));
             let p = match pred {
                 None => delta,
                 Some(p) => p + delta,

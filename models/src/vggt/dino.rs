@@ -96,7 +96,7 @@ impl<B: Backend> Dino<B> {
     pub fn forward_with(&self, images: Tensor<B, 4>, blocks: &mut dyn crate::nn::staged::Runner<B>) -> DinoOut<B> {
         let [n, _, hh, ww] = images.dims();
         let (h, w) = (hh / self.patch_size, ww / self.patch_size);
-        let x = self.patch_embed.proj.forward(images);
+        let x = crate::nn::fast::conv2d(&self.patch_embed.proj, images);
         let c = x.dims()[1];
         let x = x.reshape([n, c, h * w]).swap_dims(1, 2);
         let cls = self.cls_token.val().expand([n, 1, c]);

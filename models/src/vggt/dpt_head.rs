@@ -207,8 +207,8 @@ impl<B: Backend> DptHead<B> {
             let x = crate::nn::fast::layer_norm(&self.norm, NORM_EPS, x).swap_dims(1, 2).reshape([b * s, c, h, w]);
             let x = apply_pos_embed(conv2d(&self.projects[i], x), img_w, img_h);
             levels.push(match i {
-                0 => self.resize_layers.l0.forward(x),
-                1 => self.resize_layers.l1.forward(x),
+                0 => crate::nn::fast::conv_transpose2d(&self.resize_layers.l0, x),
+                1 => crate::nn::fast::conv_transpose2d(&self.resize_layers.l1, x),
                 2 => x,
                 _ => conv2d(&self.resize_layers.l3, x),
             });

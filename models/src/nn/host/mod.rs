@@ -107,7 +107,7 @@ pub fn sdpa_forward<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4
 }
 
 /// Attention on `Autodiff<Flex>` with its own block-wise backward, or on `Autodiff<LibTorch>`
-/// with libtorch's (`nn::tch_sdpa`); same layout as `sdpa_forward`.
+/// with libtorch's (`nn::tch`); same layout as `sdpa_forward`.
 pub fn sdpa_autodiff<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Result<Tensor<B, 3>, Qkv<B>> {
     #[cfg(feature = "flex")]
     let (q, k, v) = match all_f32(&[&q, &k, &v]) {
@@ -118,7 +118,7 @@ pub fn sdpa_autodiff<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 
         false => (q, k, v),
     };
     #[cfg(feature = "tch")]
-    let (q, k, v) = match super::tch_sdpa::try_sdpa(q, k, v) {
+    let (q, k, v) = match super::tch::try_sdpa(q, k, v) {
         Ok(o) => return Ok(o),
         Err(t) => t,
     };
@@ -156,8 +156,13 @@ pub fn ln_rope2d<B: Backend>(
         }
         return ln_rope2d::ln_rope2d_op(y, heads, ln.gamma.val(), beta.val(), eps, rope);
     }
-    let _ = (heads, ln, eps, rope);
-    Err(y)
+    #[cfg(feature = "tch")]
+    return super::tch::ops::ln_rope2d(y, heads, ln, eps, rope);
+    #[cfg(not(feature = "tch"))]
+    {
+        let _ = (heads, ln, eps, rope);
+        Err(y)
+    }
 }
 
 /// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine (it must have a bias; `eps`
@@ -171,15 +176,20 @@ pub fn layer_norm<B: Backend>(
     ln: &burn::nn::LayerNorm<B>,
     eps: f32,
 ) -> Result<Tensor<B, 2>, Tensor<B, 2>> {
-    let [rows, c] = x.dims();
     #[cfg(feature = "flex")]
     if ln.beta.is_some() {
+        let [rows, c] = x.dims();
         return ln_rope2d(x.reshape([rows, 1, c]), 1, ln, eps, None)
             .map(|y| y.reshape([rows, c]))
             .map_err(|y| y.reshape([rows, c]));
     }
-    let _ = (ln, eps, rows, c);
-    Err(x)
+    #[cfg(feature = "tch")]
+    return super::tch::ops::layer_norm(x, ln, eps);
+    #[cfg(not(feature = "tch"))]
+    {
+        let _ = (ln, eps);
+        Err(x)
+    }
 }
 
 /// Exact GELU on Flex (all cores) or `Autodiff<Flex>` (with its host backward).
@@ -208,6 +218,15 @@ pub fn direct_gemm_gflops(m: usize, k: usize, n: usize) -> Option<f64> {
         let _ = (m, k, n);
         None
     };
+}
+
+/// On a tch build: which GEMM its f32 CPU linear layers use and the two rates measured to
+/// choose (`nn::tch`'s `linear`), for the bench headers; `None` otherwise.
+pub fn tch_gemm_note() -> Option<String> {
+    #[cfg(feature = "tch")]
+    return Some(super::tch::gemm_note());
+    #[cfg(not(feature = "tch"))]
+    None
 }
 
 /// GFLOP/s of the bf16 linear layer on Flex (`bf16::linear`: the AVX-512 BF16 GEMM where the
@@ -262,7 +281,9 @@ pub fn linear<B: Backend>(
             Err(x) => Err((x, w, b)),
         }
     }
-    #[cfg(not(feature = "flex"))]
+    #[cfg(all(not(feature = "flex"), feature = "tch"))]
+    return super::tch::linear(x, w, b);
+    #[cfg(not(any(feature = "flex", feature = "tch")))]
     Err((x, w, b))
 }
 
@@ -279,18 +300,48 @@ pub fn ada_norm<B: Backend>(
     eps: f32,
 ) -> Result<Tensor<B, 3>, Modulated<B>> {
     #[cfg(feature = "flex")]
-    return modulate_grad::ada_norm(x, shift, scale, eps);
-    #[cfg(not(feature = "flex"))]
-    return Err((x, shift, scale));
+    let (x, shift, scale) = match modulate_grad::ada_norm(x, shift, scale, eps) {
+        Ok(y) => return Ok(y),
+        Err(t) => t,
+    };
+    #[cfg(feature = "tch")]
+    return super::tch::ops::ada_norm(x, shift, scale, eps);
+    #[cfg(not(feature = "tch"))]
+    {
+        let _ = eps;
+        Err((x, shift, scale))
+    }
 }
 
 /// `x + gate[g]·f` for `x`, `f` `[G, R, D]` and `gate` `[G, D]`, as [`ada_norm`].
 pub fn gated_add<B: Backend>(x: Tensor<B, 3>, gate: Tensor<B, 2>, f: Tensor<B, 3>) -> Result<Tensor<B, 3>, Gated<B>> {
     #[cfg(feature = "flex")]
-    return modulate_grad::gated_add(x, gate, f);
-    #[cfg(not(feature = "flex"))]
-    return Err((x, gate, f));
+    let (x, gate, f) = match modulate_grad::gated_add(x, gate, f) {
+        Ok(y) => return Ok(y),
+        Err(t) => t,
+    };
+    #[cfg(feature = "tch")]
+    return super::tch::ops::gated_add(x, gate, f);
+    #[cfg(not(feature = "tch"))]
+    Err((x, gate, f))
 }
+
+/// `t + gate·(n·(1 + scale) + shift)` with `m` = `[shift | scale | gate]` `[B, S, 3C]` and `n`,
+/// `t` `[B, S, C]` (the camera head's adaLN step): one libtorch op chain on the tch backends
+/// (one node under autodiff); the inputs come back elsewhere.
+pub fn gated_modulate<B: Backend>(
+    n: Tensor<B, 3>,
+    m: Tensor<B, 3>,
+    t: Tensor<B, 3>,
+) -> Result<Tensor<B, 3>, Triple<B>> {
+    #[cfg(feature = "tch")]
+    return super::tch::ops::gated_modulate(n, m, t);
+    #[cfg(not(feature = "tch"))]
+    Err((n, m, t))
+}
+
+/// Three rank-3 tensors handed back by [`gated_modulate`].
+pub type Triple<B> = (Tensor<B, 3>, Tensor<B, 3>, Tensor<B, 3>);
 
 /// Per-head RMS norm (weight `w` `[hd]`, `eps`) then rotate-half RoPE (`(cos, sin)` `[P, hd]`,
 /// token `l` taking row `l mod P`) of `y` `[B, L, heads·hd]`, giving `[B, heads, L, hd]`; as
@@ -303,12 +354,17 @@ pub fn qk_norm_rope<B: Backend>(
     eps: f32,
 ) -> Result<Tensor<B, 4>, (Tensor<B, 3>, Tensor<B, 1>)> {
     #[cfg(feature = "flex")]
-    return modulate_grad::qk_norm_rope(y, heads, w, rope, eps);
-    #[cfg(not(feature = "flex"))]
-    return {
+    let (y, w) = match modulate_grad::qk_norm_rope(y, heads, w, rope, eps) {
+        Ok(t) => return Ok(t),
+        Err(t) => t,
+    };
+    #[cfg(feature = "tch")]
+    return super::tch::ops::qk_norm_rope(y, heads, w, rope, eps);
+    #[cfg(not(feature = "tch"))]
+    {
         let _ = (heads, rope, eps);
         Err((y, w))
-    };
+    }
 }
 
 /// Bilinear resize of `[N, C, H, W]` to `out_h`×`out_w` (`nn::resize::bilinear`'s maths) on
@@ -330,8 +386,13 @@ pub fn bilinear<B: Backend>(
     if bf16::flex_bf16(&[&x]) {
         return Ok(bf16::via_f32(x, |x| bilinear::host_bilinear(x, out_h, out_w, align_corners)));
     }
-    let _ = (out_h, out_w, align_corners);
-    Err(x)
+    #[cfg(feature = "tch")]
+    return super::tch::ops::bilinear(x, out_h, out_w, align_corners);
+    #[cfg(not(feature = "tch"))]
+    {
+        let _ = (out_h, out_w, align_corners);
+        Err(x)
+    }
 }
 
 /// `conv.forward(x)` for stride-1 3×3 (padding 1) and 1×1 convolutions on Flex or
@@ -348,8 +409,28 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Result<Tensor<B,
     if bf16::flex_bf16(&[&x]) && conv::supported(conv) {
         return Ok(bf16::conv2d(conv, x));
     }
-    let _ = conv;
-    Err(x)
+    #[cfg(feature = "tch")]
+    return super::tch::ops::conv2d(conv, x);
+    #[cfg(not(feature = "tch"))]
+    {
+        let _ = conv;
+        Err(x)
+    }
+}
+
+/// `conv.forward(x)` for a transposed convolution: libtorch's on the tch backends, `x` back
+/// elsewhere.
+pub fn conv_transpose2d<B: Backend>(
+    conv: &burn::nn::conv::ConvTranspose2d<B>,
+    x: Tensor<B, 4>,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    #[cfg(feature = "tch")]
+    return super::tch::ops::conv_transpose2d(conv, x);
+    #[cfg(not(feature = "tch"))]
+    {
+        let _ = conv;
+        Err(x)
+    }
 }
 
 #[cfg(all(test, feature = "flex"))]

@@ -12,7 +12,7 @@
 //!
 //! Other backends keep burn's path; the dispatch is a safe `Any` downcast.
 
-use super::host::{Qkv, downcast_qkv, upcast};
+use crate::nn::host::{Qkv, downcast_qkv, upcast};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;

@@ -1,0 +1,83 @@
+//! libtorch paths for the `tch` backend: `LibTorch` (inference) and `Autodiff<LibTorch>`
+//! (training).
+//!
+//! burn 0.21's autodiff writes LayerNorm, attention and the models' elementwise chains (q/k
+//! norm + RoPE, adaLN modulation, gated residuals) out as chains of small ops, each a libtorch
+//! call plus a node of burn's graph with its own backward ops. On the small configs that
+//! bookkeeping, not arithmetic, set the tch forward+backward at 1.6–1.8× PyTorch's. Here:
+//!
+//! - `graph`: a computation written in libtorch ops becomes one node of burn's graph; its
+//!   backward is libtorch's autograd engine on that sub-graph (PyTorch's own derivatives, in
+//!   C++), given burn's incoming gradient.
+//! - `sdpa`: attention through libtorch's `scaled_dot_product_attention` and its backward.
+//! - `linear`: `x·W + b` with an explicit backward, its GEMMs either libtorch's or the gemm
+//!   crate's, whichever this machine runs faster (measured once per process, `R2E_TCH_GEMM`
+//!   overrides): on the AMD EPYC machines here libtorch's MKL `sgemm` reaches ~42 % of the FP32
+//!   peak and the gemm crate 80–90 %.
+//! - `ops`: what `nn::host`'s entry points call on these two backends.
+//!
+//! Every path is chosen by a `TypeId` comparison and takes its tensors by a safe `Any`
+//! downcast, so model code stays generic over `B: Backend`; on other backends the inputs come
+//! back unchanged.
+
+mod graph;
+mod linear;
+pub(crate) mod ops;
+mod sdpa;
+#[cfg(test)]
+mod tests;
+
+pub(crate) use graph::Graph;
+pub(crate) use linear::linear;
+
+/// The GEMM choice of `linear`, in words.
+pub(crate) fn gemm_note() -> String {
+    let c = linear::gemm_choice();
+    let rates = if c.libtorch_gflops > 0.0 {
+        format!(" (timed at start: libtorch {:.0}, gemm crate {:.0} GFLOP/s)", c.libtorch_gflops, c.crate_gflops)
+    } else {
+        " (set by R2E_TCH_GEMM)".into()
+    };
+    let name = if c.crate_gemm { "the gemm crate" } else { "libtorch" };
+    format!("f32 CPU linear layers on {name}{rates}")
+}
+pub(crate) use sdpa::try_sdpa;
+
+use burn::backend::{Autodiff, LibTorch};
+use burn::prelude::*;
+use std::any::{Any, TypeId};
+
+type T = LibTorch;
+type AD = Autodiff<T>;
+
+/// Which of the two tch backends `B` is, if either.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Tch {
+    Plain,
+    Autodiff,
+}
+
+pub(crate) fn which<B: Backend>() -> Option<Tch> {
+    let id = TypeId::of::<B>();
+    if id == TypeId::of::<T>() {
+        Some(Tch::Plain)
+    } else if id == TypeId::of::<AD>() {
+        Some(Tch::Autodiff)
+    } else {
+        None
+    }
+}
+
+/// `x` as a value of type `Y` when it is one (a safe `Any` downcast); otherwise handed back.
+pub(crate) fn cast<X: 'static, Y: 'static>(x: X) -> Result<Y, X> {
+    match (Box::new(x) as Box<dyn Any>).downcast::<Y>() {
+        Ok(y) => Ok(*y),
+        Err(x) => Err(*x.downcast::<X>().expect("the value just boxed")),
+    }
+}
+
+/// Whether every tensor is f32, bf16 or f16 (what libtorch's kernels and ours here take).
+pub(crate) fn all_float<B: Backend, const D: usize>(ts: &[&Tensor<B, D>]) -> bool {
+    use burn::tensor::DType;
+    ts.iter().all(|t| matches!(t.dtype(), DType::F32 | DType::BF16 | DType::F16))
+}

@@ -1,0 +1,199 @@
+//! The tch versions of `nn::host`'s entry points, each one `Graph` (one libtorch op chain; one
+//! node under autodiff) with the maths of the written-out path it replaces. Each hands its
+//! inputs back on other backends and dtypes. No body returns a view of an input (burn would
+//! take the output as an unshared buffer).
+
+use super::{Graph, all_float, which};
+use burn::prelude::*;
+
+/// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine, `eps` as `ln` was made
+/// with (libtorch's fused `layer_norm`; burn's autodiff writes it as eight ops with backwards).
+pub(crate) fn layer_norm<B: Backend>(
+    x: Tensor<B, 2>,
+    ln: &burn::nn::LayerNorm<B>,
+    eps: f32,
+) -> Result<Tensor<B, 2>, Tensor<B, 2>> {
+    if !all_float(&[&x]) {
+        return Err(x);
+    }
+    let Some(g) = Graph::<B>::new() else { return Err(x) };
+    let c = x.dims()[1] as i64;
+    let g = g.input(x).input(ln.gamma.val());
+    Ok(match &ln.beta {
+        Some(beta) => g.input(beta.val()).run(&|t| t[0].layer_norm([c], Some(&t[1]), Some(&t[2]), eps as f64, false)),
+        None => g.run(&|t| t[0].layer_norm([c], Some(&t[1]), None::<&tch::Tensor>, eps as f64, false)),
+    })
+}
+
+/// VGGT's q/k path (`host::ln_rope2d`): `y` `[B, L, heads·hd]` → heads `[B, heads, L, hd]`,
+/// LayerNorm over `hd` (`ln`'s affine, `eps`), then the 2-D RoPE of `rope2d::apply_rope2d`
+/// (`x·cos + r·sin`, `r` the quarters `(-x₁, x₀, -x₃, x₂)`) with tables `[Bt, Ht, L, hd]`.
+pub(crate) fn ln_rope2d<B: Backend>(
+    y: Tensor<B, 3>,
+    heads: usize,
+    ln: &burn::nn::LayerNorm<B>,
+    eps: f32,
+    rope: Option<(&Tensor<B, 4>, &Tensor<B, 4>)>,
+) -> Result<Tensor<B, 4>, Tensor<B, 3>> {
+    let [b, n, c] = y.dims();
+    let hd = c / heads;
+    let (Some(g), Some(beta), true, 0) = (Graph::<B>::new(), &ln.beta, all_float(&[&y]), hd % 4) else {
+        return Err(y);
+    };
+    let shape = [b as i64, n as i64, heads as i64, hd as i64];
+    let g = g.input(y).input(ln.gamma.val()).input(beta.val());
+    let norm = move |t: &[tch::Tensor]| {
+        let x = t[0].view(shape).transpose(1, 2);
+        x.layer_norm([hd as i64], Some(&t[1]), Some(&t[2]), eps as f64, false)
+    };
+    Ok(match rope {
+        None => g.run(&norm),
+        Some((cos, sin)) => g.input(cos.clone()).input(sin.clone()).run(&|t| {
+            let x = norm(t);
+            let q = (hd / 4) as i64;
+            let p = |i: i64| x.narrow(3, i * q, q);
+            let r = tch::Tensor::cat(&[p(1).neg(), p(0), p(3).neg(), p(2)], 3);
+            &x * &t[3] + r * &t[4]
+        }),
+    })
+}
+
+/// The DiT's adaLN (`host::ada_norm`): `LN(x)·(1 + scale[g]) + shift[g]`, LayerNorm without
+/// affine (`eps`), `x` `[G, R, D]`, `shift`, `scale` `[G, D]`.
+pub(crate) fn ada_norm<B: Backend>(
+    x: Tensor<B, 3>,
+    shift: Tensor<B, 2>,
+    scale: Tensor<B, 2>,
+    eps: f32,
+) -> Result<Tensor<B, 3>, (Tensor<B, 3>, Tensor<B, 2>, Tensor<B, 2>)> {
+    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x]) && all_float(&[&shift, &scale])) else {
+        return Err((x, shift, scale));
+    };
+    let d = x.dims()[2] as i64;
+    Ok(g.input(x).input(shift).input(scale).run(&|t| {
+        let n = t[0].layer_norm([d], None::<&tch::Tensor>, None::<&tch::Tensor>, eps as f64, false);
+        (n * (t[2].unsqueeze(1) + 1.0)).g_add_(&t[1].unsqueeze(1))
+    }))
+}
+
+/// `x + gate[g]·f` (`host::gated_add`) as one `addcmul`.
+pub(crate) fn gated_add<B: Backend>(
+    x: Tensor<B, 3>,
+    gate: Tensor<B, 2>,
+    f: Tensor<B, 3>,
+) -> Result<Tensor<B, 3>, (Tensor<B, 3>, Tensor<B, 2>, Tensor<B, 3>)> {
+    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x, &f]) && all_float(&[&gate])) else {
+        return Err((x, gate, f));
+    };
+    Ok(g.input(x).input(gate).input(f).run(&|t| t[0].addcmul(&t[1].unsqueeze(1), &t[2])))
+}
+
+/// The DiT's q/k path (`host::qk_norm_rope`): per-head RMS norm (`w` `[hd]`, `eps`:
+/// `x / √(mean x² + eps) · w`) of `y` `[B, L, heads·hd]`, heads to `[B, heads, L, hd]`, then
+/// rotate-half RoPE with `(cos, sin)` `[P, hd]`, token `l` taking row `l mod P`.
+pub(crate) fn qk_norm_rope<B: Backend>(
+    y: Tensor<B, 3>,
+    heads: usize,
+    w: Tensor<B, 1>,
+    rope: Option<(&Tensor<B, 2>, &Tensor<B, 2>)>,
+    eps: f32,
+) -> Result<Tensor<B, 4>, (Tensor<B, 3>, Tensor<B, 1>)> {
+    let [b, l, c] = y.dims();
+    let hd = c / heads;
+    let fits = rope.is_none_or(|(cos, _)| cos.dims()[0] > 0 && l % cos.dims()[0] == 0);
+    let (Some(g), true, true, 0) = (which::<B>().and(Graph::<B>::new()), all_float(&[&y]), fits, hd % 2) else {
+        return Err((y, w));
+    };
+    let shape = [b as i64, l as i64, heads as i64, hd as i64];
+    let g = g.input(y).input(w);
+    let norm = move |t: &[tch::Tensor]| {
+        let x = t[0].view(shape);
+        let rms = x.square().mean_dim(Some([-1i64].as_slice()), true, None).g_add_scalar_(eps as f64).sqrt();
+        (x / rms * &t[1]).transpose(1, 2)
+    };
+    Ok(match rope {
+        None => g.run(&|t| norm(t).contiguous()),
+        Some((cos, sin)) => g.input(cos.clone()).input(sin.clone()).run(&|t| {
+            let x = norm(t);
+            let h = (hd / 2) as i64;
+            let r = tch::Tensor::cat(&[x.narrow(3, h, h).neg(), x.narrow(3, 0, h)], 3);
+            let reps = l as i64 / t[2].size()[0];
+            let tile = |r: &tch::Tensor| r.repeat([reps, 1]).view([1, 1, l as i64, hd as i64]);
+            &x * tile(&t[2]) + r * tile(&t[3])
+        }),
+    })
+}
+
+/// `conv.forward(x)` through libtorch's `conv2d` (its backward is libtorch's
+/// `convolution_backward`; burn's writes the weight gradient as a convolution over the swapped
+/// batch and channel axes). Symmetric padding only; other configurations come back.
+pub(crate) fn conv2d<B: Backend>(
+    conv: &burn::nn::conv::Conv2d<B>,
+    x: Tensor<B, 4>,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    use burn::nn::PaddingConfig2d;
+    let pad = match &conv.padding {
+        PaddingConfig2d::Valid => [0, 0],
+        PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r => [*t as i64, *l as i64],
+        _ => return Err(x),
+    };
+    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x])) else { return Err(x) };
+    let (stride, dilation) = (conv.stride.map(|s| s as i64), conv.dilation.map(|d| d as i64));
+    let groups = conv.groups as i64;
+    let g = g.input(x).input(conv.weight.val());
+    Ok(match &conv.bias {
+        Some(b) => g.input(b.val()).run(&|t| t[0].conv2d(&t[1], Some(&t[2]), stride, pad, dilation, groups)),
+        None => g.run(&|t| t[0].conv2d(&t[1], None::<&tch::Tensor>, stride, pad, dilation, groups)),
+    })
+}
+
+/// `conv.forward(x)` through libtorch's `conv_transpose2d`, as [`conv2d`].
+pub(crate) fn conv_transpose2d<B: Backend>(
+    conv: &burn::nn::conv::ConvTranspose2d<B>,
+    x: Tensor<B, 4>,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x])) else { return Err(x) };
+    let i = |a: [usize; 2]| a.map(|v| v as i64);
+    let (stride, pad, out_pad, dil) = (i(conv.stride), i(conv.padding), i(conv.padding_out), i(conv.dilation));
+    let groups = conv.groups as i64;
+    let g = g.input(x).input(conv.weight.val());
+    let body = move |t: &[tch::Tensor], b: Option<&tch::Tensor>| {
+        t[0].conv_transpose2d(&t[1], b, stride, pad, out_pad, groups, dil)
+    };
+    Ok(match &conv.bias {
+        Some(b) => g.input(b.val()).run(&|t| body(t, Some(&t[2]))),
+        None => g.run(&|t| body(t, None)),
+    })
+}
+
+/// Bilinear resize of `[N, C, H, W]` (`nn::resize::bilinear`'s maths, which are PyTorch's
+/// `F.interpolate(mode="bilinear")`) through libtorch's `upsample_bilinear2d`; the written-out
+/// form is two dense interpolation matmuls, ~32 GFLOP for one upsampling of the mid config's
+/// head features to 294×518.
+pub(crate) fn bilinear<B: Backend>(
+    x: Tensor<B, 4>,
+    out_h: usize,
+    out_w: usize,
+    align_corners: bool,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x])) else { return Err(x) };
+    let size = [out_h as i64, out_w as i64];
+    Ok(g.input(x).run(&|t| t[0].upsample_bilinear2d(size, align_corners, None, None)))
+}
+
+/// VGGT's camera-head adaLN step (`host::gated_modulate`): `t + gate·(n·(1 + scale) + shift)`,
+/// `m` = `[shift | scale | gate]` on the last axis.
+pub(crate) fn gated_modulate<B: Backend>(
+    n: Tensor<B, 3>,
+    m: Tensor<B, 3>,
+    t: Tensor<B, 3>,
+) -> Result<Tensor<B, 3>, (Tensor<B, 3>, Tensor<B, 3>, Tensor<B, 3>)> {
+    let c = n.dims()[2] as i64;
+    let (Some(g), true, true) = (Graph::<B>::new(), all_float(&[&n, &m, &t]), m.dims()[2] as i64 == 3 * c) else {
+        return Err((n, m, t));
+    };
+    Ok(g.input(n).input(m).input(t).run(&|x| {
+        let (shift, scale, gate) = (x[1].narrow(2, 0, c), x[1].narrow(2, c, c), x[1].narrow(2, 2 * c, c));
+        x[2].addcmul(&gate, &(&x[0] * (scale + 1.0) + shift))
+    }))
+}

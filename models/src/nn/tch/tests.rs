@@ -1,0 +1,161 @@
+//! Each libtorch path against burn's written-out ops on the same backend: values on `LibTorch`,
+//! values and the gradients of every input on `Autodiff<LibTorch>`.
+
+use super::{AD, T, linear::gemm_choice, ops};
+use burn::nn::LayerNormConfig;
+use burn::prelude::*;
+use burn::tensor::Distribution;
+
+fn rand<B: Backend, const D: usize>(shape: [usize; D], dev: &B::Device) -> Tensor<B, D> {
+    Tensor::random(shape, Distribution::Normal(0.0, 1.0), dev)
+}
+
+fn close<B: Backend, const D: usize>(got: Tensor<B, D>, want: Tensor<B, D>, what: &str) {
+    assert_eq!(got.dims(), want.dims(), "{what}: shape");
+    let (g, w) = (got.into_data(), want.into_data());
+    // Largest difference over the largest value: sums in another order differ by ~1e-6 of it.
+    let scale = w.iter::<f32>().map(f32::abs).fold(1e-6, f32::max);
+    let err = g.iter::<f32>().zip(w.iter::<f32>()).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max) / scale;
+    assert!(err < 2e-5, "{what}: max difference {err} of the largest value");
+}
+
+/// `run(inputs) → out` twice: through the libtorch path and through burn's ops; then the
+/// gradients of `Σ out·w` for every input.
+fn same_with_grads<const N: usize, const D: usize>(
+    inputs: [Tensor<AD, 3>; N],
+    fast: impl Fn(&[Tensor<AD, 3>]) -> Tensor<AD, D>,
+    slow: impl Fn(&[Tensor<AD, 3>]) -> Tensor<AD, D>,
+    what: &str,
+) {
+    let dev = Default::default();
+    let leaves = || inputs.clone().map(|t| Tensor::<AD, 3>::from_data(t.into_data(), &dev).require_grad());
+    let (a, b) = (leaves(), leaves());
+    let (ya, yb) = (fast(&a), slow(&b));
+    let w = Tensor::<AD, D>::random(ya.dims(), Distribution::Normal(0.0, 1.0), &dev);
+    close(ya.clone(), yb.clone(), what);
+    let (ga, gb) = ((ya * w.clone()).sum().backward(), (yb * w).sum().backward());
+    for (i, (ta, tb)) in a.iter().zip(&b).enumerate() {
+        let d = ta.grad(&ga).unwrap_or_else(|| panic!("{what}: no gradient for input {i}"));
+        close(d, tb.grad(&gb).expect("burn's gradient"), &format!("{what}: d input {i}"));
+    }
+}
+
+#[test]
+fn layer_norm_and_linear_equal_burn_with_gradients() {
+    let dev = Default::default();
+    let ln = LayerNormConfig::new(24).with_epsilon(0.01).init::<AD>(&dev);
+    let mut ln = ln;
+    ln.gamma = ln.gamma.map(|_| rand([24], &dev));
+    ln.beta = ln.beta.map(|b| b.map(|_| rand([24], &dev)));
+    let x = rand::<AD, 3>([1, 37, 24], &dev).mul_scalar(0.1);
+    let (ln1, ln2) = (ln.clone(), ln.clone());
+    same_with_grads(
+        [x],
+        move |t| ops::layer_norm(t[0].clone().reshape([37, 24]), &ln1, 0.01).expect("tch path"),
+        move |t| ln2.forward(t[0].clone().reshape([37, 24])),
+        "layer_norm",
+    );
+    // The linear layer on both GEMMs: the one chosen for this process and libtorch's own.
+    for (m, k, n) in [(37, 24, 40), (300, 64, 96)] {
+        let (x, w, b) =
+            (rand::<AD, 3>([1, m, k], &dev), rand::<AD, 3>([1, k, n], &dev), rand::<AD, 3>([1, 1, n], &dev));
+        same_with_grads(
+            [x, w, b],
+            |t| {
+                let (x, w, b) = (t[0].clone().reshape([m, k]), t[1].clone().reshape([k, n]), t[2].clone().reshape([n]));
+                super::linear(x, w, Some(b)).expect("tch path")
+            },
+            |t| t[0].clone().reshape([m, k]).matmul(t[1].clone().reshape([k, n])) + t[2].clone().reshape([1, n]),
+            &format!("linear {m}×{k}×{n} ({:?})", gemm_choice()),
+        );
+    }
+}
+
+#[test]
+fn the_gemm_crate_reads_strided_libtorch_tensors() {
+    use tch::{Device, Kind};
+    let a = tch::Tensor::randn([70, 33], (Kind::Float, Device::Cpu));
+    let b = tch::Tensor::randn([50, 70], (Kind::Float, Device::Cpu)); // used transposed
+    let bias = tch::Tensor::randn([50], (Kind::Float, Device::Cpu));
+    let got = super::linear::crate_mm(&a.tr(), &b.tr(), Some(&bias));
+    let want = bias.addmm(&a.tr(), &b.tr());
+    let err = (&got - &want).abs().max().double_value(&[]);
+    assert!(err < 1e-4, "gemm crate against addmm: {err}");
+    assert_eq!(got.size(), [33, 50]);
+}
+
+#[test]
+fn vggt_qk_path_equals_the_written_out_one() {
+    let dev = Default::default();
+    let (b, n, h, hd) = (2, 9, 3, 8);
+    let ln = LayerNormConfig::new(hd).with_epsilon(1e-6).init::<AD>(&dev);
+    let mut ln = ln;
+    ln.gamma = ln.gamma.map(|_| rand([hd], &dev));
+    ln.beta = ln.beta.map(|b| b.map(|_| rand([hd], &dev)));
+    let cos = rand::<AD, 4>([b, 1, n, hd], &dev);
+    let sin = rand::<AD, 4>([b, 1, n, hd], &dev);
+    let (ln1, ln2, c1, s1, c2, s2) = (ln.clone(), ln, cos.clone(), sin.clone(), cos, sin);
+    same_with_grads(
+        [rand([b, n, h * hd], &dev)],
+        move |t| ops::ln_rope2d(t[0].clone(), h, &ln1, 1e-6, Some((&c1, &s1))).expect("tch path"),
+        move |t| {
+            let x = ln2.forward(t[0].clone().reshape([b, n, h, hd]).swap_dims(1, 2));
+            crate::nn::rope2d::apply_rope2d(x, &c2, &s2)
+        },
+        "ln_rope2d",
+    );
+}
+
+#[test]
+fn dit_modulation_paths_equal_the_written_out_ones() {
+    let dev = Default::default();
+    let (g, r, d) = (2, 5, 16);
+    same_with_grads(
+        [rand([g, r, d], &dev), rand([1, g, d], &dev), rand([1, g, d], &dev)],
+        |t| ops::ada_norm(t[0].clone(), t[1].clone().squeeze_dim(0), t[2].clone().squeeze_dim(0), 1e-6).expect("tch"),
+        |t| {
+            let x = t[0].clone();
+            let c = x.clone() - x.mean_dim(2);
+            let n = c.clone() / c.powi_scalar(2).mean_dim(2).add_scalar(1e-6).sqrt();
+            n * (t[2].clone().swap_dims(0, 1) + 1.0) + t[1].clone().swap_dims(0, 1)
+        },
+        "ada_norm",
+    );
+    same_with_grads(
+        [rand([g, r, d], &dev), rand([1, g, d], &dev), rand([g, r, d], &dev)],
+        |t| ops::gated_add(t[0].clone(), t[1].clone().squeeze_dim(0), t[2].clone()).expect("tch"),
+        |t| t[0].clone() + t[1].clone().swap_dims(0, 1) * t[2].clone(),
+        "gated_add",
+    );
+    let (b, l, h, hd, p) = (2, 6, 2, 8, 3);
+    let (cos, sin) = (rand::<AD, 2>([p, hd], &dev), rand::<AD, 2>([p, hd], &dev));
+    let (c1, s1, c2, s2) = (cos.clone(), sin.clone(), cos, sin);
+    same_with_grads(
+        [rand([b, l, h * hd], &dev), rand([1, 1, hd], &dev)],
+        move |t| ops::qk_norm_rope(t[0].clone(), h, t[1].clone().reshape([hd]), Some((&c1, &s1)), 1e-5).expect("tch"),
+        move |t| {
+            let x = t[0].clone().reshape([b, l, h, hd]);
+            let rms = x.clone().powi_scalar(2).mean_dim(3).add_scalar(1e-5).sqrt();
+            let x = (x / rms * t[1].clone().reshape([1, 1, 1, hd])).swap_dims(1, 2);
+            let tile = |r: &Tensor<AD, 2>| r.clone().repeat_dim(0, l / p).reshape([1, 1, l, hd]);
+            let rot = Tensor::cat(vec![x.clone().narrow(3, hd / 2, hd / 2).neg(), x.clone().narrow(3, 0, hd / 2)], 3);
+            x * tile(&c2) + rot * tile(&s2)
+        },
+        "qk_norm_rope",
+    );
+}
+
+#[test]
+fn plain_libtorch_runs_the_same_ops_and_other_backends_are_handed_back() {
+    let dev = Default::default();
+    let ln = LayerNormConfig::new(16).init::<T>(&dev);
+    let x = rand::<T, 2>([7, 16], &dev);
+    close(ops::layer_norm(x.clone(), &ln, 1e-5).expect("tch path"), ln.forward(x.clone()), "plain layer_norm");
+    let w = rand::<T, 2>([16, 5], &dev);
+    let got = super::linear(x.clone(), w.clone(), None).expect("tch path");
+    close(got, x.matmul(w), "plain linear");
+    type F = burn::backend::Flex;
+    let fdev = Default::default();
+    let lf = LayerNormConfig::new(16).init::<F>(&fdev);
+    assert!(ops::layer_norm(Tensor::<F, 2>::zeros([2, 16], &fdev), &lf, 1e-5).is_err());
+}
