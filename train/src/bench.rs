@@ -28,6 +28,15 @@ pub fn time(warm: usize, reps: usize, mut f: impl FnMut()) -> f64 {
     )
 }
 
+/// A command running `python` for the PyTorch side of a table. libgomp's spin settings
+/// (`GOMP_SPINCOUNT`, `OMP_WAIT_POLICY`), which a tch run may set for itself (docs/backends.md),
+/// are removed: PyTorch runs with the defaults its users get.
+pub fn torch_command(python: &str) -> std::process::Command {
+    let mut c = std::process::Command::new(python);
+    c.env_remove("GOMP_SPINCOUNT").env_remove("OMP_WAIT_POLICY");
+    c
+}
+
 /// GFLOP/s of an n×n×n f32 matmul.
 pub fn matmul_gflops<B: Backend>(dev: &B::Device, n: usize) -> f64 {
     let a = Tensor::<B, 2>::random([n, n], Distribution::Normal(0.0, 1.0), dev);
@@ -95,6 +104,13 @@ pub fn vggt_transformer_flops(cfg: &models::vggt::VggtConfig, views: usize, h: u
     dino + frame + global + cam
 }
 
+/// Timed repetitions of a VGGT case: `big` on large inputs, 7 on small ones (tens of
+/// milliseconds each, where one slow run would otherwise set the median); the PyTorch scripts
+/// get the same count (`cli_bench`).
+pub fn reps_for(views: usize, h: usize, w: usize, big: usize) -> usize {
+    if views * h * w > 300_000 { big } else { 7 }
+}
+
 /// (forward ms, peak MiB) of `model` on `views` random images of h×w.
 pub fn vggt_forward<B: Backend>(
     model: &models::vggt::Vggt<B>,
@@ -107,7 +123,7 @@ pub fn vggt_forward<B: Backend>(
     let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
     reset_peak_rss();
     let ms = 1e3
-        * time(0, 3, || {
+        * time(0, reps_for(views, h, w, 3), || {
             let _ = model.forward(x.clone()).depth.map(|d| d.into_data());
         });
     (ms, peak_rss_mib())
@@ -130,7 +146,7 @@ pub fn vggt_forward_backward<B: AutodiffBackend>(
     };
     step();
     reset_peak_rss();
-    let ms = 1e3 * time(0, 2, step);
+    let ms = 1e3 * time(0, reps_for(views, h, w, 2), step);
     (ms, peak_rss_mib())
 }
 

@@ -119,7 +119,7 @@ fn torch_case(py: &str, c: &Case, reps: usize) -> Result<(f64, f64, String)> {
         "n_mem": c.n_mem,
         "text_len": 8,
     });
-    let out = std::process::Command::new(py)
+    let out = train::bench::torch_command(py)
         .arg(&script)
         .args(["--bench", &spec.to_string(), "--threads", "2", "--reps", &reps.to_string()])
         .output()
@@ -139,7 +139,7 @@ pub fn bench_dit(torch: Option<&str>) -> Result<()> {
         let fx = std::env::var("R2E_FIXTURES").unwrap_or_else(|_| "../shared/fixtures".into());
         let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_cosmos_mv.py");
         let o =
-            std::process::Command::new(py).arg(&script).args(["--check", &format!("{fx}/cosmos_mv_tiny")]).output()?;
+            train::bench::torch_command(py).arg(&script).args(["--check", &format!("{fx}/cosmos_mv_tiny")]).output()?;
         anyhow::ensure!(
             o.status.success(),
             "the PyTorch twin does not match the fixture: {}{}",

@@ -148,7 +148,7 @@ fn torch_gflops(py: &str, dtype: &str) -> Result<Vec<f64>> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_gemm.py");
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).to_string();
     let shapes: Vec<String> = SHAPES.iter().map(|(m, k, n)| format!("{m}x{k}x{n}")).collect();
-    let out = std::process::Command::new(py)
+    let out = train::bench::torch_command(py)
         .arg(&script)
         .args(["--threads", &threads, "--dtype", dtype])
         .args(&shapes)

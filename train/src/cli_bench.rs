@@ -17,7 +17,14 @@ pub(crate) fn run_bench(
     use models::backend::{Inner, NAME, Train, device};
     let what: Vec<&str> = what.split(',').map(str::trim).collect();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    println!("machine: {threads} threads; backend `{NAME}`\n");
+    match models::nn::host::tch_gemm_note() {
+        Some(note) => {
+            let spin = std::env::var("GOMP_SPINCOUNT")
+                .map_or("libgomp's default spin".into(), |v| format!("GOMP_SPINCOUNT={v}"));
+            println!("machine: {threads} threads; backend `{NAME}`; {note}; {spin} (PyTorch: its default)\n")
+        }
+        None => println!("machine: {threads} threads; backend `{NAME}`\n"),
+    }
     if what.contains(&"backend") {
         let dev = device::<Inner>();
         println!(
@@ -58,9 +65,10 @@ pub(crate) fn run_bench(
     if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("dit-train-memory")) {
         crate::bench_dit_memory::table(spec)?;
     }
-    if what.contains(&"vggt") {
+    // `vggt` runs every case, `vggt:NAME` those whose name starts with NAME (tiny, fixture, mid).
+    if let Some(only) = what.iter().find_map(|w| (*w == "vggt").then_some("").or(w.strip_prefix("vggt:"))) {
         anyhow::ensure!(upstream_vggt.is_none() || torch.is_some(), "--upstream-vggt needs --torch PYTHON");
-        bench_vggt(torch, upstream_vggt)?;
+        bench_vggt(torch, upstream_vggt, only)?;
     }
     if let Some(spec) = what.iter().find_map(|w| w.strip_prefix("recon-memory-row")) {
         return crate::bench_recon_memory::row(spec);
@@ -186,8 +194,8 @@ fn torch_vggt(python: &str, case: &VggtCase, upstream: Option<&str>) -> Result<(
     let name = if upstream.is_some() { "upstream_vggt.py" } else { "torch_vggt.py" };
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts").join(name);
     let (s, h, w) = case.shape;
-    let reps = if h * w > 100_000 { "2" } else { "5" };
-    let out = std::process::Command::new(python)
+    let reps = bench::reps_for(s, h, w, 2).to_string();
+    let out = bench::torch_command(python)
         .arg(&script)
         .args(upstream.map(|r| vec!["--repo", r]).unwrap_or_default())
         .args([
@@ -200,7 +208,7 @@ fn torch_vggt(python: &str, case: &VggtCase, upstream: Option<&str>) -> Result<(
             "--w",
             &w.to_string(),
             "--reps",
-            reps,
+            &reps,
             "--threads",
         ])
         .arg(std::thread::available_parallelism().map_or(1, |n| n.get()).to_string())
@@ -212,7 +220,7 @@ fn torch_vggt(python: &str, case: &VggtCase, upstream: Option<&str>) -> Result<(
     Ok((j["fwd_ms"].as_f64().unwrap_or(f64::NAN), j["fwd_bwd_ms"].as_f64().unwrap_or(f64::NAN)))
 }
 
-fn bench_vggt(torch: Option<&str>, upstream: Option<&str>) -> Result<()> {
+fn bench_vggt(torch: Option<&str>, upstream: Option<&str>, only: &str) -> Result<()> {
     use models::backend::{Inner, NAME, Train, device};
     let dev = device::<Inner>();
     // This machine's FP32 peak, measured (`--what gemm` prints it and the matmuls against it).
@@ -229,7 +237,9 @@ fn bench_vggt(torch: Option<&str>, upstream: Option<&str>) -> Result<()> {
     println!();
     let cols = if torch.is_some() { "---|---|---|---|" } else { "" };
     println!("|---|---|---|---|---|---|---|---|{cols}{}", if upstream.is_some() { cols } else { "" });
-    for case in vggt_cases()? {
+    let cases: Vec<VggtCase> = vggt_cases()?.into_iter().filter(|c| c.name.starts_with(only)).collect();
+    anyhow::ensure!(!cases.is_empty(), "--what vggt:{only}: no case named so (tiny, fixture …, mid)");
+    for case in cases {
         let (s, h, w) = case.shape;
         let m = case.cfg.init::<Inner>(&dev);
         let (f_ms, f_mib) = bench::vggt_forward(&m, s, h, w, &dev);
@@ -324,7 +334,7 @@ fn bench_recon_step(torch: Option<&str>, only: Option<&str>) -> Result<()> {
         let mut theirs = None;
         if let Some(py) = torch {
             let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/torch_vggt.py");
-            let out = std::process::Command::new(py)
+            let out = bench::torch_command(py)
                 .arg(&script)
                 .args([
                     "--train-step",
@@ -378,7 +388,7 @@ fn upstream_1b_secs(python: &str, repo: &str, bf16: bool) -> Result<f64> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/upstream_vggt.py");
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).to_string();
     let dtype = if bf16 { "bf16" } else { "f32" };
-    let out = std::process::Command::new(python)
+    let out = bench::torch_command(python)
         .arg(&script)
         .args(["--repo", repo, "--bench", "1b", "--dtype", dtype, "--fwd-only", "--reps", "1", "--threads", &threads])
         .output()

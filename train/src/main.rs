@@ -91,7 +91,7 @@ enum Cmd {
     },
     /// Print benchmark tables (backend matmul / ViT block, AV1 decode, synthetic rendering).
     Bench {
-        /// Comma-separated: backend, decode, synth, gemm (measured FP32 peak and matmuls on block shapes), gemm-bf16 (the bf16 linear beside PyTorch's bf16 matmul), vggt, vggt-parts, recon-step[:tiny|mid], vggt-1b-f32, vggt-1b-bf16,
+        /// Comma-separated: backend, decode, synth, gemm (measured FP32 peak and matmuls on block shapes), gemm-bf16 (the bf16 linear beside PyTorch's bf16 matmul), vggt[:tiny|fixture|mid] (all cases, or those named so), vggt-parts, recon-step[:tiny|mid], vggt-1b-f32, vggt-1b-bf16,
         /// dit (video DiT forward / training step), dit-2b-memory[-f32][:BLOCKS] (r2e2r_2b forward memory and time),
         /// recon-memory:PRESET[:D1+D2] (a recon step's peak memory with and without gradient checkpointing,
         /// optionally with D DINO blocks and D frame/global pairs), dit-train-memory[:L1+L2[:HxW]] (the same for
