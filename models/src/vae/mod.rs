@@ -190,10 +190,15 @@ pub struct Attn<B: Backend> {
 impl<B: Backend> Attn<B> {
     fn forward(&self, x: Tensor<B, 5>) -> Tensor<B, 5> {
         let id = x.clone();
+        // The channel norm on the 5-D tensor, before the per-frame view (the same values). On
+        // tch, burn-tch 0.21's `swap_dims` returns a view of `x`'s buffer marked unshared, so
+        // the division, run after it, was written into `id` in place (the Wan VAE parity test
+        // on tch: 3.6e-1).
+        let c = x.dims()[1];
+        let nrm = x.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
+        let x = x / nrm * ((c as f64).sqrt()) * self.norm.gamma.val().unsqueeze_dim::<4>(0).unsqueeze_dim::<5>(2);
         let y = per_frame(x, |f| {
             let [n, c, h, w] = f.dims();
-            let nrm = f.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-12);
-            let f = f / nrm * ((c as f64).sqrt()) * self.norm.gamma.val().unsqueeze_dim::<4>(0);
             let qkv = self.to_qkv.forward(f).reshape([n, 3 * c, h * w]).swap_dims(1, 2); // [n, hw, 3c]
             let (q, k, v) = (qkv.clone().narrow(2, 0, c), qkv.clone().narrow(2, c, c), qkv.narrow(2, 2 * c, c));
             let a = softmax(q.matmul(k.swap_dims(1, 2)).div_scalar((c as f64).sqrt()), 2).matmul(v);
