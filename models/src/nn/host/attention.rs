@@ -9,9 +9,11 @@
 //!
 //! Same maths as `softmax(q·kᵀ/√d)·v`; the test compares with burn's attention.
 
-use super::buf::{SendPtr, host_view, threads_for};
+#[cfg(feature = "flex")]
+use super::buf::host_view;
+use super::pool::{SendPtr, threads_for};
+#[cfg(feature = "flex")]
 use burn::prelude::*;
-use burn::tensor::TensorData;
 
 /// Query rows per job: the score block `ROWS × N` stays within a core's L2 for N ≲ 4000.
 const ROWS: usize = 64;
@@ -28,6 +30,7 @@ pub struct Dims {
 }
 
 impl Dims {
+    #[cfg(feature = "flex")]
     pub fn of<B: Backend>(q: &Tensor<B, 4>, k: &Tensor<B, 4>, v: &Tensor<B, 4>) -> Self {
         let [b, h, n, d] = q.dims();
         Dims { b, h, n, m: k.dims()[2], d, dv: v.dims()[3] }
@@ -38,11 +41,15 @@ impl Dims {
 }
 
 /// q, k: `[B, H, N, D]`, v: `[B, H, M, Dv]` → `[B, N, H·Dv]`.
+#[cfg(feature = "flex")]
 pub(crate) fn host_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Tensor<B, 3> {
     let dev = q.device();
     let z = Dims::of(&q, &k, &v);
     let out = forward_kernel(&host_view(q), &host_view(k), &host_view(v), z, None);
-    Tensor::<B, 3>::from_data(TensorData::new(out, [z.b, z.n, z.h * z.dv]), (&dev, burn::tensor::DType::F32))
+    Tensor::<B, 3>::from_data(
+        burn::tensor::TensorData::new(out, [z.b, z.n, z.h * z.dv]),
+        (&dev, burn::tensor::DType::F32),
+    )
 }
 
 /// Forward on host buffers (`q` `[B,H,N,D]`, `k` `[B,H,M,D]`, `v` `[B,H,M,Dv]`, contiguous);
@@ -232,7 +239,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p * f32::from_bits(k.wrapping_add(127) << 23)
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "flex"))]
 mod tests {
     use super::*;
     use burn::backend::Flex;

@@ -1,19 +1,12 @@
-//! Host buffers shared by the CPU kernels: tensors to and from `Vec<f32>`, the worker count,
-//! parallel chunks, and the pointer wrapper the workers write through. The workers are tasks of
-//! a `rayon::scope` on rayon's global pool (the one Flex and the GEMM crate use), so a kernel
-//! call spawns no thread.
+//! Host buffers of Flex tensors shared by the CPU kernels: tensors to and from `Vec<f32>` and
+//! in-place views; the worker helpers (`pool`) are re-exported here.
 
 use burn::backend::Flex;
 use burn::prelude::*;
 use burn::tensor::ops::{FloatTensor, FloatTensorOps};
 use burn::tensor::{TensorData, TensorPrimitive};
 
-pub(crate) struct SendPtr(pub(crate) *mut f32);
-// SAFETY: the kernels share one output buffer between the tasks of one `rayon::scope` (the
-// pool's worker threads), each writing a disjoint region; the buffer outlives the scope.
-unsafe impl Send for SendPtr {}
-// SAFETY: as above (shared by reference between the scoped workers).
-unsafe impl Sync for SendPtr {}
+pub(crate) use super::pool::{SendPtr, par_chunks, threads_for};
 
 /// `t` as a tensor of backend `T` when `A` is `T`.
 pub(crate) fn cast<A: Backend, T: Backend, const D: usize>(t: Tensor<A, D>) -> Result<Tensor<T, D>, Tensor<A, D>> {
@@ -31,10 +24,6 @@ pub(crate) fn back<T: Backend, B: Backend, const D: usize>(t: Tensor<T, D>) -> T
 /// paths read their weights through it).
 pub(crate) fn host_f32<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
     t.into_data().convert::<f32>().into_vec::<f32>().expect("a float tensor (the dispatch checks the dtype)")
-}
-
-pub(crate) fn threads_for(jobs: usize) -> usize {
-    rayon::current_num_threads().min(jobs.max(1))
 }
 
 /// A read-only view of a Flex tensor's elements as `E` (f32 or bf16): its own storage when the
@@ -124,23 +113,6 @@ pub(crate) fn host_view<B: Backend, const D: usize>(t: Tensor<B, D>) -> HostView
 /// would convert to it, one element at a time).
 pub(crate) fn flex_tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> burn::tensor::ops::FloatTensor<Flex> {
     Flex::float_from_data(TensorData::new(v, shape), &Default::default())
-}
-
-/// Run `f(index, chunk)` over the `len`-float chunks of `out` on all cores (contiguous runs of
-/// chunks per task).
-pub(crate) fn par_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
-    let chunks = out.len() / len.max(1);
-    let per = chunks.div_ceil(threads_for(chunks)).max(1);
-    let f = &f;
-    rayon::scope(|s| {
-        for (ci, run) in out.chunks_mut(per * len.max(1)).enumerate() {
-            s.spawn(move |_| {
-                for (pi, chunk) in run.chunks_mut(len.max(1)).enumerate() {
-                    f(ci * per + pi, chunk);
-                }
-            });
-        }
-    });
 }
 
 /// GFLOP/s of the GEMM crate called directly on host buffers for `[m, k]·[k, n]` into a

@@ -8,8 +8,9 @@
 //! `B: Backend`. Without the crate's `flex` feature none of this is compiled and every entry
 //! point hands its inputs back.
 //!
-//! Modules: `buf` (host buffers, worker count; used by all), `attention` (forward) ←
-//! `attention_grad` (its backward node), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
+//! Modules: `pool` (worker count, parallel chunks), `buf` (host buffers of Flex tensors; used by
+//! all), `attention` (forward) and `attention_bwd` (backward kernels, backend-free: the tch
+//! paths run them too) ← `attention_grad` (the node for `Autodiff<Flex>`), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
 //! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`,
 //! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node), `bilinear` (resize, with its
 //! node), `bf16` (bf16 inference on Flex: the linear layers, attention and convolutions through
@@ -19,10 +20,12 @@
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
-#[cfg(feature = "flex")]
-mod attention;
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) mod attention;
 #[cfg(all(feature = "flex", target_arch = "x86_64"))]
 mod attention_bf16;
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) mod attention_bwd;
 #[cfg(feature = "flex")]
 mod attention_grad;
 #[cfg(feature = "flex")]
@@ -53,6 +56,8 @@ mod modulate;
 mod modulate_grad;
 #[cfg(all(test, feature = "flex"))]
 mod modulate_tests;
+#[cfg(any(feature = "flex", feature = "tch"))]
+mod pool;
 
 /// Whether `B` is Flex itself (tensors in host memory, no autodiff).
 pub fn is_flex<B: Backend>() -> bool {

@@ -9,7 +9,9 @@
 //! - `graph`: a computation written in libtorch ops becomes one node of burn's graph; its
 //!   backward is libtorch's autograd engine on that sub-graph (PyTorch's own derivatives, in
 //!   C++), given burn's incoming gradient.
-//! - `sdpa`: attention through libtorch's `scaled_dot_product_attention` and its backward.
+//! - `sdpa`: attention through libtorch's `scaled_dot_product_attention` and its backward, or
+//!   (`host_sdpa`, f32 on the CPU when the gemm crate runs the linears) through the host
+//!   kernels Flex uses, whose GEMMs are that crate's.
 //! - `linear`: `x·W + b` with an explicit backward, its GEMMs either libtorch's or the gemm
 //!   crate's, whichever this machine runs faster (measured once per process, `R2E_TCH_GEMM`
 //!   overrides): on the AMD EPYC machines here libtorch's MKL `sgemm` reaches ~42 % of the FP32
@@ -21,6 +23,7 @@
 //! back unchanged.
 
 mod graph;
+mod host_sdpa;
 mod linear;
 pub(crate) mod ops;
 mod sdpa;

@@ -25,14 +25,29 @@ use burn::tensor::{DType, TensorPrimitive};
 type T = LibTorch;
 type AD = Autodiff<T>;
 
-/// `Ok(out)` in token layout `[B, N, H·Dv]` when `B` is `Autodiff<LibTorch>` with f32 or bf16
-/// tensors; otherwise the inputs come back.
+/// `Ok(out)` in token layout `[B, N, H·Dv]`: on `LibTorch` through the host kernels
+/// (`host_sdpa`, f32 CPU tensors when the gemm crate runs the linears), on `Autodiff<LibTorch>`
+/// through them or libtorch's attention with its backward (f32, bf16, f16); otherwise the inputs
+/// come back.
 pub fn try_sdpa<B: Backend>(q: Tensor<B, 4>, k: Tensor<B, 4>, v: Tensor<B, 4>) -> Result<Tensor<B, 3>, Qkv<B>> {
     let float = |t: &Tensor<B, 4>| matches!(t.dtype(), DType::F32 | DType::BF16 | DType::F16);
     if !(float(&q) && float(&k) && float(&v)) {
         return Err((q, k, v));
     }
+    // Plain LibTorch: the host kernels where they apply, else burn's (libtorch's) attention.
+    let (q, k, v) = match downcast_qkv::<B, T>(q, k, v) {
+        Ok((q, k, v)) => {
+            return super::host_sdpa::plain(q, k, v)
+                .map(upcast::<T, B, 3>)
+                .map_err(|(q, k, v)| (upcast(q), upcast(k), upcast(v)));
+        }
+        Err(t) => t,
+    };
     let (q, k, v) = downcast_qkv::<B, AD>(q, k, v)?;
+    let (q, k, v) = match super::host_sdpa::autodiff(q, k, v) {
+        Ok(o) => return Ok(upcast::<AD, B, 3>(o)),
+        Err(t) => t,
+    };
     let [b, h, n, _] = q.dims();
     let dv = v.dims()[3];
     let out = sdpa_autodiff(q, k, v).swap_dims(1, 2).reshape([b, n, h * dv]);
@@ -110,6 +125,33 @@ mod tests {
     }
 
     #[test]
+    fn the_host_kernels_match_the_written_out_attention_with_gradients() {
+        let dev = Default::default();
+        for (b, h, n, m, d, dv) in [(2, 3, 70, 70, 16, 16), (1, 2, 130, 9, 8, 12), (1, 1, 1, 1, 4, 4)] {
+            let r = |len, w| Tensor::<AD, 4>::random([b, h, len, w], Distribution::Normal(0.0, 1.0), &dev);
+            let (q, k, v) = (r(n, d).require_grad(), r(m, d).require_grad(), r(m, dv).require_grad());
+            // A non-contiguous q (heads split from a token-major buffer), as the models pass it.
+            let q2 = q.clone().swap_dims(1, 2).swap_dims(1, 2);
+            let w = Tensor::<AD, 3>::random([b, n, h * dv], Distribution::Normal(0.0, 1.0), &dev);
+            let got = super::super::host_sdpa::autodiff_on_host(q2, k.clone(), v.clone()).expect("f32 on the CPU");
+            let want = reference(q.clone(), k.clone(), v.clone());
+            got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+            let g1 = (got * w.clone()).sum().backward();
+            let g2 = (want * w).sum().backward();
+            for (name, t) in [("q", &q), ("k", &k), ("v", &v)] {
+                let a = t.grad(&g1).unwrap_or_else(|| panic!("d{name}"));
+                let e = t.grad(&g2).unwrap();
+                a.into_data().assert_approx_eq::<f32>(&e.into_data(), Tolerance::rel_abs(1e-4, 1e-5));
+            }
+            // Without autodiff, the same values.
+            let p = |t: &Tensor<AD, 4>| Tensor::<T, 4>::from_data(t.clone().into_data(), &dev);
+            let plain = super::super::host_sdpa::plain_on_host(p(&q), p(&k), p(&v)).expect("f32 on the CPU");
+            let want = reference(q.clone(), k.clone(), v.clone());
+            plain.into_data().assert_approx_eq::<f32>(&want.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+        }
+    }
+
+    #[test]
     fn gradients_match_burn_autodiff_of_the_written_out_attention() {
         let dev = Default::default();
         for (b, h, n, m, d, dv) in [(2, 3, 70, 70, 16, 16), (1, 2, 130, 9, 8, 12), (1, 1, 1, 1, 4, 4)] {
@@ -138,7 +180,15 @@ mod tests {
         let (q, k, v) = (r(), r(), r());
         let got = try_sdpa(q.clone(), k.clone(), v.clone()).expect("libtorch path");
         got.into_data().assert_approx_eq::<f32>(&reference(q, k, v).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+        // Plain LibTorch: the host kernels when the gemm crate runs the linears, else handed
+        // back (the model then runs libtorch's attention); another backend: handed back.
         let plain = Tensor::<T, 4>::zeros([1, 1, 2, 4], &dev);
-        assert!(try_sdpa(plain.clone(), plain.clone(), plain).is_err());
+        match try_sdpa(plain.clone(), plain.clone(), plain) {
+            Ok(o) => assert!(super::super::linear::gemm_choice().crate_gemm && o.dims() == [1, 2, 4]),
+            Err(_) => assert!(!super::super::linear::gemm_choice().crate_gemm),
+        }
+        let fdev = Default::default();
+        let flex = Tensor::<burn::backend::Flex, 4>::zeros([1, 1, 2, 4], &fdev);
+        assert!(try_sdpa(flex.clone(), flex.clone(), flex).is_err());
     }
 }
