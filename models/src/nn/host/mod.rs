@@ -148,6 +148,10 @@ pub fn ln_rope2d<B: Backend>(
     eps: f32,
     rope: Option<(&Tensor<B, 4>, &Tensor<B, 4>)>,
 ) -> Result<Tensor<B, 4>, Tensor<B, 3>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::ln_rope2d(y, heads, ln, eps, rope);
+    }
     #[cfg(feature = "flex")]
     if let Some(beta) = &ln.beta {
         if bf16::flex_bf16(&[&y]) {
@@ -161,13 +165,8 @@ pub fn ln_rope2d<B: Backend>(
         }
         return ln_rope2d::ln_rope2d_op(y, heads, ln.gamma.val(), beta.val(), eps, rope);
     }
-    #[cfg(feature = "tch")]
-    return super::tch::ops::ln_rope2d(y, heads, ln, eps, rope);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = (heads, ln, eps, rope);
-        Err(y)
-    }
+    let _ = (heads, ln, eps, rope);
+    Err(y)
 }
 
 /// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine (it must have a bias; `eps`
@@ -181,6 +180,10 @@ pub fn layer_norm<B: Backend>(
     ln: &burn::nn::LayerNorm<B>,
     eps: f32,
 ) -> Result<Tensor<B, 2>, Tensor<B, 2>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::layer_norm(x, ln, eps);
+    }
     #[cfg(feature = "flex")]
     if ln.beta.is_some() {
         let [rows, c] = x.dims();
@@ -188,13 +191,8 @@ pub fn layer_norm<B: Backend>(
             .map(|y| y.reshape([rows, c]))
             .map_err(|y| y.reshape([rows, c]));
     }
-    #[cfg(feature = "tch")]
-    return super::tch::ops::layer_norm(x, ln, eps);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = (ln, eps);
-        Err(x)
-    }
+    let _ = (ln, eps);
+    Err(x)
 }
 
 /// Exact GELU on Flex (all cores) or `Autodiff<Flex>` (with its host backward).
@@ -258,6 +256,10 @@ pub fn linear<B: Backend>(
     w: Tensor<B, 2>,
     b: Option<Tensor<B, 1>>,
 ) -> Result<Tensor<B, 2>, LinearInputs<B>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::linear(x, w, b);
+    }
     #[cfg(feature = "flex")]
     {
         use buf::{back, cast};
@@ -286,9 +288,7 @@ pub fn linear<B: Backend>(
             Err(x) => Err((x, w, b)),
         }
     }
-    #[cfg(all(not(feature = "flex"), feature = "tch"))]
-    return super::tch::linear(x, w, b);
-    #[cfg(not(any(feature = "flex", feature = "tch")))]
+    #[cfg(not(feature = "flex"))]
     Err((x, w, b))
 }
 
@@ -304,30 +304,30 @@ pub fn ada_norm<B: Backend>(
     scale: Tensor<B, 2>,
     eps: f32,
 ) -> Result<Tensor<B, 3>, Modulated<B>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::ada_norm(x, shift, scale, eps);
+    }
     #[cfg(feature = "flex")]
     let (x, shift, scale) = match modulate_grad::ada_norm(x, shift, scale, eps) {
         Ok(y) => return Ok(y),
         Err(t) => t,
     };
-    #[cfg(feature = "tch")]
-    return super::tch::ops::ada_norm(x, shift, scale, eps);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = eps;
-        Err((x, shift, scale))
-    }
+    let _ = eps;
+    Err((x, shift, scale))
 }
 
 /// `x + gate[g]·f` for `x`, `f` `[G, R, D]` and `gate` `[G, D]`, as [`ada_norm`].
 pub fn gated_add<B: Backend>(x: Tensor<B, 3>, gate: Tensor<B, 2>, f: Tensor<B, 3>) -> Result<Tensor<B, 3>, Gated<B>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::gated_add(x, gate, f);
+    }
     #[cfg(feature = "flex")]
     let (x, gate, f) = match modulate_grad::gated_add(x, gate, f) {
         Ok(y) => return Ok(y),
         Err(t) => t,
     };
-    #[cfg(feature = "tch")]
-    return super::tch::ops::gated_add(x, gate, f);
-    #[cfg(not(feature = "tch"))]
     Err((x, gate, f))
 }
 
@@ -340,8 +340,9 @@ pub fn gated_modulate<B: Backend>(
     t: Tensor<B, 3>,
 ) -> Result<Tensor<B, 3>, Triple<B>> {
     #[cfg(feature = "tch")]
-    return super::tch::ops::gated_modulate(n, m, t);
-    #[cfg(not(feature = "tch"))]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::gated_modulate(n, m, t);
+    }
     Err((n, m, t))
 }
 
@@ -358,18 +359,17 @@ pub fn qk_norm_rope<B: Backend>(
     rope: Option<(&Tensor<B, 2>, &Tensor<B, 2>)>,
     eps: f32,
 ) -> Result<Tensor<B, 4>, (Tensor<B, 3>, Tensor<B, 1>)> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::qk_norm_rope(y, heads, w, rope, eps);
+    }
     #[cfg(feature = "flex")]
     let (y, w) = match modulate_grad::qk_norm_rope(y, heads, w, rope, eps) {
         Ok(t) => return Ok(t),
         Err(t) => t,
     };
-    #[cfg(feature = "tch")]
-    return super::tch::ops::qk_norm_rope(y, heads, w, rope, eps);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = (heads, rope, eps);
-        Err((y, w))
-    }
+    let _ = (heads, rope, eps);
+    Err((y, w))
 }
 
 /// Bilinear resize of `[N, C, H, W]` to `out_h`×`out_w` (`nn::resize::bilinear`'s maths) on
@@ -380,6 +380,10 @@ pub fn bilinear<B: Backend>(
     out_w: usize,
     align_corners: bool,
 ) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::bilinear(x, out_h, out_w, align_corners);
+    }
     #[cfg(feature = "flex")]
     if x.dtype() == burn::tensor::DType::F32 {
         if is_flex::<B>() {
@@ -391,18 +395,17 @@ pub fn bilinear<B: Backend>(
     if bf16::flex_bf16(&[&x]) {
         return Ok(bf16::via_f32(x, |x| bilinear::host_bilinear(x, out_h, out_w, align_corners)));
     }
-    #[cfg(feature = "tch")]
-    return super::tch::ops::bilinear(x, out_h, out_w, align_corners);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = (out_h, out_w, align_corners);
-        Err(x)
-    }
+    let _ = (out_h, out_w, align_corners);
+    Err(x)
 }
 
 /// `conv.forward(x)` for stride-1 3×3 (padding 1) and 1×1 convolutions on Flex or
 /// `Autodiff<Flex>`.
 pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    #[cfg(feature = "tch")]
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::conv2d(conv, x);
+    }
     #[cfg(feature = "flex")]
     if x.dtype() == burn::tensor::DType::F32 && conv::supported(conv) {
         if is_flex::<B>() {
@@ -414,13 +417,8 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Result<Tensor<B,
     if bf16::flex_bf16(&[&x]) && conv::supported(conv) {
         return Ok(bf16::conv2d(conv, x));
     }
-    #[cfg(feature = "tch")]
-    return super::tch::ops::conv2d(conv, x);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = conv;
-        Err(x)
-    }
+    let _ = conv;
+    Err(x)
 }
 
 /// `conv.forward(x)` for a transposed convolution: libtorch's on the tch backends, `x` back
@@ -430,12 +428,11 @@ pub fn conv_transpose2d<B: Backend>(
     x: Tensor<B, 4>,
 ) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
     #[cfg(feature = "tch")]
-    return super::tch::ops::conv_transpose2d(conv, x);
-    #[cfg(not(feature = "tch"))]
-    {
-        let _ = conv;
-        Err(x)
+    if super::tch::which::<B>().is_some() {
+        return super::tch::ops::conv_transpose2d(conv, x);
     }
+    let _ = conv;
+    Err(x)
 }
 
 #[cfg(all(test, feature = "flex"))]

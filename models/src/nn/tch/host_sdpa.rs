@@ -23,9 +23,14 @@ use burn::tensor::TensorPrimitive;
 use std::sync::Arc;
 use tch::{Device, Kind};
 
-/// Whether the host kernels take these tensors (f32 on the CPU).
-fn eligible(ts: &[&tch::Tensor]) -> bool {
-    ts.iter().all(|t| t.kind() == Kind::Float && t.device() == Device::Cpu)
+/// Scores per head below which libtorch's attention stays: on the tiny VGGT configs (19 and 57
+/// tokens) the host path's copies and task spawns cost more than its GEMMs save.
+const MIN_SCORES: i64 = 64 * 64;
+
+/// Whether the host kernels take these tensors (f32 on the CPU, at least `MIN_SCORES` scores).
+fn eligible(ts: &[&tch::Tensor; 3]) -> bool {
+    let big = ts[0].size()[2] * ts[1].size()[2] >= MIN_SCORES;
+    big && ts.iter().all(|t| t.kind() == Kind::Float && t.device() == Device::Cpu)
 }
 
 /// The elements of a contiguous f32 CPU tensor.

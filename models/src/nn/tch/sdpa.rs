@@ -127,7 +127,8 @@ mod tests {
     #[test]
     fn the_host_kernels_match_the_written_out_attention_with_gradients() {
         let dev = Default::default();
-        for (b, h, n, m, d, dv) in [(2, 3, 70, 70, 16, 16), (1, 2, 130, 9, 8, 12), (1, 1, 1, 1, 4, 4)] {
+        // At and above host_sdpa's MIN_SCORES (64·64 scores per head); one query longer than the keys.
+        for (b, h, n, m, d, dv) in [(2, 3, 70, 70, 16, 16), (1, 2, 130, 40, 8, 12), (1, 1, 64, 64, 4, 4)] {
             let r = |len, w| Tensor::<AD, 4>::random([b, h, len, w], Distribution::Normal(0.0, 1.0), &dev);
             let (q, k, v) = (r(n, d).require_grad(), r(m, d).require_grad(), r(m, dv).require_grad());
             // A non-contiguous q (heads split from a token-major buffer), as the models pass it.
@@ -149,6 +150,9 @@ mod tests {
             let want = reference(q.clone(), k.clone(), v.clone());
             plain.into_data().assert_approx_eq::<f32>(&want.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         }
+        // Below it libtorch's attention stays.
+        let small = Tensor::<AD, 4>::zeros([1, 1, 63, 8], &dev);
+        assert!(super::super::host_sdpa::autodiff_on_host(small.clone(), small.clone(), small).is_err());
     }
 
     #[test]
@@ -182,11 +186,13 @@ mod tests {
         got.into_data().assert_approx_eq::<f32>(&reference(q, k, v).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         // Plain LibTorch: the host kernels when the gemm crate runs the linears, else handed
         // back (the model then runs libtorch's attention); another backend: handed back.
-        let plain = Tensor::<T, 4>::zeros([1, 1, 2, 4], &dev);
+        let plain = Tensor::<T, 4>::zeros([1, 1, 64, 4], &dev);
         match try_sdpa(plain.clone(), plain.clone(), plain) {
-            Ok(o) => assert!(super::super::linear::gemm_choice().crate_gemm && o.dims() == [1, 2, 4]),
+            Ok(o) => assert!(super::super::linear::gemm_choice().crate_gemm && o.dims() == [1, 64, 4]),
             Err(_) => assert!(!super::super::linear::gemm_choice().crate_gemm),
         }
+        let small = Tensor::<T, 4>::zeros([1, 1, 2, 4], &dev);
+        assert!(try_sdpa(small.clone(), small.clone(), small).is_err(), "below host_sdpa's MIN_SCORES");
         let fdev = Default::default();
         let flex = Tensor::<burn::backend::Flex, 4>::zeros([1, 1, 2, 4], &fdev);
         assert!(try_sdpa(flex.clone(), flex.clone(), flex).is_err());
