@@ -179,6 +179,9 @@ fn main() -> Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
+    if let Some(hint) = models::backend::spin_hint() {
+        tracing::warn!("{hint}");
+    }
     let cmd = Cli::parse().cmd;
     let (decode_av1, encode) = cmd.codecs();
     data::video::check_codecs(decode_av1, &encode)?;

@@ -24,6 +24,18 @@ pub const NAME: &str = "flex";
 
 pub type Train = burn::backend::Autodiff<Inner>;
 
+/// A start-up hint for the tch backend: libgomp's default spin (`GOMP_SPINCOUNT` 300 000) keeps
+/// libtorch's idle OpenMP worker busy on the core that the gemm crate's second thread needs
+/// (docs/backends.md: the mid VGGT forward+backward 11.2 s against 7.3 s); `None` when either
+/// libgomp variable is set or the backend is not tch. libgomp reads them at load time, so only
+/// the environment can set them.
+pub fn spin_hint() -> Option<&'static str> {
+    let unset = |k: &str| std::env::var_os(k).is_none();
+    (NAME == "tch" && unset("GOMP_SPINCOUNT") && unset("OMP_WAIT_POLICY")).then_some(
+        "tch on the CPU runs faster with GOMP_SPINCOUNT=3000 in the environment (libgomp's default spin takes the core the gemm crate's threads need; docs/backends.md)",
+    )
+}
+
 /// The device of the compiled-in backend (`Inner` or `Train`, which share it): its default —
 /// flex: the CPU; wgpu: the best adapter (lavapipe on a CPU-only machine); cuda: GPU 0 — except
 /// that `tch` takes GPU 0 when libtorch sees one (burn-tch's default is the CPU, which left a

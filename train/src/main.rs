@@ -143,6 +143,9 @@ fn main() -> Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
+    if let Some(hint) = models::backend::spin_hint() {
+        tracing::warn!("{hint}");
+    }
     match Cli::parse().cmd {
         Cmd::Recon(a) => {
             let (cfg, loaded, dir) =
