@@ -124,17 +124,19 @@ mod tests {
         softmax(s, 3).matmul(v).swap_dims(1, 2).reshape([b, n, h * dv])
     }
 
-    #[test]
-    fn the_host_kernels_match_the_written_out_attention_with_gradients() {
+    type Path<'a> = &'a dyn Fn(Tensor<AD, 4>, Tensor<AD, 4>, Tensor<AD, 4>) -> Tensor<AD, 3>;
+
+    /// `path` against the written-out attention on each `(b, h, n, m, d, dv)`: values and the
+    /// gradients of q, k, v, with a non-contiguous q (heads split from a token-major buffer, as
+    /// the models pass it).
+    fn check(path: Path, sizes: &[(usize, usize, usize, usize, usize, usize)]) {
         let dev = Default::default();
-        // At and above host_sdpa's MIN_SCORES (64·64 scores per head); one query longer than the keys.
-        for (b, h, n, m, d, dv) in [(2, 3, 70, 70, 16, 16), (1, 2, 130, 40, 8, 12), (1, 1, 64, 64, 4, 4)] {
+        for &(b, h, n, m, d, dv) in sizes {
             let r = |len, w| Tensor::<AD, 4>::random([b, h, len, w], Distribution::Normal(0.0, 1.0), &dev);
             let (q, k, v) = (r(n, d).require_grad(), r(m, d).require_grad(), r(m, dv).require_grad());
-            // A non-contiguous q (heads split from a token-major buffer), as the models pass it.
             let q2 = q.clone().swap_dims(1, 2).swap_dims(1, 2);
             let w = Tensor::<AD, 3>::random([b, n, h * dv], Distribution::Normal(0.0, 1.0), &dev);
-            let got = super::super::host_sdpa::autodiff_on_host(q2, k.clone(), v.clone()).expect("f32 on the CPU");
+            let got = path(q2, k.clone(), v.clone());
             let want = reference(q.clone(), k.clone(), v.clone());
             got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
             let g1 = (got * w.clone()).sum().backward();
@@ -144,37 +146,36 @@ mod tests {
                 let e = t.grad(&g2).unwrap();
                 a.into_data().assert_approx_eq::<f32>(&e.into_data(), Tolerance::rel_abs(1e-4, 1e-5));
             }
-            // Without autodiff, the same values.
-            let p = |t: &Tensor<AD, 4>| Tensor::<T, 4>::from_data(t.clone().into_data(), &dev);
-            let plain = super::super::host_sdpa::plain_on_host(p(&q), p(&k), p(&v)).expect("f32 on the CPU");
-            let want = reference(q.clone(), k.clone(), v.clone());
-            plain.into_data().assert_approx_eq::<f32>(&want.into_data(), Tolerance::rel_abs(1e-5, 1e-5));
         }
-        // Below it libtorch's attention stays.
-        let small = Tensor::<AD, 4>::zeros([1, 1, 63, 8], &dev);
-        assert!(super::super::host_sdpa::autodiff_on_host(small.clone(), small.clone(), small).is_err());
     }
 
     #[test]
-    fn gradients_match_burn_autodiff_of_the_written_out_attention() {
+    fn the_host_kernels_match_the_written_out_attention_with_gradients() {
+        use super::super::host_sdpa::{autodiff_on_host, plain_on_host};
+        // At and above host_sdpa's MIN_SCORES (64·64 scores per head); one query longer than the keys.
+        let sizes = [(2, 3, 70, 70, 16, 16), (1, 2, 130, 40, 8, 12), (1, 1, 64, 64, 4, 4)];
+        check(&|q, k, v| autodiff_on_host(q, k, v).expect("f32 on the CPU"), &sizes);
+        // Without autodiff, the same values.
         let dev = Default::default();
-        for (b, h, n, m, d, dv) in [(2, 3, 70, 70, 16, 16), (1, 2, 130, 9, 8, 12), (1, 1, 1, 1, 4, 4)] {
-            let r = |len, w| Tensor::<AD, 4>::random([b, h, len, w], Distribution::Normal(0.0, 1.0), &dev);
-            let (q, k, v) = (r(n, d).require_grad(), r(m, d).require_grad(), r(m, dv).require_grad());
-            // A non-contiguous q (heads split from a token-major buffer), as the models pass it.
-            let q2 = q.clone().swap_dims(1, 2).swap_dims(1, 2);
-            let w = Tensor::<AD, 3>::random([b, n, h * dv], Distribution::Normal(0.0, 1.0), &dev);
-            let got = try_sdpa(q2, k.clone(), v.clone()).expect("Autodiff<LibTorch> takes libtorch's path");
-            let want = reference(q.clone(), k.clone(), v.clone());
-            got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-5, 1e-5));
-            let g1 = (got * w.clone()).sum().backward();
-            let g2 = (want * w).sum().backward();
-            for (name, t) in [("q", &q), ("k", &k), ("v", &v)] {
-                let a = t.grad(&g1).unwrap_or_else(|| panic!("d{name}"));
-                let e = t.grad(&g2).unwrap();
-                a.into_data().assert_approx_eq::<f32>(&e.into_data(), Tolerance::rel_abs(1e-4, 1e-5));
-            }
-        }
+        let r = |len| Tensor::<AD, 4>::random([1, 2, len, 8], Distribution::Normal(0.0, 1.0), &dev);
+        let (q, k, v) = (r(70), r(70), r(70));
+        let p = |t: &Tensor<AD, 4>| Tensor::<T, 4>::from_data(t.clone().into_data(), &dev);
+        let plain = plain_on_host(p(&q), p(&k), p(&v)).expect("f32 on the CPU");
+        plain.into_data().assert_approx_eq::<f32>(&reference(q, k, v).into_data(), Tolerance::rel_abs(1e-5, 1e-5));
+        // Below it libtorch's attention stays.
+        let small = Tensor::<AD, 4>::zeros([1, 1, 63, 8], &dev);
+        assert!(autodiff_on_host(small.clone(), small.clone(), small).is_err());
+    }
+
+    #[test]
+    fn libtorch_attention_gradients_match_burn_autodiff_of_the_written_out_attention() {
+        let libtorch = |q: Tensor<AD, 4>, k, v: Tensor<AD, 4>| {
+            let ([b, h, n, _], dv) = (q.dims(), v.dims()[3]);
+            sdpa_autodiff(q, k, v).swap_dims(1, 2).reshape([b, n, h * dv])
+        };
+        check(&libtorch, &[(2, 3, 70, 70, 16, 16), (1, 2, 130, 9, 8, 12), (1, 1, 1, 1, 4, 4)]);
+        // And through the dispatch, whichever path it takes.
+        check(&|q, k, v| try_sdpa(q, k, v).expect("a tch path"), &[(2, 3, 70, 70, 16, 16), (1, 2, 5, 9, 8, 12)]);
     }
 
     #[test]
