@@ -3,7 +3,7 @@
 //! inputs back on other backends and dtypes. No body returns a view of an input (burn would
 //! take the output as an unshared buffer).
 
-use super::{Graph, all_float, which};
+use super::{Graph, all_float};
 use burn::prelude::*;
 
 /// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine, `eps` as `ln` was made
@@ -101,7 +101,7 @@ pub(crate) fn qk_norm_rope<B: Backend>(
     let [b, l, c] = y.dims();
     let hd = c / heads;
     let fits = rope.is_none_or(|(cos, _)| cos.dims()[0] > 0 && l % cos.dims()[0] == 0);
-    let (Some(g), true, true, 0) = (which::<B>().and(Graph::<B>::new()), all_float(&[&y]), fits, hd % 2) else {
+    let (Some(g), true, true, 0) = (Graph::<B>::new(), all_float(&[&y]), fits, hd % 2) else {
         return Err((y, w));
     };
     let shape = [b as i64, l as i64, heads as i64, hd as i64];
