@@ -175,6 +175,7 @@ impl Cmd {
 fn main() -> Result<()> {
     // SAFETY: first statement of main, before any thread is started.
     unsafe { data::video::quiet_encoder_logs() };
+    let tuned_malloc = models::backend::tune_allocator();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -182,6 +183,7 @@ fn main() -> Result<()> {
     if let Some(hint) = models::backend::spin_hint() {
         tracing::warn!("{hint}");
     }
+    tracing::debug!("malloc trim/mmap thresholds tuned: {tuned_malloc}");
     let cmd = Cli::parse().cmd;
     let (decode_av1, encode) = cmd.codecs();
     data::video::check_codecs(decode_av1, &encode)?;

@@ -36,6 +36,47 @@ pub fn spin_hint() -> Option<&'static str> {
     )
 }
 
+/// Keeps glibc's malloc from handing freed tensor memory back to the kernel after every op.
+/// By default it trims the heap top once 2× its (dynamic) mmap threshold lies free and maps
+/// larger blocks afresh, so the next step's tensors fault their pages in again: the kernel's
+/// page-fault and zeroing paths took ~10 % of a tiny recon step on tch. With the mmap threshold
+/// fixed at its maximum (32 MiB) and a 1 GiB trim threshold the tiny tch recon step measured
+/// 136 ms against 159 and the mid one 7.5–8.1 s against 9.5–9.9 s, at the same peak memory
+/// (docs/benchmarks.md). Both backends' tensors and libtorch's go through this malloc.
+/// Leaves the defaults when `MALLOC_MMAP_THRESHOLD_`, `MALLOC_TRIM_THRESHOLD_`, `MALLOC_TOP_PAD_`
+/// or `GLIBC_TUNABLES` is set (the user chose), or `R2E_MALLOC=default`. Returns whether it
+/// changed them. Call it first thing in `main`, before the model's tensors exist.
+pub fn tune_allocator() -> bool {
+    let tuned = set_malloc_thresholds();
+    TUNED.store(tuned, std::sync::atomic::Ordering::Relaxed);
+    tuned
+}
+
+static TUNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether `tune_allocator` changed malloc's thresholds in this process.
+pub fn allocator_tuned() -> bool {
+    TUNED.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+fn set_malloc_thresholds() -> bool {
+    let set = |k: &str| std::env::var_os(k).is_some();
+    let chosen = ["MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "GLIBC_TUNABLES"];
+    if chosen.iter().any(|k| set(k)) || std::env::var("R2E_MALLOC").as_deref() == Ok("default") {
+        return false;
+    }
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallopt only sets malloc's parameters; both values are within glibc's limits
+        // (the mmap threshold may not exceed 32 MiB on 64-bit targets).
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30) == 1
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    false
+}
+
 /// The device of the compiled-in backend (`Inner` or `Train`, which share it): its default —
 /// flex: the CPU; wgpu: the best adapter (lavapipe on a CPU-only machine); cuda: GPU 0 — except
 /// that `tch` takes GPU 0 when libtorch sees one (burn-tch's default is the CPU, which left a

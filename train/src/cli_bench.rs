@@ -17,13 +17,17 @@ pub(crate) fn run_bench(
     use models::backend::{Inner, NAME, Train, device};
     let what: Vec<&str> = what.split(',').map(str::trim).collect();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let malloc = match models::backend::allocator_tuned() {
+        true => "malloc: mmap threshold 32 MiB, trim threshold 1 GiB",
+        false => "malloc: glibc's defaults",
+    };
     match models::nn::host::tch_gemm_note() {
         Some(note) => {
             let spin = std::env::var("GOMP_SPINCOUNT")
                 .map_or("libgomp's default spin".into(), |v| format!("GOMP_SPINCOUNT={v}"));
-            println!("machine: {threads} threads; backend `{NAME}`; {note}; {spin} (PyTorch: its default)\n")
+            println!("machine: {threads} threads; backend `{NAME}`; {note}; {spin}; {malloc} (PyTorch: its defaults)\n")
         }
-        None => println!("machine: {threads} threads; backend `{NAME}`\n"),
+        None => println!("machine: {threads} threads; backend `{NAME}`; {malloc} (PyTorch: its defaults)\n"),
     }
     if what.contains(&"backend") {
         let dev = device::<Inner>();

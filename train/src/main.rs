@@ -139,6 +139,7 @@ fn prepare_run<T: serde::de::DeserializeOwned>(
 fn main() -> Result<()> {
     // SAFETY: first statement of main, before any thread is started.
     unsafe { data::video::quiet_encoder_logs() };
+    let tuned_malloc = models::backend::tune_allocator();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -146,6 +147,7 @@ fn main() -> Result<()> {
     if let Some(hint) = models::backend::spin_hint() {
         tracing::warn!("{hint}");
     }
+    tracing::debug!("malloc trim/mmap thresholds tuned: {tuned_malloc}");
     match Cli::parse().cmd {
         Cmd::Recon(a) => {
             let (cfg, loaded, dir) =
