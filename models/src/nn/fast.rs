@@ -56,6 +56,16 @@ pub fn gelu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
     super::host::gelu(x).unwrap_or_else(burn_gelu)
 }
 
+/// ReLU; on the tch backends one node whose backward is libtorch's `threshold_backward`.
+pub fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    #[cfg(feature = "tch")]
+    let x = match super::tch::ops::relu(x) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
+    burn::tensor::activation::relu(x)
+}
+
 /// `conv.forward(x)`, on the host kernels (or libtorch's op on tch) where they apply.
 pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     super::host::conv2d(conv, x).unwrap_or_else(|x| conv.forward(x))

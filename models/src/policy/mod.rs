@@ -84,7 +84,7 @@ impl<B: Backend> Policy<B> {
         let [n, v, _, h, w] = images.dims();
         let x = images.reshape([n * v, 3, h, w]) * 2.0 - 1.0;
         let block = |conv: &Conv2d<B>, x: Tensor<B, 4>| {
-            let y = burn::tensor::activation::relu(fast::conv2d(conv, x));
+            let y = fast::relu(fast::conv2d(conv, x));
             avg_pool2d(y, [2, 2], [2, 2], [0, 0], true, false)
         };
         let x = block(&self.conv2, block(&self.conv1, x));
@@ -96,11 +96,11 @@ impl<B: Backend> Policy<B> {
             }
             _ => keypoints(fast::conv2d(&self.conv3, x)),
         };
-        let f = burn::tensor::activation::relu(fast::linear(&self.proj, x));
+        let f = fast::relu(fast::linear(&self.proj, x));
         let f = f.reshape([n, v * cfg.features]);
         let z = Tensor::cat(vec![f, state], 1);
-        let z = burn::tensor::activation::relu(fast::linear(&self.fc1, z));
-        let z = burn::tensor::activation::relu(fast::linear(&self.fc2, z));
+        let z = fast::relu(fast::linear(&self.fc1, z));
+        let z = fast::relu(fast::linear(&self.fc2, z));
         fast::linear(&self.head, z).reshape([n, cfg.horizon, cfg.action_dim])
     }
 }

@@ -2,13 +2,12 @@
 //! position-embedded, resized), RefineNet fusion with residual conv units, upsampling to the
 //! image size and `exp`/`inv_log` activations with `expp1` confidences.
 
-use crate::nn::fast::conv2d;
+use crate::nn::fast::{conv2d, relu};
 use crate::nn::resize::bilinear;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
 
 /// The token norm's epsilon (PyTorch's LayerNorm default, as upstream).
 const NORM_EPS: f64 = 1e-5;

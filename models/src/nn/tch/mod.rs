@@ -16,6 +16,8 @@
 //!   crate's, whichever this machine runs faster (measured once per process, `R2E_TCH_GEMM`
 //!   overrides): on the AMD EPYC machines here libtorch's MKL `sgemm` reaches ~42 % of the FP32
 //!   peak and the gemm crate 80–90 %.
+//! - `unary`: ReLU and the bilinear resize, whose backwards are one libtorch kernel each,
+//!   called directly (no engine, no root product).
 //! - `ops`: what `nn::host`'s entry points call on these two backends.
 //!
 //! Every path is chosen by a `TypeId` comparison and takes its tensors by a safe `Any`
@@ -29,6 +31,7 @@ pub(crate) mod ops;
 mod sdpa;
 #[cfg(test)]
 mod tests;
+mod unary;
 
 pub(crate) use graph::Graph;
 pub(crate) use linear::linear;

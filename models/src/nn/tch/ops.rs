@@ -3,6 +3,7 @@
 //! inputs back on other backends and dtypes. No body returns a view of an input (burn would
 //! take the output as an unshared buffer).
 
+use super::unary::{Unary, unary};
 use super::{Graph, all_float};
 use burn::prelude::*;
 
@@ -167,18 +168,27 @@ pub(crate) fn conv_transpose2d<B: Backend>(
 }
 
 /// Bilinear resize of `[N, C, H, W]` (`nn::resize::bilinear`'s maths, which are PyTorch's
-/// `F.interpolate(mode="bilinear")`) through libtorch's `upsample_bilinear2d`; the written-out
-/// form is two dense interpolation matmuls, ~32 GFLOP for one upsampling of the mid config's
-/// head features to 294×518.
+/// `F.interpolate(mode="bilinear")`) through libtorch's `upsample_bilinear2d` and its backward
+/// kernel; the written-out form is two dense interpolation matmuls, ~32 GFLOP for one
+/// upsampling of the mid config's head features to 294×518.
 pub(crate) fn bilinear<B: Backend>(
     x: Tensor<B, 4>,
     out_h: usize,
     out_w: usize,
     align_corners: bool,
 ) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
-    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x])) else { return Err(x) };
-    let size = [out_h as i64, out_w as i64];
-    Ok(g.input(x).run(&|t| t[0].upsample_bilinear2d(size, align_corners, None, None)))
+    if !all_float(&[&x]) {
+        return Err(x);
+    }
+    unary(x, Unary::Bilinear { out: [out_h as i64, out_w as i64], align_corners })
+}
+
+/// `max(x, 0)`, its backward one `threshold_backward` (burn's: a comparison and a `masked_fill`).
+pub(crate) fn relu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Result<Tensor<B, D>, Tensor<B, D>> {
+    if !all_float(&[&x]) {
+        return Err(x);
+    }
+    unary(x, Unary::Relu)
 }
 
 /// VGGT's camera-head adaLN step (`host::gated_modulate`): `t + gate·(n·(1 + scale) + shift)`,

@@ -159,3 +159,88 @@ fn plain_libtorch_runs_the_same_ops_and_other_backends_are_handed_back() {
     let lf = LayerNormConfig::new(16).init::<F>(&fdev);
     assert!(ops::layer_norm(Tensor::<F, 2>::zeros([2, 16], &fdev), &lf, 1e-5).is_err());
 }
+
+#[test]
+fn relu_and_bilinear_equal_burn_with_gradients() {
+    let dev = Default::default();
+    same_with_grads(
+        [rand([2, 6, 35], &dev)],
+        |t| ops::relu(t[0].clone()).expect("tch path"),
+        |t| burn::tensor::activation::relu(t[0].clone()),
+        "relu",
+    );
+    for align in [true, false] {
+        for (oh, ow) in [(11, 9), (3, 4)] {
+            let x4 = |t: &[Tensor<AD, 3>]| t[0].clone().reshape([2, 3, 5, 7]);
+            same_with_grads(
+                [rand([2, 3, 35], &dev)],
+                move |t| ops::bilinear(x4(t), oh, ow, align).expect("tch path"),
+                move |t| crate::nn::resize::bilinear_matmul(x4(t), oh, ow, align),
+                &format!("bilinear to {oh}×{ow}, align_corners {align}"),
+            );
+        }
+    }
+}
+
+/// `fast(x)` and `slow(x)` on copies of `x`: the values, then the gradients of `Σ out·w` for `x`
+/// and for each of `params` (the module's weight and bias, read from each backward).
+fn module_same_with_grads(
+    x: Tensor<AD, 4>,
+    fast: impl Fn(Tensor<AD, 4>) -> Tensor<AD, 4>,
+    slow: impl Fn(Tensor<AD, 4>) -> Tensor<AD, 4>,
+    params: &[&dyn Fn(&burn::backend::autodiff::grads::Gradients) -> Option<Tensor<T, 4>>],
+    what: &str,
+) {
+    let dev = Default::default();
+    let leaf = || Tensor::<AD, 4>::from_data(x.clone().into_data(), &dev).require_grad();
+    let (xa, xb) = (leaf(), leaf());
+    let (ya, yb) = (fast(xa.clone()), slow(xb.clone()));
+    close(ya.clone(), yb.clone(), what);
+    let w = Tensor::<AD, 4>::random(ya.dims(), Distribution::Normal(0.0, 1.0), &dev);
+    let (ga, gb) = ((ya * w.clone()).sum().backward(), (yb * w).sum().backward());
+    close(xa.grad(&ga).expect("dx"), xb.grad(&gb).expect("burn's dx"), &format!("{what}: dx"));
+    for (i, p) in params.iter().enumerate() {
+        let want = p(&gb).unwrap_or_else(|| panic!("{what}: burn's gradient of param {i}"));
+        close(
+            p(&ga).unwrap_or_else(|| panic!("{what}: no gradient of param {i}")),
+            want,
+            &format!("{what}: param {i}"),
+        );
+    }
+}
+
+#[test]
+fn convolutions_equal_burn_with_gradients() {
+    use burn::nn::PaddingConfig2d;
+    use burn::nn::conv::{Conv2dConfig, ConvTranspose2dConfig};
+    let dev = Default::default();
+    // 3×3 "same", the DPT resize layers' stride-2 3×3, and a 1×1 without bias.
+    let convs = [
+        Conv2dConfig::new([3, 4], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+        Conv2dConfig::new([3, 5], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+        Conv2dConfig::new([3, 2], [1, 1]).with_bias(false),
+    ];
+    for (i, cfg) in convs.into_iter().enumerate() {
+        let conv = cfg.init::<AD>(&dev);
+        let dw = |g: &_| conv.weight.grad(g);
+        let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
+        let params: Vec<&dyn Fn(&_) -> _> = if conv.bias.is_some() { vec![&dw, &db] } else { vec![&dw] };
+        module_same_with_grads(
+            rand([2, 3, 9, 8], &dev),
+            |x| ops::conv2d(&conv, x).expect("tch path"),
+            |x| conv.forward(x),
+            &params,
+            &format!("conv2d {i}"),
+        );
+    }
+    let convt = ConvTranspose2dConfig::new([3, 4], [2, 2]).with_stride([2, 2]).init::<AD>(&dev);
+    let dw = |g: &_| convt.weight.grad(g);
+    let db = |g: &_| convt.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
+    module_same_with_grads(
+        rand([2, 3, 5, 6], &dev),
+        |x| ops::conv_transpose2d(&convt, x).expect("tch path"),
+        |x| convt.forward(x),
+        &[&dw, &db],
+        "conv_transpose2d",
+    );
+}
