@@ -32,12 +32,18 @@ pub fn gradient_loss<B: Backend>(
     let diff = (pred - gt).mask_fill(m.clone().bool_not(), 0.0).reshape([len]);
     let mf = m.float().reshape([len]);
     let cf = conf.map(|conf| conf.unsqueeze_dim::<4>(3).expand([n, h, w, c]).reshape([len]));
-    // One axis: the pairs (i, i + step) that stay inside a row (x) or an image (y).
-    let axis = |step: usize, inside: &dyn Fn(usize) -> bool| {
+    // One axis: the pairs (i, i + step) that stay inside a row (x) or an image (y). `keep` is 0
+    // where i sits in the last column (x) or row (y): a `[W]` or `[H]` pattern broadcast over
+    // the other axes on the device (was a host loop over every element and an upload).
+    let axis = |step: usize, pattern_shape: [usize; 4]| {
         let k = len - step;
         let pair = |t: &Tensor<B, 1>| (t.clone().narrow(0, step, k), t.clone().narrow(0, 0, k));
-        let keep: Vec<f32> = (0..k).map(|i| if inside(i) { 1.0 } else { 0.0 }).collect();
-        let keep = Tensor::<B, 1>::from_data(TensorData::new(keep, [k]), &dev);
+        let m = pattern_shape.iter().product::<usize>();
+        let pattern: Vec<f32> = (0..m).map(|i| if i + 1 < m { 1.0 } else { 0.0 }).collect();
+        let keep = Tensor::<B, 4>::from_data(TensorData::new(pattern, pattern_shape), &dev)
+            .expand([n, h, w, c])
+            .reshape([len])
+            .narrow(0, 0, k);
         let ((d1, d0), (m1, m0)) = (pair(&diff), pair(&mf));
         let mut g = ((d1 - d0).abs() * (m1 * m0 * keep.clone())).clamp_max(100.0);
         if let Some(cf) = &cf {
@@ -47,8 +53,8 @@ pub fn gradient_loss<B: Backend>(
         }
         g.sum()
     };
-    let gx = axis(c, &|i| (i / c) % w != w - 1);
-    let gy = axis(w * c, &|i| (i / (w * c)) % h != h - 1);
+    let gx = axis(c, [1, 1, w, 1]);
+    let gy = axis(w * c, [1, h, 1, 1]);
     (gx + gy) / divisor as f64
 }
 
