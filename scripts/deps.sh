@@ -17,6 +17,8 @@
 #   bash scripts/deps.sh --lerobot  also the LeRobot venv (what scripts/test.sh uses)
 #   bash scripts/deps.sh --vulkan   also Mesa's lavapipe (a Vulkan driver on the CPU) and the Vulkan
 #                                   loader, for the wgpu parity tests (scripts/wgpu_parity.sh)
+#   bash scripts/deps.sh --tch      also tcmalloc (libtcmalloc-minimal4), which tch builds link in place
+#                                   of glibc's malloc where it is present (models/build.rs)
 #   bash scripts/deps.sh --slurm    also Slurm (slurm-wlm: slurmctld, slurmd, the clients) and munge, for
 #                                   the single-node cluster of the scheduler test (scripts/slurm)
 #   bash scripts/deps.sh --dry-run  print the packages that would be installed (one line), install nothing
@@ -27,14 +29,16 @@ set -euo pipefail
 dry=0
 lerobot=0
 vulkan=0
+tch=0
 slurm=0
 for a in "$@"; do
   case "$a" in
     --dry-run) dry=1 ;;
     --lerobot) lerobot=1 ;;
     --vulkan) vulkan=1 ;;
+    --tch) tch=1 ;;
     --slurm) slurm=1 ;;
-    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot, --vulkan, --slurm)" >&2; exit 2 ;;
+    *) echo "deps.sh: unknown option $a (--dry-run, --lerobot, --vulkan, --tch, --slurm)" >&2; exit 2 ;;
   esac
 done
 root="${R2E_DEPS_ROOT:-}"
@@ -95,6 +99,11 @@ if [ "$vulkan" -eq 1 ]; then
   compgen -G "$root/usr/share/vulkan/icd.d/lvp_icd*.json" >/dev/null || need+=(mesa-vulkan-drivers)
   compgen -G "$root/usr/lib/*/libvulkan.so.1" >/dev/null || compgen -G "$root/usr/lib/libvulkan.so.1" >/dev/null ||
     need+=(libvulkan1)
+fi
+if [ "$tch" -eq 1 ]; then
+  # The library models/build.rs links into tch builds (in Debian's folders, which it searches).
+  compgen -G "$root/usr/lib/*/libtcmalloc_minimal.so.4" >/dev/null ||
+    compgen -G "$root/usr/lib/libtcmalloc_minimal.so.4" >/dev/null || need+=(libtcmalloc-minimal4)
 fi
 if [ "$slurm" -eq 1 ]; then
   # The daemons and clients (slurm-wlm pulls slurmctld, slurmd and slurm-client) and munged.

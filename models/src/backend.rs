@@ -59,7 +59,52 @@ pub fn allocator_tuned() -> bool {
     TUNED.load(std::sync::atomic::Ordering::Relaxed)
 }
 
+/// Which malloc this process runs, in words: tcmalloc (linked into tch builds by
+/// `models/build.rs`, or preloaded) or glibc's, with the thresholds `tune_allocator` set or its
+/// defaults.
+pub fn allocator() -> &'static str {
+    match (tcmalloc_loaded(), TCMALLOC_LINKED.is_some()) {
+        (true, true) => "tcmalloc (linked)",
+        (true, false) => "tcmalloc (preloaded)",
+        _ if allocator_tuned() => "glibc malloc, mmap threshold 32 MiB, trim threshold 1 GiB",
+        _ => "glibc malloc, its defaults",
+    }
+}
+
+/// The tcmalloc library `models/build.rs` linked into this build, if it did.
+pub const TCMALLOC_LINKED: Option<&str> = option_env!("R2E_TCMALLOC_LINKED");
+
+/// Whether `malloc` resolves to a tcmalloc library in this process (the object that defines the
+/// symbol the dynamic linker hands out, by `dladdr`).
+pub fn tcmalloc_loaded() -> bool {
+    static LOADED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *LOADED.get_or_init(|| malloc_provider().is_some_and(|f| f.contains("libtcmalloc")))
+}
+
+/// The file of the shared object whose `malloc` this process calls.
+pub fn malloc_provider() -> Option<String> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: dlsym and dladdr only read the dynamic linker's tables; `info` is written by
+        // dladdr before it is read, and `dli_fname` points into the link map, alive for the process.
+        unsafe {
+            let sym = libc::dlsym(libc::RTLD_DEFAULT, c"malloc".as_ptr());
+            let mut info: libc::Dl_info = std::mem::zeroed();
+            if sym.is_null() || libc::dladdr(sym, &mut info) == 0 || info.dli_fname.is_null() {
+                return None;
+            }
+            Some(std::ffi::CStr::from_ptr(info.dli_fname).to_string_lossy().into_owned())
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    None
+}
+
 fn set_malloc_thresholds() -> bool {
+    // tcmalloc replaces glibc's malloc; glibc's thresholds would not apply to anything.
+    if tcmalloc_loaded() {
+        return false;
+    }
     let set = |k: &str| std::env::var_os(k).is_some();
     let chosen = ["MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "GLIBC_TUNABLES"];
     if chosen.iter().any(|k| set(k)) || std::env::var("R2E_MALLOC").as_deref() == Ok("default") {
@@ -163,6 +208,20 @@ mod tests {
         assert_eq!(super::cuda_index("cuda:3"), Some(3));
         for bad in ["cuda:", "cuda:x", "gpu", "cpu", "cuda3"] {
             assert_eq!(super::cuda_index(bad), None, "{bad}");
+        }
+    }
+
+    /// tch builds that found the library serve malloc from tcmalloc; every other build (flex,
+    /// tch without it) from the C library, unless tcmalloc was preloaded.
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn malloc_comes_from_tcmalloc_exactly_when_linked_or_preloaded() {
+        let provider = super::malloc_provider().expect("dladdr names the object of malloc");
+        let preloaded = std::env::var("LD_PRELOAD").is_ok_and(|v| v.contains("tcmalloc"));
+        let want = super::TCMALLOC_LINKED.is_some() || preloaded;
+        assert_eq!(super::tcmalloc_loaded(), want, "malloc from {provider}, linked {:?}", super::TCMALLOC_LINKED);
+        if !want {
+            assert!(provider.contains("libc.so"), "malloc from {provider}");
         }
     }
 }

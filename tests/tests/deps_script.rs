@@ -91,6 +91,19 @@ fn vulkan_asks_for_lavapipe_and_the_loader_until_both_are_there() {
 }
 
 #[test]
+fn tch_asks_for_tcmalloc_until_its_library_is_there() {
+    let root = tempfile::tempdir().unwrap();
+    let r = root.path();
+    let tc = |r: &Path| -> Vec<String> {
+        dry_run_with(r, &["--tch"]).into_iter().filter(|p| p.contains("tcmalloc")).collect()
+    };
+    assert_eq!(tc(r), vec!["libtcmalloc-minimal4"]);
+    assert!(dry_run(r).iter().all(|p| !p.contains("tcmalloc")), "asked for tcmalloc without --tch");
+    touch(r, "usr/lib/x86_64-linux-gnu/libtcmalloc_minimal.so.4", "");
+    assert!(tc(r).is_empty(), "{:?}", tc(r));
+}
+
+#[test]
 fn slurm_asks_for_slurm_wlm_and_munge_until_their_programs_are_there() {
     let tmp = tempfile::tempdir().unwrap();
     let r = tmp.path();

@@ -34,7 +34,16 @@ pub fn time(warm: usize, reps: usize, mut f: impl FnMut()) -> f64 {
 pub fn torch_command(python: &str) -> std::process::Command {
     let mut c = std::process::Command::new(python);
     c.env_remove("GOMP_SPINCOUNT").env_remove("OMP_WAIT_POLICY");
+    if let Some(lib) = torch_preload() {
+        c.env("LD_PRELOAD", lib);
+    }
     c
+}
+
+/// `R2E_TORCH_PRELOAD`: a library the PyTorch side runs preloaded (e.g. tcmalloc, to compare
+/// like with like against a tch build that links it; docs/benchmarks.md).
+pub fn torch_preload() -> Option<String> {
+    std::env::var("R2E_TORCH_PRELOAD").ok().filter(|v| !v.is_empty())
 }
 
 /// GFLOP/s of an n×n×n f32 matmul.
@@ -107,8 +116,14 @@ pub fn vggt_transformer_flops(cfg: &models::vggt::VggtConfig, views: usize, h: u
 /// Timed repetitions of a VGGT case: `big` on large inputs, 7 on small ones (tens of
 /// milliseconds each, where one slow run would otherwise set the median); the PyTorch scripts
 /// get the same count (`cli_bench`).
+/// `R2E_BENCH_REPS` overrides the count on both sides (for profiling one case at length).
 pub fn reps_for(views: usize, h: usize, w: usize, big: usize) -> usize {
-    if views * h * w > 300_000 { big } else { 7 }
+    reps_override().unwrap_or(if views * h * w > 300_000 { big } else { 7 })
+}
+
+/// The timed repetitions `R2E_BENCH_REPS` asks for, if set to a positive count.
+pub fn reps_override() -> Option<usize> {
+    std::env::var("R2E_BENCH_REPS").ok().and_then(|v| v.parse().ok()).filter(|&n: &usize| n > 0)
 }
 
 /// (forward ms, peak MiB) of `model` on `views` random images of h×w.

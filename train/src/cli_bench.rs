@@ -17,17 +17,15 @@ pub(crate) fn run_bench(
     use models::backend::{Inner, NAME, Train, device};
     let what: Vec<&str> = what.split(',').map(str::trim).collect();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let malloc = match models::backend::allocator_tuned() {
-        true => "malloc: mmap threshold 32 MiB, trim threshold 1 GiB",
-        false => "malloc: glibc's defaults",
-    };
+    let torch_malloc = bench::torch_preload().map_or("its defaults".into(), |l| format!("LD_PRELOAD={l}"));
+    let malloc = format!("malloc: {} (PyTorch: {torch_malloc})", models::backend::allocator());
     match models::nn::host::tch_gemm_note() {
         Some(note) => {
             let spin = std::env::var("GOMP_SPINCOUNT")
                 .map_or("libgomp's default spin".into(), |v| format!("GOMP_SPINCOUNT={v}"));
-            println!("machine: {threads} threads; backend `{NAME}`; {note}; {spin}; {malloc} (PyTorch: its defaults)\n")
+            println!("machine: {threads} threads; backend `{NAME}`; {note}; {spin}; {malloc}\n")
         }
-        None => println!("machine: {threads} threads; backend `{NAME}`; {malloc} (PyTorch: its defaults)\n"),
+        None => println!("machine: {threads} threads; backend `{NAME}`; {malloc}\n"),
     }
     if what.contains(&"backend") {
         let dev = device::<Inner>();
@@ -322,7 +320,7 @@ fn bench_recon_step(torch: Option<&str>, only: Option<&str>) -> Result<()> {
         };
         step()?;
         bench::reset_peak_rss();
-        let reps = if h * w > 100_000 { 2 } else { 5 };
+        let reps = bench::reps_override().unwrap_or(if h * w > 100_000 { 2 } else { 5 });
         let (mut times, mut phases) = (vec![], vec![vec![]; 4]);
         for _ in 0..reps {
             let t = std::time::Instant::now();
