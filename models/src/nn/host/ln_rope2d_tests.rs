@@ -71,25 +71,27 @@ fn ln_rope2d_forward_matches_the_written_out_chain_on_flex() {
 #[test]
 fn ln_rope2d_gradients_match_burns_autodiff() {
     let dev = Default::default();
-    let (b, frames, heads, hd) = (2, 2, 2, 16);
-    let l = frames * 13;
-    let ln = ln::<AD>(hd, &dev);
-    // A strided input, as the q slice of a qkv projection is.
-    let qkv = Tensor::<AD, 3>::random([b, l, 3 * heads * hd], Distribution::Normal(0.0, 1.5), &dev).require_grad();
-    let y = || qkv.clone().narrow(2, heads * hd, heads * hd);
-    let rope = tables::<AD>(b, frames, heads, hd, true, &dev);
-    let w = Tensor::<AD, 4>::random([b, heads, l, hd], Distribution::Normal(0.0, 1.0), &dev);
-    let got = super::ln_rope2d(y(), heads, &ln, 1e-5, Some((&rope.0, &rope.1))).expect("Autodiff<Flex> applies");
-    let want = reference(y(), heads, &ln, Some(&rope));
-    got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-4, 1e-5));
-    let (g1, g2) = ((got * w.clone()).sum().backward(), (want * w).sum().backward());
-    let tol = Tolerance::rel_abs(1e-4, 1e-4);
-    let grad = |t: &Tensor<AD, 3>, g| t.grad(g).expect("grad").into_data();
-    grad(&qkv, &g1).assert_approx_eq::<f32>(&grad(&qkv, &g2), tol);
-    let gp = |p: &Tensor<AD, 1>, g| p.grad(g).expect("param grad").into_data();
-    gp(&ln.gamma.val(), &g1).assert_approx_eq::<f32>(&gp(&ln.gamma.val(), &g2), tol);
-    let beta = ln.beta.as_ref().expect("bias").val();
-    gp(&beta, &g1).assert_approx_eq::<f32>(&gp(&beta, &g2), tol);
+    // Small shapes run on the calling thread, the second (> 2¹⁵ outputs) on the pool.
+    for (b, frames, heads, hd) in [(2, 2, 2, 16), (2, 5, 4, 64)] {
+        let l = frames * 13;
+        let ln = ln::<AD>(hd, &dev);
+        // A strided input, as the q slice of a qkv projection is.
+        let qkv = Tensor::<AD, 3>::random([b, l, 3 * heads * hd], Distribution::Normal(0.0, 1.5), &dev).require_grad();
+        let y = || qkv.clone().narrow(2, heads * hd, heads * hd);
+        let rope = tables::<AD>(b, frames, heads, hd, true, &dev);
+        let w = Tensor::<AD, 4>::random([b, heads, l, hd], Distribution::Normal(0.0, 1.0), &dev);
+        let got = super::ln_rope2d(y(), heads, &ln, 1e-5, Some((&rope.0, &rope.1))).expect("Autodiff<Flex> applies");
+        let want = reference(y(), heads, &ln, Some(&rope));
+        got.clone().into_data().assert_approx_eq::<f32>(&want.clone().into_data(), Tolerance::rel_abs(1e-4, 1e-5));
+        let (g1, g2) = ((got * w.clone()).sum().backward(), (want * w).sum().backward());
+        let tol = Tolerance::rel_abs(1e-4, 1e-4);
+        let grad = |t: &Tensor<AD, 3>, g| t.grad(g).expect("grad").into_data();
+        grad(&qkv, &g1).assert_approx_eq::<f32>(&grad(&qkv, &g2), tol);
+        let gp = |p: &Tensor<AD, 1>, g| p.grad(g).expect("param grad").into_data();
+        gp(&ln.gamma.val(), &g1).assert_approx_eq::<f32>(&gp(&ln.gamma.val(), &g2), tol);
+        let beta = ln.beta.as_ref().expect("bias").val();
+        gp(&beta, &g1).assert_approx_eq::<f32>(&gp(&beta, &g2), tol);
+    }
 }
 
 #[test]

@@ -8,14 +8,16 @@
 //! `B: Backend`. Without the crate's `flex` feature none of this is compiled and every entry
 //! point hands its inputs back.
 //!
-//! Modules: `pool` (worker count, parallel chunks), `buf` (host buffers of Flex tensors; used by
-//! all), `attention` (forward) and `attention_bwd` (backward kernels, backend-free: the tch
-//! paths run them too) ← `attention_grad` (the node for `Autodiff<Flex>`), `conv` (forward) ← `conv_grad`, `gelu`, `modulate`
-//! (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ← `modulate_grad`, `linear`,
-//! `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE, with its node), `bilinear` (resize, with its
-//! node), `bf16` (bf16 inference on Flex: the linear layers, attention and convolutions through
-//! the AVX-512 BF16 GEMM `gemm_bf16` ← `attention_bf16`, `conv_bf16`; the other kernels on f32
-//! copies).
+//! Modules: `pool` (worker count, parallel chunks), `rows` (row-parallel helpers), `buf` (host
+//! buffers of Flex tensors; used by all Flex paths), `attention` (forward) and `attention_bwd`
+//! (backward kernels) ← `attention_grad` (the node for `Autodiff<Flex>`), `conv` (forward) ←
+//! `conv_grad`, `gelu`, `modulate` (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ←
+//! `modulate_grad`, `linear`, `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE kernels) ←
+//! `ln_rope2d_grad` (its Flex op and node), `bilinear` (resize, with its node), `bf16` (bf16
+//! inference on Flex: the linear layers, attention and convolutions through the AVX-512 BF16
+//! GEMM `gemm_bf16` ← `attention_bf16`, `conv_bf16`; the other kernels on f32 copies).
+//! `pool`, `rows`, `attention`, `attention_bwd` and `ln_rope2d` are backend-free: the tch paths
+//! (`nn::tch`) run them too.
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -46,8 +48,10 @@ mod gelu;
 mod gemm_bf16;
 #[cfg(feature = "flex")]
 mod linear;
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) mod ln_rope2d;
 #[cfg(feature = "flex")]
-mod ln_rope2d;
+mod ln_rope2d_grad;
 #[cfg(all(test, feature = "flex"))]
 mod ln_rope2d_tests;
 #[cfg(feature = "flex")]
@@ -59,6 +63,8 @@ mod modulate_tests;
 #[cfg(any(feature = "flex", feature = "tch"))]
 mod pool;
 mod rates;
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) mod rows;
 
 pub use rates::{bf16_linear_gflops, direct_gemm_gflops, tch_gemm_note};
 
@@ -161,12 +167,12 @@ pub fn ln_rope2d<B: Backend>(
             let rope = rope.map(|(c, s)| (bf16::to_f32(c.clone()), bf16::to_f32(s.clone())));
             let rope = rope.as_ref().map(|(c, s)| (c, s));
             let (g, b) = (bf16::to_f32(ln.gamma.val()), bf16::to_f32(beta.val()));
-            return match ln_rope2d::ln_rope2d_op(bf16::to_f32(y.clone()), heads, g, b, eps, rope) {
+            return match ln_rope2d_grad::ln_rope2d_op(bf16::to_f32(y.clone()), heads, g, b, eps, rope) {
                 Ok(o) => Ok(bf16::to_bf16(o)),
                 Err(_) => Err(y),
             };
         }
-        return ln_rope2d::ln_rope2d_op(y, heads, ln.gamma.val(), beta.val(), eps, rope);
+        return ln_rope2d_grad::ln_rope2d_op(y, heads, ln.gamma.val(), beta.val(), eps, rope);
     }
     let _ = (heads, ln, eps, rope);
     Err(y)

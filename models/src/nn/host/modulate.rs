@@ -17,8 +17,8 @@
 //! Each runs on all cores; the sums run in eight lanes (so results differ from burn's ops by
 //! rounding only, checked in `modulate_grad`'s tests).
 
-use super::buf::{SendPtr, threads_for};
-use std::ops::Range;
+use super::pool::{SendPtr, threads_for};
+pub(crate) use super::rows::{Heads, INLINE_FLOATS, par_groups, par_slots, sum2};
 
 /// `x` `[g, r, d]` with per-group `[g, d]` modulation.
 #[derive(Clone, Copy, Debug)]
@@ -26,44 +26,6 @@ pub(crate) struct Groups {
     pub g: usize,
     pub r: usize,
     pub d: usize,
-}
-
-/// Split `outs` (each `(buffer, elements per group)`) into per-thread runs of whole groups and
-/// call `f(groups, pieces)` on each, in parallel.
-pub(crate) fn par_groups(
-    groups: usize,
-    outs: &mut [(&mut [f32], usize)],
-    f: impl Fn(Range<usize>, &mut [&mut [f32]]) + Sync,
-) {
-    let per = groups.div_ceil(threads_for(groups)).max(1);
-    let t = groups.div_ceil(per);
-    let mut pieces: Vec<Vec<&mut [f32]>> = (0..t).map(|_| Vec::new()).collect();
-    for (buf, unit) in outs.iter_mut() {
-        assert_eq!(buf.len(), groups * *unit, "buffer of {} elements for {groups} groups of {unit}", buf.len());
-        for (i, c) in buf.chunks_mut(per * *unit).enumerate() {
-            pieces[i].push(c);
-        }
-    }
-    let f = &f;
-    rayon::scope(|s| {
-        for (i, mut p) in pieces.into_iter().enumerate() {
-            s.spawn(move |_| f(i * per..((i + 1) * per).min(groups), &mut p));
-        }
-    });
-}
-
-/// `Σ f(a_i, b_i)` in eight lanes.
-#[inline]
-pub(crate) fn sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
-    let mut acc = [0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(&x, &y)| f(x, y)).sum();
-    for (x, y) in ca.zip(cb) {
-        for i in 0..8 {
-            acc[i] += f(x[i], y[i]);
-        }
-    }
-    acc.iter().sum::<f32>() + tail
 }
 
 /// Mean and 1/σ of a row (two passes, as `LN`).
@@ -182,15 +144,6 @@ pub(crate) fn gated_add_grad(gate: &[f32], f: &[f32], dy: &[f32], z: Groups) -> 
     [df, dgate]
 }
 
-/// `[B, L, H·hd]` → `[B, H, L, hd]` sizes of `qk_norm_rope`.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Heads {
-    pub b: usize,
-    pub l: usize,
-    pub h: usize,
-    pub hd: usize,
-}
-
 /// RoPE tables `[P, hd]`, row `l mod P` for token `l`.
 pub(crate) struct Rope<'a> {
     pub cos: &'a [f32],
@@ -250,11 +203,11 @@ pub(crate) fn qk_norm_rope_grad(
     let half = hd / 2;
     let mut dy = vec![0f32; y.len()];
     let dyp = SendPtr(dy.as_mut_ptr());
-    let t = threads_for(b * h);
+    let t = if dout.len() < INLINE_FLOATS { 1 } else { threads_for(b * h) };
     let mut dws = vec![0f32; t * hd];
     // One dw row per thread, summed after: a thread's (b, h) blocks are one run of `par_groups`.
     let per = (b * h).div_ceil(t);
-    par_groups(t, &mut [(&mut dws, hd)], |slots, o| {
+    par_slots(t, &mut [(&mut dws, hd)], |slots, o| {
         let dw = &mut o[0];
         let dyp = &dyp;
         let mut dn = vec![0f32; hd];

@@ -51,36 +51,38 @@ fn layer_norm(x: Tensor<AD, 3>) -> Tensor<AD, 3> {
 
 #[test]
 fn ada_norm_and_gated_add_match_burn_ops_and_their_gradients() {
-    let (g, r, d) = (5, 7, 20);
-    let (x, sh, sc) = (leaf([g, r, d], 1), leaf([g, d], 2), leaf([g, d], 3));
-    let w = leaf([g, r, d], 4);
-    let fused = ada_norm(x.clone(), sh.clone(), sc.clone(), 1e-6).expect("the host op");
-    let plain = layer_norm(x.clone()) * (sc.clone().unsqueeze_dim(1) + 1.0) + sh.clone().unsqueeze_dim(1);
-    close(fused.clone(), plain.clone(), 1e-5);
-    // On Flex itself the same kernel, without a node.
-    let xf = Tensor::<Flex, 3>::from_data(data([g, r, d], 1), &Default::default());
-    let (shf, scf) = (sh.clone().inner(), sc.clone().inner());
-    let yf = ada_norm(xf, shf, scf, 1e-6).expect("the host op");
-    yf.into_data().assert_approx_eq::<f32>(&fused.clone().inner().into_data(), Tolerance::rel_abs(0.0, 0.0));
-    let ga = (fused * w.clone()).sum().backward();
-    let plain = layer_norm(x.clone()) * (sc.clone().unsqueeze_dim(1) + 1.0) + sh.clone().unsqueeze_dim(1);
-    let gb = (plain * w.clone()).sum().backward();
-    same_grads(&x, &ga, &gb);
-    same_grads(&sh, &ga, &gb);
-    same_grads(&sc, &ga, &gb);
+    // Small shapes run on the calling thread, the second (2¹⁵ outputs) on the pool.
+    for (g, r, d) in [(5, 7, 20), (8, 64, 64)] {
+        let (x, sh, sc) = (leaf([g, r, d], 1), leaf([g, d], 2), leaf([g, d], 3));
+        let w = leaf([g, r, d], 4);
+        let fused = ada_norm(x.clone(), sh.clone(), sc.clone(), 1e-6).expect("the host op");
+        let plain = layer_norm(x.clone()) * (sc.clone().unsqueeze_dim(1) + 1.0) + sh.clone().unsqueeze_dim(1);
+        close(fused.clone(), plain.clone(), 1e-5);
+        // On Flex itself the same kernel, without a node.
+        let xf = Tensor::<Flex, 3>::from_data(data([g, r, d], 1), &Default::default());
+        let (shf, scf) = (sh.clone().inner(), sc.clone().inner());
+        let yf = ada_norm(xf, shf, scf, 1e-6).expect("the host op");
+        yf.into_data().assert_approx_eq::<f32>(&fused.clone().inner().into_data(), Tolerance::rel_abs(0.0, 0.0));
+        let ga = (fused * w.clone()).sum().backward();
+        let plain = layer_norm(x.clone()) * (sc.clone().unsqueeze_dim(1) + 1.0) + sh.clone().unsqueeze_dim(1);
+        let gb = (plain * w.clone()).sum().backward();
+        same_grads(&x, &ga, &gb);
+        same_grads(&sh, &ga, &gb);
+        same_grads(&sc, &ga, &gb);
 
-    let (gate, f) = (leaf([g, d], 5), leaf([g, r, d], 6));
-    let fused = gated_add(x.clone(), gate.clone(), f.clone()).expect("the host op");
-    let plain = x.clone() + gate.clone().unsqueeze_dim(1) * f.clone();
-    close(fused.clone(), plain.clone(), 1e-6);
-    // Each graph built just before its backward (a graph sharing leaves with one already
-    // backpropagated loses their gradients in burn 0.21).
-    let ga = (fused * w.clone()).sum().backward();
-    let plain = x.clone() + gate.clone().unsqueeze_dim(1) * f.clone();
-    let gb = (plain * w).sum().backward();
-    same_grads(&x, &ga, &gb);
-    same_grads(&gate, &ga, &gb);
-    same_grads(&f, &ga, &gb);
+        let (gate, f) = (leaf([g, d], 5), leaf([g, r, d], 6));
+        let fused = gated_add(x.clone(), gate.clone(), f.clone()).expect("the host op");
+        let plain = x.clone() + gate.clone().unsqueeze_dim(1) * f.clone();
+        close(fused.clone(), plain.clone(), 1e-6);
+        // Each graph built just before its backward (a graph sharing leaves with one already
+        // backpropagated loses their gradients in burn 0.21).
+        let ga = (fused * w.clone()).sum().backward();
+        let plain = x.clone() + gate.clone().unsqueeze_dim(1) * f.clone();
+        let gb = (plain * w).sum().backward();
+        same_grads(&x, &ga, &gb);
+        same_grads(&gate, &ga, &gb);
+        same_grads(&f, &ga, &gb);
+    }
 }
 
 fn rotate_half(x: Tensor<AD, 4>) -> Tensor<AD, 4> {
@@ -92,26 +94,27 @@ fn rotate_half(x: Tensor<AD, 4>) -> Tensor<AD, 4> {
 #[test]
 fn qk_norm_rope_matches_burn_ops_and_their_gradients() {
     // Two views of 6 tokens concatenated: the tables repeat every 6 tokens.
-    let (b, l, h, hd, p) = (2, 12, 3, 8, 6);
-    let (y, w) = (leaf([b, l, h * hd], 7), leaf([hd], 8));
-    let (cos, sin) = (leaf([p, hd], 9).detach(), leaf([p, hd], 10).detach());
-    let out = leaf([b, h, l, hd], 11);
-    for rope in [Some((&cos, &sin)), None] {
-        let fused = qk_norm_rope(y.clone(), h, w.clone(), rope, 1e-5).expect("the host op");
-        let yh = y.clone().reshape([b, l, h, hd]);
-        let rms = yh.clone().powi_scalar(2).mean_dim(3).add_scalar(1e-5).sqrt();
-        let n = (yh / rms * w.clone().reshape([1, 1, 1, hd])).swap_dims(1, 2);
-        let plain = match rope {
-            Some((c, s)) => {
-                let tile = |t: &Tensor<AD, 2>| t.clone().repeat_dim(0, l / p).reshape([1, 1, l, hd]);
-                n.clone() * tile(c) + rotate_half(n) * tile(s)
-            }
-            None => n,
-        };
-        close(fused.clone(), plain.clone(), 1e-5);
-        let ga = (fused * out.clone()).sum().backward();
-        let gb = (plain * out.clone()).sum().backward();
-        same_grads(&y, &ga, &gb);
-        same_grads(&w, &ga, &gb);
+    for (b, l, h, hd, p) in [(2, 12, 3, 8, 6), (2, 96, 4, 48, 48)] {
+        let (y, w) = (leaf([b, l, h * hd], 7), leaf([hd], 8));
+        let (cos, sin) = (leaf([p, hd], 9).detach(), leaf([p, hd], 10).detach());
+        let out = leaf([b, h, l, hd], 11);
+        for rope in [Some((&cos, &sin)), None] {
+            let fused = qk_norm_rope(y.clone(), h, w.clone(), rope, 1e-5).expect("the host op");
+            let yh = y.clone().reshape([b, l, h, hd]);
+            let rms = yh.clone().powi_scalar(2).mean_dim(3).add_scalar(1e-5).sqrt();
+            let n = (yh / rms * w.clone().reshape([1, 1, 1, hd])).swap_dims(1, 2);
+            let plain = match rope {
+                Some((c, s)) => {
+                    let tile = |t: &Tensor<AD, 2>| t.clone().repeat_dim(0, l / p).reshape([1, 1, l, hd]);
+                    n.clone() * tile(c) + rotate_half(n) * tile(s)
+                }
+                None => n,
+            };
+            close(fused.clone(), plain.clone(), 1e-5);
+            let ga = (fused * out.clone()).sum().backward();
+            let gb = (plain * out.clone()).sum().backward();
+            same_grads(&y, &ga, &gb);
+            same_grads(&w, &ga, &gb);
+        }
     }
 }

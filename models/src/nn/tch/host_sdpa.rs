@@ -34,7 +34,7 @@ fn eligible(ts: &[&tch::Tensor; 3]) -> bool {
 }
 
 /// The elements of a contiguous f32 CPU tensor.
-fn elems(t: &tch::Tensor) -> &[f32] {
+pub(super) fn elems(t: &tch::Tensor) -> &[f32] {
     assert!(t.is_contiguous() && t.kind() == Kind::Float, "host attention reads contiguous f32 tensors");
     // SAFETY: a contiguous f32 tensor of `numel` elements, alive as long as the borrow.
     unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, t.numel()) }

@@ -16,6 +16,8 @@
 //!   crate's, whichever this machine runs faster (measured once per process, `R2E_TCH_GEMM`
 //!   overrides): on the AMD EPYC machines here libtorch's MKL `sgemm` reaches ~42 % of the FP32
 //!   peak and the gemm crate 80–90 %.
+//! - `norm`: LayerNorm and VGGT's q/k LayerNorm + 2-D RoPE on the host kernels Flex runs (f32 on
+//!   the CPU), one node whose backward is the kernel, where a `Graph` node pays an engine run.
 //! - `unary`: ReLU and the bilinear resize, whose backwards are one libtorch kernel each,
 //!   called directly (no engine, no root product).
 //! - `ops`: what `nn::host`'s entry points call on these two backends.
@@ -27,6 +29,7 @@
 mod graph;
 mod host_sdpa;
 mod linear;
+mod norm;
 pub(crate) mod ops;
 mod sdpa;
 #[cfg(test)]

@@ -3,12 +3,14 @@
 //! inputs back on other backends and dtypes. No body returns a view of an input (burn would
 //! take the output as an unshared buffer).
 
+use super::norm;
 use super::unary::{Unary, unary};
 use super::{Graph, all_float};
 use burn::prelude::*;
 
 /// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine, `eps` as `ln` was made
-/// with (libtorch's fused `layer_norm`; burn's autodiff writes it as eight ops with backwards).
+/// with: the host kernel (`norm`) for f32 CPU tensors with a bias, else libtorch's fused
+/// `layer_norm` (burn's autodiff writes it as eight ops with backwards).
 pub(crate) fn layer_norm<B: Backend>(
     x: Tensor<B, 2>,
     ln: &burn::nn::LayerNorm<B>,
@@ -17,6 +19,22 @@ pub(crate) fn layer_norm<B: Backend>(
     if !all_float(&[&x]) {
         return Err(x);
     }
+    let x = match &ln.beta {
+        Some(beta) => match norm::layer_norm(x, ln.gamma.val(), beta.val(), eps) {
+            Ok(y) => return Ok(y),
+            Err(x) => x,
+        },
+        None => x,
+    };
+    layer_norm_graph(x, ln, eps)
+}
+
+/// [`layer_norm`] as one libtorch `layer_norm` (a `Graph` node).
+pub(crate) fn layer_norm_graph<B: Backend>(
+    x: Tensor<B, 2>,
+    ln: &burn::nn::LayerNorm<B>,
+    eps: f32,
+) -> Result<Tensor<B, 2>, Tensor<B, 2>> {
     let Some(g) = Graph::<B>::new() else { return Err(x) };
     let c = x.dims()[1] as i64;
     let g = g.input(x).input(ln.gamma.val());
@@ -28,8 +46,24 @@ pub(crate) fn layer_norm<B: Backend>(
 
 /// VGGT's q/k path (`host::ln_rope2d`): `y` `[B, L, heads·hd]` → heads `[B, heads, L, hd]`,
 /// LayerNorm over `hd` (`ln`'s affine, `eps`), then the 2-D RoPE of `rope2d::apply_rope2d`
-/// (`x·cos + r·sin`, `r` the quarters `(-x₁, x₀, -x₃, x₂)`) with tables `[Bt, Ht, L, hd]`.
+/// (`x·cos + r·sin`, `r` the quarters `(-x₁, x₀, -x₃, x₂)`) with tables `[Bt, Ht, L, hd]`: on the host
+/// kernel (`norm`) for f32 CPU tensors, else as one libtorch op chain.
 pub(crate) fn ln_rope2d<B: Backend>(
+    y: Tensor<B, 3>,
+    heads: usize,
+    ln: &burn::nn::LayerNorm<B>,
+    eps: f32,
+    rope: Option<(&Tensor<B, 4>, &Tensor<B, 4>)>,
+) -> Result<Tensor<B, 4>, Tensor<B, 3>> {
+    let (Some(beta), true) = (&ln.beta, all_float(&[&y])) else { return Err(y) };
+    match norm::ln_rope2d_host(y, heads, ln.gamma.val(), beta.val(), eps, rope) {
+        Ok(o) => Ok(o),
+        Err(y) => ln_rope2d_graph(y, heads, ln, eps, rope),
+    }
+}
+
+/// [`ln_rope2d`] as one libtorch op chain (a `Graph` node).
+pub(crate) fn ln_rope2d_graph<B: Backend>(
     y: Tensor<B, 3>,
     heads: usize,
     ln: &burn::nn::LayerNorm<B>,

@@ -55,6 +55,13 @@ fn layer_norm_and_linear_equal_burn_with_gradients() {
         move |t| ln2.forward(t[0].clone().reshape([37, 24])),
         "layer_norm",
     );
+    let (ln1, ln2) = (ln.clone(), ln.clone());
+    same_with_grads(
+        [rand::<AD, 3>([1, 37, 24], &dev).mul_scalar(0.1)],
+        move |t| ops::layer_norm_graph(t[0].clone().reshape([37, 24]), &ln1, 0.01).expect("graph path"),
+        move |t| ln2.forward(t[0].clone().reshape([37, 24])),
+        "layer_norm (libtorch graph)",
+    );
     // The linear layer on both GEMMs: the one chosen for this process and libtorch's own.
     for (m, k, n) in [(37, 24, 40), (300, 64, 96)] {
         let (x, w, b) =
@@ -94,16 +101,21 @@ fn vggt_qk_path_equals_the_written_out_one() {
     ln.beta = ln.beta.map(|b| b.map(|_| rand([hd], &dev)));
     let cos = rand::<AD, 4>([b, 1, n, hd], &dev);
     let sin = rand::<AD, 4>([b, 1, n, hd], &dev);
-    let (ln1, ln2, c1, s1, c2, s2) = (ln.clone(), ln, cos.clone(), sin.clone(), cos, sin);
-    same_with_grads(
-        [rand([b, n, h * hd], &dev)],
-        move |t| ops::ln_rope2d(t[0].clone(), h, &ln1, 1e-6, Some((&c1, &s1))).expect("tch path"),
-        move |t| {
-            let x = ln2.forward(t[0].clone().reshape([b, n, h, hd]).swap_dims(1, 2));
-            crate::nn::rope2d::apply_rope2d(x, &c2, &s2)
-        },
-        "ln_rope2d",
-    );
+    // The entry point (the host kernel here) and the libtorch graph it falls back to.
+    for graph in [false, true] {
+        let (ln1, ln2) = (ln.clone(), ln.clone());
+        let (c1, s1, c2, s2) = (cos.clone(), sin.clone(), cos.clone(), sin.clone());
+        let path = if graph { ops::ln_rope2d_graph::<AD> } else { ops::ln_rope2d::<AD> };
+        same_with_grads(
+            [rand([b, n, h * hd], &dev)],
+            move |t| path(t[0].clone(), h, &ln1, 1e-6, Some((&c1, &s1))).expect("tch path"),
+            move |t| {
+                let x = ln2.forward(t[0].clone().reshape([b, n, h, hd]).swap_dims(1, 2));
+                crate::nn::rope2d::apply_rope2d(x, &c2, &s2)
+            },
+            if graph { "ln_rope2d (libtorch graph)" } else { "ln_rope2d" },
+        );
+    }
 }
 
 #[test]
@@ -243,4 +255,49 @@ fn convolutions_equal_burn_with_gradients() {
         &[&dw, &db],
         "conv_transpose2d",
     );
+}
+
+/// LayerNorm written out, with γ and β as inputs (so their gradients are checked too).
+fn ln_written_out<const D: usize>(x: Tensor<AD, D>, g: Tensor<AD, 1>, b: Tensor<AD, 1>, eps: f32) -> Tensor<AD, D> {
+    let c = x.clone() - x.clone().mean_dim(D - 1);
+    let n = c.clone() / c.powi_scalar(2).mean_dim(D - 1).add_scalar(eps).sqrt();
+    let shape: [usize; D] = std::array::from_fn(|i| if i == D - 1 { g.dims()[0] } else { 1 });
+    n * g.reshape(shape) + b.reshape(shape)
+}
+
+#[test]
+fn host_layer_norms_equal_burn_with_gradients_of_gamma_and_beta() {
+    let dev = Default::default();
+    let (rows, c) = (37, 24);
+    let v = |t: &Tensor<AD, 3>| t.clone().reshape([c]);
+    same_with_grads(
+        [rand([1, rows, c], &dev), rand([1, 1, c], &dev), rand([1, 1, c], &dev)],
+        move |t| super::norm::layer_norm(t[0].clone().reshape([rows, c]), v(&t[1]), v(&t[2]), 1e-3).expect("host"),
+        move |t| ln_written_out(t[0].clone().reshape([rows, c]), v(&t[1]), v(&t[2]), 1e-3),
+        "host layer_norm",
+    );
+    // The q/k path with tables broadcast over heads and batch, then over batch only; its input
+    // the k slice of a qkv projection (read in place, tokens 3·C apart).
+    let (b, n, h, hd) = (2, 9, 3, 8);
+    let c = h * hd;
+    for tab in [[1, 1, n, hd], [1, h, n, hd]] {
+        let (cos, sin) = (rand::<AD, 4>(tab, &dev), rand::<AD, 4>(tab, &dev));
+        let (c1, s1, c2, s2) = (cos.clone(), sin.clone(), cos, sin);
+        let v = |t: &Tensor<AD, 3>| t.clone().reshape([hd]);
+        let k = move |t: &Tensor<AD, 3>| t.clone().narrow(2, c, c);
+        same_with_grads(
+            [rand([b, n, 3 * c], &dev), rand([1, 1, hd], &dev), rand([1, 1, hd], &dev)],
+            move |t| {
+                super::norm::ln_rope2d_host(k(&t[0]), h, v(&t[1]), v(&t[2]), 1e-6, Some((&c1, &s1))).expect("host")
+            },
+            move |t| {
+                let x = k(&t[0]).reshape([b, n, h, hd]).swap_dims(1, 2);
+                crate::nn::rope2d::apply_rope2d(ln_written_out(x, v(&t[1]), v(&t[2]), 1e-6), &c2, &s2)
+            },
+            "host ln_rope2d",
+        );
+    }
+    // Where the kernel does not apply (C not a multiple of 4) the input comes back.
+    let x = rand::<AD, 2>([5, 22], &dev);
+    assert!(super::norm::layer_norm(x, rand([22], &dev), rand([22], &dev), 1e-5).is_err());
 }
