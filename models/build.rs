@@ -27,6 +27,8 @@ fn main() {
     let dirs = ["/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib", "/usr/local/lib"];
     match dirs.iter().find(|d| Path::new(d).join(LIB).exists()) {
         Some(dir) => {
+            // Relinked without it if the library goes away (the binary would not start).
+            println!("cargo:rerun-if-changed={dir}/{LIB}");
             println!("cargo:rustc-link-search=native={dir}");
             // `verbatim`: the soname itself (the runtime package ships no unversioned .so).
             // Listed among the native libraries, before the C library, so the dynamic linker
@@ -35,7 +37,7 @@ fn main() {
             println!("cargo:rustc-env=R2E_TCMALLOC_LINKED={dir}/{LIB}");
         }
         None => println!(
-            "cargo:warning=tch build without tcmalloc ({LIB} not found; apt-get install libtcmalloc-minimal4): glibc's malloc is ~20 % slower on small tch steps"
+            "cargo:warning=tch build without tcmalloc ({LIB} not found; `bash scripts/deps.sh --tch` installs it, then `touch models/build.rs` to relink): glibc's malloc is ~20 % slower on small tch steps"
         ),
     }
 }
