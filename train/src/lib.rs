@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod dist;
 pub mod ema;
 pub mod error;
+pub mod graph_join;
 pub mod optim;
 pub mod plot;
 pub mod policy;
