@@ -62,6 +62,13 @@ fn rotate_t(g: &[f32], c: &[f32], s: &[f32], dn: &mut [f32]) {
     }
 }
 
+/// Whether cos and sin tables of these shapes broadcast over `z`'s `[B, H, L, hd]` as the
+/// written-out multiply would: the same shape, each leading size 1 or `z`'s.
+pub(crate) fn tables_fit(cos: [usize; 4], sin: [usize; 4], z: Heads) -> bool {
+    let [bt, ht, lt, d] = cos;
+    cos == sin && d == z.hd && [(bt, z.b), (ht, z.h), (lt, z.l)].iter().all(|&(a, n)| a == 1 || a == n)
+}
+
 /// Whether `len` elements hold `z`'s `B·L` tokens of `H·hd` at a token stride of `ys` (`H·hd`
 /// for a contiguous `[B, L, H·hd]`; more for a q or k slice read inside the qkv projection).
 fn fits(len: usize, z: Heads, ys: usize) -> bool {

@@ -2,7 +2,7 @@
 //! in `ln_rope2d`, shared with the tch backends' host path).
 
 use super::buf::{HostView, back, cast, flex_tensor, host_view};
-use super::ln_rope2d::{ln_rope2d, ln_rope2d_grad};
+use super::ln_rope2d::{ln_rope2d, ln_rope2d_grad, tables_fit};
 use super::rows::Heads;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
@@ -40,12 +40,7 @@ pub(crate) fn ln_rope2d_op<B: Backend>(
         .chain(rope.iter().flat_map(|(c, s)| [c.dtype(), s.dtype()]));
     let [b, l, c] = y.dims();
     let z = Heads { b, l, h: heads, hd: c / heads };
-    // Tables broadcast as the written-out multiply would: each leading size 1 or y's.
-    let fits = |t: &Tensor<B, 4>| {
-        let [bt, ht, lt, d] = t.dims();
-        d == z.hd && [(bt, b), (ht, heads), (lt, l)].iter().all(|&(a, n)| a == 1 || a == n)
-    };
-    let tab_ok = rope.is_none_or(|(c, s)| fits(c) && c.dims() == s.dims());
+    let tab_ok = rope.is_none_or(|(c, s)| tables_fit(c.dims(), s.dims(), z));
     if f32s.into_iter().any(|d| d != DType::F32) || !c.is_multiple_of(heads) || !z.hd.is_multiple_of(4) || !tab_ok {
         return Err(y);
     }

@@ -11,7 +11,7 @@
 
 use super::host_sdpa::elems;
 use super::{AD, T, Tch, cast, which};
-use crate::nn::host::ln_rope2d::{Tabs, ln_rope2d, ln_rope2d_grad};
+use crate::nn::host::ln_rope2d::{Tabs, ln_rope2d, ln_rope2d_grad, tables_fit};
 use crate::nn::host::rows::Heads;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
@@ -94,12 +94,9 @@ pub(crate) fn ln_rope2d_host<B: Backend>(
 ) -> Result<Tensor<B, 4>, Tensor<B, 3>> {
     let [b, l, c] = y.dims();
     let hd = c / heads;
-    let fits = |t: &Tensor<B, 4>| {
-        let [bt, ht, lt, d] = t.dims();
-        d == hd && [(bt, b), (ht, heads), (lt, l)].iter().all(|&(a, n)| a == 1 || a == n)
-    };
     let big = b * l * c > HOST_MAX_FLOATS;
-    if big || !c.is_multiple_of(heads) || rope.is_some_and(|(c, s)| !fits(c) || c.dims() != s.dims()) {
+    let z = Heads { b, l, h: heads, hd };
+    if big || !c.is_multiple_of(heads) || rope.is_some_and(|(c, s)| !tables_fit(c.dims(), s.dims(), z)) {
         return Err(y);
     }
     let tabs = match rope {
@@ -113,7 +110,7 @@ pub(crate) fn ln_rope2d_host<B: Backend>(
         None => None,
     };
     let out = [b, heads, l, hd].map(|v| v as i64).to_vec();
-    run(y, gamma, beta, Job { z: Heads { b, l, h: heads, hd }, out, eps, tabs })
+    run(y, gamma, beta, Job { z, out, eps, tabs })
 }
 
 /// The elements of a table on a tch backend, when it is f32 on the CPU.
