@@ -51,8 +51,8 @@ fn on_host(t: &tch::Tensor) -> bool {
 fn tokens(p: &TchTensor) -> (TchTensor, usize) {
     let (size, stride) = (p.tensor.size(), p.tensor.stride());
     let d = size.len();
-    let rows_ok = (0..d - 2).all(|i| size[i] == 1 || stride[i] == size[i + 1] * stride[i + 1]);
-    if d >= 2 && stride[d - 1] == 1 && stride[d - 2] >= size[d - 1] && rows_ok {
+    let rows_ok = d >= 2 && (0..d - 2).all(|i| size[i] == 1 || stride[i] == size[i + 1] * stride[i + 1]);
+    if rows_ok && stride[d - 1] == 1 && stride[d - 2] >= size[d - 1] {
         let s = stride[d - 2] as usize;
         (TchTensor::from_existing(p.tensor.shallow_clone(), p.storage.clone()), s)
     } else {
