@@ -9,8 +9,8 @@ use super::{Graph, all_float};
 use burn::prelude::*;
 
 /// LayerNorm over the last axis of `x` `[rows, C]` with `ln`'s affine, `eps` as `ln` was made
-/// with: the host kernel (`norm`) for f32 CPU tensors with a bias, else libtorch's fused
-/// `layer_norm` (burn's autodiff writes it as eight ops with backwards).
+/// with: the host kernel (`norm`) for f32 CPU tensors with a bias of at most 2¹⁸ outputs, else
+/// libtorch's fused `layer_norm` (burn's autodiff writes it as eight ops with backwards).
 pub(crate) fn layer_norm<B: Backend>(
     x: Tensor<B, 2>,
     ln: &burn::nn::LayerNorm<B>,
@@ -46,8 +46,9 @@ pub(crate) fn layer_norm_graph<B: Backend>(
 
 /// VGGT's q/k path (`host::ln_rope2d`): `y` `[B, L, heads·hd]` → heads `[B, heads, L, hd]`,
 /// LayerNorm over `hd` (`ln`'s affine, `eps`), then the 2-D RoPE of `rope2d::apply_rope2d`
-/// (`x·cos + r·sin`, `r` the quarters `(-x₁, x₀, -x₃, x₂)`) with tables `[Bt, Ht, L, hd]`: on the host
-/// kernel (`norm`) for f32 CPU tensors, else as one libtorch op chain.
+/// (`x·cos + r·sin`, `r` the quarters `(-x₁, x₀, -x₃, x₂)`) with tables `[Bt, Ht, L, hd]`: on
+/// the host kernel (`norm`) for f32 CPU tensors of at most 2¹⁸ outputs, else as one libtorch op
+/// chain.
 pub(crate) fn ln_rope2d<B: Backend>(
     y: Tensor<B, 3>,
     heads: usize,
