@@ -11,6 +11,10 @@
 //! `R2E_TCH_MALLOC=glibc` at build time keeps glibc's malloc; without the library (Debian and
 //! Ubuntu: `apt-get install libtcmalloc-minimal4`) the build warns and keeps it too.
 //! `models::backend::allocator()` says at run time which one a process has.
+//!
+//! With `tch` it also compiles `csrc/tch_conv.cpp`, the call into ATen's `convolution_backward`
+//! that the tch convolution node makes (`src/nn/tch/conv.rs`), against the headers of the
+//! libtorch torch-sys links (its `DEP_TCH_LIBTORCH_LIB`; the headers sit beside that `lib/`).
 
 use std::path::Path;
 
@@ -20,6 +24,9 @@ fn main() {
     println!("cargo:rerun-if-env-changed=R2E_TCH_MALLOC");
     println!("cargo:rerun-if-changed=build.rs");
     let tch = std::env::var_os("CARGO_FEATURE_TCH").is_some();
+    if tch {
+        compile_conv_shim();
+    }
     let linux = std::env::var("CARGO_CFG_TARGET_OS").as_deref() == Ok("linux");
     if !tch || !linux || std::env::var("R2E_TCH_MALLOC").as_deref() == Ok("glibc") {
         return;
@@ -41,3 +48,33 @@ fn main() {
         ),
     }
 }
+
+#[cfg(feature = "tch")]
+fn compile_conv_shim() {
+    const SRC: &str = "csrc/tch_conv.cpp";
+    println!("cargo:rerun-if-changed={SRC}");
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
+    let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys names its libtorch lib dir");
+    let include = Path::new(&lib).join("../include");
+    assert!(
+        include.join("ATen/ops/convolution_backward.h").exists(),
+        "no ATen headers under {} (the libtorch torch-sys links has no include/)",
+        include.display()
+    );
+    // The C++ ABI of libtorch 2.9's builds (torch-sys's default too; LIBTORCH_CXX11_ABI=0 for an
+    // old-ABI build).
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".into());
+    cc::Build::new()
+        .cpp(true)
+        .pic(true)
+        .std("c++17")
+        .include(&include)
+        .define("_GLIBCXX_USE_CXX11_ABI", abi.as_str())
+        .define("GLOG_USE_GLOG_EXPORT", None)
+        .warnings(false)
+        .file(SRC)
+        .compile("r2e2r_tch_conv");
+}
+
+#[cfg(not(feature = "tch"))]
+fn compile_conv_shim() {}

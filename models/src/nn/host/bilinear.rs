@@ -1,12 +1,12 @@
-//! Bilinear resize of `[N, C, H, W]` evaluated directly (two taps per axis, planes in
-//! parallel) on Flex, and as one node with its own backward (the adjoint: each output's
-//! gradient scattered back onto its four sources) on `Autodiff<Flex>`. The portable form,
+//! Bilinear resize of `[N, C, H, W]` evaluated directly (`bilinear_kernel`: two taps per axis,
+//! planes in parallel) on Flex, and as one node with its own backward (the adjoint: each
+//! output's gradient scattered back onto its four sources) on `Autodiff<Flex>`. The portable form,
 //! `Ry · X · Rxᵀ` as two dense matmuls (`nn::resize`), spends 10–20× the FLOPs on zeros
 //! (Flex, [3, 32, 168, 296] → 294×518: 137 ms as matmuls), and under autodiff its backward is
 //! two more pairs of them; the DPT heads resize ten times per forward.
 
-use super::buf::{HostView, flex_tensor, par_chunks};
-use crate::nn::resize::taps;
+use super::bilinear_kernel::{Plan, resize_into, resize_t_into};
+use super::buf::{HostView, flex_tensor};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
@@ -16,67 +16,15 @@ use burn::prelude::*;
 use burn::tensor::TensorPrimitive;
 
 type AD = Autodiff<Flex>;
-type Taps = Vec<(usize, usize, f32)>;
-
-/// The resize's geometry: input plane `h`×`w`, output `oh`×`ow`, and the taps per axis.
-#[derive(Debug, Clone)]
-struct Plan {
-    planes: usize,
-    h: usize,
-    w: usize,
-    oh: usize,
-    ow: usize,
-    ty: Taps,
-    tx: Taps,
-}
-
-impl Plan {
-    fn new([n, c, h, w]: [usize; 4], oh: usize, ow: usize, align_corners: bool) -> Self {
-        Plan { planes: n * c, h, w, oh, ow, ty: taps(oh, h, align_corners), tx: taps(ow, w, align_corners) }
-    }
-}
-
-/// The forward on host buffers: `src` `[planes, h, w]` → `[planes, oh, ow]`.
 fn resize(src: &[f32], p: &Plan) -> Vec<f32> {
-    let (h, w, ow) = (p.h, p.w, p.ow);
-    let mut out = vec![0f32; p.planes * p.oh * ow];
-    par_chunks(&mut out, p.oh * ow, |i, plane| {
-        let src = &src[i * h * w..][..h * w];
-        let mut row = vec![0f32; w];
-        for (oy, &(y0, y1, fy)) in p.ty.iter().enumerate() {
-            let (r0, r1) = (&src[y0 * w..][..w], &src[y1 * w..][..w]);
-            for ((d, &a), &b) in row.iter_mut().zip(r0).zip(r1) {
-                *d = a + fy * (b - a);
-            }
-            for (o, &(x0, x1, fx)) in plane[oy * ow..][..ow].iter_mut().zip(&p.tx) {
-                *o = row[x0] + fx * (row[x1] - row[x0]);
-            }
-        }
-    });
+    let mut out = vec![0f32; p.planes * p.oh * p.ow];
+    resize_into(src, p, &mut out);
     out
 }
 
-/// The adjoint on host buffers: `dy` `[planes, oh, ow]` → `dx` `[planes, h, w]`.
 fn resize_t(dy: &[f32], p: &Plan) -> Vec<f32> {
-    let (w, oh, ow) = (p.w, p.oh, p.ow);
-    let mut dx = vec![0f32; p.planes * p.h * w];
-    par_chunks(&mut dx, p.h * w, |i, plane| {
-        let dy = &dy[i * oh * ow..][..oh * ow];
-        let mut row = vec![0f32; w];
-        for (oy, &(y0, y1, fy)) in p.ty.iter().enumerate() {
-            row.fill(0.0);
-            for (&g, &(x0, x1, fx)) in dy[oy * ow..][..ow].iter().zip(&p.tx) {
-                row[x0] += g - fx * g;
-                row[x1] += fx * g;
-            }
-            for (d, &r) in plane[y0 * w..][..w].iter_mut().zip(&row) {
-                *d += r - fy * r;
-            }
-            for (d, &r) in plane[y1 * w..][..w].iter_mut().zip(&row) {
-                *d += fy * r;
-            }
-        }
-    });
+    let mut dx = vec![0f32; p.planes * p.h * p.w];
+    resize_t_into(dy, p, &mut dx);
     dx
 }
 

@@ -13,11 +13,13 @@
 //! (backward kernels) ← `attention_grad` (the node for `Autodiff<Flex>`), `conv` (forward) ←
 //! `conv_grad`, `gelu`, `modulate` (the DiT's adaLN norm, gated residual and qk-norm + RoPE) ←
 //! `modulate_grad`, `linear`, `ln_rope2d` (VGGT's q/k LayerNorm + 2-D RoPE kernels) ←
-//! `ln_rope2d_grad` (its Flex op and node), `bilinear` (resize, with its node), `bf16` (bf16
+//! `ln_rope2d_grad` (its Flex op and node), `bilinear_kernel` (resize and its adjoint) ←
+//! `bilinear` (Flex's op and node), `bf16` (bf16
 //! inference on Flex: the linear layers, attention and convolutions through the AVX-512 BF16
 //! GEMM `gemm_bf16` ← `attention_bf16`, `conv_bf16`; the other kernels on f32 copies).
-//! `pool`, `rows`, `attention`, `attention_bwd` and `ln_rope2d` are backend-free: the tch paths
-//! (`nn::tch`) run them too.
+//! `pool`, `rows`, `attention`, `attention_bwd`, `ln_rope2d` and `bilinear_kernel` are
+//! backend-free: the tch paths (`nn::tch`) run them too. `conv_cols` (few-channel convolutions
+//! as banded im2col GEMMs, forward and backward) is backend-free but only the tch paths use it.
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -34,12 +36,16 @@ mod attention_grad;
 mod bf16;
 #[cfg(feature = "flex")]
 mod bilinear;
+#[cfg(any(feature = "flex", feature = "tch"))]
+pub(crate) mod bilinear_kernel;
 #[cfg(feature = "flex")]
 mod buf;
 #[cfg(feature = "flex")]
 mod conv;
 #[cfg(all(feature = "flex", target_arch = "x86_64"))]
 mod conv_bf16;
+#[cfg(feature = "tch")]
+pub(crate) mod conv_cols;
 #[cfg(feature = "flex")]
 mod conv_grad;
 #[cfg(feature = "flex")]

@@ -18,6 +18,8 @@
 //!   peak and the gemm crate 80–90 %.
 //! - `norm`: LayerNorm and VGGT's q/k LayerNorm + 2-D RoPE on the host kernels Flex runs (f32 on
 //!   the CPU), one node whose backward is the kernel, where a `Graph` node pays an engine run.
+//! - `conv`: 2-D convolutions (and transposed ones), their backward ATen's
+//!   `convolution_backward` called directly (`csrc/tch_conv.cpp`), no engine run.
 //! - `unary`: ReLU and the bilinear resize, whose backwards are one libtorch kernel each,
 //!   called directly (no engine, no root product).
 //! - `ops`: what `nn::host`'s entry points call on these two backends.
@@ -26,6 +28,7 @@
 //! downcast, so model code stays generic over `B: Backend`; on other backends the inputs come
 //! back unchanged.
 
+mod conv;
 mod graph;
 mod host_sdpa;
 mod linear;
@@ -83,6 +86,15 @@ pub(crate) fn cast<X: 'static, Y: 'static>(x: X) -> Result<Y, X> {
         Ok(y) => Ok(*y),
         Err(x) => Err(*x.downcast::<X>().expect("the value just boxed")),
     }
+}
+
+/// A new contiguous f32 CPU tensor of `shape`, its elements written by `fill` (all of them).
+pub(crate) fn host_tensor(shape: &[i64], fill: impl FnOnce(&mut [f32])) -> tch::Tensor {
+    let t = tch::Tensor::empty(shape, (tch::Kind::Float, tch::Device::Cpu));
+    // SAFETY: `t` is fresh, contiguous, f32 on the CPU, of `numel` elements, and nothing else
+    // refers to its buffer while `fill` writes it.
+    fill(unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel()) });
+    t
 }
 
 /// Whether every tensor is f32, bf16 or f16 (what libtorch's kernels and ours here take).

@@ -3,6 +3,7 @@
 //! inputs back on other backends and dtypes. No body returns a view of an input (burn would
 //! take the output as an unshared buffer).
 
+use super::conv::Spec;
 use super::norm;
 use super::unary::{Unary, unary};
 use super::{Graph, all_float};
@@ -160,27 +161,30 @@ pub(crate) fn qk_norm_rope<B: Backend>(
     })
 }
 
-/// `conv.forward(x)` through libtorch's `conv2d` (its backward is libtorch's
-/// `convolution_backward`; burn's writes the weight gradient as a convolution over the swapped
-/// batch and channel axes). Symmetric padding only; other configurations come back.
+/// `conv.forward(x)` through libtorch's `conv2d`, its backward ATen's `convolution_backward`
+/// (`conv`; burn's writes the weight gradient as a convolution over the swapped batch and
+/// channel axes). Symmetric padding only; other configurations come back.
 pub(crate) fn conv2d<B: Backend>(
     conv: &burn::nn::conv::Conv2d<B>,
     x: Tensor<B, 4>,
 ) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
     use burn::nn::PaddingConfig2d;
-    let pad = match &conv.padding {
+    let padding = match &conv.padding {
         PaddingConfig2d::Valid => [0, 0],
         PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r => [*t as i64, *l as i64],
         _ => return Err(x),
     };
-    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x])) else { return Err(x) };
-    let (stride, dilation) = (conv.stride.map(|s| s as i64), conv.dilation.map(|d| d as i64));
-    let groups = conv.groups as i64;
-    let g = g.input(x).input(conv.weight.val());
-    Ok(match &conv.bias {
-        Some(b) => g.input(b.val()).run(&|t| t[0].conv2d(&t[1], Some(&t[2]), stride, pad, dilation, groups)),
-        None => g.run(&|t| t[0].conv2d(&t[1], None::<&tch::Tensor>, stride, pad, dilation, groups)),
-    })
+    if !all_float(&[&x]) {
+        return Err(x);
+    }
+    let spec = Spec {
+        stride: conv.stride.map(|s| s as i64),
+        padding,
+        dilation: conv.dilation.map(|d| d as i64),
+        groups: conv.groups as i64,
+        transposed: None,
+    };
+    super::conv::conv(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), spec)
 }
 
 /// `conv.forward(x)` through libtorch's `conv_transpose2d`, as [`conv2d`].
@@ -188,18 +192,18 @@ pub(crate) fn conv_transpose2d<B: Backend>(
     conv: &burn::nn::conv::ConvTranspose2d<B>,
     x: Tensor<B, 4>,
 ) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
-    let (Some(g), true) = (Graph::<B>::new(), all_float(&[&x])) else { return Err(x) };
+    if !all_float(&[&x]) {
+        return Err(x);
+    }
     let i = |a: [usize; 2]| a.map(|v| v as i64);
-    let (stride, pad, out_pad, dil) = (i(conv.stride), i(conv.padding), i(conv.padding_out), i(conv.dilation));
-    let groups = conv.groups as i64;
-    let g = g.input(x).input(conv.weight.val());
-    let body = move |t: &[tch::Tensor], b: Option<&tch::Tensor>| {
-        t[0].conv_transpose2d(&t[1], b, stride, pad, out_pad, groups, dil)
+    let spec = Spec {
+        stride: i(conv.stride),
+        padding: i(conv.padding),
+        dilation: i(conv.dilation),
+        groups: conv.groups as i64,
+        transposed: Some(i(conv.padding_out)),
     };
-    Ok(match &conv.bias {
-        Some(b) => g.input(b.val()).run(&|t| body(t, Some(&t[2]))),
-        None => g.run(&|t| body(t, None)),
-    })
+    super::conv::conv(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), spec)
 }
 
 /// Bilinear resize of `[N, C, H, W]` (`nn::resize::bilinear`'s maths, which are PyTorch's

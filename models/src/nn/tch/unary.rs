@@ -6,8 +6,16 @@
 //! kernel itself, plus the engine's set-up, per call. burn's own ReLU backward on tch is a
 //! comparison and a `masked_fill` (two kernels and a bool tensor; PyTorch's is one
 //! `threshold_backward`).
+//!
+//! The bilinear resize of f32 CPU tensors runs on the host kernels Flex uses
+//! (`nn::host::bilinear_kernel`), forward and backward: libtorch's CPU
+//! `upsample_bilinear2d_backward` scatters each output's gradient with four indexed adds
+//! (torch 2.9, 2 threads: [3, 8, 96, 128] → 168×224 took 3.0 ms, 1.2 ms forward), ~20 % of the
+//! tiny recon step's backward in its profile. Other devices and dtypes keep libtorch's kernels.
 
-use super::{AD, T, Tch, cast, which};
+use super::host_sdpa::elems;
+use super::{AD, T, Tch, cast, host_tensor, which};
+use crate::nn::host::bilinear_kernel::{Plan, resize_into, resize_t_into};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
@@ -30,7 +38,13 @@ impl Unary {
     fn forward(&self, x: &tch::Tensor) -> tch::Tensor {
         match self {
             Unary::Relu => x.relu(),
-            Unary::Bilinear { out, align_corners } => x.upsample_bilinear2d(out, *align_corners, None, None),
+            Unary::Bilinear { out, align_corners } => match host_plan(&x.size(), *out, *align_corners, x) {
+                Some(p) => {
+                    let x = x.contiguous();
+                    host_tensor(&[x.size()[0], x.size()[1], out[0], out[1]], |o| resize_into(elems(&x), &p, o))
+                }
+                None => x.upsample_bilinear2d(out, *align_corners, None, None),
+            },
         }
     }
 
@@ -45,11 +59,41 @@ impl Unary {
                 let out = &saved.out.as_ref().expect("relu keeps its output").tensor;
                 out.threshold_backward(g, 0.0)
             }
-            Unary::Bilinear { out, align_corners } => {
-                tch::Tensor::upsample_bilinear2d_backward(g, out, saved.in_size.as_slice(), *align_corners, None, None)
-            }
+            Unary::Bilinear { out, align_corners } => match host_plan(&saved.in_size, *out, *align_corners, g) {
+                Some(p) => {
+                    let g = g.contiguous();
+                    host_tensor(&saved.in_size, |dx| resize_t_into(elems(&g), &p, dx))
+                }
+                None => tch::Tensor::upsample_bilinear2d_backward(
+                    g,
+                    out,
+                    saved.in_size.as_slice(),
+                    *align_corners,
+                    None,
+                    None,
+                ),
+            },
         }
     }
+}
+
+/// The host kernels' plan for resizing `[N, C, H, W]` (`in_size`) to `out`, when `t` (the input
+/// or the gradient) is a non-empty f32 CPU tensor.
+fn host_plan(in_size: &[i64], out: [i64; 2], align_corners: bool, t: &tch::Tensor) -> Option<Plan> {
+    let on_host = t.kind() == tch::Kind::Float && t.device() == tch::Device::Cpu && t.numel() > 0;
+    let &[n, c, h, w] = in_size else { return None };
+    (on_host && h > 0 && w > 0)
+        .then(|| Plan::new([n, c, h, w].map(|v| v as usize), out[0] as usize, out[1] as usize, align_corners))
+}
+
+/// `op(x)` and its input gradient for `g`, without burn (for tests against libtorch's kernels).
+#[cfg(test)]
+pub(crate) fn forward_and_backward(op: &Unary, x: &tch::Tensor, g: &tch::Tensor) -> (tch::Tensor, tch::Tensor) {
+    let y = op.forward(x);
+    let saved =
+        Saved { op: op.clone(), in_size: x.size(), out: op.keeps_output().then(|| TchTensor::new(y.shallow_clone())) };
+    let dx = op.backward(g, &saved);
+    (y, dx)
 }
 
 /// `op(x)` on the tch backends; `x` comes back on others.

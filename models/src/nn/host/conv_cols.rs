@@ -1,0 +1,337 @@
+//! 3×3 (padding 1) and 1×1 stride-1 convolutions of channels-first f32 buffers, forward and
+//! backward, as GEMMs over bands of image rows: a band's patch matrix (`cols`, `[Cin·k², R·W]`,
+//! "im2col") is built in a scratch buffer that stays in the core's L2, and one GEMM per band
+//! writes the band's output rows of every channel. The backward builds the same patches of `x`
+//! for the weight gradient and of the output gradient (with the flipped kernel) for the input
+//! gradient, so every band writes only its own rows and the bands run on all cores.
+//!
+//! Backend-free; the tch backends run it on libtorch's buffers (`nn::tch::conv`), where oneDNN's
+//! kernels for the DPT heads' few-channel convolutions at full resolution ran at 80–90 GFLOP/s
+//! forward and needed format reorders (8→32 channels 3×3 on 3 × 168×224: 5.9 ms forward, 13.3
+//! ms backward in PyTorch 2.9 on 2 threads).
+
+use super::pool::{SendPtr, threads_for};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The convolution's sizes: `n` images of `cin` planes `h`×`w` → `cout` planes, kernel `k`
+/// (1, or 3 with padding 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Geo {
+    pub n: usize,
+    pub cin: usize,
+    pub cout: usize,
+    pub h: usize,
+    pub w: usize,
+    pub k: usize,
+}
+
+/// Scratch floats per band's patch matrix (256 KiB: a quarter of a Zen 5 core's L2).
+const BAND_FLOATS: usize = 1 << 16;
+
+impl Geo {
+    fn plane(&self) -> usize {
+        self.h * self.w
+    }
+    /// Rows per band for a patch matrix of `c·k²` rows.
+    fn band(&self, c: usize) -> usize {
+        (BAND_FLOATS / (c * self.k * self.k * self.w).max(1)).clamp(1, self.h)
+    }
+    /// The (image, first row) of every band.
+    fn jobs(&self, rows: usize) -> Vec<(usize, usize)> {
+        (0..self.n).flat_map(|i| (0..self.h).step_by(rows).map(move |y| (i, y))).collect()
+    }
+}
+
+/// `cols[(c·k + ky)·k + kx][r·w + x] = src[c][y0 + r + ky − p][x + kx − p]` (0 outside), for
+/// the `rows` rows from `y0` of one image's `c` planes.
+fn im2col(src: &[f32], g: &Geo, c: usize, y0: usize, rows: usize, cols: &mut [f32]) {
+    let (h, w, k) = (g.h, g.w, g.k);
+    let p = k / 2;
+    let len = rows * w;
+    for ch in 0..c {
+        let plane = &src[ch * h * w..][..h * w];
+        for ky in 0..k {
+            for kx in 0..k {
+                let dst = &mut cols[((ch * k + ky) * k + kx) * len..][..len];
+                for r in 0..rows {
+                    let d = &mut dst[r * w..][..w];
+                    let ys = (y0 + r + ky).checked_sub(p).filter(|&y| y < h);
+                    let Some(ys) = ys else {
+                        d.fill(0.0);
+                        continue;
+                    };
+                    let s = &plane[ys * w..][..w];
+                    // d[x] = s[x + kx − p]
+                    match kx as isize - p as isize {
+                        0 => d.copy_from_slice(s),
+                        -1 => {
+                            d[0] = 0.0;
+                            d[1..].copy_from_slice(&s[..w - 1]);
+                        }
+                        _ => {
+                            d[..w - 1].copy_from_slice(&s[1..]);
+                            d[w - 1] = 0.0;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dst (m×n) = [dst +] a (m×k) · b (k×n)`, each operand given by its pointer and (row, column)
+/// strides, on the calling thread.
+///
+/// # Safety
+/// Every pointer addresses a live f32 buffer holding the elements its strides reach; `dst` is
+/// written by this call only.
+unsafe fn mm(
+    dims: [usize; 3],
+    dst: (*mut f32, isize, isize),
+    acc: bool,
+    a: (*const f32, isize, isize),
+    b: (*const f32, isize, isize),
+) {
+    let [m, n, k] = dims;
+    // SAFETY: as the caller promises.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.0,
+            dst.2,
+            dst.1,
+            acc,
+            a.0,
+            a.2,
+            a.1,
+            b.0,
+            b.2,
+            b.1,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// Runs `job(thread_scratch, image, y0, rows)` for every band on all cores; each task keeps one
+/// scratch of `scratch` floats and hands it back at the end.
+fn bands(
+    g: &Geo,
+    rows: usize,
+    scratch: usize,
+    job: impl Fn(&mut Vec<f32>, usize, usize, usize) + Sync,
+) -> Vec<Vec<f32>> {
+    let jobs = g.jobs(rows);
+    let next = AtomicUsize::new(0);
+    let threads = threads_for(jobs.len());
+    let parts = std::sync::Mutex::new(Vec::with_capacity(threads));
+    let (job, next, jobs, out) = (&job, &next, &jobs, &parts);
+    rayon::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(move |_| {
+                let mut buf = vec![0f32; scratch];
+                while let Some(&(i, y0)) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    job(&mut buf, i, y0, rows.min(g.h - y0));
+                }
+                out.lock().expect("no task panicked holding it").push(buf);
+            });
+        }
+    });
+    parts.into_inner().expect("no task panicked holding it")
+}
+
+/// The forward: `y[i][o] = b[o] + Σ w[o][c][ky][kx] · x[i][c][· + ky − p][· + kx − p]`; `x`
+/// `[n, cin, h, w]`, `wt` `[cout, cin, k, k]`, `bias` `[cout]`, `y` `[n, cout, h, w]`
+/// (overwritten).
+pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, y: &mut [f32]) {
+    let (hw, kd) = (g.plane(), g.cin * g.k * g.k);
+    assert!(x.len() == g.n * g.cin * hw && wt.len() == g.cout * kd && y.len() == g.n * g.cout * hw, "conv buffers");
+    let rows = g.band(g.cin);
+    let yp = SendPtr(y.as_mut_ptr());
+    let yp = &yp;
+    let scratch = if g.k == 1 { 0 } else { kd * rows * g.w };
+    bands(&g, rows, scratch, |cols, i, y0, r| {
+        let len = r * g.w;
+        let xi = &x[i * g.cin * hw..][..g.cin * hw];
+        // SAFETY: the band's output cells (image i, rows y0..y0+r of every plane) are written by
+        // this job only; the operands are the buffers checked above and this task's scratch.
+        unsafe {
+            let dst = yp.0.add(i * g.cout * hw + y0 * g.w);
+            for o in 0..g.cout {
+                let b = bias.map_or(0.0, |b| b[o]);
+                std::slice::from_raw_parts_mut(dst.add(o * hw), len).fill(b);
+            }
+            let b = if g.k == 1 {
+                (xi.as_ptr().add(y0 * g.w), hw as isize, 1)
+            } else {
+                im2col(xi, &g, g.cin, y0, r, cols);
+                (cols.as_ptr(), len as isize, 1)
+            };
+            mm([g.cout, len, kd], (dst, hw as isize, 1), true, (wt.as_ptr(), kd as isize, 1), b);
+        }
+    });
+}
+
+/// The input gradient `dx` `[n, cin, h, w]` (overwritten) from `dy` `[n, cout, h, w]`:
+/// `conv(dy, flipped wᵀ)`, per band the patches of `dy` (`[cout·k², R·w]`) against the kernel
+/// `wf[c][(o·k + ky)·k + kx] = w[o][c][k−1−ky][k−1−kx]`.
+pub(crate) fn input_grad(wt: &[f32], dy: &[f32], g: Geo, dx: &mut [f32]) {
+    let (hw, kk) = (g.plane(), g.k * g.k);
+    assert!(
+        dy.len() == g.n * g.cout * hw && dx.len() == g.n * g.cin * hw && wt.len() == g.cout * g.cin * kk,
+        "conv gradient buffers"
+    );
+    let kd = g.cout * kk;
+    let mut wf = vec![0f32; g.cin * kd];
+    for o in 0..g.cout {
+        for c in 0..g.cin {
+            for t in 0..kk {
+                wf[c * kd + o * kk + t] = wt[(o * g.cin + c) * kk + kk - 1 - t];
+            }
+        }
+    }
+    let rows = g.band(g.cout);
+    let dp = SendPtr(dx.as_mut_ptr());
+    let (dp, wf) = (&dp, &wf);
+    let scratch = if g.k == 1 { 0 } else { kd * rows * g.w };
+    bands(&g, rows, scratch, |cols, i, y0, r| {
+        let len = r * g.w;
+        let di = &dy[i * g.cout * hw..][..g.cout * hw];
+        // SAFETY: as in `forward`: this job alone writes rows y0..y0+r of image i's planes.
+        unsafe {
+            let b = if g.k == 1 {
+                (di.as_ptr().add(y0 * g.w), hw as isize, 1)
+            } else {
+                im2col(di, &g, g.cout, y0, r, cols);
+                (cols.as_ptr(), len as isize, 1)
+            };
+            let dst = dp.0.add(i * g.cin * hw + y0 * g.w);
+            mm([g.cin, len, kd], (dst, hw as isize, 1), false, (wf.as_ptr(), kd as isize, 1), b);
+        }
+    });
+}
+
+/// The weight and bias gradients (`[cout, cin, k, k]`, `[cout]`) from `x` and `dy`:
+/// `dw[o][j] = Σ dy[o][p] · cols[j][p]` over every band (one accumulator per task, summed), and
+/// `db[o] = Σ dy[o][p]`.
+pub(crate) fn weight_grad(x: &[f32], dy: &[f32], g: Geo) -> (Vec<f32>, Vec<f32>) {
+    let (hw, kd) = (g.plane(), g.cin * g.k * g.k);
+    assert!(dy.len() == g.n * g.cout * hw && x.len() == g.n * g.cin * hw, "conv gradient buffers");
+    let rows = g.band(g.cin);
+    let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
+    // Each task's scratch: its patch matrix, then its dw and db accumulators.
+    let parts = bands(&g, rows, cols_len + g.cout * kd + g.cout, |buf, i, y0, r| {
+        let len = r * g.w;
+        let (cols, acc) = buf.split_at_mut(cols_len);
+        let (dw, db) = acc.split_at_mut(g.cout * kd);
+        let xi = &x[i * g.cin * hw..][..g.cin * hw];
+        let di = &dy[i * g.cout * hw + y0 * g.w..];
+        let b = if g.k == 1 {
+            (xi[y0 * g.w..].as_ptr(), 1, hw as isize)
+        } else {
+            im2col(xi, &g, g.cin, y0, r, cols);
+            (cols.as_ptr(), 1, len as isize)
+        };
+        // SAFETY: dy's band (rows y0..y0+r of each plane, `hw` apart) and the patches lie inside
+        // their buffers; dw is this task's own accumulator.
+        unsafe { mm([g.cout, kd, len], (dw.as_mut_ptr(), kd as isize, 1), true, (di.as_ptr(), hw as isize, 1), b) };
+        for (o, s) in db.iter_mut().enumerate() {
+            *s += di[o * hw..][..len].iter().sum::<f32>();
+        }
+    });
+    let (mut dw, mut db) = (vec![0f32; g.cout * kd], vec![0f32; g.cout]);
+    for p in parts {
+        let (pw, pb) = p[cols_len..].split_at(g.cout * kd);
+        dw.iter_mut().zip(pw).for_each(|(a, b)| *a += b);
+        db.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
+    }
+    (dw, db)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vals(len: usize, seed: usize) -> Vec<f32> {
+        (0..len).map(|i| (((i * 7919 + seed * 104729) % 2003) as f32 - 1001.0) / 700.0).collect()
+    }
+
+    /// The convolution written out, and its gradients for `dy` (`Σ dy·y` differentiated by hand).
+    fn reference(x: &[f32], wt: &[f32], b: &[f32], dy: &[f32], g: Geo) -> [Vec<f32>; 4] {
+        let (h, w, k) = (g.h as isize, g.w as isize, g.k);
+        let p = (k / 2) as isize;
+        let (mut y, mut dx, mut dw) = (vec![0f32; dy.len()], vec![0f32; x.len()], vec![0f32; wt.len()]);
+        let mut db = vec![0f32; g.cout];
+        for i in 0..g.n {
+            for o in 0..g.cout {
+                for yy in 0..h {
+                    for xx in 0..w {
+                        let oi = ((i * g.cout + o) as isize * h + yy) * w + xx;
+                        let (mut s, d) = (b[o], dy[oi as usize]);
+                        db[o] += d;
+                        for c in 0..g.cin {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let (ys, xs) = (yy + ky as isize - p, xx + kx as isize - p);
+                                    if ys < 0 || ys >= h || xs < 0 || xs >= w {
+                                        continue;
+                                    }
+                                    let xi = (((i * g.cin + c) as isize * h + ys) * w + xs) as usize;
+                                    let wi = ((o * g.cin + c) * k + ky) * k + kx;
+                                    s += wt[wi] * x[xi];
+                                    dx[xi] += wt[wi] * d;
+                                    dw[wi] += x[xi] * d;
+                                }
+                            }
+                        }
+                        y[oi as usize] = s;
+                    }
+                }
+            }
+        }
+        [y, dx, dw, db]
+    }
+
+    fn close(got: &[f32], want: &[f32], what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: length");
+        let scale = want.iter().fold(1f32, |m, v| m.max(v.abs()));
+        let err = got.iter().zip(want).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(err <= 2e-5 * scale, "{what}: max error {err} (scale {scale})");
+    }
+
+    /// 3×3 and 1×1, one band and many (a 300-wide image of 16 planes takes one row per band; a
+    /// 1×1 image is all padding), against the written-out convolution and its gradients; the
+    /// outputs start as NaN, so a cell left unwritten fails.
+    #[test]
+    fn forward_and_gradients_equal_the_written_out_convolution() {
+        let geos = [
+            Geo { n: 2, cin: 3, cout: 5, h: 6, w: 7, k: 3 },
+            Geo { n: 1, cin: 16, cout: 4, h: 5, w: 300, k: 3 },
+            Geo { n: 2, cin: 6, cout: 3, h: 4, w: 9, k: 1 },
+            Geo { n: 1, cin: 3, cout: 2, h: 1, w: 1, k: 3 },
+        ];
+        for (gi, g) in geos.into_iter().enumerate() {
+            let hw = g.h * g.w;
+            let x = vals(g.n * g.cin * hw, 1);
+            let wt = vals(g.cout * g.cin * g.k * g.k, 2);
+            let b = vals(g.cout, 3);
+            let dy = vals(g.n * g.cout * hw, 4);
+            let [y_ref, dx_ref, dw_ref, db_ref] = reference(&x, &wt, &b, &dy, g);
+            let mut y = vec![f32::NAN; y_ref.len()];
+            forward(&x, &wt, Some(&b), g, &mut y);
+            close(&y, &y_ref, &format!("geo {gi}: y"));
+            let mut dx = vec![f32::NAN; x.len()];
+            input_grad(&wt, &dy, g, &mut dx);
+            let (dw, db) = weight_grad(&x, &dy, g);
+            close(&dx, &dx_ref, &format!("geo {gi}: dx"));
+            close(&dw, &dw_ref, &format!("geo {gi}: dw"));
+            close(&db, &db_ref, &format!("geo {gi}: db"));
+        }
+    }
+}
