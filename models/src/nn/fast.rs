@@ -71,6 +71,17 @@ pub fn conv2d<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     super::host::conv2d(conv, x).unwrap_or_else(|x| conv.forward(x))
 }
 
+/// `relu(conv.forward(x))`; on tch one node (the ReLU applied to each band of the host kernels'
+/// output while it is in cache, its backward a mask of the incoming gradient).
+pub fn conv2d_relu<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
+    #[cfg(feature = "tch")]
+    let x = match super::tch::ops::conv2d_relu(conv, x) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
+    relu(conv2d(conv, x))
+}
+
 /// `conv.forward(x)` for a transposed convolution, libtorch's op on tch.
 pub fn conv_transpose2d<B: Backend>(conv: &burn::nn::conv::ConvTranspose2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     super::host::conv_transpose2d(conv, x).unwrap_or_else(|x| conv.forward(x))

@@ -119,8 +119,14 @@ unsafe fn mm(
     }
 }
 
-/// Runs `job(thread_scratch, image, y0, rows)` for every band on all cores; each task keeps one
-/// scratch of `scratch` floats and hands it back at the end.
+/// Convolutions of fewer multiply-adds than this run on the calling thread (~10 µs on one core;
+/// waking the pool's workers, which also meet libgomp's spinning ones on tch, costs about as
+/// much: the tiny VGGT's 16-channel fusion convolutions at 8×8 are ~0.2 M).
+const INLINE_MACS: usize = 1 << 21;
+
+/// Runs `job(thread_scratch, image, y0, rows)` for every band, on all cores when the
+/// convolution has [`INLINE_MACS`] or more; each task keeps one scratch of `scratch` floats and
+/// hands it back at the end.
 fn bands(
     g: &Geo,
     rows: usize,
@@ -128,6 +134,13 @@ fn bands(
     job: impl Fn(&mut Vec<f32>, usize, usize, usize) + Sync,
 ) -> Vec<Vec<f32>> {
     let jobs = g.jobs(rows);
+    if g.n * g.plane() * g.cin * g.cout * g.k * g.k < INLINE_MACS {
+        let mut buf = vec![0f32; scratch];
+        for &(i, y0) in &jobs {
+            job(&mut buf, i, y0, rows.min(g.h - y0));
+        }
+        return vec![buf];
+    }
     let next = AtomicUsize::new(0);
     let threads = threads_for(jobs.len());
     let parts = std::sync::Mutex::new(Vec::with_capacity(threads));
@@ -146,10 +159,10 @@ fn bands(
     parts.into_inner().expect("no task panicked holding it")
 }
 
-/// The forward: `y[i][o] = b[o] + Σ w[o][c][ky][kx] · x[i][c][· + ky − p][· + kx − p]`; `x`
-/// `[n, cin, h, w]`, `wt` `[cout, cin, k, k]`, `bias` `[cout]`, `y` `[n, cout, h, w]`
-/// (overwritten).
-pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, y: &mut [f32]) {
+/// The forward: `y[i][o] = b[o] + Σ w[o][c][ky][kx] · x[i][c][· + ky − p][· + kx − p]`, then
+/// `max(y, 0)` with `relu`; `x` `[n, cin, h, w]`, `wt` `[cout, cin, k, k]`, `bias` `[cout]`,
+/// `y` `[n, cout, h, w]` (overwritten).
+pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, relu: bool, y: &mut [f32]) {
     let (hw, kd) = (g.plane(), g.cin * g.k * g.k);
     assert!(x.len() == g.n * g.cin * hw && wt.len() == g.cout * kd && y.len() == g.n * g.cout * hw, "conv buffers");
     let rows = g.band(g.cin);
@@ -174,6 +187,11 @@ pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, y: &m
                 (cols.as_ptr(), len as isize, 1)
             };
             mm([g.cout, len, kd], (dst, hw as isize, 1), true, (wt.as_ptr(), kd as isize, 1), b);
+            if relu {
+                for o in 0..g.cout {
+                    std::slice::from_raw_parts_mut(dst.add(o * hw), len).iter_mut().for_each(|v| *v = v.max(0.0));
+                }
+            }
         }
     });
 }
@@ -305,17 +323,20 @@ mod tests {
         assert!(err <= 2e-5 * scale, "{what}: max error {err} (scale {scale})");
     }
 
-    /// 3×3 and 1×1, one band and many (a 300-wide image of 16 planes takes one row per band; a
-    /// 1×1 image is all padding), against the written-out convolution and its gradients; the
-    /// outputs start as NaN, so a cell left unwritten fails.
+    /// 3×3 and 1×1, one band and many (a 300-wide image of 16 planes takes one row per band, and
+    /// its 4 M multiply-adds run on the pool; the others inline; a 1×1 image is all padding),
+    /// against the written-out convolution and its gradients; the outputs start as NaN, so a
+    /// cell left unwritten fails.
     #[test]
     fn forward_and_gradients_equal_the_written_out_convolution() {
         let geos = [
             Geo { n: 2, cin: 3, cout: 5, h: 6, w: 7, k: 3 },
-            Geo { n: 1, cin: 16, cout: 4, h: 5, w: 300, k: 3 },
+            Geo { n: 1, cin: 16, cout: 12, h: 8, w: 300, k: 3 },
             Geo { n: 2, cin: 6, cout: 3, h: 4, w: 9, k: 1 },
             Geo { n: 1, cin: 3, cout: 2, h: 1, w: 1, k: 3 },
         ];
+        let mut negatives = 0;
+        assert!(geos.iter().any(|g| g.n * g.h * g.w * g.cin * g.cout * g.k * g.k >= INLINE_MACS));
         for (gi, g) in geos.into_iter().enumerate() {
             let hw = g.h * g.w;
             let x = vals(g.n * g.cin * hw, 1);
@@ -324,8 +345,12 @@ mod tests {
             let dy = vals(g.n * g.cout * hw, 4);
             let [y_ref, dx_ref, dw_ref, db_ref] = reference(&x, &wt, &b, &dy, g);
             let mut y = vec![f32::NAN; y_ref.len()];
-            forward(&x, &wt, Some(&b), g, &mut y);
+            forward(&x, &wt, Some(&b), g, false, &mut y);
             close(&y, &y_ref, &format!("geo {gi}: y"));
+            forward(&x, &wt, Some(&b), g, true, &mut y);
+            let relu_ref: Vec<f32> = y_ref.iter().map(|v| v.max(0.0)).collect();
+            negatives += y_ref.iter().filter(|&&v| v < 0.0).count();
+            close(&y, &relu_ref, &format!("geo {gi}: relu(y)"));
             let mut dx = vec![f32::NAN; x.len()];
             input_grad(&wt, &dy, g, &mut dx);
             let (dw, db) = weight_grad(&x, &dy, g);
@@ -333,5 +358,6 @@ mod tests {
             close(&dw, &dw_ref, &format!("geo {gi}: dw"));
             close(&db, &db_ref, &format!("geo {gi}: db"));
         }
+        assert!(negatives > 100, "the ReLU had outputs to clear ({negatives})");
     }
 }

@@ -15,10 +15,13 @@ pub(crate) fn threads_for(jobs: usize) -> usize {
 }
 
 /// Run `f(index, chunk)` over the `len`-float chunks of `out` on all cores (contiguous runs of
-/// chunks per task).
-#[cfg_attr(not(feature = "flex"), allow(dead_code))]
+/// chunks per task); on the calling thread when `out` holds fewer than `rows::INLINE_FLOATS`.
 pub(crate) fn par_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
     let chunks = out.len() / len.max(1);
+    if out.len() < super::rows::INLINE_FLOATS {
+        out.chunks_mut(len.max(1)).enumerate().for_each(|(i, c)| f(i, c));
+        return;
+    }
     let per = chunks.div_ceil(threads_for(chunks)).max(1);
     let f = &f;
     rayon::scope(|s| {

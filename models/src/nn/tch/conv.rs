@@ -58,6 +58,8 @@ pub(crate) struct Spec {
     pub groups: i64,
     /// `Some(output_padding)` for a transposed convolution.
     pub transposed: Option<[i64; 2]>,
+    /// A ReLU after the convolution (in the same node).
+    pub relu: bool,
 }
 
 impl Spec {
@@ -85,19 +87,24 @@ impl Spec {
         if let Some(g) = self.host(x, w, b) {
             let (x, w, b) = (x.contiguous(), w.contiguous(), b.map(|b| b.contiguous()));
             let shape = [g.n, g.cout, g.h, g.w].map(|v| v as i64);
-            return host_tensor(&shape, |y| conv_cols::forward(elems(&x), elems(&w), b.as_ref().map(elems), g, y));
+            let b = b.as_ref().map(elems);
+            return host_tensor(&shape, |y| conv_cols::forward(elems(&x), elems(&w), b, g, self.relu, y));
         }
         let (s, p, d, g) = (self.stride, self.padding, self.dilation, self.groups);
-        match self.transposed {
+        let y = match self.transposed {
             None => x.conv2d(w, b, s, p, d, g),
             Some(op) => x.conv_transpose2d(w, b, s, p, op, g, d),
-        }
+        };
+        if self.relu { y.relu() } else { y }
     }
 }
 
 /// The gradients `[dx, dw, db]` that `mask` asks for: on the host kernels where the forward ran
 /// there, else from ATen's `convolution_backward`.
 fn gradients(g: &tch::Tensor, saved: &Saved, mask: [bool; 3]) -> Result<[Option<tch::Tensor>; 3], String> {
+    // Through the ReLU first: the gradient where the output is positive.
+    let masked = saved.relu_out.as_ref().map(|out| out.tensor.threshold_backward(g, 0.0));
+    let g = masked.as_ref().unwrap_or(g);
     let Some(geo) = saved.host else { return convolution_backward(g, saved, mask) };
     let (g, x, w) = (g.contiguous(), saved.x.tensor.contiguous(), saved.w.tensor.contiguous());
     let dx = mask[0].then(|| host_tensor(&x.size(), |dx| conv_cols::input_grad(elems(&w), elems(&g), geo, dx)));
@@ -175,7 +182,8 @@ pub(crate) fn conv<B: Backend>(
 
 /// What the backward reads: the input and the weight (their storage handles shared with burn's,
 /// so burn writes into neither in place while the node lives), the bias' length (0: none), and
-/// the host kernels' sizes where the forward ran on them.
+/// the host kernels' sizes where the forward ran on them, and the output when a ReLU followed
+/// (sharing its storage handle with burn's value, as the inputs do).
 #[derive(Clone, Debug)]
 struct Saved {
     x: TchTensor,
@@ -183,6 +191,7 @@ struct Saved {
     bias_len: i64,
     spec: Spec,
     host: Option<Geo>,
+    relu_out: Option<TchTensor>,
 }
 
 #[derive(Debug)]
@@ -230,7 +239,8 @@ fn node<const N: usize>(ins: [FloatTensor<AD>; N], spec: Spec) -> FloatTensor<AD
             let bias_len = ins.get(2).map_or(0, |b| b.primitive.tensor.numel() as i64);
             let [x, w] = [0, 1].map(|i| ins[i].primitive.clone());
             let host = spec.host(&x.tensor, &w.tensor, ins.get(2).map(|b| &b.primitive.tensor));
-            prep.finish(Saved { x, w, bias_len, spec, host }, out)
+            let relu_out = spec.relu.then(|| out.clone());
+            prep.finish(Saved { x, w, bias_len, spec, host, relu_out }, out)
         }
         OpsKind::UnTracked(prep) => prep.finish(run(&ins)),
     }
@@ -246,7 +256,14 @@ mod tests {
     fn the_host_kernels_take_the_few_channel_convolutions() {
         let f = (tch::Kind::Float, tch::Device::Cpu);
         let t = |s: &[i64]| tch::Tensor::zeros(s, f);
-        let spec = |k: i64| Spec { stride: [1, 1], padding: [k / 2; 2], dilation: [1, 1], groups: 1, transposed: None };
+        let spec = |k: i64| Spec {
+            stride: [1, 1],
+            padding: [k / 2; 2],
+            dilation: [1, 1],
+            groups: 1,
+            transposed: None,
+            relu: false,
+        };
         let x = t(&[2, 32, 5, 6]);
         let g = spec(3).host(&x, &t(&[8, 32, 3, 3]), Some(&t(&[8]))).expect("32 → 8, 3×3");
         assert_eq!(g, Geo { n: 2, cin: 32, cout: 8, h: 5, w: 6, k: 3 });
@@ -265,8 +282,8 @@ mod tests {
     fn a_gradient_of_the_wrong_shape_is_an_error_naming_it() {
         let x = tch::Tensor::ones([1, 3, 5, 5], (tch::Kind::Float, tch::Device::Cpu));
         let w = tch::Tensor::ones([4, 3, 3, 3], (tch::Kind::Float, tch::Device::Cpu));
-        let spec = Spec { stride: [1, 1], padding: [1, 1], dilation: [1, 1], groups: 1, transposed: None };
-        let saved = Saved { x: TchTensor::new(x), w: TchTensor::new(w), bias_len: 4, spec, host: None };
+        let spec = Spec { stride: [1, 1], padding: [1, 1], dilation: [1, 1], groups: 1, transposed: None, relu: false };
+        let saved = Saved { x: TchTensor::new(x), w: TchTensor::new(w), bias_len: 4, spec, host: None, relu_out: None };
         let right = tch::Tensor::ones([1, 4, 5, 5], (tch::Kind::Float, tch::Device::Cpu));
         let [dx, dw, db] = convolution_backward(&right, &saved, [true, true, true]).expect("shapes agree");
         assert_eq!(dx.expect("dx").size(), [1, 3, 5, 5]);

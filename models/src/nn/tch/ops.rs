@@ -168,6 +168,23 @@ pub(crate) fn conv2d<B: Backend>(
     conv: &burn::nn::conv::Conv2d<B>,
     x: Tensor<B, 4>,
 ) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    conv2d_then(conv, x, false)
+}
+
+/// `relu(conv.forward(x))` as one node: [`conv2d`] with the ReLU in its forward and its
+/// backward (`threshold_backward` on the output) in front of the convolution's.
+pub(crate) fn conv2d_relu<B: Backend>(
+    conv: &burn::nn::conv::Conv2d<B>,
+    x: Tensor<B, 4>,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    conv2d_then(conv, x, true)
+}
+
+fn conv2d_then<B: Backend>(
+    conv: &burn::nn::conv::Conv2d<B>,
+    x: Tensor<B, 4>,
+    relu: bool,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
     use burn::nn::PaddingConfig2d;
     let padding = match &conv.padding {
         PaddingConfig2d::Valid => [0, 0],
@@ -183,6 +200,7 @@ pub(crate) fn conv2d<B: Backend>(
         dilation: conv.dilation.map(|d| d as i64),
         groups: conv.groups as i64,
         transposed: None,
+        relu,
     };
     super::conv::conv(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), spec)
 }
@@ -202,6 +220,7 @@ pub(crate) fn conv_transpose2d<B: Backend>(
         dilation: i(conv.dilation),
         groups: conv.groups as i64,
         transposed: Some(i(conv.padding_out)),
+        relu: false,
     };
     super::conv::conv(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), spec)
 }

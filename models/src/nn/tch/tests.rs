@@ -195,12 +195,12 @@ fn relu_and_bilinear_equal_burn_with_gradients() {
 }
 
 /// The host resize on tch equals libtorch's `upsample_bilinear2d` and its backward kernel, on a
-/// non-contiguous input of several planes per worker.
+/// non-contiguous input, inline (small) and on the pool (80 k output floats).
 #[test]
 fn host_bilinear_equals_libtorch_kernels() {
     let opts = (tch::Kind::Float, tch::Device::Cpu);
     for align in [true, false] {
-        for out in [[23i64, 17], [6, 4]] {
+        for out in [[23i64, 17], [6, 4], [97, 83]] {
             let x = tch::Tensor::randn([2, 12, 5, 10], opts).permute([0, 2, 1, 3]);
             let g = tch::Tensor::randn([2, 5, out[0], out[1]], opts);
             let op = super::unary::Unary::Bilinear { out, align_corners: align };
@@ -269,6 +269,23 @@ fn convolutions_equal_burn_with_gradients() {
             |x| conv.forward(x),
             &params,
             &format!("conv2d {i}"),
+        );
+    }
+    // With the ReLU in the node: on the host kernels (3×3 same) and on libtorch's (stride 2).
+    let relu_convs = [
+        Conv2dConfig::new([3, 4], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+        Conv2dConfig::new([3, 5], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+    ];
+    for (i, cfg) in relu_convs.into_iter().enumerate() {
+        let conv = cfg.init::<AD>(&dev);
+        let dw = |g: &_| conv.weight.grad(g);
+        let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
+        module_same_with_grads(
+            rand([2, 3, 9, 8], &dev),
+            |x| ops::conv2d_relu(&conv, x).expect("tch path"),
+            |x| burn::tensor::activation::relu(conv.forward(x)),
+            &[&dw, &db],
+            &format!("conv2d + relu {i}"),
         );
     }
     // The DPT resize layers' 2×2 stride 2, and a 3×3 with padding and output padding.
