@@ -10,8 +10,7 @@
 //! forward and needed format reorders (8→32 channels 3×3 on 3 × 168×224: 5.9 ms forward, 13.3
 //! ms backward in PyTorch 2.9 on 2 threads).
 
-use super::pool::{SendPtr, threads_for};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use super::pool::SendPtr;
 
 /// The convolution's sizes: `n` images of `cin` planes `h`×`w` → `cout` planes, kernel `k`
 /// (1, or 3 with padding 1).
@@ -124,39 +123,53 @@ unsafe fn mm(
 /// much: the tiny VGGT's 16-channel fusion convolutions at 8×8 are ~0.2 M).
 const INLINE_MACS: usize = 1 << 21;
 
-/// Runs `job(thread_scratch, image, y0, rows)` for every band, on all cores when the
-/// convolution has [`INLINE_MACS`] or more; each task keeps one scratch of `scratch` floats and
-/// hands it back at the end.
+/// Bands are split into this many fixed runs (slots) on the pool, whatever its size, each with
+/// its own scratch, so the weight gradient's partial sums, added in slot order, are the same
+/// bit for bit on any worker count (training runs resume exactly).
+const SLOTS: usize = 8;
+
+thread_local! {
+    /// Each thread's patch matrix, kept between calls (fully written before each use).
+    static COLS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `job(cols, acc, image, y0, rows)` for every band: in one slot on the calling thread
+/// below [`INLINE_MACS`], else in [`SLOTS`] fixed runs of bands on the pool. `cols` is the
+/// thread's patch scratch (`cols_len` floats, stale contents), `acc` the slot's accumulator
+/// (`acc_len` floats, zeroed at the start); returns the accumulators in slot order.
 fn bands(
     g: &Geo,
     rows: usize,
-    scratch: usize,
-    job: impl Fn(&mut Vec<f32>, usize, usize, usize) + Sync,
+    (cols_len, acc_len): (usize, usize),
+    job: impl Fn(&mut [f32], &mut [f32], usize, usize, usize) + Sync,
 ) -> Vec<Vec<f32>> {
     let jobs = g.jobs(rows);
-    if g.n * g.plane() * g.cin * g.cout * g.k * g.k < INLINE_MACS {
-        let mut buf = vec![0f32; scratch];
-        for &(i, y0) in &jobs {
-            job(&mut buf, i, y0, rows.min(g.h - y0));
-        }
-        return vec![buf];
+    let inline = g.n * g.plane() * g.cin * g.cout * g.k * g.k < INLINE_MACS;
+    let slots = if inline { 1 } else { jobs.len().clamp(1, SLOTS) };
+    let per = jobs.len().div_ceil(slots);
+    let run = |s: usize| {
+        let mut acc = vec![0f32; acc_len];
+        COLS.with_borrow_mut(|cols| {
+            if cols.len() < cols_len {
+                cols.resize(cols_len, 0.0);
+            }
+            for &(i, y0) in jobs.iter().skip(s * per).take(per) {
+                job(&mut cols[..cols_len], &mut acc, i, y0, rows.min(g.h - y0));
+            }
+        });
+        acc
+    };
+    if slots == 1 {
+        return vec![run(0)];
     }
-    let next = AtomicUsize::new(0);
-    let threads = threads_for(jobs.len());
-    let parts = std::sync::Mutex::new(Vec::with_capacity(threads));
-    let (job, next, jobs, out) = (&job, &next, &jobs, &parts);
-    rayon::scope(|s| {
-        for _ in 0..threads {
-            s.spawn(move |_| {
-                let mut buf = vec![0f32; scratch];
-                while let Some(&(i, y0)) = jobs.get(next.fetch_add(1, Ordering::Relaxed)) {
-                    job(&mut buf, i, y0, rows.min(g.h - y0));
-                }
-                out.lock().expect("no task panicked holding it").push(buf);
-            });
+    let mut out = vec![Vec::new(); slots];
+    let run = &run;
+    rayon::scope(|sc| {
+        for (s, o) in out.iter_mut().enumerate() {
+            sc.spawn(move |_| *o = run(s));
         }
     });
-    parts.into_inner().expect("no task panicked holding it")
+    out
 }
 
 /// The forward: `y[i][o] = b[o] + Σ w[o][c][ky][kx] · x[i][c][· + ky − p][· + kx − p]`, then
@@ -168,8 +181,8 @@ pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, relu:
     let rows = g.band(g.cin);
     let yp = SendPtr(y.as_mut_ptr());
     let yp = &yp;
-    let scratch = if g.k == 1 { 0 } else { kd * rows * g.w };
-    bands(&g, rows, scratch, |cols, i, y0, r| {
+    let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
+    bands(&g, rows, (cols_len, 0), |cols, _, i, y0, r| {
         let len = r * g.w;
         let xi = &x[i * g.cin * hw..][..g.cin * hw];
         // SAFETY: the band's output cells (image i, rows y0..y0+r of every plane) are written by
@@ -217,8 +230,8 @@ pub(crate) fn input_grad(wt: &[f32], dy: &[f32], g: Geo, dx: &mut [f32]) {
     let rows = g.band(g.cout);
     let dp = SendPtr(dx.as_mut_ptr());
     let (dp, wf) = (&dp, &wf);
-    let scratch = if g.k == 1 { 0 } else { kd * rows * g.w };
-    bands(&g, rows, scratch, |cols, i, y0, r| {
+    let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
+    bands(&g, rows, (cols_len, 0), |cols, _, i, y0, r| {
         let len = r * g.w;
         let di = &dy[i * g.cout * hw..][..g.cout * hw];
         // SAFETY: as in `forward`: this job alone writes rows y0..y0+r of image i's planes.
@@ -236,17 +249,17 @@ pub(crate) fn input_grad(wt: &[f32], dy: &[f32], g: Geo, dx: &mut [f32]) {
 }
 
 /// The weight and bias gradients (`[cout, cin, k, k]`, `[cout]`) from `x` and `dy`:
-/// `dw[o][j] = Σ dy[o][p] · cols[j][p]` over every band (one accumulator per task, summed), and
+/// `dw[o][j] = Σ dy[o][p] · cols[j][p]` over every band (one accumulator per slot, summed in
+/// slot order), and
 /// `db[o] = Σ dy[o][p]`.
 pub(crate) fn weight_grad(x: &[f32], dy: &[f32], g: Geo) -> (Vec<f32>, Vec<f32>) {
     let (hw, kd) = (g.plane(), g.cin * g.k * g.k);
     assert!(dy.len() == g.n * g.cout * hw && x.len() == g.n * g.cin * hw, "conv gradient buffers");
     let rows = g.band(g.cin);
     let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
-    // Each task's scratch: its patch matrix, then its dw and db accumulators.
-    let parts = bands(&g, rows, cols_len + g.cout * kd + g.cout, |buf, i, y0, r| {
+    // Each slot's accumulator: its dw, then its db.
+    let parts = bands(&g, rows, (cols_len, g.cout * kd + g.cout), |cols, acc, i, y0, r| {
         let len = r * g.w;
-        let (cols, acc) = buf.split_at_mut(cols_len);
         let (dw, db) = acc.split_at_mut(g.cout * kd);
         let xi = &x[i * g.cin * hw..][..g.cin * hw];
         let di = &dy[i * g.cout * hw + y0 * g.w..];
@@ -265,7 +278,7 @@ pub(crate) fn weight_grad(x: &[f32], dy: &[f32], g: Geo) -> (Vec<f32>, Vec<f32>)
     });
     let (mut dw, mut db) = (vec![0f32; g.cout * kd], vec![0f32; g.cout]);
     for p in parts {
-        let (pw, pb) = p[cols_len..].split_at(g.cout * kd);
+        let (pw, pb) = p.split_at(g.cout * kd);
         dw.iter_mut().zip(pw).for_each(|(a, b)| *a += b);
         db.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
     }
@@ -359,5 +372,20 @@ mod tests {
             close(&db, &db_ref, &format!("geo {gi}: db"));
         }
         assert!(negatives > 100, "the ReLU had outputs to clear ({negatives})");
+    }
+
+    /// The weight gradient of a pooled convolution is the same bit for bit on 1, 2 and 3 workers.
+    #[test]
+    fn the_weight_gradient_does_not_depend_on_the_worker_count() {
+        let g = Geo { n: 2, cin: 8, cout: 16, h: 40, w: 60, k: 3 };
+        assert!(g.n * g.h * g.w * g.cin * g.cout * 9 >= INLINE_MACS);
+        let (x, dy) = (vals(g.n * g.cin * g.h * g.w, 5), vals(g.n * g.cout * g.h * g.w, 6));
+        let on = |t: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().expect("a pool");
+            pool.install(|| weight_grad(&x, &dy, g))
+        };
+        let one = on(1);
+        assert_eq!(one, on(2));
+        assert_eq!(one, on(3));
     }
 }
