@@ -15,6 +15,7 @@ use burn::module::{AutodiffModule, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
+use models::nn::host::AdamStep;
 use std::collections::BTreeMap;
 
 /// One parameter group: parameters whose path starts with `prefix` (empty = every parameter
@@ -125,31 +126,44 @@ impl<B: AutodiffBackend> ModuleMapper<B> for Update<'_, B> {
             return param;
         }
         let lr = self.sched.lr(group.lr, self.opt.step - 1);
-        let (b1, b2) = (cfg.betas[0], cfg.betas[1]);
-        let t = self.opt.step as i32;
-        let dims = g.dims();
-        let n = dims.iter().product::<usize>();
-        let g = g.reshape([n]) * self.clip_scale;
+        let k = AdamStep::new(self.opt.step as i32, lr, cfg.betas, cfg.eps, cfg.weight_decay, self.clip_scale);
+        let n = g.shape().num_elements();
+        let g = g.reshape([n]);
         let dev = g.device();
         let st = self
             .opt
             .state
             .remove(&path)
             .unwrap_or_else(|| Moments { m: Tensor::zeros([n], &dev), v: Tensor::zeros([n], &dev) });
-        let m = st.m * b1 + g.clone() * (1.0 - b1);
-        let v = st.v * b2 + g.clone() * g * (1.0 - b2);
-        let bc1 = 1.0 - b1.powi(t);
-        let bc2 = 1.0 - b2.powi(t);
-        let denom = v.clone().sqrt() / bc2.sqrt() + cfg.eps;
-        let delta = (m.clone() / denom) * (lr / bc1);
-        let wd = 1.0 - lr * cfg.weight_decay;
-        self.opt.state.insert(path, Moments { m, v });
-        param.map(|p| {
-            let inner = p.inner();
-            let new = inner.clone() * wd - delta.reshape(inner.dims());
+        let mut moments = None;
+        let param = param.map(|p| {
+            // One pass on the host kernel where it applies (f32 on Flex or tch's CPU), else the
+            // same f32 operations as tensor ops.
+            let (new, m, v) = models::nn::host::adamw(p.inner(), g, st.m, st.v, &k)
+                .unwrap_or_else(|(p, g, m, v)| adamw_ops(p, g, m, v, &k));
+            moments = Some(Moments { m, v });
             Tensor::from_inner(new).require_grad()
-        })
+        });
+        self.opt.state.insert(path, moments.expect("Param::map ran its closure"));
+        param
     }
+}
+
+/// `(p', m', v')` of one AdamW step as tensor ops (`k`'s constants; `g` and the moments `[n]`).
+fn adamw_ops<B: Backend, const D: usize>(
+    p: Tensor<B, D>,
+    g: Tensor<B, 1>,
+    m: Tensor<B, 1>,
+    v: Tensor<B, 1>,
+    k: &AdamStep,
+) -> (Tensor<B, D>, Tensor<B, 1>, Tensor<B, 1>) {
+    let g = g * k.clip;
+    let m = m * k.b1 + g.clone() * k.one_b1;
+    let v = v * k.b2 + g.clone() * g * k.one_b2;
+    let denom = v.clone().sqrt() / k.sqrt_bc2 + k.eps;
+    let delta = (m.clone() / denom) * k.lr_bc1;
+    let dims = p.dims();
+    (p * k.decay - delta.reshape(dims), m, v)
 }
 
 impl<B: AutodiffBackend> AdamW<B> {
@@ -190,5 +204,41 @@ impl Schedule {
         let span = self.total.saturating_sub(self.warmup).max(1) as f64;
         let x = ((t - self.warmup) as f64).min(span);
         self.min_lr + (base - self.min_lr) * 0.5 * (1.0 + (std::f64::consts::PI * x / span).cos())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Distribution, TensorData};
+    use models::backend::Train;
+
+    type Inner = <Train as AutodiffBackend>::InnerBackend;
+
+    /// The one-pass host update (the default backend's f32 tensors take it) gives the same
+    /// parameter and moments as the op chain, below and above the size at which the kernel goes
+    /// parallel: bit for bit on Flex, within rounding on tch (libtorch's vectorised division by
+    /// a scalar).
+    #[test]
+    fn the_host_update_equals_the_op_chain() {
+        let dev = Default::default();
+        let k = AdamStep::new(4, 3e-4, [0.9, 0.95], 1e-8, 0.05, 0.8);
+        for n in [7, 70_001] {
+            let r = |lo: f64| Tensor::<Inner, 1>::random([n], Distribution::Uniform(lo, 1.0), &dev);
+            let (p, g, m, v) = (r(-1.0).reshape([1, n]), r(-1.0), r(-1.0), r(0.0));
+            let (pk, mk, vk) = models::nn::host::adamw(p.clone(), g.clone(), m.clone(), v.clone(), &k)
+                .unwrap_or_else(|_| panic!("f32 tensors of the default backend take the host update"));
+            let (po, mo, vo) = adamw_ops(p, g, m, v, &k);
+            let d = |t: Tensor<Inner, 1>| -> TensorData { t.into_data() };
+            assert_eq!(pk.dims(), [1, n]);
+            let pairs = [(d(pk.reshape([n])), d(po.reshape([n]))), (d(mk), d(mo)), (d(vk), d(vo))];
+            for (name, (got, want)) in ["p'", "m'", "v'"].into_iter().zip(pairs) {
+                if models::nn::host::is_flex::<Inner>() {
+                    assert_eq!(got, want, "{name} ({n})");
+                } else {
+                    got.assert_approx_eq::<f32>(&want, burn::tensor::Tolerance::rel_abs(1e-6, 1e-7));
+                }
+            }
+        }
     }
 }

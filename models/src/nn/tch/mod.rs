@@ -18,10 +18,11 @@
 //!   peak and the gemm crate 80–90 %.
 //! - `norm`: LayerNorm and VGGT's q/k LayerNorm + 2-D RoPE on the host kernels Flex runs (f32 on
 //!   the CPU), one node whose backward is the kernel, where a `Graph` node pays an engine run.
-//! - `conv`: 2-D convolutions (and transposed ones), their backward ATen's
-//!   `convolution_backward` called directly (`csrc/tch_conv.cpp`), no engine run.
-//! - `unary`: ReLU and the bilinear resize, whose backwards are one libtorch kernel each,
-//!   called directly (no engine, no root product).
+//! - `conv`: 2-D convolutions (and transposed ones, optionally followed by a ReLU in the same
+//!   node), their backward ATen's `convolution_backward` called directly (`csrc/tch_conv.cpp`),
+//!   no engine run; few-channel f32 CPU ones on the host kernels (`nn::host::conv_cols`).
+//! - `unary`: ReLU, whose backward is one libtorch kernel called directly (no engine, no root
+//!   product), and the bilinear resize, on the host kernels Flex runs for f32 CPU tensors.
 //! - `ops`: what `nn::host`'s entry points call on these two backends.
 //!
 //! Every path is chosen by a `TypeId` comparison and takes its tensors by a safe `Any`

@@ -265,3 +265,39 @@ pub(crate) fn gated_modulate<B: Backend>(
         x[2].addcmul(&gate, &(&x[0] * (scale + 1.0) + shift))
     }))
 }
+
+/// One AdamW update on the host kernel (`host::adamw`) for f32 CPU tensors of the plain tch
+/// backend (the trainers update the inner tensors); the inputs come back elsewhere.
+pub(crate) fn adamw<B: Backend, const D: usize>(
+    p: Tensor<B, D>,
+    g: Tensor<B, 1>,
+    m: Tensor<B, 1>,
+    v: Tensor<B, 1>,
+    k: &crate::nn::host::AdamStep,
+) -> Result<(Tensor<B, D>, Tensor<B, 1>, Tensor<B, 1>), crate::nn::host::AdamInputs<B, D>> {
+    use super::{Tch, cast, host_sdpa::elems, which};
+    use burn::backend::libtorch::TchTensor;
+    use burn::tensor::TensorPrimitive;
+    use burn::tensor::ops::FloatTensor;
+    if which::<B>() != Some(Tch::Plain) {
+        return Err((p, g, m, v));
+    }
+    let dims = p.dims();
+    let n = p.shape().num_elements();
+    let to = |t: Tensor<B, 1>| cast::<FloatTensor<B>, TchTensor>(t.into_primitive().tensor()).expect("B is LibTorch");
+    let from = |t: TchTensor| Tensor::<B, 1>::from_primitive(TensorPrimitive::Float(cast(t).expect("B is LibTorch")));
+    let ts = [to(p.reshape([n])), to(g), to(m), to(v)];
+    if !ts.iter().all(|t| t.tensor.device() == tch::Device::Cpu && t.tensor.kind() == tch::Kind::Float) {
+        let [p, g, m, v] = ts.map(from);
+        return Err((p.reshape(dims), g, m, v));
+    }
+    let c = ts.each_ref().map(|t| t.tensor.contiguous());
+    let out: [tch::Tensor; 3] =
+        std::array::from_fn(|_| tch::Tensor::empty([n as i64], (tch::Kind::Float, tch::Device::Cpu)));
+    // SAFETY: each output is fresh, contiguous, f32 on the CPU, of n elements, and referred to by
+    // nothing else while the kernel writes it.
+    let w = out.each_ref().map(|t| unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) });
+    crate::nn::host::adamw_kernel([elems(&c[0]), elems(&c[1]), elems(&c[2]), elems(&c[3])], k, w);
+    let [p1, m1, v1] = out.map(|t| from(TchTensor::new(t)));
+    Ok((p1.reshape(dims), m1, v1))
+}

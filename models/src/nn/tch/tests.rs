@@ -377,3 +377,32 @@ fn host_layer_norms_equal_burn_with_gradients_of_gamma_and_beta() {
     let x = rand::<AD, 2>([5, 22], &dev);
     assert!(super::norm::layer_norm(x, rand([22], &dev), rand([22], &dev), 1e-5).is_err());
 }
+
+/// The one-pass AdamW update on plain tch equals the op chain it replaces (`train::optim`'s)
+/// within rounding (libtorch's vectorised loops may round a division by a scalar differently
+/// from IEEE `a / b`; on Flex the two are equal bit for bit); `Autodiff<LibTorch>` tensors
+/// come back.
+#[test]
+fn adamw_host_update_equals_the_op_chain() {
+    use crate::nn::host::{AdamStep, adamw};
+    let dev = Default::default();
+    let k = AdamStep::new(2, 1e-3, [0.9, 0.999], 1e-8, 0.01, 0.5);
+    for n in [5, 50_001] {
+        let r = |lo: f64| Tensor::<T, 1>::random([n], Distribution::Uniform(lo, 1.0), &dev);
+        let (p, g, m, v) = (r(-1.0).reshape([n, 1]), r(-1.0), r(-1.0), r(0.0));
+        let (pk, mk, vk) =
+            adamw(p.clone(), g.clone(), m.clone(), v.clone(), &k).unwrap_or_else(|_| panic!("plain tch, f32 CPU"));
+        let g = g * k.clip;
+        let m1 = m * k.b1 + g.clone() * k.one_b1;
+        let v1 = v * k.b2 + g.clone() * g * k.one_b2;
+        let delta = (m1.clone() / (v1.clone().sqrt() / k.sqrt_bc2 + k.eps)) * k.lr_bc1;
+        let p1 = p * k.decay - delta.reshape([n, 1]);
+        let tol = burn::tensor::Tolerance::<f32>::rel_abs(1e-6, 1e-7);
+        pk.into_data().assert_approx_eq::<f32>(&p1.into_data(), tol);
+        mk.into_data().assert_approx_eq::<f32>(&m1.into_data(), tol);
+        vk.into_data().assert_approx_eq::<f32>(&v1.into_data(), tol);
+    }
+    let a = |t: Tensor<T, 1>| Tensor::<AD, 1>::from_inner(t);
+    let z = || Tensor::<T, 1>::zeros([3], &dev);
+    assert!(adamw(a(z()), a(z()), a(z()), a(z()), &k).is_err(), "autodiff tensors are not the trainers' inner ones");
+}
