@@ -6,6 +6,7 @@
 
 #[cfg(any(feature = "flex", feature = "tch"))]
 use super::pool::{SendPtr, threads_for};
+use burn::prelude::*;
 
 /// The step's constants, each the f32 the op chain multiplies or adds by.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -44,7 +45,7 @@ impl AdamStep {
 
 /// `(p', m', v')` of `[p, g, m, v]` (equal lengths) into `out`.
 #[cfg(any(feature = "flex", feature = "tch"))]
-pub(crate) fn adamw(ins: [&[f32]; 4], k: &AdamStep, out: [&mut [f32]; 3]) {
+pub(crate) fn kernel(ins: [&[f32]; 4], k: &AdamStep, out: [&mut [f32]; 3]) {
     let n = ins[0].len();
     assert!(ins.iter().all(|s| s.len() == n) && out.iter().all(|s| s.len() == n), "AdamW buffers");
     let one = |r: std::ops::Range<usize>, [p, m, v]: [*mut f32; 3]| {
@@ -74,6 +75,55 @@ pub(crate) fn adamw(ins: [&[f32]; 4], k: &AdamStep, out: [&mut [f32]; 3]) {
     });
 }
 
+/// A parameter, its gradient and its AdamW moments, handed back where the host kernel does not
+/// apply.
+pub type AdamInputs<B, const D: usize> = (Tensor<B, D>, Tensor<B, 1>, Tensor<B, 1>, Tensor<B, 1>);
+
+/// One AdamW update `(p', m', v')` of parameter `p` (any shape, `n` elements) with gradient `g`
+/// and moments `m`, `v` (`[n]`) in one pass (`kernel`), on Flex and the plain tch backend for
+/// f32 CPU tensors; the inputs come back elsewhere.
+pub fn adamw<B: Backend, const D: usize>(
+    p: Tensor<B, D>,
+    g: Tensor<B, 1>,
+    m: Tensor<B, 1>,
+    v: Tensor<B, 1>,
+    k: &AdamStep,
+) -> Result<(Tensor<B, D>, Tensor<B, 1>, Tensor<B, 1>), AdamInputs<B, D>> {
+    let n = p.shape().num_elements();
+    let fits = [g.dims()[0], m.dims()[0], v.dims()[0]] == [n; 3]
+        && [p.dtype(), g.dtype(), m.dtype(), v.dtype()].iter().all(|d| *d == burn::tensor::DType::F32);
+    if !fits {
+        return Err((p, g, m, v));
+    }
+    #[cfg(feature = "tch")]
+    if crate::nn::tch::which::<B>().is_some() {
+        return crate::nn::tch::ops::adamw(p, g, m, v, k);
+    }
+    #[cfg(feature = "flex")]
+    if super::is_flex::<B>() {
+        let dims = p.dims();
+        let views = [
+            super::buf::host_view(p.reshape([n])),
+            super::buf::host_view(g),
+            super::buf::host_view(m),
+            super::buf::host_view(v),
+        ];
+        let mut out = [vec![0f32; n], vec![0f32; n], vec![0f32; n]];
+        let [a, b, c] = &mut out;
+        kernel([&views[0], &views[1], &views[2], &views[3]], k, [a, b, c]);
+        let [p1, m1, v1] = out;
+        let t = |v: Vec<f32>| {
+            Tensor::<burn::backend::Flex, 1>::from_primitive(burn::tensor::TensorPrimitive::Float(
+                super::buf::flex_tensor(v, [n]),
+            ))
+        };
+        let back = |t: Tensor<burn::backend::Flex, 1>| super::buf::back::<burn::backend::Flex, B, 1>(t);
+        return Ok((back(t(p1)).reshape(dims), back(t(m1)), back(t(v1))));
+    }
+    let _ = k;
+    Err((p, g, m, v))
+}
+
 #[cfg(all(test, any(feature = "flex", feature = "tch")))]
 mod tests {
     use super::*;
@@ -90,7 +140,7 @@ mod tests {
             let v: Vec<f32> = f(4).iter().map(|x| x * x).collect();
             let mut out = [vec![0f32; n], vec![0f32; n], vec![0f32; n]];
             let [a, b, c] = &mut out;
-            adamw([&p, &g, &m, &v], &k, [a, b, c]);
+            kernel([&p, &g, &m, &v], &k, [a, b, c]);
             for i in 0..n {
                 let g = g[i] * k.clip;
                 let m1 = m[i] * k.b1 + g * k.one_b1;

@@ -24,10 +24,8 @@
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
-mod adamw;
-pub use adamw::AdamStep;
-#[cfg(any(feature = "flex", feature = "tch"))]
-pub(crate) use adamw::adamw as adamw_kernel;
+pub(crate) mod adamw;
+pub use adamw::{AdamInputs, AdamStep, adamw};
 #[cfg(any(feature = "flex", feature = "tch"))]
 pub(crate) mod attention;
 #[cfg(all(feature = "flex", target_arch = "x86_64"))]
@@ -77,51 +75,6 @@ mod rates;
 pub(crate) mod rows;
 
 pub use rates::{bf16_linear_gflops, direct_gemm_gflops, tch_gemm_note};
-
-/// A parameter, its gradient and its AdamW moments, handed back where the host kernel does not
-/// apply.
-pub type AdamInputs<B, const D: usize> = (Tensor<B, D>, Tensor<B, 1>, Tensor<B, 1>, Tensor<B, 1>);
-
-/// One AdamW update `(p', m', v')` of parameter `p` (any shape, `n` elements) with gradient `g`
-/// and moments `m`, `v` (`[n]`) in one pass (`adamw`), on Flex and the plain tch backend for
-/// f32 CPU tensors; the inputs come back elsewhere.
-pub fn adamw<B: Backend, const D: usize>(
-    p: Tensor<B, D>,
-    g: Tensor<B, 1>,
-    m: Tensor<B, 1>,
-    v: Tensor<B, 1>,
-    k: &AdamStep,
-) -> Result<(Tensor<B, D>, Tensor<B, 1>, Tensor<B, 1>), AdamInputs<B, D>> {
-    let n = p.shape().num_elements();
-    let fits = [g.dims()[0], m.dims()[0], v.dims()[0]] == [n; 3]
-        && [p.dtype(), g.dtype(), m.dtype(), v.dtype()].iter().all(|d| *d == burn::tensor::DType::F32);
-    if !fits {
-        return Err((p, g, m, v));
-    }
-    #[cfg(feature = "tch")]
-    if super::tch::which::<B>().is_some() {
-        return super::tch::ops::adamw(p, g, m, v, k);
-    }
-    #[cfg(feature = "flex")]
-    if is_flex::<B>() {
-        let dims = p.dims();
-        let views = [buf::host_view(p.reshape([n])), buf::host_view(g), buf::host_view(m), buf::host_view(v)];
-        let mut out = [vec![0f32; n], vec![0f32; n], vec![0f32; n]];
-        let [a, b, c] = &mut out;
-        adamw_kernel([&views[0], &views[1], &views[2], &views[3]], k, [a, b, c]);
-        let [p1, m1, v1] = out;
-        let t = |v: Vec<f32>| {
-            Tensor::<burn::backend::Flex, 1>::from_primitive(burn::tensor::TensorPrimitive::Float(buf::flex_tensor(
-                v,
-                [n],
-            )))
-        };
-        let back = |t: Tensor<burn::backend::Flex, 1>| buf::back::<burn::backend::Flex, B, 1>(t);
-        return Ok((back(t(p1)).reshape(dims), back(t(m1)), back(t(v1))));
-    }
-    let _ = k;
-    Err((p, g, m, v))
-}
 
 /// Whether `B` is Flex itself (tensors in host memory, no autodiff).
 pub fn is_flex<B: Backend>() -> bool {

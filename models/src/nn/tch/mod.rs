@@ -30,6 +30,8 @@
 //! back unchanged.
 
 mod conv;
+#[cfg(test)]
+mod conv_tests;
 mod graph;
 mod host_sdpa;
 mod linear;

@@ -297,7 +297,7 @@ pub(crate) fn adamw<B: Backend, const D: usize>(
     // SAFETY: each output is fresh, contiguous, f32 on the CPU, of n elements, and referred to by
     // nothing else while the kernel writes it.
     let w = out.each_ref().map(|t| unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) });
-    crate::nn::host::adamw_kernel([elems(&c[0]), elems(&c[1]), elems(&c[2]), elems(&c[3])], k, w);
+    crate::nn::host::adamw::kernel([elems(&c[0]), elems(&c[1]), elems(&c[2]), elems(&c[3])], k, w);
     let [p1, m1, v1] = out.map(|t| from(TchTensor::new(t)));
     Ok((p1.reshape(dims), m1, v1))
 }

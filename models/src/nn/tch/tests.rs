@@ -6,11 +6,11 @@ use burn::nn::LayerNormConfig;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 
-fn rand<B: Backend, const D: usize>(shape: [usize; D], dev: &B::Device) -> Tensor<B, D> {
+pub(super) fn rand<B: Backend, const D: usize>(shape: [usize; D], dev: &B::Device) -> Tensor<B, D> {
     Tensor::random(shape, Distribution::Normal(0.0, 1.0), dev)
 }
 
-fn close<B: Backend, const D: usize>(got: Tensor<B, D>, want: Tensor<B, D>, what: &str) {
+pub(super) fn close<B: Backend, const D: usize>(got: Tensor<B, D>, want: Tensor<B, D>, what: &str) {
     assert_eq!(got.dims(), want.dims(), "{what}: shape");
     let (g, w) = (got.into_data(), want.into_data());
     // Largest difference over the largest value: sums in another order differ by ~1e-6 of it.
@@ -208,129 +208,17 @@ fn host_bilinear_equals_libtorch_kernels() {
             let y_ref = x.upsample_bilinear2d(out, align, None, None);
             let dx_ref = tch::Tensor::upsample_bilinear2d_backward(&g, out, x.size(), align, None, None);
             let what = format!("{out:?}, align_corners {align}");
-            // PyTorch computes the source positions in f32 and `taps` in f64: ~1e-6 apart.
-            assert!(y.allclose(&y_ref, 1e-5, 1e-5, false), "values {what}");
-            assert!(dx.allclose(&dx_ref, 1e-5, 1e-5, false), "input gradient {what}");
+            // PyTorch computes the source positions in f32 and `taps` in f64 (~1e-6 apart), and
+            // each input's gradient sums up to ~400 outputs' in another order: errors relative
+            // to the largest element.
+            let err = |a: &tch::Tensor, b: &tch::Tensor| {
+                let e = (a - b).abs().max().double_value(&[]);
+                e / b.abs().max().double_value(&[]).max(1.0)
+            };
+            assert!(err(&y, &y_ref) <= 1e-5, "values {what}: {}", err(&y, &y_ref));
+            assert!(err(&dx, &dx_ref) <= 1e-5, "input gradient {what}: {}", err(&dx, &dx_ref));
         }
     }
-}
-
-/// `fast(x)` and `slow(x)` on copies of `x`: the values, then the gradients of `Σ out·w` for `x`
-/// and for each of `params` (the module's weight and bias, read from each backward).
-fn module_same_with_grads(
-    x: Tensor<AD, 4>,
-    fast: impl Fn(Tensor<AD, 4>) -> Tensor<AD, 4>,
-    slow: impl Fn(Tensor<AD, 4>) -> Tensor<AD, 4>,
-    params: &[&dyn Fn(&burn::backend::autodiff::grads::Gradients) -> Option<Tensor<T, 4>>],
-    what: &str,
-) {
-    let dev = Default::default();
-    let leaf = || Tensor::<AD, 4>::from_data(x.clone().into_data(), &dev).require_grad();
-    let (xa, xb) = (leaf(), leaf());
-    let (ya, yb) = (fast(xa.clone()), slow(xb.clone()));
-    close(ya.clone(), yb.clone(), what);
-    let w = Tensor::<AD, 4>::random(ya.dims(), Distribution::Normal(0.0, 1.0), &dev);
-    let (ga, gb) = ((ya * w.clone()).sum().backward(), (yb * w).sum().backward());
-    close(xa.grad(&ga).expect("dx"), xb.grad(&gb).expect("burn's dx"), &format!("{what}: dx"));
-    for (i, p) in params.iter().enumerate() {
-        let want = p(&gb).unwrap_or_else(|| panic!("{what}: burn's gradient of param {i}"));
-        close(
-            p(&ga).unwrap_or_else(|| panic!("{what}: no gradient of param {i}")),
-            want,
-            &format!("{what}: param {i}"),
-        );
-    }
-}
-
-#[test]
-fn convolutions_equal_burn_with_gradients() {
-    use burn::nn::PaddingConfig2d;
-    use burn::nn::conv::{Conv2dConfig, ConvTranspose2dConfig};
-    let dev = Default::default();
-    // 3×3 "same", the DPT resize layers' stride-2 3×3, a 1×1 without bias, and a grouped,
-    // dilated one (every hyper-parameter ATen's convolution_backward is given).
-    let convs = [
-        Conv2dConfig::new([3, 4], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
-        Conv2dConfig::new([3, 5], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
-        Conv2dConfig::new([3, 2], [1, 1]).with_bias(false),
-        Conv2dConfig::new([3, 6], [3, 2])
-            .with_groups(3)
-            .with_dilation([2, 1])
-            .with_padding(PaddingConfig2d::Explicit(1, 2, 1, 2)),
-    ];
-    for (i, cfg) in convs.into_iter().enumerate() {
-        let conv = cfg.init::<AD>(&dev);
-        let dw = |g: &_| conv.weight.grad(g);
-        let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
-        let params: Vec<&dyn Fn(&_) -> _> = if conv.bias.is_some() { vec![&dw, &db] } else { vec![&dw] };
-        module_same_with_grads(
-            rand([2, 3, 9, 8], &dev),
-            |x| ops::conv2d(&conv, x).expect("tch path"),
-            |x| conv.forward(x),
-            &params,
-            &format!("conv2d {i}"),
-        );
-    }
-    // With the ReLU in the node: on the host kernels (3×3 same) and on libtorch's (stride 2).
-    let relu_convs = [
-        Conv2dConfig::new([3, 4], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
-        Conv2dConfig::new([3, 5], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
-    ];
-    for (i, cfg) in relu_convs.into_iter().enumerate() {
-        let conv = cfg.init::<AD>(&dev);
-        let dw = |g: &_| conv.weight.grad(g);
-        let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
-        module_same_with_grads(
-            rand([2, 3, 9, 8], &dev),
-            |x| ops::conv2d_relu(&conv, x).expect("tch path"),
-            |x| burn::tensor::activation::relu(conv.forward(x)),
-            &[&dw, &db],
-            &format!("conv2d + relu {i}"),
-        );
-    }
-    // The DPT resize layers' 2×2 stride 2, and a 3×3 with padding and output padding.
-    let convts = [
-        ConvTranspose2dConfig::new([3, 4], [2, 2]).with_stride([2, 2]),
-        ConvTranspose2dConfig::new([3, 2], [3, 3]).with_stride([2, 2]).with_padding([1, 1]).with_padding_out([1, 1]),
-    ];
-    for (i, cfg) in convts.into_iter().enumerate() {
-        let convt = cfg.init::<AD>(&dev);
-        let dw = |g: &_| convt.weight.grad(g);
-        let db = |g: &_| convt.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
-        module_same_with_grads(
-            rand([2, 3, 5, 6], &dev),
-            |x| ops::conv_transpose2d(&convt, x).expect("tch path"),
-            |x| convt.forward(x),
-            &[&dw, &db],
-            &format!("conv_transpose2d {i}"),
-        );
-    }
-}
-
-/// Frozen weights give the input's gradient only, an untracked input the weights' only, each
-/// equal to burn's.
-#[test]
-fn convolution_gradients_follow_what_is_tracked() {
-    use burn::module::Module;
-    use burn::nn::PaddingConfig2d;
-    use burn::nn::conv::Conv2dConfig;
-    let dev = Default::default();
-    let conv = Conv2dConfig::new([3, 4], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init::<AD>(&dev);
-    let x = rand::<AD, 4>([2, 3, 7, 6], &dev);
-    let w = Tensor::<AD, 4>::random([2, 4, 7, 6], Distribution::Normal(0.0, 1.0), &dev);
-    let loss = |y: Tensor<AD, 4>| (y * w.clone()).sum().backward();
-
-    let frozen = conv.clone().no_grad();
-    let (xa, xb) = (x.clone().detach().require_grad(), x.clone().detach().require_grad());
-    let (ga, gb) = (loss(ops::conv2d(&frozen, xa.clone()).expect("tch path")), loss(frozen.forward(xb.clone())));
-    close(xa.grad(&ga).expect("dx"), xb.grad(&gb).expect("burn's dx"), "frozen conv: dx");
-    assert!(frozen.weight.grad(&ga).is_none(), "a frozen weight got a gradient");
-
-    let plain = x.detach();
-    let (ga, gb) = (loss(ops::conv2d(&conv, plain.clone()).expect("tch path")), loss(conv.forward(plain)));
-    close(conv.weight.grad(&ga).expect("dw"), conv.weight.grad(&gb).expect("burn's dw"), "untracked input: dw");
-    let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).expect("db");
-    close(db(&ga), db(&gb), "untracked input: db");
 }
 
 /// LayerNorm written out, with γ and β as inputs (so their gradients are checked too).
