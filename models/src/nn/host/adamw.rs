@@ -5,7 +5,7 @@
 //! tensors (`super::adamw`).
 
 #[cfg(any(feature = "flex", feature = "tch"))]
-use super::pool::{SendPtr, threads_for};
+use super::rows::par_groups;
 use burn::prelude::*;
 
 /// The step's constants, each the f32 the op chain multiplies or adds by.
@@ -43,34 +43,23 @@ impl AdamStep {
     }
 }
 
-/// `(p', m', v')` of `[p, g, m, v]` (equal lengths) into `out`.
+/// `(p', m', v')` of `[p, g, m, v]` (equal lengths) into `out`, in per-thread runs of elements
+/// (`rows::par_groups`: inline for small parameters).
 #[cfg(any(feature = "flex", feature = "tch"))]
 pub(crate) fn kernel(ins: [&[f32]; 4], k: &AdamStep, out: [&mut [f32]; 3]) {
     let n = ins[0].len();
     assert!(ins.iter().all(|s| s.len() == n) && out.iter().all(|s| s.len() == n), "AdamW buffers");
-    let one = |r: std::ops::Range<usize>, [p, m, v]: [*mut f32; 3]| {
-        for i in r {
+    let [p, m, v] = out;
+    par_groups(n, &mut [(p, 1), (m, 1), (v, 1)], |r, o| {
+        let [po, mo, vo] = o else { unreachable!("three outputs") };
+        for (j, i) in r.enumerate() {
             let g = ins[1][i] * k.clip;
             let m1 = ins[2][i] * k.b1 + g * k.one_b1;
             let v1 = ins[3][i] * k.b2 + g * g * k.one_b2;
             let denom = v1.sqrt() / k.sqrt_bc2 + k.eps;
-            // SAFETY: `i < n`, within each output; each index is written by one caller only.
-            unsafe {
-                *p.add(i) = ins[0][i] * k.decay - m1 / denom * k.lr_bc1;
-                *m.add(i) = m1;
-                *v.add(i) = v1;
-            }
-        }
-    };
-    let ptrs = out.map(|o| SendPtr(o.as_mut_ptr()));
-    if n < super::rows::INLINE_FLOATS {
-        return one(0..n, [ptrs[0].0, ptrs[1].0, ptrs[2].0]);
-    }
-    let per = n.div_ceil(threads_for(n)).max(1);
-    let (one, ptrs) = (&one, &ptrs);
-    rayon::scope(|s| {
-        for lo in (0..n).step_by(per) {
-            s.spawn(move |_| one(lo..(lo + per).min(n), [ptrs[0].0, ptrs[1].0, ptrs[2].0]));
+            po[j] = ins[0][i] * k.decay - m1 / denom * k.lr_bc1;
+            mo[j] = m1;
+            vo[j] = v1;
         }
     });
 }

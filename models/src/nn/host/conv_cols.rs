@@ -11,6 +11,7 @@
 //! ms backward in PyTorch 2.9 on 2 threads).
 
 use super::pool::SendPtr;
+use super::rows::par_slots;
 
 /// The convolution's sizes: `n` images of `cin` planes `h`×`w` → `cout` planes, kernel `k`
 /// (1, or 3 with padding 1).
@@ -134,42 +135,37 @@ thread_local! {
 }
 
 /// Runs `job(cols, acc, image, y0, rows)` for every band: in one slot on the calling thread
-/// below [`INLINE_MACS`], else in [`SLOTS`] fixed runs of bands on the pool. `cols` is the
-/// thread's patch scratch (`cols_len` floats, stale contents), `acc` the slot's accumulator
-/// (`acc_len` floats, zeroed at the start); returns the accumulators in slot order.
+/// below [`INLINE_MACS`], else in [`SLOTS`] fixed runs of bands spread over the pool
+/// (`rows::par_slots`). `cols` is the thread's patch scratch (`cols_len` floats, stale
+/// contents), `acc` the slot's accumulator (`acc_len` floats, zeroed at the start); returns the
+/// accumulators, slot after slot.
 fn bands(
     g: &Geo,
     rows: usize,
     (cols_len, acc_len): (usize, usize),
     job: impl Fn(&mut [f32], &mut [f32], usize, usize, usize) + Sync,
-) -> Vec<Vec<f32>> {
+) -> Vec<f32> {
     let jobs = g.jobs(rows);
     let inline = g.n * g.plane() * g.cin * g.cout * g.k * g.k < INLINE_MACS;
     let slots = if inline { 1 } else { jobs.len().clamp(1, SLOTS) };
     let per = jobs.len().div_ceil(slots);
-    let run = |s: usize| {
-        let mut acc = vec![0f32; acc_len];
+    let mut acc = vec![0f32; slots * acc_len];
+    let mut outs = [(&mut acc[..], acc_len)];
+    let outs: &mut [(&mut [f32], usize)] = if acc_len == 0 { &mut [] } else { &mut outs };
+    par_slots(slots, outs, |range, pieces| {
         COLS.with_borrow_mut(|cols| {
             if cols.len() < cols_len {
                 cols.resize(cols_len, 0.0);
             }
-            for &(i, y0) in jobs.iter().skip(s * per).take(per) {
-                job(&mut cols[..cols_len], &mut acc, i, y0, rows.min(g.h - y0));
+            for (k, s) in range.enumerate() {
+                let a = pieces.first_mut().map_or(&mut [][..], |p| &mut p[k * acc_len..][..acc_len]);
+                for &(i, y0) in jobs.iter().skip(s * per).take(per) {
+                    job(&mut cols[..cols_len], a, i, y0, rows.min(g.h - y0));
+                }
             }
         });
-        acc
-    };
-    if slots == 1 {
-        return vec![run(0)];
-    }
-    let mut out = vec![Vec::new(); slots];
-    let run = &run;
-    rayon::scope(|sc| {
-        for (s, o) in out.iter_mut().enumerate() {
-            sc.spawn(move |_| *o = run(s));
-        }
     });
-    out
+    acc
 }
 
 /// The forward: `y[i][o] = b[o] + Σ w[o][c][ky][kx] · x[i][c][· + ky − p][· + kx − p]`, then
@@ -277,7 +273,7 @@ pub(crate) fn weight_grad(x: &[f32], dy: &[f32], g: Geo) -> (Vec<f32>, Vec<f32>)
         }
     });
     let (mut dw, mut db) = (vec![0f32; g.cout * kd], vec![0f32; g.cout]);
-    for p in parts {
+    for p in parts.chunks(g.cout * kd + g.cout) {
         let (pw, pb) = p.split_at(g.cout * kd);
         dw.iter_mut().zip(pw).for_each(|(a, b)| *a += b);
         db.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
