@@ -5,6 +5,7 @@ pub mod attention;
 pub mod block;
 pub mod fast;
 pub mod host;
+pub mod host_fn;
 pub mod mlp;
 pub mod resize;
 pub mod rope2d;

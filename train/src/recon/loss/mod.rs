@@ -13,7 +13,9 @@
 
 pub mod camera;
 pub mod gradient;
+pub mod gradient_host;
 pub mod regression;
+pub mod regression_host;
 pub mod util;
 
 use crate::recon::gt::Batch;

@@ -3,6 +3,8 @@
 //! quantile filter and which gradient term they use.
 
 use super::gradient::{GradKind, multi_scale};
+use super::gradient_host::multi_scale_grad;
+use super::regression_host::released_values;
 use super::util::{count, fix, masked_mean, quantile_filtered_mean};
 use burn::prelude::*;
 use burn::tensor::Bool;
@@ -48,15 +50,18 @@ pub fn regression_loss<B: Backend>(
     let [b, s, h, w, c] = pred.dims();
     let reg = fix(distance(pred.clone(), gt.clone()));
     let conf_l = fix(reg.clone() * conf.clone() * cfg.gamma - conf.clone().log() * cfg.alpha);
-    let grad = multi_scale(
-        cfg.gradient,
-        pred.reshape([b * s, h, w, c]),
-        gt.reshape([b * s, h, w, c]),
-        mask.clone().reshape([b * s, h, w]),
-        conf.reshape([b * s, h, w]),
-        cfg.gamma,
-        cfg.alpha,
-    );
+    let host = host_grad(cfg.gradient, &pred, &gt, &mask, &conf, vec![(0, s)], cfg.gamma, cfg.alpha);
+    let grad = host.unwrap_or_else(|| {
+        multi_scale(
+            cfg.gradient,
+            pred.reshape([b * s, h, w, c]),
+            gt.reshape([b * s, h, w, c]),
+            mask.clone().reshape([b * s, h, w]),
+            conf.reshape([b * s, h, w]),
+            cfg.gamma,
+            cfg.alpha,
+        )
+    });
     RegTerms {
         conf: quantile_filtered_mean(conf_l, &mask, cfg.valid_range),
         reg: quantile_filtered_mean(reg, &mask, cfg.valid_range),
@@ -92,30 +97,82 @@ pub fn released_term<B: Backend>(
     alpha: f64,
     gradient: bool,
 ) -> RegTerms<B> {
-    let [b, s, h, w, c] = pred.dims();
-    let reg = fix(distance(pred.clone(), gt.clone()));
+    let s = pred.dims()[1];
+    let groups: Vec<(usize, usize)> = [(0, 1), (1, s.saturating_sub(1))].into_iter().filter(|g| g.1 > 0).collect();
+    let grad = match gradient {
+        true => released_grad(&pred, &gt, &mask, groups.clone()),
+        false => (pred.clone() * 0.0).mean(),
+    };
+    let (conf, reg) = released_values(&pred, &gt, &mask, &conf, groups.clone(), gamma, alpha)
+        .unwrap_or_else(|| released_values_ops(pred, gt, mask, conf, groups, gamma, alpha));
+    RegTerms { conf, reg, grad }
+}
+
+/// The released term's `(conf, reg)` values as burn ops (where `regression_host` does not run,
+/// and its reference in tests).
+pub(crate) fn released_values_ops<B: Backend>(
+    pred: Tensor<B, 5>,
+    gt: Tensor<B, 5>,
+    mask: Tensor<B, 4, Bool>,
+    conf: Tensor<B, 4>,
+    groups: Vec<(usize, usize)>,
+    gamma: f64,
+    alpha: f64,
+) -> (Tensor<B, 1>, Tensor<B, 1>) {
+    let reg = fix(distance(pred, gt));
     let conf_l = fix(reg.clone() * conf.clone() * gamma - conf.log() * alpha);
-    let mut out: Option<RegTerms<B>> = None;
-    for (start, len) in [(0, 1), (1, s.saturating_sub(1))] {
-        if len == 0 {
-            continue;
-        }
+    let terms = groups.into_iter().map(|(start, len)| {
         let m = mask.clone().narrow(1, start, len);
         let n = count(&m);
-        let cm = masked_mean(conf_l.clone().narrow(1, start, len), &m, n);
-        let rm = masked_mean(reg.clone().narrow(1, start, len), &m, n);
-        let g = if gradient && n > 0 {
-            let k = b * len;
-            let p = pred.clone().narrow(1, start, len).reshape([k, h, w, c]);
-            let t = gt.clone().narrow(1, start, len).reshape([k, h, w, c]);
-            multi_scale(GradKind::Grad, p, t, m.reshape([k, h, w]), Tensor::ones([k, h, w], &pred.device()), 1.0, 0.0)
-        } else {
-            (pred.clone() * 0.0).mean()
-        };
-        out = Some(match out {
-            None => RegTerms { conf: cm, reg: rm, grad: g },
-            Some(o) => RegTerms { conf: o.conf + cm, reg: o.reg + rm, grad: o.grad + g },
-        });
+        (
+            masked_mean(conf_l.clone().narrow(1, start, len), &m, n),
+            masked_mean(reg.clone().narrow(1, start, len), &m, n),
+        )
+    });
+    terms.reduce(|(c0, r0), (c, r)| (c0 + c, r0 + r)).expect("S ≥ 1")
+}
+
+/// The released term's 4-scale gradient loss without confidence, one per frame group, summed.
+fn released_grad<B: Backend>(
+    pred: &Tensor<B, 5>,
+    gt: &Tensor<B, 5>,
+    mask: &Tensor<B, 4, Bool>,
+    groups: Vec<(usize, usize)>,
+) -> Tensor<B, 1> {
+    let [b, _, h, w, c] = pred.dims();
+    let ones = Tensor::ones(mask.dims(), &pred.device());
+    if let Some(g) = host_grad(GradKind::Grad, pred, gt, mask, &ones, groups.clone(), 1.0, 0.0) {
+        return g;
     }
-    out.expect("S ≥ 1")
+    let terms = groups.into_iter().map(|(start, len)| {
+        let m = mask.clone().narrow(1, start, len);
+        if count(&m) == 0 {
+            return (pred.clone() * 0.0).mean();
+        }
+        let k = b * len;
+        let p = pred.clone().narrow(1, start, len).reshape([k, h, w, c]);
+        let t = gt.clone().narrow(1, start, len).reshape([k, h, w, c]);
+        multi_scale(GradKind::Grad, p, t, m.reshape([k, h, w]), Tensor::ones([k, h, w], &pred.device()), 1.0, 0.0)
+    });
+    terms.reduce(|a, t| a + t).expect("S ≥ 1")
+}
+
+/// `multi_scale` on the host (`gradient_host`) for the `"grad"` kinds where it runs.
+#[allow(clippy::too_many_arguments)]
+fn host_grad<B: Backend>(
+    kind: GradKind,
+    pred: &Tensor<B, 5>,
+    gt: &Tensor<B, 5>,
+    mask: &Tensor<B, 4, Bool>,
+    conf: &Tensor<B, 4>,
+    groups: Vec<(usize, usize)>,
+    gamma: f64,
+    alpha: f64,
+) -> Option<Tensor<B, 1>> {
+    let with_conf = match kind {
+        GradKind::Grad => None,
+        GradKind::GradConf => Some((gamma, alpha)),
+        _ => return None,
+    };
+    multi_scale_grad(pred, gt, mask, conf, groups, 4, with_conf)
 }
