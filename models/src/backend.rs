@@ -200,6 +200,25 @@ pub fn devices(n: usize) -> Vec<burn::tensor::Device<Train>> {
     return vec![Default::default(); n];
 }
 
+/// Runs `f` on a worker thread of rayon's global pool (the pool the CPU kernels, Flex and the
+/// gemm crate share) and returns its result; panics propagate. Called from an outside thread,
+/// every parallel region wakes the pool's workers while the caller sleeps (two wake-ups and a
+/// sleep per kernel call on 2 cores); from a worker, the caller runs its share of the region and
+/// the other worker steals the rest. The workers get 64 MiB stacks, as the main thread would
+/// need for deep module trees.
+pub fn on_pool_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    #[cfg(any(feature = "flex", feature = "tch"))]
+    {
+        // Fails only when the pool already exists (then its stacks are rayon's default).
+        let _ = rayon::ThreadPoolBuilder::new().stack_size(64 << 20).build_global();
+        let mut out = None;
+        rayon::scope(|s| s.spawn(|_| out = Some(f())));
+        out.expect("the scope ran its task")
+    }
+    #[cfg(not(any(feature = "flex", feature = "tch")))]
+    f()
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -223,5 +242,18 @@ mod tests {
         if !want {
             assert!(provider.contains("libc.so"), "malloc from {provider}");
         }
+    }
+
+    /// `f` runs on a worker of the global pool, its kernels' parallel regions on the pool, and
+    /// its result and panics come back.
+    #[cfg(any(feature = "flex", feature = "tch"))]
+    #[test]
+    fn on_pool_worker_runs_on_a_worker() {
+        use rayon::prelude::*;
+        let (idx, sum) =
+            super::on_pool_worker(|| (rayon::current_thread_index(), (0..1000u64).into_par_iter().sum::<u64>()));
+        assert!(idx.is_some());
+        assert_eq!(sum, 499_500);
+        assert!(std::panic::catch_unwind(|| super::on_pool_worker(|| panic!("inside"))).is_err());
     }
 }

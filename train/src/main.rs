@@ -148,7 +148,13 @@ fn main() -> Result<()> {
         tracing::warn!("{hint}");
     }
     tracing::debug!("malloc trim/mmap thresholds tuned: {tuned_malloc}");
-    match Cli::parse().cmd {
+    let cli = Cli::parse();
+    // The whole command on a worker of the kernels' pool (`on_pool_worker`).
+    models::backend::on_pool_worker(move || run_cmd(cli))
+}
+
+fn run_cmd(cli: Cli) -> Result<()> {
+    match cli.cmd {
         Cmd::Recon(a) => {
             let (cfg, loaded, dir) =
                 prepare_run::<train::recon::config::ReconConfig>(&a, |c| (c.run.out_dir.clone(), c.run.name.clone()))?;
