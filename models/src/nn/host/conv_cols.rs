@@ -9,7 +9,16 @@
 //! kernels for the DPT heads' few-channel convolutions at full resolution ran at 80–90 GFLOP/s
 //! forward and needed format reorders (8→32 channels 3×3 on 3 × 168×224: 5.9 ms forward, 13.3
 //! ms backward in PyTorch 2.9 on 2 threads).
+//!
+//! On CPUs with AVX-512F the 3×3 ones (with 8·k output channels forward, 8·k input channels for
+//! the input gradient) run on direct kernels instead (`conv3x3_avx512`: no patch matrix, whose
+//! copies and the GEMM's packing of them were a third of the time). Alone, on 2 threads, 8→32
+//! channels at 3 × 168×224 went 3.6 → 1.6 ms forward, 5.0 → 2.2 ms input and 5.7 → 2.3 ms weight
+//! gradient; inside the tiny recon step, where the operands come from memory, about 3 % of the
+//! step.
 
+#[cfg(target_arch = "x86_64")]
+use super::conv3x3_avx512 as direct;
 use super::pool::SendPtr;
 use super::rows::par_slots;
 
@@ -29,6 +38,11 @@ pub(crate) struct Geo {
 const BAND_FLOATS: usize = 1 << 16;
 
 impl Geo {
+    /// `(cin, cout, h, w)`, the direct kernels' sizes.
+    #[cfg(target_arch = "x86_64")]
+    fn dims(&self) -> (usize, usize, usize, usize) {
+        (self.cin, self.cout, self.h, self.w)
+    }
     fn plane(&self) -> usize {
         self.h * self.w
     }
@@ -177,6 +191,25 @@ pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, relu:
     let rows = g.band(g.cin);
     let yp = SendPtr(y.as_mut_ptr());
     let yp = &yp;
+    #[cfg(target_arch = "x86_64")]
+    if g.k == 3 && g.cout.is_multiple_of(8) && direct::available() {
+        let kp = direct::pack(wt, g.cout, g.cin, false);
+        bands(&g, rows, (0, 0), |_, _, i, y0, r| {
+            // SAFETY: AVX-512F checked; image i's planes, rows y0..y0+r written by this job only.
+            unsafe {
+                direct::conv_rows(
+                    &x[i * g.cin * hw..][..g.cin * hw],
+                    &kp,
+                    bias,
+                    g.dims(),
+                    (y0, r),
+                    relu,
+                    yp.0.add(i * g.cout * hw),
+                )
+            }
+        });
+        return;
+    }
     let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
     bands(&g, rows, (cols_len, 0), |cols, _, i, y0, r| {
         let len = r * g.w;
@@ -214,6 +247,29 @@ pub(crate) fn input_grad(wt: &[f32], dy: &[f32], g: Geo, dx: &mut [f32]) {
         dy.len() == g.n * g.cout * hw && dx.len() == g.n * g.cin * hw && wt.len() == g.cout * g.cin * kk,
         "conv gradient buffers"
     );
+    #[cfg(target_arch = "x86_64")]
+    if g.k == 3 && g.cin.is_multiple_of(8) && direct::available() {
+        // The convolution of dy by the flipped, transposed kernel.
+        let kp = direct::pack(wt, g.cout, g.cin, true);
+        let dp = SendPtr(dx.as_mut_ptr());
+        let dp = &dp;
+        let t = Geo { cin: g.cout, cout: g.cin, ..g };
+        bands(&t, t.band(t.cin), (0, 0), |_, _, i, y0, r| {
+            // SAFETY: AVX-512F checked; image i's planes, rows y0..y0+r written by this job only.
+            unsafe {
+                direct::conv_rows(
+                    &dy[i * t.cin * hw..][..t.cin * hw],
+                    &kp,
+                    None,
+                    t.dims(),
+                    (y0, r),
+                    false,
+                    dp.0.add(i * t.cout * hw),
+                )
+            }
+        });
+        return;
+    }
     let kd = g.cout * kk;
     let mut wf = vec![0f32; g.cin * kd];
     for o in 0..g.cout {
@@ -253,12 +309,26 @@ pub(crate) fn weight_grad(x: &[f32], dy: &[f32], g: Geo) -> (Vec<f32>, Vec<f32>)
     assert!(dy.len() == g.n * g.cout * hw && x.len() == g.n * g.cin * hw, "conv gradient buffers");
     let rows = g.band(g.cin);
     let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
+    #[cfg(target_arch = "x86_64")]
+    let on_direct = g.k == 3 && direct::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    let on_direct = false;
+    let cols_len = if on_direct { 0 } else { cols_len };
     // Each slot's accumulator: its dw, then its db.
     let parts = bands(&g, rows, (cols_len, g.cout * kd + g.cout), |cols, acc, i, y0, r| {
         let len = r * g.w;
         let (dw, db) = acc.split_at_mut(g.cout * kd);
         let xi = &x[i * g.cin * hw..][..g.cin * hw];
         let di = &dy[i * g.cout * hw + y0 * g.w..];
+        #[cfg(target_arch = "x86_64")]
+        if on_direct {
+            // SAFETY: AVX-512F checked; image i's planes; dw is this slot's own accumulator.
+            unsafe { direct::weight_grad_rows(xi, &dy[i * g.cout * hw..][..g.cout * hw], g.dims(), (y0, r), dw) };
+            for (o, s) in db.iter_mut().enumerate() {
+                *s += di[o * hw..][..len].iter().sum::<f32>();
+            }
+            return;
+        }
         let b = if g.k == 1 {
             (xi[y0 * g.w..].as_ptr(), 1, hw as isize)
         } else {
@@ -343,6 +413,9 @@ mod tests {
             Geo { n: 1, cin: 16, cout: 12, h: 8, w: 300, k: 3 },
             Geo { n: 2, cin: 6, cout: 3, h: 4, w: 9, k: 1 },
             Geo { n: 1, cin: 3, cout: 2, h: 1, w: 1, k: 3 },
+            // The direct AVX-512 kernels: 16- and 8-channel tiles, rows not a multiple of 16.
+            Geo { n: 2, cin: 8, cout: 24, h: 5, w: 37, k: 3 },
+            Geo { n: 1, cin: 16, cout: 8, h: 3, w: 20, k: 3 },
         ];
         let mut negatives = 0;
         assert!(geos.iter().any(|g| g.n * g.h * g.w * g.cin * g.cout * g.k * g.k >= INLINE_MACS));

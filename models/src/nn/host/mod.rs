@@ -19,7 +19,8 @@
 //! GEMM `gemm_bf16` ← `attention_bf16`, `conv_bf16`; the other kernels on f32 copies).
 //! `pool`, `rows`, `attention`, `attention_bwd`, `ln_rope2d` and `bilinear_kernel` are
 //! backend-free: the tch paths (`nn::tch`) run them too. `conv_cols` (few-channel convolutions
-//! as banded im2col GEMMs, forward and backward) is backend-free but only the tch paths use it.
+//! as banded im2col GEMMs, forward and backward, or `conv3x3_avx512`'s direct kernels) is
+//! backend-free but only the tch paths use it.
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -44,6 +45,8 @@ pub(crate) mod bilinear_kernel;
 mod buf;
 #[cfg(feature = "flex")]
 mod conv;
+#[cfg(all(feature = "tch", target_arch = "x86_64"))]
+mod conv3x3_avx512;
 #[cfg(all(feature = "flex", target_arch = "x86_64"))]
 mod conv_bf16;
 #[cfg(feature = "tch")]
