@@ -65,13 +65,15 @@ fn convolutions_equal_burn_with_gradients() {
     let relu_convs = [
         Conv2dConfig::new([3, 4], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
         Conv2dConfig::new([3, 5], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
+        // 8 → 16 channels: the direct AVX-512 kernels where the CPU has them.
+        Conv2dConfig::new([8, 16], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
     ];
     for (i, cfg) in relu_convs.into_iter().enumerate() {
         let conv = cfg.init::<AD>(&dev);
         let dw = |g: &_| conv.weight.grad(g);
         let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]));
         module_same_with_grads(
-            rand([2, 3, 9, 8], &dev),
+            rand([2, conv.weight.dims()[1], 9, 8], &dev),
             |x| ops::conv2d_relu(&conv, x).expect("tch path"),
             |x| burn::tensor::activation::relu(conv.forward(x)),
             &[&dw, &db],
