@@ -132,8 +132,9 @@ impl HostFn for Released {
 
 /// `(Σ_groups masked mean of conf_l, Σ_groups masked mean of reg)` of the released term on the
 /// host where `models::nn::host_fn` runs (Flex, tch on the CPU; f32); `None` elsewhere.
-/// Deviation: a pixel whose distance or `conf_l` is not finite gets gradient 0 (upstream's and
-/// burn's composition give it NaN: the repair's zero times the distance's NaN derivative).
+/// Deviation (docs/deviations.md): a pixel whose distance or `conf_l` is not finite gets
+/// gradient 0 (upstream's and burn's composition can give it NaN: for a non-finite prediction,
+/// the repair's zero times the distance's NaN derivative).
 pub fn released_values<B: Backend>(
     pred: &Tensor<B, 5>,
     gt: &Tensor<B, 5>,
