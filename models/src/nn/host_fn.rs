@@ -9,15 +9,18 @@
 //! each; a backend the dispatch does not know (wgpu, CUDA) gets its inputs back and runs the
 //! composition of burn ops instead.
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+#[cfg(any(feature = "flex", feature = "tch"))]
+use burn::backend::autodiff::{
+    checkpoint::{base::Checkpointer, strategy::NoCheckpointing},
+    grads::Gradients,
+    ops::{Backward, Ops, OpsKind},
+};
 use burn::prelude::*;
-use burn::tensor::ops::FloatTensor;
-use burn::tensor::{DType, TensorData, TensorPrimitive};
-use std::any::Any;
-use std::sync::Arc;
+use burn::tensor::DType;
+#[cfg(any(feature = "flex", feature = "tch"))]
+use burn::tensor::{TensorData, TensorPrimitive, ops::FloatTensor};
+#[cfg(any(feature = "flex", feature = "tch"))]
+use std::{any::Any, sync::Arc};
 
 /// A function of `N` rank-1 `f32` inputs to one rank-1 output, with its vector-Jacobian product.
 pub trait HostFn: Send + Sync + std::fmt::Debug + 'static {
@@ -42,6 +45,23 @@ pub fn host_fn<B: Backend, F: HostFn, const N: usize>(
     if N == 0 || inputs.iter().any(|t| t.dtype() != DType::F32) {
         return Err(inputs);
     }
+    dispatch(f, inputs)
+}
+
+#[cfg(not(any(feature = "flex", feature = "tch")))]
+fn dispatch<B: Backend, F: HostFn, const N: usize>(
+    _: F,
+    inputs: [Tensor<B, 1>; N],
+) -> Result<Tensor<B, 1>, [Tensor<B, 1>; N]> {
+    Err(inputs)
+}
+
+/// The backends this build has host paths for, in turn.
+#[cfg(any(feature = "flex", feature = "tch"))]
+fn dispatch<B: Backend, F: HostFn, const N: usize>(
+    f: F,
+    inputs: [Tensor<B, 1>; N],
+) -> Result<Tensor<B, 1>, [Tensor<B, 1>; N]> {
     let f = Arc::new(f);
     let r = Err(inputs);
     #[cfg(feature = "flex")]
@@ -64,6 +84,7 @@ pub fn host_fn<B: Backend, F: HostFn, const N: usize>(
 }
 
 /// `run`'s output when `B` is `X`; else the inputs back.
+#[cfg(any(feature = "flex", feature = "tch"))]
 fn try_on<B: Backend, X: Backend, F: HostFn, const N: usize>(
     f: &Arc<F>,
     inputs: [Tensor<B, 1>; N],
@@ -76,6 +97,7 @@ fn try_on<B: Backend, X: Backend, F: HostFn, const N: usize>(
 }
 
 /// A value of type `Y` when `x` is one (a safe `Any` downcast); otherwise `x` back.
+#[cfg(any(feature = "flex", feature = "tch"))]
 fn cast<X: 'static, Y: 'static>(x: X) -> Result<Y, X> {
     match (Box::new(x) as Box<dyn Any>).downcast::<Y>() {
         Ok(y) => Ok(*y),
@@ -83,6 +105,7 @@ fn cast<X: 'static, Y: 'static>(x: X) -> Result<Y, X> {
     }
 }
 
+#[cfg(any(feature = "flex", feature = "tch"))]
 fn to_host<X: Backend>(p: FloatTensor<X>) -> Vec<f32> {
     Tensor::<X, 1>::from_primitive(TensorPrimitive::Float(p))
         .into_data()
@@ -90,11 +113,13 @@ fn to_host<X: Backend>(p: FloatTensor<X>) -> Vec<f32> {
         .expect("f32 (checked by the dispatch)")
 }
 
+#[cfg(any(feature = "flex", feature = "tch"))]
 fn from_host<X: Backend>(v: Vec<f32>, device: &X::Device) -> FloatTensor<X> {
     let n = v.len();
     Tensor::<X, 1>::from_data(TensorData::new(v, [n]), (device, DType::F32)).into_primitive().tensor()
 }
 
+#[cfg(any(feature = "flex", feature = "tch"))]
 fn plain<X: Backend, F: HostFn, const N: usize>(f: &Arc<F>, xs: [FloatTensor<X>; N]) -> FloatTensor<X> {
     let device = X::float_device(&xs[0]);
     let host: Vec<Vec<f32>> = xs.into_iter().map(to_host::<X>).collect();
@@ -102,12 +127,15 @@ fn plain<X: Backend, F: HostFn, const N: usize>(f: &Arc<F>, xs: [FloatTensor<X>;
     from_host::<X>(f.forward(&refs).0, &device)
 }
 
+#[cfg(any(feature = "flex", feature = "tch"))]
 #[derive(Debug)]
 struct HostFnBackward<F>(std::marker::PhantomData<F>);
 
 /// The function, what it saved, the inputs' device and lengths.
+#[cfg(any(feature = "flex", feature = "tch"))]
 type State<F, D, const N: usize> = (Arc<F>, <F as HostFn>::Saved, D, [usize; N]);
 
+#[cfg(any(feature = "flex", feature = "tch"))]
 impl<X: Backend, F: HostFn, const N: usize> Backward<X, N> for HostFnBackward<F> {
     type State = State<F, X::Device, N>;
 
@@ -124,6 +152,7 @@ impl<X: Backend, F: HostFn, const N: usize> Backward<X, N> for HostFnBackward<F>
     }
 }
 
+#[cfg(any(feature = "flex", feature = "tch"))]
 fn tracked<X: Backend, F: HostFn, const N: usize>(
     f: &Arc<F>,
     xs: [FloatTensor<burn::backend::Autodiff<X>>; N],
