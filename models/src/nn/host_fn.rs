@@ -170,10 +170,11 @@ fn tracked<X: Backend, F: HostFn, const N: usize>(
     }
 }
 
-#[cfg(all(test, feature = "flex"))]
+#[cfg(all(test, any(feature = "flex", feature = "tch")))]
 mod tests {
     use super::*;
-    use burn::backend::{Autodiff, Flex};
+    use burn::backend::Autodiff;
+    use burn::tensor::backend::AutodiffBackend;
     use burn::tensor::{Distribution, Tolerance};
 
     /// `[Σ w·x², Σ x]` with its gradient.
@@ -196,13 +197,11 @@ mod tests {
         }
     }
 
-    /// Values and both gradients against burn's composition; an untracked input gets none; a
-    /// bf16 input is handed back.
-    #[test]
-    fn node_matches_the_composition() {
-        type AD = Autodiff<Flex>;
+    /// Values and both gradients against burn's composition under autodiff `AD` (an untracked
+    /// input gets none), the plain backend's value, and a bf16 input handed back.
+    fn node_matches_the_composition<AD: AutodiffBackend>() {
         let dev = Default::default();
-        let r = || Tensor::<Flex, 1>::random([37], Distribution::Normal(0.0, 1.0), &dev).into_data();
+        let r = || Tensor::<AD::InnerBackend, 1>::random([37], Distribution::Normal(0.0, 1.0), &dev).into_data();
         let (x0, w0, u) = (r(), r(), Tensor::<AD, 1>::from_data(r(), &dev));
         for track_w in [true, false] {
             let run = |host: bool| {
@@ -210,7 +209,7 @@ mod tests {
                 let w = Tensor::<AD, 1>::from_data(w0.clone(), &dev);
                 let w = if track_w { w.require_grad() } else { w };
                 let y = if host {
-                    host_fn(Quad, [x.clone(), w.clone()]).expect("Autodiff<Flex>")
+                    host_fn(Quad, [x.clone(), w.clone()]).expect("a host backend under autodiff")
                 } else {
                     Tensor::cat(vec![(w.clone() * x.clone().powi_scalar(2)).sum(), x.clone().sum()], 0)
                 };
@@ -226,15 +225,27 @@ mod tests {
                 dw.assert_approx_eq::<f32>(&dwe, tol);
             }
         }
-        let x = Tensor::<Flex, 1>::from_data(x0.clone(), &dev);
-        let w = Tensor::<Flex, 1>::from_data(w0, &dev);
-        let y = host_fn(Quad, [x.clone(), w.clone()]).expect("Flex");
-        let q = (w * x.clone().powi_scalar(2)).sum().into_scalar();
+        let x = Tensor::<AD::InnerBackend, 1>::from_data(x0.clone(), &dev);
+        let w = Tensor::<AD::InnerBackend, 1>::from_data(w0, &dev);
+        let y = host_fn(Quad, [x.clone(), w.clone()]).expect("a host backend");
+        let q = (w * x.clone().powi_scalar(2)).sum().into_scalar().elem::<f32>();
         y.into_data().assert_approx_eq::<f32>(
-            &TensorData::from([q, x.clone().sum().into_scalar()]),
+            &TensorData::from([q, x.clone().sum().into_scalar().elem::<f32>()]),
             Tolerance::rel_abs(1e-5, 1e-5),
         );
         let xb = x.cast(DType::BF16);
         assert!(host_fn(Quad, [xb.clone(), xb]).is_err());
+    }
+
+    #[cfg(feature = "flex")]
+    #[test]
+    fn node_matches_the_composition_on_flex() {
+        node_matches_the_composition::<Autodiff<burn::backend::Flex>>();
+    }
+
+    #[cfg(feature = "tch")]
+    #[test]
+    fn node_matches_the_composition_on_tch() {
+        node_matches_the_composition::<Autodiff<burn::backend::LibTorch>>();
     }
 }
