@@ -243,14 +243,24 @@ pub fn multi_scale_grad<B: Backend>(
     scales: usize,
     with_conf: Option<(f64, f64)>,
 ) -> Option<Tensor<B, 1>> {
+    let f = GradLoss { dims: pred.dims(), groups, scales, conf: with_conf.map(|(g, a)| (g as f32, a as f32)) };
+    // Without confidence `conf` is not an input of the loss: no gradient flows to it.
+    let conf = if with_conf.is_some() { conf.clone() } else { conf.clone().detach() };
+    host_fn(f, host_inputs(pred, gt, mask, conf)).ok()
+}
+
+/// `[pred, gt, mask (0/1), conf]` as the rank-1 inputs of the loss's host functions: pred/gt
+/// `[B, S, H, W, C]`, mask/conf `[B, S, H, W]`.
+pub(super) fn host_inputs<B: Backend>(
+    pred: &Tensor<B, 5>,
+    gt: &Tensor<B, 5>,
+    mask: &Tensor<B, 4, Bool>,
+    conf: Tensor<B, 4>,
+) -> [Tensor<B, 1>; 4] {
     let dims = pred.dims();
     let flat = |t: Tensor<B, 5>| t.reshape([dims.iter().product::<usize>()]);
     let pix = |t: Tensor<B, 4>| t.reshape([dims[..4].iter().product::<usize>()]);
-    let f = GradLoss { dims, groups, scales, conf: with_conf.map(|(g, a)| (g as f32, a as f32)) };
-    // Without confidence `conf` is not an input of the loss: no gradient flows to it.
-    let conf = if with_conf.is_some() { conf.clone() } else { conf.clone().detach() };
-    let inputs = [flat(pred.clone()), flat(gt.clone()), pix(mask.clone().float()), pix(conf)];
-    host_fn(f, inputs).ok()
+    [flat(pred.clone()), flat(gt.clone()), pix(mask.clone().float()), pix(conf)]
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@
 //! `[Σ_groups mean_valid(conf_l), Σ_groups mean_valid(reg)]`, a group with no valid pixel
 //! adding `mean(x·0)` (0, NaN kept) as `masked_mean`.
 
+use super::gradient_host::host_inputs;
 use burn::prelude::*;
 use burn::tensor::Bool;
 use models::nn::host_fn::{HostFn, host_fn};
@@ -144,12 +145,8 @@ pub fn released_values<B: Backend>(
     gamma: f64,
     alpha: f64,
 ) -> Option<(Tensor<B, 1>, Tensor<B, 1>)> {
-    let dims = pred.dims();
-    let flat = |t: Tensor<B, 5>| t.reshape([dims.iter().product::<usize>()]);
-    let pix = |t: Tensor<B, 4>| t.reshape([dims[..4].iter().product::<usize>()]);
-    let f = Released { dims, groups, gamma: gamma as f32, alpha: alpha as f32 };
-    let inputs = [flat(pred.clone()), flat(gt.clone()), pix(mask.clone().float()), pix(conf.clone())];
-    let out = host_fn(f, inputs).ok()?;
+    let f = Released { dims: pred.dims(), groups, gamma: gamma as f32, alpha: alpha as f32 };
+    let out = host_fn(f, host_inputs(pred, gt, mask, conf.clone())).ok()?;
     Some((out.clone().narrow(0, 0, 1), out.narrow(0, 1, 1)))
 }
 
