@@ -188,28 +188,14 @@ fn bands(
 pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, relu: bool, y: &mut [f32]) {
     let (hw, kd) = (g.plane(), g.cin * g.k * g.k);
     assert!(x.len() == g.n * g.cin * hw && wt.len() == g.cout * kd && y.len() == g.n * g.cout * hw, "conv buffers");
+    #[cfg(target_arch = "x86_64")]
+    if g.k == 3 && g.cout.is_multiple_of(8) && direct::available() {
+        direct_conv(&g, x, &direct::pack(wt, g.cout, g.cin, false), bias, relu, y);
+        return;
+    }
     let rows = g.band(g.cin);
     let yp = SendPtr(y.as_mut_ptr());
     let yp = &yp;
-    #[cfg(target_arch = "x86_64")]
-    if g.k == 3 && g.cout.is_multiple_of(8) && direct::available() {
-        let kp = direct::pack(wt, g.cout, g.cin, false);
-        bands(&g, rows, (0, 0), |_, _, i, y0, r| {
-            // SAFETY: AVX-512F checked; image i's planes, rows y0..y0+r written by this job only.
-            unsafe {
-                direct::conv_rows(
-                    &x[i * g.cin * hw..][..g.cin * hw],
-                    &kp,
-                    bias,
-                    g.dims(),
-                    (y0, r),
-                    relu,
-                    yp.0.add(i * g.cout * hw),
-                )
-            }
-        });
-        return;
-    }
     let cols_len = if g.k == 1 { 0 } else { kd * rows * g.w };
     bands(&g, rows, (cols_len, 0), |cols, _, i, y0, r| {
         let len = r * g.w;
@@ -238,6 +224,21 @@ pub(crate) fn forward(x: &[f32], wt: &[f32], bias: Option<&[f32]>, g: Geo, relu:
     });
 }
 
+/// `direct::conv_rows` over every band of `g`'s images, `src` `[n, cin, h, w]` into `dst`
+/// `[n, cout, h, w]` (overwritten), with the kernel `kp` packed by `direct::pack`.
+#[cfg(target_arch = "x86_64")]
+fn direct_conv(g: &Geo, src: &[f32], kp: &[f32], bias: Option<&[f32]>, relu: bool, dst: &mut [f32]) {
+    let hw = g.plane();
+    let dp = SendPtr(dst.as_mut_ptr());
+    let dp = &dp;
+    bands(g, g.band(g.cin), (0, 0), |_, _, i, y0, r| {
+        let src = &src[i * g.cin * hw..][..g.cin * hw];
+        // SAFETY: the caller checked AVX-512F; image i's planes, rows y0..y0+r written by this
+        // job only.
+        unsafe { direct::conv_rows(src, kp, bias, g.dims(), (y0, r), relu, dp.0.add(i * g.cout * hw)) }
+    });
+}
+
 /// The input gradient `dx` `[n, cin, h, w]` (overwritten) from `dy` `[n, cout, h, w]`:
 /// `conv(dy, flipped wᵀ)`, per band the patches of `dy` (`[cout·k², R·w]`) against the kernel
 /// `wf[c][(o·k + ky)·k + kx] = w[o][c][k−1−ky][k−1−kx]`.
@@ -250,24 +251,8 @@ pub(crate) fn input_grad(wt: &[f32], dy: &[f32], g: Geo, dx: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if g.k == 3 && g.cin.is_multiple_of(8) && direct::available() {
         // The convolution of dy by the flipped, transposed kernel.
-        let kp = direct::pack(wt, g.cout, g.cin, true);
-        let dp = SendPtr(dx.as_mut_ptr());
-        let dp = &dp;
         let t = Geo { cin: g.cout, cout: g.cin, ..g };
-        bands(&t, t.band(t.cin), (0, 0), |_, _, i, y0, r| {
-            // SAFETY: AVX-512F checked; image i's planes, rows y0..y0+r written by this job only.
-            unsafe {
-                direct::conv_rows(
-                    &dy[i * t.cin * hw..][..t.cin * hw],
-                    &kp,
-                    None,
-                    t.dims(),
-                    (y0, r),
-                    false,
-                    dp.0.add(i * t.cout * hw),
-                )
-            }
-        });
+        direct_conv(&t, dy, &direct::pack(wt, g.cout, g.cin, true), None, false, dx);
         return;
     }
     let kd = g.cout * kk;
