@@ -69,7 +69,8 @@ impl GradLoss {
         if hs < 2 || ws < 2 {
             return None;
         }
-        let (pred, gt, mask, conf) = (i[0], i[1], i[2], i[3]);
+        // The confidence is input 3, present exactly when `self.conf` is.
+        let (pred, gt, mask, conf) = (i[0], i[1], i[2], i.get(3).copied().unwrap_or_default());
         let n = b * len;
         let mut px = Vec::with_capacity(n * hs * ws);
         for bi in 0..b {
@@ -212,7 +213,7 @@ impl HostFn for GradLoss {
     fn backward(&self, grids: &Self::Saved, grad: &[f32], need: &[bool]) -> Vec<Option<Vec<f32>>> {
         let [b, s, h, w, c] = self.dims;
         let mut dp = vec![0f32; b * s * h * w * c];
-        let mut dc = (need[3] && self.conf.is_some()).then(|| vec![0f32; b * s * h * w]);
+        let mut dc = (need.get(3) == Some(&true)).then(|| vec![0f32; b * s * h * w]);
         for g in grids.iter().flatten() {
             let gs = grad[0] / self.scales as f32 / g.div as f32;
             let mut gd = vec![0f32; g.d.len()];
@@ -226,41 +227,47 @@ impl HostFn for GradLoss {
                 }
             }
         }
-        vec![need[0].then_some(dp), None, None, dc]
+        let mut out = vec![need[0].then_some(dp), None, None, dc];
+        out.truncate(need.len());
+        out
     }
 }
 
-/// The multi-scale gradient loss of `[B, S, H, W, C]` `pred`/`gt` with `mask`/`conf`
-/// `[B, S, H, W]`, summed over the frame `groups` (each its own mean), as one host op or node
-/// where `models::nn::host_fn` runs (Flex, tch on the CPU; f32); `None` elsewhere. `conf` is
-/// used with `Some((γ, α))`.
+/// The multi-scale gradient loss of `[B, S, H, W, C]` `pred`/`gt` with `mask` `[B, S, H, W]`,
+/// summed over the frame `groups` (each its own mean), as one host op or node where
+/// `models::nn::host_fn` runs (Flex, tch on the CPU; f32); `None` elsewhere. With `conf`
+/// (`[B, S, H, W]`, γ, α) the `"grad+conf"` term, else `"grad"` (no confidence input at all).
 pub fn multi_scale_grad<B: Backend>(
     pred: &Tensor<B, 5>,
     gt: &Tensor<B, 5>,
     mask: &Tensor<B, 4, Bool>,
-    conf: &Tensor<B, 4>,
+    conf: Option<(&Tensor<B, 4>, f64, f64)>,
     groups: Vec<(usize, usize)>,
     scales: usize,
-    with_conf: Option<(f64, f64)>,
 ) -> Option<Tensor<B, 1>> {
-    let f = GradLoss { dims: pred.dims(), groups, scales, conf: with_conf.map(|(g, a)| (g as f32, a as f32)) };
-    // Without confidence `conf` is not an input of the loss: no gradient flows to it.
-    let conf = if with_conf.is_some() { conf.clone() } else { conf.clone().detach() };
-    host_fn(f, host_inputs(pred, gt, mask, conf)).ok()
+    let f = GradLoss { dims: pred.dims(), groups, scales, conf: conf.map(|(_, g, a)| (g as f32, a as f32)) };
+    let [p, g, m] = host_inputs(pred, gt, mask);
+    match conf {
+        None => host_fn(f, [p, g, m]).ok(),
+        Some((c, _, _)) => host_fn(f, [p, g, m, pixels(c.clone())]).ok(),
+    }
 }
 
-/// `[pred, gt, mask (0/1), conf]` as the rank-1 inputs of the loss's host functions: pred/gt
-/// `[B, S, H, W, C]`, mask/conf `[B, S, H, W]`.
+/// `[pred, gt, mask (0/1)]` as the rank-1 inputs of the loss's host functions: pred/gt
+/// `[B, S, H, W, C]`, mask `[B, S, H, W]`.
 pub(super) fn host_inputs<B: Backend>(
     pred: &Tensor<B, 5>,
     gt: &Tensor<B, 5>,
     mask: &Tensor<B, 4, Bool>,
-    conf: Tensor<B, 4>,
-) -> [Tensor<B, 1>; 4] {
-    let dims = pred.dims();
-    let flat = |t: Tensor<B, 5>| t.reshape([dims.iter().product::<usize>()]);
-    let pix = |t: Tensor<B, 4>| t.reshape([dims[..4].iter().product::<usize>()]);
-    [flat(pred.clone()), flat(gt.clone()), pix(mask.clone().float()), pix(conf)]
+) -> [Tensor<B, 1>; 3] {
+    let flat = |t: Tensor<B, 5>| t.reshape([pred.shape().num_elements()]);
+    [flat(pred.clone()), flat(gt.clone()), pixels(mask.clone().float())]
+}
+
+/// A per-pixel map `[B, S, H, W]` as a rank-1 input.
+pub(super) fn pixels<B: Backend>(t: Tensor<B, 4>) -> Tensor<B, 1> {
+    let n = t.shape().num_elements();
+    t.reshape([n])
 }
 
 #[cfg(test)]
@@ -293,7 +300,8 @@ mod tests {
                 let g = Tensor::<A, 5>::from_data(g0.clone(), &dev);
                 let cf = Tensor::<A, 4>::from_data(conf0.clone(), &dev).require_grad();
                 let y = if host {
-                    multi_scale_grad(&p, &g, &m, &cf, groups.clone(), 4, with_conf).expect("Autodiff<Flex>")
+                    multi_scale_grad(&p, &g, &m, with_conf.map(|(ga, al)| (&cf, ga, al)), groups.clone(), 4)
+                        .expect("Autodiff<Flex>")
                 } else {
                     let kind = if with_conf.is_some() { GradKind::GradConf } else { GradKind::Grad };
                     let (ga, al) = with_conf.unwrap_or((1.0, 0.0));

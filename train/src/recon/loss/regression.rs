@@ -50,7 +50,7 @@ pub fn regression_loss<B: Backend>(
     let [b, s, h, w, c] = pred.dims();
     let reg = fix(distance(pred.clone(), gt.clone()));
     let conf_l = fix(reg.clone() * conf.clone() * cfg.gamma - conf.clone().log() * cfg.alpha);
-    let host = host_grad(cfg.gradient, &pred, &gt, &mask, &conf, vec![(0, s)], cfg.gamma, cfg.alpha);
+    let host = host_grad(cfg, &pred, &gt, &mask, &conf);
     let grad = host.unwrap_or_else(|| {
         multi_scale(
             cfg.gradient,
@@ -140,8 +140,7 @@ fn released_grad<B: Backend>(
     groups: Vec<(usize, usize)>,
 ) -> Tensor<B, 1> {
     let [b, _, h, w, c] = pred.dims();
-    let ones = Tensor::ones(mask.dims(), &pred.device());
-    if let Some(g) = host_grad(GradKind::Grad, pred, gt, mask, &ones, groups.clone(), 1.0, 0.0) {
+    if let Some(g) = multi_scale_grad(pred, gt, mask, None, groups.clone(), 4) {
         return g;
     }
     let terms = groups.into_iter().map(|(start, len)| {
@@ -158,21 +157,17 @@ fn released_grad<B: Backend>(
 }
 
 /// `multi_scale` on the host (`gradient_host`) for the `"grad"` kinds where it runs.
-#[allow(clippy::too_many_arguments)]
 fn host_grad<B: Backend>(
-    kind: GradKind,
+    cfg: &RegConfig,
     pred: &Tensor<B, 5>,
     gt: &Tensor<B, 5>,
     mask: &Tensor<B, 4, Bool>,
     conf: &Tensor<B, 4>,
-    groups: Vec<(usize, usize)>,
-    gamma: f64,
-    alpha: f64,
 ) -> Option<Tensor<B, 1>> {
-    let with_conf = match kind {
+    let conf = match cfg.gradient {
         GradKind::Grad => None,
-        GradKind::GradConf => Some((gamma, alpha)),
+        GradKind::GradConf => Some((conf, cfg.gamma, cfg.alpha)),
         _ => return None,
     };
-    multi_scale_grad(pred, gt, mask, conf, groups, 4, with_conf)
+    multi_scale_grad(pred, gt, mask, conf, vec![(0, pred.dims()[1])], 4)
 }

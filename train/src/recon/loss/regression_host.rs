@@ -9,7 +9,7 @@
 //! `[Σ_groups mean_valid(conf_l), Σ_groups mean_valid(reg)]`, a group with no valid pixel
 //! adding `mean(x·0)` (0, NaN kept) as `masked_mean`.
 
-use super::gradient_host::host_inputs;
+use super::gradient_host::{host_inputs, pixels};
 use burn::prelude::*;
 use burn::tensor::Bool;
 use models::nn::host_fn::{HostFn, host_fn};
@@ -146,7 +146,8 @@ pub fn released_values<B: Backend>(
     alpha: f64,
 ) -> Option<(Tensor<B, 1>, Tensor<B, 1>)> {
     let f = Released { dims: pred.dims(), groups, gamma: gamma as f32, alpha: alpha as f32 };
-    let out = host_fn(f, host_inputs(pred, gt, mask, conf.clone())).ok()?;
+    let [p, g, m] = host_inputs(pred, gt, mask);
+    let out = host_fn(f, [p, g, m, pixels(conf.clone())]).ok()?;
     Some((out.clone().narrow(0, 0, 1), out.narrow(0, 1, 1)))
 }
 
