@@ -3,10 +3,12 @@
 //! row nine times into the patch matrix and the GEMM then packs that matrix again; on the DPT
 //! heads' full-resolution 8→32 convolution (3 × 168×224) those copies were a third of the time.
 //!
-//! - `conv_rows`: output rows `y0..y0+r` of one image. A register tile is 16 output channels × 16
-//!   pixels of a row (or 8 channels × 32 pixels); per input channel and tap, one (masked) load
-//!   of 16 shifted input pixels feeds 16 FMAs with broadcast weights. The input gradient is this
-//!   convolution of the output gradient with the flipped, transposed kernel.
+//! - `conv_rows`: output rows `y0..y0+r` of one image. A register tile is 16 (or 8) output
+//!   channels × 16 pixels of a row; per input channel and tap, one (masked) load of 16 shifted
+//!   input pixels feeds 16 (8) FMAs with broadcast weights. The input gradient is this
+//!   convolution of the output gradient with the flipped, transposed kernel. (8 channels × 32
+//!   pixels, two loads per tap, ran the DPT heads' 32→8 input gradient at 3 × 168×224 2× slower
+//!   than 8 × 16 on Zen 5: 7.9–9.6 against 3.2–4.5 ms on 2 threads; 8 × 48 slower still.)
 //! - `weight_grad_rows`: `dw[o][c][t] += Σ dy[o][p] · x_t[c][p]` over rows `y0..y0+r`, a tile
 //!   of 8 output channels × the 3 taps of one kernel row of one input channel (24 accumulators),
 //!   summed across lanes at the end of the rows.
@@ -76,10 +78,10 @@ pub(crate) unsafe fn conv_rows(
             // SAFETY: as the caller promises; each tile reads inside `x` and `kp`.
             unsafe {
                 if cout - o >= 16 {
-                    tile::<16, 1>(x, kp, bias, (cin, cout, h, w), yy, o, relu, y);
+                    tile::<16>(x, kp, bias, (cin, cout, h, w), yy, o, relu, y);
                     o += 16;
                 } else {
-                    tile::<8, 2>(x, kp, bias, (cin, cout, h, w), yy, o, relu, y);
+                    tile::<8>(x, kp, bias, (cin, cout, h, w), yy, o, relu, y);
                     o += 8;
                 }
             }
@@ -87,10 +89,10 @@ pub(crate) unsafe fn conv_rows(
     }
 }
 
-/// One output row `yy` of channels `o0..o0+OB`, `PV` pixel vectors at a time.
+/// One output row `yy` of channels `o0..o0+OB`, 16 pixels at a time.
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn tile<const OB: usize, const PV: usize>(
+unsafe fn tile<const OB: usize>(
     x: &[f32],
     kp: &[f32],
     bias: Option<&[f32]>,
@@ -103,11 +105,11 @@ unsafe fn tile<const OB: usize, const PV: usize>(
     let hw = h * w;
     let mut x0 = 0;
     while x0 < w {
-        let ms: [([u16; 3], u16); PV] = std::array::from_fn(|v| masks(x0 + 16 * v, w));
-        let mut acc = [[_mm512_setzero_ps(); PV]; OB];
+        let (m, st) = masks(x0, w);
+        let mut acc = [_mm512_setzero_ps(); OB];
         if let Some(b) = bias {
             for (j, a) in acc.iter_mut().enumerate() {
-                *a = [_mm512_set1_ps(b[o0 + j]); PV];
+                *a = _mm512_set1_ps(b[o0 + j]);
             }
         }
         for c in 0..cin {
@@ -116,27 +118,20 @@ unsafe fn tile<const OB: usize, const PV: usize>(
                 let row = x.as_ptr().wrapping_add(c * hw + ys * w);
                 for kx in 0..3 {
                     // SAFETY: lanes outside the row are masked off (not accessed).
-                    let v: [__m512; PV] = std::array::from_fn(|p| unsafe {
-                        _mm512_maskz_loadu_ps(ms[p].0[kx], row.wrapping_add(x0 + 16 * p + kx).wrapping_sub(1))
-                    });
+                    let v = unsafe { _mm512_maskz_loadu_ps(m[kx], row.wrapping_add(x0 + kx).wrapping_sub(1)) };
                     let wk = &kp[((c * 9 + ky * 3 + kx) * cout + o0)..][..OB];
                     for (a, &wv) in acc.iter_mut().zip(wk) {
-                        let wv = _mm512_set1_ps(wv);
-                        for p in 0..PV {
-                            a[p] = _mm512_fmadd_ps(wv, v[p], a[p]);
-                        }
+                        *a = _mm512_fmadd_ps(_mm512_set1_ps(wv), v, *a);
                     }
                 }
             }
         }
-        for (j, a) in acc.iter().enumerate() {
-            for p in 0..PV {
-                let v = if relu { _mm512_max_ps(a[p], _mm512_setzero_ps()) } else { a[p] };
-                // SAFETY: the store mask keeps the lanes inside the row of plane o0 + j.
-                unsafe { _mm512_mask_storeu_ps(y.add((o0 + j) * hw + yy * w + x0 + 16 * p), ms[p].1, v) };
-            }
+        for (j, &a) in acc.iter().enumerate() {
+            let v = if relu { _mm512_max_ps(a, _mm512_setzero_ps()) } else { a };
+            // SAFETY: the store mask keeps the lanes inside the row of plane o0 + j.
+            unsafe { _mm512_mask_storeu_ps(y.add((o0 + j) * hw + yy * w + x0), st, v) };
         }
-        x0 += 16 * PV;
+        x0 += 16;
     }
 }
 
