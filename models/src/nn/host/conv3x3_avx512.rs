@@ -41,6 +41,14 @@ pub(crate) fn pack(w: &[f32], cout: usize, cin: usize, flip: bool) -> Vec<f32> {
     p
 }
 
+/// The lanes of a 16-pixel vector at `x0` inside a row of `w` pixels.
+pub(crate) fn store_mask(x0: usize, w: usize) -> u16 {
+    match w.saturating_sub(x0) {
+        n if n >= 16 => u16::MAX,
+        n => (1u16 << n) - 1,
+    }
+}
+
 /// Lane masks of a 16-pixel vector at `x0` for the three horizontal taps (input columns
 /// `x0 + kx − 1 + lane` inside `0..w`), and the store mask (`x0 + lane < w`).
 fn masks(x0: usize, w: usize) -> ([u16; 3], u16) {
@@ -53,25 +61,29 @@ fn masks(x0: usize, w: usize) -> ([u16; 3], u16) {
     ([m(-1), m(0), m(1)], m(0))
 }
 
-/// Output rows `y0..y0+r` of one image: `y[o]` (planes `h`×`w`, overwritten) `= b[o] +
-/// Σ_c,t kp[(c·9+t)·cout + o] · x[c]` shifted by tap `t`, then `max(·, 0)` with `relu`.
-/// `cout` must be a multiple of 8.
+/// Planes of `h` rows × `w` floats: `(row 0 of plane 0, floats from one plane to the next)`.
+/// A whole tensor's are `h·w` apart; a band's scratch holds fewer rows per plane.
+pub(crate) type Planes<P> = (P, usize);
+
+/// Output rows `y0..y0+r` of one image: `y[o]` (overwritten) `= b[o] + Σ_c,t kp[(c·9+t)·cout
+/// + o] · x[c]` shifted by tap `t` (rows outside `0..h` are zero), then `max(·, 0)` with
+/// `relu`. `cout` must be a multiple of 8.
 ///
 /// # Safety
-/// AVX-512F is available; `x` holds `cin` planes, `y` `cout` planes of `h·w` (rows `y0..y0+r`
-/// of each written by this call only), `kp` `cin·9·cout` floats.
+/// AVX-512F is available; `x` holds `cin` planes of `h`×`w`, `y` `cout` planes whose rows
+/// `y0..y0+r` (`w` floats each) this call alone writes, `kp` `cin·9·cout` floats.
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn conv_rows(
-    x: &[f32],
+    x: Planes<*const f32>,
     kp: &[f32],
     bias: Option<&[f32]>,
     (cin, cout, h, w): (usize, usize, usize, usize),
     (y0, r): (usize, usize),
     relu: bool,
-    y: *mut f32,
+    y: Planes<*mut f32>,
 ) {
-    debug_assert!(cout.is_multiple_of(8) && x.len() == cin * h * w && kp.len() == cin * 9 * cout);
+    debug_assert!(cout.is_multiple_of(8) && kp.len() == cin * 9 * cout && x.1 >= h * w);
     for yy in y0..y0 + r {
         let mut o = 0;
         while o < cout {
@@ -93,16 +105,15 @@ pub(crate) unsafe fn conv_rows(
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn tile<const OB: usize>(
-    x: &[f32],
+    (x, xs): Planes<*const f32>,
     kp: &[f32],
     bias: Option<&[f32]>,
     (cin, cout, h, w): (usize, usize, usize, usize),
     yy: usize,
     o0: usize,
     relu: bool,
-    y: *mut f32,
+    (y, ys): Planes<*mut f32>,
 ) {
-    let hw = h * w;
     let mut x0 = 0;
     while x0 < w {
         let (m, st) = masks(x0, w);
@@ -114,8 +125,8 @@ unsafe fn tile<const OB: usize>(
         }
         for c in 0..cin {
             for ky in 0..3 {
-                let Some(ys) = (yy + ky).checked_sub(1).filter(|&v| v < h) else { continue };
-                let row = x.as_ptr().wrapping_add(c * hw + ys * w);
+                let Some(row) = (yy + ky).checked_sub(1).filter(|&v| v < h) else { continue };
+                let row = x.wrapping_add(c * xs + row * w);
                 for kx in 0..3 {
                     // SAFETY: lanes outside the row are masked off (not accessed).
                     let v = unsafe { _mm512_maskz_loadu_ps(m[kx], row.wrapping_add(x0 + kx).wrapping_sub(1)) };
@@ -129,26 +140,27 @@ unsafe fn tile<const OB: usize>(
         for (j, &a) in acc.iter().enumerate() {
             let v = if relu { _mm512_max_ps(a, _mm512_setzero_ps()) } else { a };
             // SAFETY: the store mask keeps the lanes inside the row of plane o0 + j.
-            unsafe { _mm512_mask_storeu_ps(y.add((o0 + j) * hw + yy * w + x0), st, v) };
+            unsafe { _mm512_mask_storeu_ps(y.add((o0 + j) * ys + yy * w + x0), st, v) };
         }
         x0 += 16;
     }
 }
 
 /// Adds rows `y0..y0+r` of one image to the weight gradient `dw` `[cout][cin][9]`:
-/// `dw[o][c][t] += Σ_p dy[o][p] · x[c][p + shift(t)]` (0 outside the image).
+/// `dw[o][c][t] += Σ_p dy[o][p] · x[c][p + shift(t)]` (0 outside rows `0..h`).
 ///
 /// # Safety
-/// AVX-512F is available; `x` holds `cin` planes and `dy` `cout` planes of `h·w`.
+/// AVX-512F is available; `x` holds `cin` planes of `h`×`w`, `dy` `cout` planes whose rows
+/// `y0..y0+r` are `w` floats each.
 #[target_feature(enable = "avx512f")]
 pub(crate) unsafe fn weight_grad_rows(
-    x: &[f32],
-    dy: &[f32],
+    x: Planes<*const f32>,
+    dy: Planes<*const f32>,
     (cin, cout, h, w): (usize, usize, usize, usize),
     (y0, r): (usize, usize),
     dw: &mut [f32],
 ) {
-    debug_assert!(x.len() == cin * h * w && dy.len() == cout * h * w && dw.len() == cout * cin * 9);
+    debug_assert!(x.1 >= h * w && dw.len() == cout * cin * 9);
     let mk: Vec<([u16; 3], u16)> = (0..w).step_by(16).map(|x0| masks(x0, w)).collect();
     let d = (cin, h, w);
     for c in 0..cin {
@@ -172,19 +184,18 @@ pub(crate) unsafe fn weight_grad_rows(
 /// (3·OB accumulators); returns `OB`.
 #[target_feature(enable = "avx512f")]
 unsafe fn wtile<const OB: usize>(
-    x: &[f32],
-    dy: &[f32],
+    (x, xs): Planes<*const f32>,
+    (dy, ds): Planes<*const f32>,
     (cin, h, w): (usize, usize, usize),
     (y0, r): (usize, usize),
     (c, ky, o0): (usize, usize, usize),
     mk: &[([u16; 3], u16)],
     dw: &mut [f32],
 ) -> usize {
-    let hw = h * w;
     let mut acc = [[_mm512_setzero_ps(); 3]; OB];
     for yy in y0..y0 + r {
-        let Some(ys) = (yy + ky).checked_sub(1).filter(|&v| v < h) else { continue };
-        let row = x.as_ptr().wrapping_add(c * hw + ys * w);
+        let Some(row) = (yy + ky).checked_sub(1).filter(|&v| v < h) else { continue };
+        let row = x.wrapping_add(c * xs + row * w);
         for (v, &(m, st)) in mk.iter().enumerate() {
             let x0 = 16 * v;
             // SAFETY: masked-off lanes are not accessed; the rest lie inside the planes.
@@ -193,7 +204,7 @@ unsafe fn wtile<const OB: usize>(
             });
             for (i, a) in acc.iter_mut().enumerate() {
                 // SAFETY: as above.
-                let d = unsafe { _mm512_maskz_loadu_ps(st, dy.as_ptr().add((o0 + i) * hw + yy * w + x0)) };
+                let d = unsafe { _mm512_maskz_loadu_ps(st, dy.wrapping_add((o0 + i) * ds + yy * w + x0)) };
                 for kx in 0..3 {
                     a[kx] = _mm512_fmadd_ps(d, xs[kx], a[kx]);
                 }

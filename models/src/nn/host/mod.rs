@@ -51,8 +51,12 @@ mod conv3x3_avx512;
 mod conv_bf16;
 #[cfg(feature = "tch")]
 pub(crate) mod conv_cols;
+#[cfg(all(test, feature = "tch"))]
+mod conv_cols_tests;
 #[cfg(feature = "flex")]
 mod conv_grad;
+#[cfg(all(feature = "tch", target_arch = "x86_64"))]
+pub(crate) mod conv_tail;
 #[cfg(feature = "flex")]
 mod gelu;
 #[cfg(all(feature = "flex", target_arch = "x86_64"))]
