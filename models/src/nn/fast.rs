@@ -82,6 +82,17 @@ pub fn conv2d_relu<B: Backend>(conv: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4
     relu(conv2d(conv, x))
 }
 
+/// `c1(relu(c3(x)))`, a 3×3 convolution, ReLU and a 1×1 (the DPT heads' `output_conv2`); on
+/// tch one node whose forward and backward run per band of rows (`nn::host::conv_tail`).
+pub fn conv2d_relu_conv2d<B: Backend>(c3: &Conv2d<B>, c1: &Conv2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
+    #[cfg(feature = "tch")]
+    let x = match super::tch::ops::conv2d_relu_conv2d(c3, c1, x) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
+    conv2d(c1, conv2d_relu(c3, x))
+}
+
 /// `conv.forward(x)` for a transposed convolution, libtorch's op on tch.
 pub fn conv_transpose2d<B: Backend>(conv: &burn::nn::conv::ConvTranspose2d<B>, x: Tensor<B, 4>) -> Tensor<B, 4> {
     super::host::conv_transpose2d(conv, x).unwrap_or_else(|x| conv.forward(x))

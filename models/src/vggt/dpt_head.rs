@@ -2,7 +2,7 @@
 //! position-embedded, resized), RefineNet fusion with residual conv units, upsampling to the
 //! image size and `exp`/`inv_log` activations with `expp1` confidences.
 
-use crate::nn::fast::{conv2d, conv2d_relu, relu};
+use crate::nn::fast::{conv2d, conv2d_relu, conv2d_relu_conv2d, relu};
 use crate::nn::resize::bilinear;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
@@ -224,7 +224,7 @@ impl<B: Backend> DptHead<B> {
         let o = sc.refinenet1.forward(o, Some(l1), None);
         let o = conv2d(&sc.output_conv1, o);
         let o = apply_pos_embed(bilinear(o, h * self.patch_size, w * self.patch_size, true), img_w, img_h);
-        let o = conv2d(&sc.output_conv2_2, conv2d_relu(&sc.output_conv2_0, o));
+        let o = conv2d_relu_conv2d(&sc.output_conv2_0, &sc.output_conv2_2, o);
         let [_, ch, hh, ww] = o.dims();
         let fmap = o.permute([0, 2, 3, 1]);
         let xyz = fmap.clone().narrow(3, 0, ch - 1);

@@ -124,3 +124,51 @@ fn convolution_gradients_follow_what_is_tracked() {
     let db = |g: &_| conv.bias.as_ref().and_then(|b| b.grad(g)).expect("db");
     close(db(&ga), db(&gb), "untracked input: db");
 }
+
+/// The DPT tail `c1(relu(c3(x)))` as one node (`conv_tail`): values and the gradients of the
+/// input and all four parameters equal burn's three ops, over several bands of rows; frozen
+/// weights give the input's gradient only; on `LibTorch` alone the forward is the same.
+#[test]
+fn the_tail_node_equals_burn_with_gradients() {
+    use burn::module::{AutodiffModule, Module};
+    use burn::nn::PaddingConfig2d;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::activation::relu;
+    if !std::arch::is_x86_feature_detected!("avx512f") {
+        return;
+    }
+    let dev = Default::default();
+    let c3 = Conv2dConfig::new([8, 16], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init::<AD>(&dev);
+    let c1 = Conv2dConfig::new([16, 3], [1, 1]).init::<AD>(&dev);
+    let w = |c: &burn::nn::conv::Conv2d<AD>, g: &_| c.weight.grad(g);
+    let b = |c: &burn::nn::conv::Conv2d<AD>, g: &_| {
+        c.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]))
+    };
+    let (dw3, db3, dw1, db1) = (|g: &_| w(&c3, g), |g: &_| b(&c3, g), |g: &_| w(&c1, g), |g: &_| b(&c1, g));
+    let x = rand([2, 8, 19, 21], &dev);
+    module_same_with_grads(
+        x.clone(),
+        |x| ops::conv2d_relu_conv2d(&c3, &c1, x).expect("tch path"),
+        |x| c1.forward(relu(c3.forward(x))),
+        &[&dw3, &db3, &dw1, &db1],
+        "conv tail",
+    );
+    let (f3, f1) = (c3.clone().no_grad(), c1.clone().no_grad());
+    let (xa, xb) = (x.clone().detach().require_grad(), x.clone().detach().require_grad());
+    let gw = Tensor::<AD, 4>::random([2, 3, 19, 21], Distribution::Normal(0.0, 1.0), &dev);
+    let loss = |y: Tensor<AD, 4>| (y * gw.clone()).sum().backward();
+    let ga = loss(ops::conv2d_relu_conv2d(&f3, &f1, xa.clone()).expect("tch path"));
+    let gb = loss(f1.forward(relu(f3.forward(xb.clone()))));
+    close(xa.grad(&ga).expect("dx"), xb.grad(&gb).expect("burn's dx"), "frozen tail: dx");
+    assert!(
+        f3.weight.grad(&ga).is_none() && f1.bias.as_ref().expect("bias").grad(&ga).is_none(),
+        "frozen weights got gradients"
+    );
+    let (p3, p1) = (c3.valid(), c1.valid());
+    let xp = x.inner();
+    close(
+        ops::conv2d_relu_conv2d(&p3, &p1, xp.clone()).expect("tch path"),
+        p1.forward(relu(p3.forward(xp))),
+        "conv tail on LibTorch",
+    );
+}

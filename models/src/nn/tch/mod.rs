@@ -30,6 +30,8 @@
 //! back unchanged.
 
 mod conv;
+#[cfg(target_arch = "x86_64")]
+mod conv_tail;
 #[cfg(test)]
 mod conv_tests;
 mod graph;

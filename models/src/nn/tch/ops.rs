@@ -205,6 +205,19 @@ fn conv2d_then<B: Backend>(
     super::conv::conv(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), spec)
 }
 
+/// `c1(relu(c3(x)))` as one node where the host tail kernels take it (`conv_tail`: the DPT
+/// heads' `output_conv2`); the input comes back otherwise.
+pub(crate) fn conv2d_relu_conv2d<B: Backend>(
+    c3: &burn::nn::conv::Conv2d<B>,
+    c1: &burn::nn::conv::Conv2d<B>,
+    x: Tensor<B, 4>,
+) -> Result<Tensor<B, 4>, Tensor<B, 4>> {
+    #[cfg(target_arch = "x86_64")]
+    return super::conv_tail::conv_relu_conv(c3, c1, x);
+    #[cfg(not(target_arch = "x86_64"))]
+    Err(x)
+}
+
 /// `conv.forward(x)` through libtorch's `conv_transpose2d`, as [`conv2d`].
 pub(crate) fn conv_transpose2d<B: Backend>(
     conv: &burn::nn::conv::ConvTranspose2d<B>,
