@@ -82,7 +82,10 @@ pub(super) fn crate_mm(a: &tch::Tensor, b: &tch::Tensor, bias: Option<&tch::Tens
     let out = match bias {
         // `repeat` always allocates, so the GEMM never writes into the bias itself.
         Some(bias) => bias.reshape([1, n]).repeat([m, 1]),
-        None => tch::Tensor::zeros([m, n], (Kind::Float, Device::Cpu)),
+        None if k == 0 => tch::Tensor::zeros([m, n], (Kind::Float, Device::Cpu)),
+        // Written whole by the GEMM (which then does not read it): no zero fill, which was
+        // ~17 % of the linear backward's time on the tiny VGGT (its GEMMs take no bias).
+        None => tch::Tensor::empty([m, n], (Kind::Float, Device::Cpu)),
     };
     if m == 0 || n == 0 || k == 0 {
         return out;
@@ -100,7 +103,7 @@ pub(super) fn crate_mm(a: &tch::Tensor, b: &tch::Tensor, bias: Option<&tch::Tens
             out.data_ptr() as *mut f32,
             1,
             n as isize,
-            true,
+            bias.is_some(),
             a.data_ptr() as *const f32,
             sa[1] as isize,
             sa[0] as isize,

@@ -89,6 +89,17 @@ fn the_gemm_crate_reads_strided_libtorch_tensors() {
     let err = (&got - &want).abs().max().double_value(&[]);
     assert!(err < 1e-4, "gemm crate against addmm: {err}");
     assert_eq!(got.size(), [33, 50]);
+    // Without a bias the output starts uninitialised: freed NaN buffers of its size, which the
+    // allocator hands out again, must not show through; an empty inner dimension gives zeros.
+    for _ in 0..4 {
+        drop(tch::Tensor::full([33, 50], f64::NAN, (Kind::Float, Device::Cpu)));
+        let got = super::linear::crate_mm(&a.tr(), &b.tr(), None);
+        let err = (&got - a.tr().mm(&b.tr())).abs().max().double_value(&[]);
+        assert!(err < 1e-4, "gemm crate without bias against mm: {err}");
+    }
+    let none = tch::Tensor::zeros([4, 0], (Kind::Float, Device::Cpu));
+    let zero = super::linear::crate_mm(&none, &tch::Tensor::zeros([0, 3], (Kind::Float, Device::Cpu)), None);
+    assert_eq!(zero.abs().sum(Kind::Float).double_value(&[]), 0.0);
 }
 
 #[test]
