@@ -154,6 +154,8 @@ pub fn vggt_forward_backward<B: AutodiffBackend>(
 ) -> (f64, f64) {
     let x = Tensor::<B, 5>::random([1, views, 3, h, w], Distribution::Uniform(0.0, 1.0), dev);
     let step = || {
+        // As the recon trainer does: the parameters' graphs joined first (`graph_join`).
+        let _joined = crate::graph_join::join_parameters(model);
         let o = model.forward(x.clone());
         let loss = o.depth.expect("depth head").mean() + o.pose_enc_list.last().expect("camera head").clone().mean();
         let g = loss.backward();

@@ -105,7 +105,8 @@ pub fn micro_step_timed<B: AutodiffBackend>(
 ) -> Result<(GradientsParams, Vec<(String, f64)>, StepPhases), TrainError> {
     let t0 = std::time::Instant::now();
     // The parameters are fresh leaves after each optimizer step: join their graphs while they
-    // are one node each (`graph_join`; tiny tch recon step 159 → 148 ms). Kept to the backward.
+    // are one node each (`graph_join`; with corner slices, tiny tch recon step 159 → 148 ms). Kept
+    // to the backward.
     let _joined = crate::graph_join::join_parameters(model);
     let x = images::<B>(batch, device);
     // Gradient checkpointing: the blocks run untracked and are recomputed after the loss's
