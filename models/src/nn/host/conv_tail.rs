@@ -30,7 +30,8 @@ pub(crate) struct Tail {
 
 /// Output rows per band.
 const ROWS: usize = 8;
-/// The most 1×1 outputs (the DPT heads have 2 or 4): accumulators kept in registers.
+/// The most 1×1 outputs (the DPT heads have 2 or 4): accumulators kept in registers, 1, 2, 4
+/// or 8 of them (the weights past `cout` are zero).
 const MAX_OUT: usize = 8;
 
 impl Tail {
@@ -83,7 +84,13 @@ pub(crate) fn forward(
         unsafe {
             let xi = x.as_ptr().add(i * t.cin * hw);
             direct::conv_rows((xi, hw), &kp, Some(b3), (t.cin, t.mid, t.h, t.w), (y0, r), true, (hi, hw));
-            mix_rows((hi, hw), &w2p, b2, t.dims(), (y0, r), (op.0.add(i * t.cout * hw), hw));
+            let (hi, out) = ((hi, hw), (op.0.add(i * t.cout * hw), hw));
+            match t.cout {
+                1 => mix_rows::<1>(hi, &w2p, b2, t.dims(), (y0, r), out),
+                2 => mix_rows::<2>(hi, &w2p, b2, t.dims(), (y0, r), out),
+                3 | 4 => mix_rows::<4>(hi, &w2p, b2, t.dims(), (y0, r), out),
+                _ => mix_rows::<MAX_OUT>(hi, &w2p, b2, t.dims(), (y0, r), out),
+            }
         }
     });
 }
@@ -122,7 +129,13 @@ pub(crate) fn backward(
         // checked above; `dh` is this thread's scratch of `mid` planes of `rows` rows; this job
         // alone writes dx's rows y0..y0+r of image i; the accumulators are this slot's.
         unsafe {
-            masked_grad_rows(hi, gi, &w2p, t.dims(), rows, (dh.as_mut_ptr(), ds));
+            let out = (dh.as_mut_ptr(), ds);
+            match t.cout {
+                1 => masked_grad_rows::<1>(hi, gi, &w2p, t.dims(), rows, out),
+                2 => masked_grad_rows::<2>(hi, gi, &w2p, t.dims(), rows, out),
+                3 | 4 => masked_grad_rows::<4>(hi, gi, &w2p, t.dims(), rows, out),
+                _ => masked_grad_rows::<MAX_OUT>(hi, gi, &w2p, t.dims(), rows, out),
+            }
             let dh = (dh.as_ptr(), ds);
             if let Some(dp) = dp {
                 let dst = (dp.0.add(i * t.cin * hw + s0 * t.w), hw);
@@ -148,7 +161,7 @@ pub(crate) fn backward(
 /// AVX-512F; `h` holds `mid` planes and `out` `cout` planes whose rows `y0..y0+r` (`w` floats)
 /// this call alone writes.
 #[target_feature(enable = "avx512f")]
-unsafe fn mix_rows(
+unsafe fn mix_rows<const C: usize>(
     (h, hs): Planes<*mut f32>,
     w2p: &[f32],
     b2: &[f32],
@@ -159,11 +172,11 @@ unsafe fn mix_rows(
     for yy in y0..y0 + r {
         for x0 in (0..w).step_by(16) {
             let (st, at) = (store_mask(x0, w), yy * w + x0);
-            let mut acc: [__m512; MAX_OUT] = std::array::from_fn(|k| _mm512_set1_ps(b2.get(k).copied().unwrap_or(0.0)));
+            let mut acc: [__m512; C] = std::array::from_fn(|k| _mm512_set1_ps(b2.get(k).copied().unwrap_or(0.0)));
             for c in 0..mid {
                 // SAFETY: lanes past the row are masked off.
                 let v = unsafe { _mm512_maskz_loadu_ps(st, h.wrapping_add(c * hs + at)) };
-                for (a, &wk) in acc.iter_mut().zip(&w2p[c * MAX_OUT..][..MAX_OUT]) {
+                for (a, &wk) in acc.iter_mut().zip(&w2p[c * MAX_OUT..][..C]) {
                     *a = _mm512_fmadd_ps(_mm512_set1_ps(wk), v, *a);
                 }
             }
@@ -181,7 +194,7 @@ unsafe fn mix_rows(
 /// # Safety
 /// AVX-512F; `h` holds `mid` planes and `g` `cout` planes of at least `rows` rows, `dh` `mid`.
 #[target_feature(enable = "avx512f")]
-unsafe fn masked_grad_rows(
+unsafe fn masked_grad_rows<const C: usize>(
     (h, hs): Planes<*const f32>,
     (g, gs): Planes<*const f32>,
     w2p: &[f32],
@@ -194,12 +207,12 @@ unsafe fn masked_grad_rows(
         for x0 in (0..w).step_by(16) {
             let (st, at) = (store_mask(x0, w), yy * w + x0);
             // SAFETY (all loads and stores): lanes past the row are masked off.
-            let gv: [__m512; MAX_OUT] = std::array::from_fn(|k| {
+            let gv: [__m512; C] = std::array::from_fn(|k| {
                 if k < cout { unsafe { _mm512_maskz_loadu_ps(st, g.add(k * gs + at)) } } else { zero }
             });
             for c in 0..mid {
                 let mut v = zero;
-                for (&gk, &wk) in gv.iter().zip(&w2p[c * MAX_OUT..][..MAX_OUT]) {
+                for (&gk, &wk) in gv.iter().zip(&w2p[c * MAX_OUT..][..C]) {
                     v = _mm512_fmadd_ps(_mm512_set1_ps(wk), gk, v);
                 }
                 let hv = unsafe { _mm512_maskz_loadu_ps(st, h.add(c * hs + at)) };
@@ -292,7 +305,8 @@ mod tests {
     }
 
     /// Values and every gradient equal the separate convolutions': one band and several (the
-    /// halo rows), widths that are not multiples of 16, 1–8 outputs, inline and on the pool.
+    /// halo rows), widths that are not multiples of 16, 1, 2, 3, 4 and 8 outputs, inline and on
+    /// the pool.
     #[test]
     fn the_fused_tail_equals_the_separate_convolutions() {
         if !direct::available() {
@@ -302,6 +316,7 @@ mod tests {
             Tail { n: 1, cin: 8, mid: 8, cout: 1, h: 1, w: 5 },
             Tail { n: 2, cin: 8, mid: 16, cout: 2, h: 19, w: 21 },
             Tail { n: 1, cin: 16, mid: 8, cout: 8, h: 9, w: 16 },
+            Tail { n: 1, cin: 8, mid: 8, cout: 3, h: 10, w: 17 },
             Tail { n: 2, cin: 8, mid: 32, cout: 4, h: 40, w: 37 },
         ];
         for t in tails {
