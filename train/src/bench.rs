@@ -121,6 +121,13 @@ pub fn reps_for(views: usize, h: usize, w: usize, big: usize) -> usize {
     reps_override().unwrap_or(if views * h * w > 300_000 { big } else { 7 })
 }
 
+/// Alternated rounds (ours, then PyTorch's) per case of a table with PyTorch beside it:
+/// `R2E_BENCH_ROUNDS` if set to a positive count, else 3 for a small case and 1 for a large one.
+pub fn rounds(small: bool) -> usize {
+    let set = std::env::var("R2E_BENCH_ROUNDS").ok().and_then(|v| v.parse().ok()).filter(|&n: &usize| n > 0);
+    set.unwrap_or(if small { 3 } else { 1 })
+}
+
 /// The timed repetitions `R2E_BENCH_REPS` asks for, if set to a positive count.
 pub fn reps_override() -> Option<usize> {
     std::env::var("R2E_BENCH_REPS").ok().and_then(|v| v.parse().ok()).filter(|&n: &usize| n > 0)

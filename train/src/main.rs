@@ -13,6 +13,7 @@ mod bench_recon_memory;
 mod cli_dist;
 use cli_dist::{DistArgs, steps_bar};
 mod cli_bench;
+mod cli_bench_vggt;
 mod cli_videogen;
 mod convert;
 use convert::{convert, convert_dit};
