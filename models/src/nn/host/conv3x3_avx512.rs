@@ -7,8 +7,9 @@
 //!   channels × 16 pixels of a row; per input channel and tap, one (masked) load of 16 shifted
 //!   input pixels feeds 16 (8) FMAs with broadcast weights. The input gradient is this
 //!   convolution of the output gradient with the flipped, transposed kernel. (8 channels × 32
-//!   pixels, two loads per tap, ran the DPT heads' 32→8 input gradient at 3 × 168×224 2× slower
-//!   than 8 × 16 on Zen 5: 7.9–9.6 against 3.2–4.5 ms on 2 threads; 8 × 48 slower still.)
+//!   pixels, two loads per tap, ran the DPT heads' 32→8 input gradient at 3 × 168×224 2–3×
+//!   slower than 8 × 16 on Zen 5: alone 9.6–10.2 against 2.4–4.5 ms on 2 threads, inside the
+//!   tiny recon step 10.0 against 3.6 ms; 8 × 48 was slower still.)
 //! - `weight_grad_rows`: `dw[o][c][t] += Σ dy[o][p] · x_t[c][p]` over rows `y0..y0+r`, a tile
 //!   of 8 output channels × the 3 taps of one kernel row of one input channel (24 accumulators),
 //!   summed across lanes at the end of the rows.

@@ -15,7 +15,9 @@
 //! copies and the GEMM's packing of them were a third of the time). Alone, on 2 threads, 8→32
 //! channels at 3 × 168×224 went 3.6 → 1.6 ms forward, 5.0 → 2.2 ms input and 5.7 → 2.3 ms weight
 //! gradient; inside the tiny recon step, where the operands come from memory, about 3 % of the
-//! step.
+//! step at first, then 12 % more once the 8-channel tiles were one vector wide (the input
+//! gradient 10.0 → 3.6 ms there). The DPT heads' full-resolution `conv1x1(relu(conv3x3))` runs
+//! fused per band of rows (`conv_tail`).
 
 #[cfg(target_arch = "x86_64")]
 use super::conv3x3_avx512 as direct;

@@ -21,6 +21,8 @@
 //! - `conv`: 2-D convolutions (and transposed ones, optionally followed by a ReLU in the same
 //!   node), their backward ATen's `convolution_backward` called directly (`csrc/tch_conv.cpp`),
 //!   no engine run; few-channel f32 CPU ones on the host kernels (`nn::host::conv_cols`).
+//! - `conv_tail`: the DPT heads' `conv1x1(relu(conv3x3(x)))` as one node on the host tail
+//!   kernels (`nn::host::conv_tail`), forward and backward one band of rows at a time.
 //! - `unary`: ReLU, whose backward is one libtorch kernel called directly (no engine, no root
 //!   product), and the bilinear resize, on the host kernels Flex runs for f32 CPU tensors.
 //! - `ops`: what `nn::host`'s entry points call on these two backends.
