@@ -80,8 +80,9 @@ pub fn update<B: Backend, M: Module<B>>(avg: M, model: &M, decay: f64) -> M {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::backend::Flex;
+    // The build's CPU backend (Flex by default, LibTorch in a tch build).
     use burn::nn::{Linear, LinearConfig};
+    use models::backend::Inner as Flex;
 
     #[test]
     fn the_average_moves_by_one_minus_decay_towards_the_model() {

@@ -110,7 +110,8 @@ pub fn degrade_reference<B: Backend>(r: Tensor<B, 5>, a: f64, rng: &mut impl Rng
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::backend::Flex;
+    // The build's CPU backend (Flex by default, LibTorch in a tch build).
+    use models::backend::Inner as Flex;
     use rand::SeedableRng;
 
     #[test]

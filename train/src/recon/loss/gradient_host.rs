@@ -274,10 +274,10 @@ pub(super) fn pixels<B: Backend>(t: Tensor<B, 4>) -> Tensor<B, 1> {
 mod tests {
     use super::*;
     use crate::recon::loss::gradient::{GradKind, multi_scale};
-    use burn::backend::{Autodiff, Flex};
     use burn::tensor::{Distribution, Tolerance};
 
-    type A = Autodiff<Flex>;
+    /// The build's training backend (host functions on Flex or LibTorch's CPU device).
+    type A = models::backend::Train;
 
     /// Value and the gradients of pred and conf against the composition of burn ops, per group
     /// through `multi_scale`, for C = 1 and 3, with and without confidence, differences large
@@ -288,9 +288,13 @@ mod tests {
         let dev = Default::default();
         for (c, with_conf) in [(1, None), (3, None), (1, Some((0.7, 0.3))), (3, Some((1.0, 0.2)))] {
             let dims = [2, 3, 9, 11, c];
-            let r = |d: Distribution, shape: [usize; 5]| Tensor::<Flex, 5>::random(shape, d, &dev).into_data();
+            let r = |d: Distribution, shape: [usize; 5]| {
+                Tensor::<models::backend::Inner, 5>::random(shape, d, &dev).into_data()
+            };
             let (p0, g0) = (r(Distribution::Normal(0.0, 40.0), dims), r(Distribution::Normal(0.0, 40.0), dims));
-            let conf0 = Tensor::<Flex, 4>::random([2, 3, 9, 11], Distribution::Uniform(1.0, 3.0), &dev).into_data();
+            let conf0 =
+                Tensor::<models::backend::Inner, 4>::random([2, 3, 9, 11], Distribution::Uniform(1.0, 3.0), &dev)
+                    .into_data();
             // Frame 0 (the first group) has no valid pixel.
             let u = Tensor::<A, 4>::random([2, 3, 9, 11], Distribution::Uniform(0.0, 1.0), &dev);
             let m = Tensor::cat(vec![u.clone().narrow(1, 0, 1) + 10.0, u.narrow(1, 1, 2)], 1).lower_elem(0.7);
@@ -301,7 +305,7 @@ mod tests {
                 let cf = Tensor::<A, 4>::from_data(conf0.clone(), &dev).require_grad();
                 let y = if host {
                     multi_scale_grad(&p, &g, &m, with_conf.map(|(ga, al)| (&cf, ga, al)), groups.clone(), 4)
-                        .expect("Autodiff<Flex>")
+                        .expect("the training backend")
                 } else {
                     let kind = if with_conf.is_some() { GradKind::GradConf } else { GradKind::Grad };
                     let (ga, al) = with_conf.unwrap_or((1.0, 0.0));

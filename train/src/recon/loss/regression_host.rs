@@ -155,10 +155,10 @@ pub fn released_values<B: Backend>(
 mod tests {
     use super::*;
     use crate::recon::loss::regression::released_values_ops;
-    use burn::backend::{Autodiff, Flex};
     use burn::tensor::{Distribution, Tolerance};
 
-    type A = Autodiff<Flex>;
+    /// The build's training backend (host functions on Flex or LibTorch's CPU device).
+    type A = models::backend::Train;
 
     /// Both values and the gradients of pred and conf against the composition of burn ops, for
     /// C = 1 and 3, distances past the ±100 clamp, confidences whose `conf_l` passes it, a zero
@@ -168,7 +168,7 @@ mod tests {
         let dev = Default::default();
         for c in [1, 3] {
             let dims = [2, 3, 5, 6, c];
-            let r = |d: Distribution| Tensor::<Flex, 5>::random(dims, d, &dev).into_data();
+            let r = |d: Distribution| Tensor::<models::backend::Inner, 5>::random(dims, d, &dev).into_data();
             let p0 = r(Distribution::Normal(0.0, 60.0));
             // Pixels 30 and 31 (sample 0, frame 1) are valid; 30's ground truth equals its
             // prediction (distance 0), 31's is 1e-13 away (under the norm's 1e-24 floor for
@@ -179,8 +179,10 @@ mod tests {
             pv[31 * c..32 * c].fill(0.0);
             g0[31 * c..32 * c].fill(1e-13);
             let (p0, g0) = (burn::tensor::TensorData::new(pv, dims), burn::tensor::TensorData::new(g0, dims));
-            let conf0 = Tensor::<Flex, 4>::random([2, 3, 5, 6], Distribution::Uniform(0.5, 4.0), &dev).into_data();
-            let u = Tensor::<Flex, 4>::random([2, 3, 5, 6], Distribution::Uniform(0.0, 1.0), &dev);
+            let conf0 =
+                Tensor::<models::backend::Inner, 4>::random([2, 3, 5, 6], Distribution::Uniform(0.5, 4.0), &dev)
+                    .into_data();
+            let u = Tensor::<models::backend::Inner, 4>::random([2, 3, 5, 6], Distribution::Uniform(0.0, 1.0), &dev);
             let m: Vec<bool> = u
                 .into_data()
                 .iter::<f32>()
@@ -194,7 +196,7 @@ mod tests {
                 let cf = Tensor::<A, 4>::from_data(conf0.clone(), &dev).require_grad();
                 let groups = vec![(0, 1), (1, 2)];
                 let (vc, vr) = if host {
-                    released_values(&p, &g, &mask, &cf, groups, 0.9, 0.2).expect("Autodiff<Flex>")
+                    released_values(&p, &g, &mask, &cf, groups, 0.9, 0.2).expect("the training backend")
                 } else {
                     released_values_ops(p.clone(), g, mask.clone(), cf.clone(), groups, 0.9, 0.2)
                 };
