@@ -2,7 +2,8 @@
 
 use super::conv_cols::*;
 
-fn vals(len: usize, seed: usize) -> Vec<f32> {
+/// Deterministic test values in about ±1.4.
+pub(super) fn vals(len: usize, seed: usize) -> Vec<f32> {
     (0..len).map(|i| (((i * 7919 + seed * 104729) % 2003) as f32 - 1001.0) / 700.0).collect()
 }
 

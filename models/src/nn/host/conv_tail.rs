@@ -271,11 +271,8 @@ unsafe fn band_sums(
 #[cfg(test)]
 mod tests {
     use super::super::conv_cols;
+    use super::super::conv_cols_tests::vals;
     use super::*;
-
-    fn vals(len: usize, seed: usize) -> Vec<f32> {
-        (0..len).map(|i| (((i * 7919 + seed * 104729) % 2003) as f32 - 1001.0) / 700.0).collect()
-    }
 
     /// The tail as separate convolutions (`conv_cols`, tested against the written-out
     /// convolution): `[out, hid, dx, dw3, db3, dw2, db2]`.
@@ -309,9 +306,6 @@ mod tests {
     /// the pool.
     #[test]
     fn the_fused_tail_equals_the_separate_convolutions() {
-        if !direct::available() {
-            return;
-        }
         let tails = [
             Tail { n: 1, cin: 8, mid: 8, cout: 1, h: 1, w: 5 },
             Tail { n: 2, cin: 8, mid: 16, cout: 2, h: 19, w: 21 },
@@ -319,6 +313,11 @@ mod tests {
             Tail { n: 1, cin: 8, mid: 8, cout: 3, h: 10, w: 17 },
             Tail { n: 2, cin: 8, mid: 32, cout: 4, h: 40, w: 37 },
         ];
+        if !direct::available() {
+            // Without AVX-512F the kernels decline and the callers run the separate ops.
+            assert!(tails.iter().all(|t| !t.runs()), "tail kernels without AVX-512F");
+            return;
+        }
         for t in tails {
             let hw = t.h * t.w;
             let x = vals(t.n * t.cin * hw, 1);

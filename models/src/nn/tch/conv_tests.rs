@@ -134,12 +134,14 @@ fn the_tail_node_equals_burn_with_gradients() {
     use burn::nn::PaddingConfig2d;
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::activation::relu;
-    if !std::arch::is_x86_feature_detected!("avx512f") {
-        return;
-    }
     let dev = Default::default();
     let c3 = Conv2dConfig::new([8, 16], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init::<AD>(&dev);
     let c1 = Conv2dConfig::new([16, 3], [1, 1]).init::<AD>(&dev);
+    if !std::arch::is_x86_feature_detected!("avx512f") {
+        // Without AVX-512F the node declines and the three ops run.
+        assert!(ops::conv2d_relu_conv2d(&c3, &c1, rand([1, 8, 4, 4], &dev)).is_err(), "tail node without AVX-512F");
+        return;
+    }
     let w = |c: &burn::nn::conv::Conv2d<AD>, g: &_| c.weight.grad(g);
     let b = |c: &burn::nn::conv::Conv2d<AD>, g: &_| {
         c.bias.as_ref().and_then(|b| b.grad(g)).map(|t| t.reshape([1, 1, 1, -1]))
